@@ -1,0 +1,42 @@
+"""Shared test helpers: where the optional shared data lives, and skips when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shared_data_dir() -> Path:
+    """``$CTRLC_SHARED_DATA`` or ``<repo>/../shared/data``."""
+    return Path(os.environ.get("CTRLC_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+
+def shared_fixtures_dir() -> Path:
+    """``$CTRLC_SHARED_FIXTURES`` or the ``fixtures`` folder beside the shared data."""
+    default = shared_data_dir().parent / "fixtures"
+    return Path(os.environ.get("CTRLC_SHARED_FIXTURES", default))
+
+
+def _require(path: Path, what: str) -> Path:
+    if not path.exists():
+        pytest.skip(f"{what} not found at {path} (set CTRLC_SHARED_DATA / CTRLC_SHARED_FIXTURES)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def yud_dir() -> Path:
+    return _require(shared_data_dir() / "yud_train" / "gt.csv", "York Urban training half").parent
+
+
+@pytest.fixture(scope="session")
+def panorama_dir() -> Path:
+    return _require(shared_data_dir() / "panoramas" / "MANIFEST.tsv", "shared panoramas").parent
+
+
+@pytest.fixture(scope="session")
+def official_fixture_dir() -> Path:
+    return _require(shared_fixtures_dir() / "official_ctrlc" / "README.md", "official CTRL-C fixtures").parent

@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ctrlc_core import camera
+from ctrlc_core.data.formats import read_official_list, read_york_urban_csv
+from ctrlc_core.labels import point_line_distance
+
+angles = st.floats(-89.0, 89.0)
+fovs = st.floats(10.0, 150.0)
+aspects = st.floats(0.5, 2.0)
+
+
+def _size(aspect: float) -> tuple[int, int]:
+    height = 480
+    return max(2, int(round(height * aspect))), height
+
+
+@settings(max_examples=300, deadline=None)
+@given(pitch=angles, roll=angles, vfov=fovs, aspect=aspects)
+def test_round_trips(pitch, roll, vfov, aspect):
+    width, height = _size(aspect)
+    cam = camera.CameraGeometry.from_degrees(width, height, pitch, roll, vfov)
+    p, r = np.radians(pitch), np.radians(roll)
+
+    # FoV <-> focal (px and normalized)
+    assert np.isclose(camera.vfov_from_focal_px(cam.focal_px, height), cam.vfov)
+    assert np.isclose(camera.vfov_from_focal_normalized(cam.focal_n, width, height), cam.vfov)
+    # up <-> pitch, roll
+    assert np.allclose(camera.pitch_roll_from_up(cam.up), (p, r), atol=1e-9)
+    # zenith VP <-> up, horizon <-> up, both back to pitch and roll through the FoV
+    assert np.allclose(camera.up_from_zenith_vp(cam.zenith_vp, cam.focal_n), cam.up, atol=1e-9)
+    assert np.allclose(camera.up_from_zenith_vp(-cam.zenith_vp, cam.focal_n), cam.up, atol=1e-9)
+    assert np.allclose(camera.up_from_horizon(-cam.horizon, cam.focal_n), cam.up, atol=1e-9)
+    assert np.allclose(camera.pitch_roll_from_zenith_vp(cam.zenith_vp, cam.vfov, width, height), (p, r), atol=1e-8)
+    assert np.allclose(camera.pitch_roll_from_horizon(cam.horizon, cam.vfov, width, height), (p, r), atol=1e-8)
+    # horizon <-> its border points in pixels
+    border = cam.horizon_px
+    assert border[0, 0] == 0 and border[1, 0] == width
+    back = camera.horizon_from_border_points_px(border, width, height)
+    assert abs(abs(back @ cam.horizon) - 1.0) < 1e-9
+    # the zenith VP is the pole of the horizon: horizon = K^-T K^-1 zenith
+    k_n = camera.intrinsics_normalized(cam.focal_n)
+    assert abs(abs(camera.horizon_from_zenith_vp(cam.zenith_vp, k_n) @ cam.horizon) - 1.0) < 1e-9
+
+
+@settings(max_examples=100, deadline=None)
+@given(pitch=angles, roll=angles, yaw=st.floats(-180, 180))
+def test_proper_rotation_matches_official_matrix(pitch, roll, yaw):
+    p, r, y = np.radians([pitch, roll, yaw])
+    rot = camera.rotation_world_to_camera(p, r, y)
+    assert np.isclose(np.linalg.det(rot), 1.0)
+    assert np.allclose(rot @ rot.T, np.eye(3))
+    official = camera.official_rotation(p, r, y)
+    assert np.allclose(rot @ [0.0, -1.0, 0.0], official[:, 1])
+    assert np.allclose(official[:, 1], camera.up_from_pitch_roll(p, r))
+
+
+def test_sign_conventions():
+    # looking up (pitch > 0): the zenith VP is above the image, the horizon below the centre
+    cam = camera.CameraGeometry.from_degrees(640, 480, 10.0, 0.0, 60.0)
+    assert cam.zenith_vp_px[1] < 0
+    assert np.all(cam.horizon_px[:, 1] > 240)
+    # roll > 0: the right end of the horizon rises on screen
+    cam = camera.CameraGeometry.from_degrees(640, 480, 0.0, 10.0, 60.0)
+    assert cam.horizon_px[1, 1] < cam.horizon_px[0, 1]
+    # non-square: the normalized short side spans [-1, 1]
+    assert np.allclose(camera.pixels_to_normalized([[0, 0], [640, 480]], 640, 480), [[-4 / 3, -1], [4 / 3, 1]])
+    assert np.allclose(camera.pixels_to_normalized([[0, 0], [480, 640]], 480, 640), [[-1, -4 / 3], [1, 4 / 3]])
+
+
+def test_vp_at_infinity_is_homogeneous():
+    cam = camera.CameraGeometry.from_degrees(640, 480, 0.0, 12.0, 60.0)
+    vp = cam.zenith_vp
+    assert np.all(np.isfinite(vp)) and abs(vp[2]) < 1e-15 and np.isclose(np.linalg.norm(vp), 1.0)
+    assert cam.zenith_vp_px is None
+    assert np.all(np.isnan(camera.dehomogenize(vp)))
+    assert np.allclose(camera.pitch_roll_from_zenith_vp(vp, cam.vfov, 640, 480), (0.0, np.radians(12.0)))
+
+
+def test_horizon_border_y_torch_matches_numpy_and_is_finite_when_vertical():
+    lines = np.array([[0.1, 0.9, -0.2], [0.3, -0.8, 0.1], [1.0, 0.0, 0.3]])
+    left_np, right_np = camera.horizon_border_y(lines)
+    left_t, right_t = camera.horizon_border_y(torch.tensor(lines))
+    assert np.allclose(left_t.numpy(), left_np) and np.allclose(right_t.numpy(), right_np)
+    assert np.all(np.isfinite(left_np)) and np.all(np.isfinite(right_np))
+    # the line's sign does not matter
+    assert np.allclose(camera.horizon_border_y(-lines[:2])[0], left_np[:2])
+
+
+def test_official_gsv_list_pseudo_vps_lie_on_the_horizon(official_fixture_dir):
+    rows = read_official_list(official_fixture_dir / "gsv_test_20210313.csv")
+    assert len(rows) == 1333
+
+    def angles_deg(roll_sign: float) -> np.ndarray:
+        out = []
+        for row in rows:
+            cam = camera.CameraGeometry.from_focal_px(640, 640, np.radians(row.pitch_deg), roll_sign * np.radians(row.roll_deg), row.focal_px)
+            pts = np.concatenate([camera.pixels_to_normalized(row.pseudo_vps_px, 640, 640), np.ones((2, 1))], axis=1)
+            out.append(np.degrees(np.arcsin(point_line_distance(cam.horizon, pts)[0])))
+        return np.concatenate(out)
+
+    ours = angles_deg(1.0)
+    flipped = angles_deg(-1.0)
+    assert np.median(ours) < 1.5
+    assert np.median(flipped) > 3 * np.median(ours)
+    # FoV column agrees with the focal column through our vfov <-> focal conversion
+    assert max(abs(np.degrees(camera.vfov_from_focal_px(r.focal_px, 640)) - r.vfov_deg) for r in rows) < 1e-6
+
+
+def test_york_urban_horizon_from_zenith_matches_horizontal_vps(yud_dir):
+    records = read_york_urban_csv(yud_dir / "gt.csv")
+    assert len(records) == 51
+    worst_px = 0.0
+    for rec in records:
+        through_vps = camera.unit(np.cross(*rec.horizontal_vps))
+        a = camera.horizon_border_points_px(rec.horizon, rec.width, rec.height)
+        b = camera.horizon_border_points_px(through_vps, rec.width, rec.height)
+        worst_px = max(worst_px, float(np.abs(a - b).max()))
+        # and the zenith direction is recovered from its VP
+        assert abs(abs(rec.direction_from_point(rec.zenith_vp) @ rec.zenith_dir) - 1.0) < 1e-12
+    assert worst_px < 0.05
