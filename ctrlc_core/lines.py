@@ -1,0 +1,199 @@
+"""Line segments: LSD detection, normalization, line equations, structure tensors, sampling.
+
+Segments are ``(N, 4)`` arrays ``[x0, y0, x1, y1]``; in pixels when the name says ``_px``,
+otherwise in normalized coordinates (``camera.py``). Line equations are unit ``(N, 3)`` homogeneous
+vectors ``l = p0 × p1``. Everything follows the official CTRL-C data pipeline unless noted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from . import camera
+
+DEFAULT_MIN_LENGTH_PX = 10.0  # official MIN_LINE_LENGTH
+DEFAULT_NUM_SAMPLES = 512  # official NUM_INPUT_LINES
+DEFAULT_VERTICAL_ANGLE_DEG = 22.5  # official VERT_LINE_ANGLE
+
+_LSD = None
+
+
+def to_gray_u8(image: np.ndarray) -> np.ndarray:
+    """Any image -> (H, W) uint8 grayscale.
+
+    Accepts (H, W), (H, W, 1), (H, W, 3) RGB and (H, W, 4) RGBA; uint8, uint16 (scaled by 1/257),
+    other integer types and floats (assumed in [0, 1] when max <= 1, else [0, 255]).
+    """
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = img[..., :3]
+        if img.shape[2] != 3:
+            raise ValueError(f"expected 1, 3 or 4 channels, got shape {img.shape}")
+    elif img.ndim != 2:
+        raise ValueError(f"expected an (H, W) or (H, W, C) image, got shape {img.shape}")
+    if img.dtype == np.uint16:
+        img = (img.astype(np.float32) / 257.0).round().astype(np.uint8)
+    elif np.issubdtype(img.dtype, np.floating):
+        f = np.nan_to_num(img.astype(np.float32))
+        f = f * 255.0 if f.size and f.max() <= 1.0 else f
+        img = np.clip(f, 0, 255).round().astype(np.uint8)
+    elif img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    return np.ascontiguousarray(img)
+
+
+def _detector():
+    global _LSD
+    if _LSD is None:
+        _LSD = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+    return _LSD
+
+
+def detect_segments_px(image: np.ndarray, scale: float = 1.0, min_length_px: float = DEFAULT_MIN_LENGTH_PX) -> np.ndarray:
+    """OpenCV LSD on the grayscale image -> (N, 4) float32 pixel segments, longer than ``min_length_px``.
+
+    ``scale`` resizes the image before detection (e.g. 0.5 for speed); the segments are mapped back
+    to the original pixel grid. Returns an empty (0, 4) array when nothing is found.
+    """
+    gray = to_gray_u8(image)
+    if gray.shape[0] < 2 or gray.shape[1] < 2:
+        return np.zeros((0, 4), np.float32)
+    if scale != 1.0:
+        if scale <= 0:
+            raise ValueError(f"scale must be positive, got {scale}")
+        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    found = _detector().detect(gray)[0]
+    if found is None:
+        return np.zeros((0, 4), np.float32)
+    segs = found.reshape(-1, 4).astype(np.float32)  # OpenCV 4 gives (N,1,4), OpenCV 5 (N,4)
+    if scale != 1.0:
+        segs /= scale
+    return segs[segment_lengths(segs) > min_length_px]
+
+
+def segment_lengths(segs: np.ndarray) -> np.ndarray:
+    """(N, 4) -> (N,) Euclidean lengths (NaN for NaN input)."""
+    segs = np.asarray(segs)
+    return np.linalg.norm(segs[:, 2:4] - segs[:, 0:2], axis=1)
+
+
+def normalize_segments(segs_px: np.ndarray, width: float, height: float) -> np.ndarray:
+    """(N, 4) pixel segments -> (N, 4) normalized segments (centre origin, times 2/min(W, H))."""
+    segs_px = np.asarray(segs_px, dtype=np.float64).reshape(-1, 4)
+    return camera.pixels_to_normalized(segs_px.reshape(-1, 2, 2), width, height).reshape(-1, 4)
+
+
+def segments_to_lines(segs: np.ndarray) -> np.ndarray:
+    """(N, 4) segments -> (N, 3) unit lines ``p0 × p1``. Degenerate segments give zero rows."""
+    segs = np.asarray(segs, dtype=np.float64).reshape(-1, 4)
+    ones = np.ones((len(segs), 1))
+    p0 = np.concatenate([segs[:, :2], ones], axis=1)
+    p1 = np.concatenate([segs[:, 2:], ones], axis=1)
+    lines = camera.unit(np.cross(p0, p1))
+    return np.where(np.isfinite(lines), lines, 0.0)
+
+
+def structure_tensor(lines: np.ndarray, order: str = "paper") -> np.ndarray:
+    """(..., 3) lines (a, b, c) -> (..., 6) entries of the symmetric tensor l lᵀ.
+
+    ``order="paper"``: (a², ab, ac, b², bc, c²) as in the paper (Eq. 1).
+    ``order="official"``: (a², ab, b², bc, c², ca), the order of the official code, which official
+    ``input_line_proj`` weights expect.
+    """
+    a, b, c = lines[..., 0], lines[..., 1], lines[..., 2]
+    if order == "paper":
+        parts = [a * a, a * b, a * c, b * b, b * c, c * c]
+    elif order == "official":
+        parts = [a * a, a * b, b * b, b * c, c * c, c * a]
+    else:
+        raise ValueError(f"order must be 'paper' or 'official', got {order!r}")
+    if type(lines).__module__.startswith("torch"):
+        import torch
+
+        return torch.stack(parts, dim=-1)
+    return np.stack(parts, axis=-1)
+
+
+def sample_segments(segs: np.ndarray, num_samples: int = DEFAULT_NUM_SAMPLES, seed: int | np.random.Generator | None = 0):
+    """Length-weighted sampling to exactly ``num_samples`` rows, as the official ``sample_segs_np``.
+
+    With fewer segments than ``num_samples`` all are kept in order and the rest is zero padding;
+    otherwise ``num_samples`` indices are drawn with replacement, with probability proportional to
+    length. Seeded and deterministic.
+
+    Returns ``(sampled (num_samples, 4), mask (num_samples,) bool, index (num_samples,) int64)``
+    where ``index`` is -1 on padding.
+    """
+    segs = np.asarray(segs, dtype=np.float64).reshape(-1, 4)
+    n = len(segs)
+    sampled = np.zeros((num_samples, 4))
+    mask = np.zeros(num_samples, dtype=bool)
+    index = np.full(num_samples, -1, dtype=np.int64)
+    if n == 0:
+        return sampled, mask, index
+    if n < num_samples:
+        sampled[:n], mask[:n], index[:n] = segs, True, np.arange(n)
+        return sampled, mask, index
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    lengths = np.nan_to_num(segment_lengths(segs))
+    total = lengths.sum()
+    p = lengths / total if total > 0 else None
+    index = rng.choice(n, num_samples, replace=True, p=p)
+    return segs[index], np.ones(num_samples, dtype=bool), index
+
+
+def near_vertical_mask(segs: np.ndarray, max_angle_deg: float = DEFAULT_VERTICAL_ANGLE_DEG) -> np.ndarray:
+    """(N,) bool: segments within ``max_angle_deg`` of the image vertical (official ``sample_vert_segs_np``)."""
+    lines = segments_to_lines(segs)
+    theta = np.arctan2(np.abs(lines[:, 1]), np.abs(lines[:, 0]))
+    return theta < np.radians(max_angle_deg)
+
+
+def near_vertical_segments(segs: np.ndarray, max_angle_deg: float = DEFAULT_VERTICAL_ANGLE_DEG) -> np.ndarray:
+    """The official near-vertical subset; like the official code it falls back to all segments
+    when fewer than 2 are near-vertical."""
+    segs = np.asarray(segs).reshape(-1, 4)
+    sub = segs[near_vertical_mask(segs, max_angle_deg)]
+    return sub if len(sub) >= 2 else segs
+
+
+@dataclass
+class LineSet:
+    """Segments of one image with everything derived from them.
+
+    segments_px (N, 4) pixels; segments (N, 4) normalized; lines (N, 3) unit normalized lines;
+    lengths (N,) normalized lengths; width, height of the image in pixels.
+    """
+
+    segments_px: np.ndarray
+    segments: np.ndarray
+    lines: np.ndarray
+    lengths: np.ndarray
+    width: int
+    height: int
+
+    def __len__(self) -> int:
+        return len(self.lines)
+
+    @classmethod
+    def from_segments_px(cls, segments_px: np.ndarray, width: int, height: int) -> "LineSet":
+        segments_px = np.asarray(segments_px, dtype=np.float64).reshape(-1, 4)
+        segs = normalize_segments(segments_px, width, height)
+        return cls(segments_px, segs, segments_to_lines(segs), segment_lengths(segs), int(width), int(height))
+
+    def subset(self, index: np.ndarray) -> "LineSet":
+        return LineSet(self.segments_px[index], self.segments[index], self.lines[index], self.lengths[index], self.width, self.height)
+
+
+def extract_lines(image: np.ndarray, scale: float = 1.0, min_length_px: float = DEFAULT_MIN_LENGTH_PX) -> LineSet:
+    """LSD on ``image`` -> ``LineSet`` in the project's normalized coordinates."""
+    height, width = np.asarray(image).shape[:2]
+    return LineSet.from_segments_px(detect_segments_px(image, scale, min_length_px), width, height)
