@@ -196,7 +196,7 @@ def _best_column(support: np.ndarray, lengths: np.ndarray, dist: np.ndarray, inl
     tied = np.flatnonzero(support >= support.max() * (1.0 - 1e-12))
     if len(tied) == 1:
         return int(tied[0])
-    residual = (lengths[:, None] * dist[:, tied] * inliers[:, tied]).sum(axis=0)
+    residual = lengths @ np.where(inliers[:, tied], dist[:, tied], 0.0)
     return int(tied[np.argmin(residual)])
 
 
@@ -265,9 +265,12 @@ def trace_labels(
     inlier_count = np.zeros(k, dtype=np.int64)
     near_idx = np.flatnonzero(near)
     dist_near = np.abs(safe_lines @ candidates[near_idx].T)  # (N, Kn) d(l, v): lines, candidates unit
-    inliers_near = (dist_near <= inlier_threshold) & valid[:, None]
-    support[near_idx] = safe_lengths @ inliers_near
-    inlier_count[near_idx] = inliers_near.sum(axis=0)
+    if not valid.all():
+        dist_near[~valid] = np.inf  # zero rows would otherwise be at distance 0
+    inliers_near = dist_near <= inlier_threshold
+    inliers_f = inliers_near.astype(np.float64)  # once, so both supports are BLAS products
+    support[near_idx] = safe_lengths @ inliers_f
+    inlier_count[near_idx] = valid.astype(np.float64) @ inliers_f
 
     # 4. first VP
     first_index, first_vp, first_inliers = -1, np.full(3, np.nan), np.zeros(n, dtype=bool)
@@ -282,7 +285,7 @@ def trace_labels(
     if first_index >= 0:
         keep = valid & ~removed
         usable = ~(removed[pairs[near_idx, 0]] | removed[pairs[near_idx, 1]])
-        second_support[near_idx] = np.where(usable, (safe_lengths * keep) @ inliers_near, 0.0)
+        second_support[near_idx] = np.where(usable, (safe_lengths * keep) @ inliers_f, 0.0)
         if second_support[near_idx].max() > 0:
             col = _best_column(second_support[near_idx], safe_lengths * keep, dist_near, inliers_near)
             second_index, second_vp = int(near_idx[col]), candidates[near_idx[col]]

@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.optimize import linear_sum_assignment
 
 from ctrlc_core import camera
 from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
 from ctrlc_core.data.formats import read_york_urban_csv
+from ctrlc_core.metrics import matched_direction_errors_deg
 
 
 def _segments_towards(vp, n, rng, jitter_deg=0.0):
@@ -86,13 +86,10 @@ def test_trace_recovers_the_true_vps_and_labels_lines():
     # the VPs' 3-D directions are close to the truth (a stray clutter line within δ0 can pull a
     # candidate of larger support a little away from the exact VP: that is the paper's rule)
     k_inv = np.linalg.inv(camera.intrinsics_normalized(cam.focal_n))
-    found = camera.unit(tr.horizontal_vps @ k_inv.T)
-    cost = np.degrees(np.arccos(np.clip(np.abs(found @ camera.unit(hvps @ k_inv.T).T), 0, 1)))
-    r, c = linear_sum_assignment(cost)
-    assert cost[r, c].max() < 2.5
-    # and each VP's inliers contain its whole family of lines
-    for inliers, family in zip((tr.first_inliers, tr.second_inliers), c + 1):
-        assert inliers[truth == family].all() or (tr.first_inliers | tr.second_inliers)[truth == family].all()
+    errors = matched_direction_errors_deg(tr.horizontal_vps @ k_inv.T, hvps @ k_inv.T)
+    assert len(errors) == 2 and errors.max() < 2.5
+    # and the two VPs' inliers contain both families of lines
+    assert (tr.first_inliers | tr.second_inliers)[(truth == 1) | (truth == 2)].all()
     # stage bookkeeping
     assert tr.candidates.shape == (LB.DEFAULT_NUM_PAIRS, 3) and tr.pair_index.shape == (LB.DEFAULT_NUM_PAIRS, 2)
     assert np.all(tr.pair_index[:, 0] != tr.pair_index[:, 1])
@@ -188,10 +185,7 @@ def _york_urban_pseudo_vp_errors(yud_dir):
         assert image is not None, rec.image_path
         ls = L.extract_lines(image[:, :, ::-1])
         tr = LB.trace_labels(ls.lines, ls.lengths, rec.zenith_vp, rec.horizon, seed=0)
-        dirs = rec.direction_from_point(tr.horizontal_vps)
-        cost = np.degrees(np.arccos(np.clip(np.abs(dirs @ rec.horizontal_dirs.T), 0, 1)))
-        r, c = linear_sum_assignment(cost)
-        errors.extend(cost[r, c])
+        errors.extend(matched_direction_errors_deg(rec.direction_from_point(tr.horizontal_vps), rec.horizontal_dirs))
         counts.append(tr.label_counts())
     return np.array(errors), counts
 
@@ -201,3 +195,13 @@ def test_york_urban_pseudo_vps_match_true_horizontal_vps(yud_dir):
     assert len(errors) >= 95  # two VPs on (nearly) every one of the 51 images
     assert np.median(errors) <= 2.0
     assert sum(c["zenith"]["positive"] for c in counts) > 51 * 20
+
+
+def test_matched_direction_errors_is_one_to_one():
+    truth = np.eye(3)[:2]
+    # both predictions nearest the first truth: the matching still uses each truth once
+    pred = camera.unit(np.array([[1.0, 0.05, 0.0], [1.0, 0.3, 0.0]]))
+    errs = matched_direction_errors_deg(pred, truth)
+    assert errs.shape == (2,) and errs.max() > 45
+    assert np.allclose(matched_direction_errors_deg(-truth[::-1], truth), 0)
+    assert len(matched_direction_errors_deg(truth[:1], truth)) == 1
