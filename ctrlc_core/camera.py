@@ -363,3 +363,16 @@ class CameraGeometry:
     @classmethod
     def from_focal_px(cls, width: int, height: int, pitch: float, roll: float, focal_px: float) -> "CameraGeometry":
         return cls(width, height, pitch, roll, float(vfov_from_focal_px(focal_px, height)))
+
+
+def vp_to_pixels(vp: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) homogeneous normalized VP -> (point_px (2,), direction_px (2,)).
+
+    ``point_px`` is NaN when the VP is at infinity; ``direction_px`` is the unit image direction
+    from the principal point towards the VP (for a VP at infinity its sign is arbitrary).
+    """
+    v = np.asarray(vp, dtype=np.float64).reshape(3)
+    point = dehomogenize(v)
+    point_px = normalized_to_pixels(point, width, height) if np.all(np.isfinite(point)) else np.full(2, np.nan)
+    direction = v[:2] * (np.sign(v[2]) if abs(v[2]) > 1e-9 else 1.0)
+    return point_px, unit(direction)

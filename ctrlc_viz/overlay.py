@@ -1,0 +1,87 @@
+"""Static PNG overlays (OpenCV drawing): segments coloured by label, VPs and the horizon."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from . import colors
+
+
+def _bgr(rgb):
+    return tuple(int(c) for c in rgb[::-1])
+
+
+def line_label_colors(zenith_labels: np.ndarray, horizontal_labels: np.ndarray, first_inliers=None, second_inliers=None) -> np.ndarray:
+    """(N,) labels in {1, 0, -1} -> (N, 3) uint8 RGB colours. Positives win over ignored,
+    ignored over negative; a line positive for both classes is drawn as zenith."""
+    n = len(zenith_labels)
+    out = np.tile(np.array(colors.NEGATIVE, np.uint8), (n, 1))
+    out[(zenith_labels == -1) | (horizontal_labels == -1)] = colors.IGNORED
+    h_pos = horizontal_labels == 1
+    out[h_pos] = colors.HORIZONTAL
+    if first_inliers is not None:
+        out[h_pos & first_inliers] = colors.HORIZONTAL_1
+    if second_inliers is not None:
+        out[h_pos & second_inliers] = colors.HORIZONTAL_2
+    out[zenith_labels == 1] = colors.ZENITH
+    return out
+
+
+def draw_segments(image_rgb: np.ndarray, segments_px: np.ndarray, rgb: np.ndarray, thickness: int = 2) -> np.ndarray:
+    """Draw (N, 4) pixel segments in (N, 3) colours onto a copy of an RGB image."""
+    canvas = np.ascontiguousarray(image_rgb[..., :3].copy())
+    bgr = cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR)
+    for s, c in zip(np.asarray(segments_px), np.asarray(rgb)):
+        if np.all(np.isfinite(s)):
+            cv2.line(bgr, (int(round(s[0])), int(round(s[1]))), (int(round(s[2])), int(round(s[3]))), _bgr(c), thickness, cv2.LINE_AA)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def draw_polyline(image_rgb: np.ndarray, points_px: np.ndarray, rgb, thickness: int = 2) -> np.ndarray:
+    """Draw a segment through (2, 2) pixel points (e.g. the horizon's border points)."""
+    out = image_rgb.copy()
+    p = np.asarray(points_px, dtype=np.float64)
+    if np.all(np.isfinite(p)):
+        # clip far-away coordinates: OpenCV wants int32 and clips lines to the image itself
+        p = np.clip(p, -1e6, 1e6)
+        cv2.line(out, tuple(np.round(p[0]).astype(int)), tuple(np.round(p[1]).astype(int)), tuple(int(c) for c in rgb), thickness, cv2.LINE_AA)
+    return out
+
+
+def draw_point_or_direction(image_rgb: np.ndarray, point_px, direction_px, rgb, label: str = "") -> np.ndarray:
+    """A marker at ``point_px`` when it lies in the image; otherwise an arrow from the image
+    centre towards it (``direction_px`` (2,) gives the direction, for points at infinity too)."""
+    out = image_rgb.copy()
+    h, w = out.shape[:2]
+    colour = tuple(int(c) for c in rgb)
+    centre = np.array([w / 2.0, h / 2.0])
+    if point_px is not None and np.all(np.isfinite(point_px)) and 0 <= point_px[0] < w and 0 <= point_px[1] < h:
+        q = tuple(np.round(point_px).astype(int))
+        cv2.drawMarker(out, q, colour, cv2.MARKER_TILTED_CROSS, 18, 3)
+        anchor = q
+    else:
+        d = np.asarray(direction_px, dtype=np.float64)
+        d = d / max(np.linalg.norm(d), 1e-12)
+        tip = centre + d * 0.42 * min(w, h)
+        cv2.arrowedLine(out, tuple(np.round(centre).astype(int)), tuple(np.round(tip).astype(int)), colour, 3, cv2.LINE_AA, tipLength=0.15)
+        anchor = tuple(np.round(tip).astype(int))
+    if label:
+        cv2.putText(out, label, (anchor[0] + 6, anchor[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
+    return out
+
+
+def draw_legend(image_rgb: np.ndarray, entries: list[tuple[str, tuple]]) -> np.ndarray:
+    out = image_rgb.copy()
+    y = 18
+    for text, rgb in entries:
+        cv2.rectangle(out, (8, y - 10), (20, y + 2), tuple(int(c) for c in rgb), -1)
+        cv2.putText(out, text, (26, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 2, cv2.LINE_AA)
+        cv2.putText(out, text, (26, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (20, 20, 20), 1, cv2.LINE_AA)
+        y += 16
+    return out
+
+
+def save_png(path, image_rgb: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2BGR)):
+        raise OSError(f"could not write {path}")
