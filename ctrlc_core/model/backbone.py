@@ -1,0 +1,115 @@
+"""ResNet backbone with frozen batch norm, and its join with the position embedding.
+
+Reference: ``models/backbone.py`` of jwlee-vcl/CTRL-C (Apache-2.0, itself DETR's). Module
+names reproduce the official state-dict keys: ``backbone.0.body.<torchvision resnet name>``;
+``backbone.1`` is the (parameter-free) position embedding.
+
+Nothing is ever downloaded: torchvision models are built with ``weights=None``; ImageNet weights
+can be given as a local torchvision state-dict file (``pretrained_path``).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from os import PathLike
+
+import torch
+import torch.nn.functional as F
+import torchvision
+from torch import Tensor, nn
+
+from .position import PositionEmbeddingSine
+
+_CHANNELS = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}
+# torchvision ResNet children kept by the official IntermediateLayerGetter(return_layers={"layer4"}).
+_BODY_NAMES = ("conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4")
+
+
+class FrozenBatchNorm2d(nn.Module):
+    """BatchNorm2d with fixed statistics and affine parameters (all buffers, never trained).
+
+    ``y = (x - running_mean) / sqrt(running_var + eps) * weight + bias`` computed as one
+    scale and shift, exactly as the official/DETR version (eps = 1e-5 inside the rsqrt).
+    """
+
+    def __init__(self, n: int, eps: float = 1e-5):
+        super().__init__()
+        self.eps = eps
+        self.register_buffer("weight", torch.ones(n))
+        self.register_buffer("bias", torch.zeros(n))
+        self.register_buffer("running_mean", torch.zeros(n))
+        self.register_buffer("running_var", torch.ones(n))
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict,
+                              missing_keys, unexpected_keys, error_msgs):
+        # torchvision BatchNorm2d checkpoints carry a counter that has no meaning here.
+        state_dict.pop(prefix + "num_batches_tracked", None)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict,
+                                      missing_keys, unexpected_keys, error_msgs)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """x (B,C,H,W) -> (B,C,H,W); works in any memory format."""
+        scale = self.weight.reshape(1, -1, 1, 1) * (self.running_var.reshape(1, -1, 1, 1) + self.eps).rsqrt()
+        bias = self.bias.reshape(1, -1, 1, 1) - self.running_mean.reshape(1, -1, 1, 1) * scale
+        return x * scale + bias
+
+    def extra_repr(self) -> str:
+        return f"{self.weight.shape[0]}, eps={self.eps}"
+
+
+class Backbone(nn.Module):
+    """torchvision ResNet without avgpool/fc, returning the stride-32 feature map.
+
+    Args:
+        name: ``resnet18``, ``resnet34`` or ``resnet50``.
+        train_backbone: False freezes everything; True trains ``layer2``-``layer4`` only
+            (conv1, bn1 and layer1 are frozen, as in the official code).
+        dilation: dilate ``layer4`` instead of striding (resnet50 only).
+        pretrained_path: optional local file with a torchvision ResNet state dict (fc.* ignored).
+    """
+
+    def __init__(self, name: str = "resnet50", train_backbone: bool = True, dilation: bool = False,
+                 pretrained_path: str | PathLike | None = None):
+        super().__init__()
+        if name not in _CHANNELS:
+            raise ValueError(f"unsupported backbone {name!r}")
+        kwargs = {"replace_stride_with_dilation": [False, False, True]} if dilation else {}
+        resnet = getattr(torchvision.models, name)(weights=None, norm_layer=FrozenBatchNorm2d, **kwargs)
+        self.body = nn.Sequential(OrderedDict((n, getattr(resnet, n)) for n in _BODY_NAMES))
+        self.num_channels = _CHANNELS[name]
+        if pretrained_path is not None:
+            self.load_torchvision_weights(pretrained_path)
+        for pname, p in self.body.named_parameters():
+            if not train_backbone or not any(k in pname for k in ("layer2", "layer3", "layer4")):
+                p.requires_grad_(False)
+
+    def load_torchvision_weights(self, path: str | PathLike) -> None:
+        """Load a local torchvision ResNet state dict (strict, except the classifier ``fc.*``)."""
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+        self.body.load_state_dict(state, strict=True)
+
+    def forward(self, images: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
+        """images (B,3,H,W), mask (B,H,W) bool True on padding or None ->
+        features (B,C,ceil(H/32),ceil(W/32)), mask resized by nearest interpolation or None."""
+        x = self.body(images)
+        if mask is not None:
+            mask = F.interpolate(mask[None].float(), size=x.shape[-2:]).to(torch.bool)[0]
+        return x, mask
+
+
+class Joiner(nn.Sequential):
+    """``[0]`` the backbone, ``[1]`` the position embedding (official ``Joiner``)."""
+
+    def __init__(self, backbone: Backbone, position_embedding: PositionEmbeddingSine):
+        super().__init__(backbone, position_embedding)
+        self.num_channels = backbone.num_channels
+
+    def forward(self, images: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor | None, Tensor]:
+        """images (B,3,H,W), mask (B,H,W) or None -> features (B,C,h,w), mask (B,h,w) or None,
+        pos (B,hidden,h,w) in the features' dtype."""
+        feats, fmask = self[0](images, mask)
+        b, _, h, w = feats.shape
+        pmask = fmask if fmask is not None else torch.zeros(b, h, w, dtype=torch.bool, device=feats.device)
+        pos = self[1](pmask).to(feats.dtype)
+        return feats, fmask, pos
