@@ -25,6 +25,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--num-pairs", type=int, default=LB.DEFAULT_NUM_PAIRS)
+    parser.add_argument("--inlier-deg", type=float, default=float(np.degrees(np.arcsin(LB.POSITIVE_THRESHOLD))), help="inlier threshold, asin of d")
     parser.add_argument("--calibrated-horizon", action="store_true", help="pass the GT focal to the horizon test")
     args = parser.parse_args()
     gt = shared_data_dir() / "yud_train" / "gt.csv"
@@ -38,7 +39,8 @@ def main() -> None:
     for seed in args.seeds:
         for rec, ls in zip(records, line_sets):
             focal_n = rec.focal_px * 2.0 / min(rec.width, rec.height) if args.calibrated_horizon else None
-            tr = LB.trace_labels(ls.lines, ls.lengths, rec.zenith_vp, rec.horizon, num_pairs=args.num_pairs, seed=seed, focal_n=focal_n)
+            tr = LB.trace_labels(ls.lines, ls.lengths, rec.zenith_vp, rec.horizon, num_pairs=args.num_pairs, seed=seed, focal_n=focal_n,
+                                 inlier_threshold=float(np.sin(np.radians(args.inlier_deg))))
             e = matched_direction_errors_deg(rec.direction_from_point(tr.horizontal_vps), rec.horizontal_dirs)
             errors.extend(e)
             missing += 2 - len(e)
@@ -47,7 +49,7 @@ def main() -> None:
                     totals[k][kk] += n
     errors = np.array(errors)
     n_lines = sum(len(ls) for ls in line_sets) * len(args.seeds)
-    print(f"{len(records)} images x seeds {args.seeds}, {args.num_pairs} pairs, calibrated horizon test: {args.calibrated_horizon}")
+    print(f"{len(records)} images x seeds {args.seeds}, {args.num_pairs} pairs, inlier threshold sin {args.inlier_deg:.2f} deg, calibrated horizon test: {args.calibrated_horizon}")
     print(f"pseudo-VP direction error: median {np.median(errors):.2f} deg, mean {errors.mean():.2f} deg, "
           f"<= 2 deg: {np.mean(errors <= 2) * 100:.0f}%, <= 5 deg: {np.mean(errors <= 5) * 100:.0f}%, VPs not found: {missing}")
     for k, v in totals.items():
