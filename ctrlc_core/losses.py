@@ -22,7 +22,9 @@ is in float32 or higher, whatever the network's dtype.
 
 Targets are a mapping with ``zvp`` (B,3), ``fovy`` (B,1) radians, ``hl`` (B,3), ``lines``
 (B,N,3), ``line_mask`` (B,N,1) or (B,N) (nonzero = valid), ``hvps`` (B,2,3) and, only for the
-consistency term, ``focal`` (B,1) in normalised units.
+consistency term, ``focal`` (B,1) in normalised units. When ``vline_labels`` / ``hline_labels``
+(B,N) in {1, 0, -1} are present (``CalibrationDataset`` computes them with ``ctrlc_core.labels``)
+they are used instead of recomputing labels from ``zvp`` / ``hvps``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from . import camera
 
 HEADS = ("zvp", "fovy", "hl", "vline_logits", "hline_logits")
 
@@ -76,10 +80,8 @@ def horizon_borders(hl: Tensor, eps: float = 1e-6) -> tuple[Tensor, Tensor]:
     As the official ``compute_hl``: the line is negated when b < 0 and b is clamped to >= eps, so
     a near-vertical horizon gives large but finite values.
     """
-    hl = torch.where(hl[..., 1:2] < 0, -hl, hl)
-    a, b, c = hl.split(1, dim=-1)
-    b = torch.clamp(b, min=eps)
-    return (a - c) / b, (-a - c) / b
+    left, right = camera.horizon_border_y(hl, x_border=1.0, eps=eps)
+    return left.unsqueeze(-1), right.unsqueeze(-1)
 
 
 def hl_loss(pred: Tensor, target: Tensor) -> Tensor:
@@ -123,6 +125,19 @@ def line_class_targets(lines: Tensor, points: Tensor, line_mask: Tensor | None,
         if line_mask is not None:
             lm = line_mask if line_mask.dim() == 3 else line_mask.unsqueeze(-1)
             weight = weight * (lm != 0).to(d.dtype)
+    return target, weight
+
+
+def labels_from_classes(classes: Tensor, line_mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Precomputed labels (B,N) in {1, 0, -1} (``ctrlc_core.labels``, as the dataset gives them)
+    -> target and weight (B,N,1) for ``line_bce_loss``; -1 and invalid lines get weight 0. This
+    is how an image with fewer than two pseudo VPs, or none, is handled without guessing."""
+    classes = classes.reshape(classes.shape[0], -1, 1)
+    target = (classes == 1).float()
+    weight = (classes >= 0).float()
+    if line_mask is not None:
+        lm = line_mask if line_mask.dim() == 3 else line_mask.unsqueeze(-1)
+        weight = weight * (lm != 0).float()
     return target, weight
 
 
@@ -195,11 +210,13 @@ class CTRLCCriterion(nn.Module):
         lmask = targets.get("line_mask")
         lines = _f(targets["lines"]) if (self.weights.vline or self.weights.hline) else None
         if self.weights.vline:
-            labels["vline"] = line_class_targets(lines, _f(targets["zvp"]).unsqueeze(1), lmask,
-                                                 self.pos_thresh, self.neg_thresh)
+            labels["vline"] = (labels_from_classes(targets["vline_labels"], lmask) if "vline_labels" in targets else
+                               line_class_targets(lines, _f(targets["zvp"]).unsqueeze(1), lmask,
+                                                  self.pos_thresh, self.neg_thresh))
         if self.weights.hline:
-            labels["hline"] = line_class_targets(lines, _f(targets["hvps"]), lmask,
-                                                 self.pos_thresh, self.neg_thresh)
+            labels["hline"] = (labels_from_classes(targets["hline_labels"], lmask) if "hline_labels" in targets else
+                               line_class_targets(lines, _f(targets["hvps"]), lmask,
+                                                  self.pos_thresh, self.neg_thresh))
         weight = self.weights.by_name()
         terms, total = {}, None
         for i, out in enumerate(layers):

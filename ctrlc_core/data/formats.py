@@ -1,17 +1,31 @@
 """Readers for ground-truth files of public datasets, converted to the project's conventions.
 
-Each record says which ground truth it carries; conversions go through ``ctrlc_core.camera``.
+Every loader returns a list of ``ImageRecord``: an image path plus whatever ground truth the
+format has, in normalized coordinates (``camera.py``). ``ImageRecord.has`` says which it is, and
+the metrics use only what exists. Conversions go through ``ctrlc_core.camera``.
+
+Formats: the official CTRL-C GSV/SUN360 lists (and folders written by our benchmark builder,
+which use the same CSV), York Urban (our ``gt.csv`` and the original ``.mat`` layout), ECD
+(``<n>.jpg`` + ``<n>hor.mat``), HLW (CSV of horizon endpoints) and plain folders of images.
 """
 
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+import glob
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .. import camera
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+class DatasetFormatError(ValueError):
+    """A ground-truth file that cannot be read; the message names the file."""
+
 
 # York Urban directions live in a y-up camera frame; ours is y-down.
 _YUD_TO_CAMERA = np.array([1.0, -1.0, 1.0])
@@ -122,7 +136,199 @@ def read_official_list(path: str | Path) -> list[OfficialListRow]:
             if not row:
                 continue
             if len(row) < 10:
-                raise ValueError(f"{path}:{n}: expected 10 columns, got {len(row)}")
-            v = [float(x) for x in row[2:10]]
+                raise DatasetFormatError(f"{path}:{n}: expected 10 columns, got {len(row)}")
+            try:
+                v = [float(x) for x in row[2:10]]
+            except ValueError as err:
+                raise DatasetFormatError(f"{path}:{n}: {err}") from err
             rows.append(OfficialListRow(row[0], row[1], v[0], v[1], v[2], v[3], np.array(v[4:8]).reshape(2, 2)))
     return rows
+
+
+
+@dataclass
+class ImageRecord:
+    """One image and its ground truth (None where the format has none).
+
+    zenith_vp (3,), horizon (3,) and horizontal_vps (k, 3) are unit homogeneous in normalized
+    coordinates of the ORIGINAL image; vfov in radians; focal_px in pixels; pitch and roll in
+    radians. ``line_file`` is an official-format segment CSV (x0, y0, x1, y1 per row, pixels).
+
+    Some formats give pixel ground truth without the image size, which normalization needs.
+    ``pixel_gt`` holds it until ``with_size`` converts it: ``horizon_line_px`` (3,) a homogeneous
+    line in 0-based pixels, ``horizon_centred_px`` (2, 2) two horizon points relative to the image
+    centre with y down, ``horizontal_vps_px`` (k, 2) pixel points.
+    """
+
+    image_path: Path
+    name: str
+    width: int | None = None
+    height: int | None = None
+    pitch: float | None = None
+    roll: float | None = None
+    vfov: float | None = None
+    focal_px: float | None = None
+    zenith_vp: np.ndarray | None = None
+    horizon: np.ndarray | None = None
+    horizontal_vps: np.ndarray | None = None
+    line_file: Path | None = None
+    pixel_gt: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def has(self) -> frozenset:
+        """Which ground truth exists: a subset of {"pitch_roll", "fov", "zenith", "horizon", "horizontal_vps"}."""
+        out = set()
+        if self.pitch is not None and self.roll is not None:
+            out.add("pitch_roll")
+        if self.vfov is not None or self.focal_px is not None:
+            out.add("fov")
+        if self.zenith_vp is not None or "pitch_roll" in out:
+            out.add("zenith")
+        if self.horizon is not None or "pitch_roll" in out or {"horizon_line_px", "horizon_centred_px"} & self.pixel_gt.keys():
+            out.add("horizon")
+        if (self.horizontal_vps is not None and len(self.horizontal_vps)) or "horizontal_vps_px" in self.pixel_gt:
+            out.add("horizontal_vps")
+        return frozenset(out)
+
+    def with_size(self, width: int, height: int) -> "ImageRecord":
+        """Fill in the image size and everything that needs it. Returns self."""
+        self.width, self.height = int(width), int(height)
+        if self.focal_px is not None and self.vfov is None:
+            self.vfov = float(camera.vfov_from_focal_px(self.focal_px, height))
+        if self.pitch is not None and self.roll is not None and self.vfov is not None and self.zenith_vp is None:
+            cam = camera.CameraGeometry(self.width, self.height, self.pitch, self.roll, self.vfov)
+            self.zenith_vp, self.horizon = cam.zenith_vp, cam.horizon
+        gt = self.pixel_gt
+        if self.horizon is None and "horizon_line_px" in gt:
+            self.horizon = camera.homogeneous_lines_px_to_normalized(gt["horizon_line_px"], width, height)
+        if self.horizon is None and "horizon_centred_px" in gt:
+            pts = np.asarray(gt["horizon_centred_px"], float) + np.array([width / 2.0, height / 2.0])
+            self.horizon = camera.horizon_from_border_points_px(pts, width, height)
+        if self.horizontal_vps is None and "horizontal_vps_px" in gt:
+            pts = camera.pixels_to_normalized(np.asarray(gt["horizontal_vps_px"], float).reshape(-1, 2), width, height)
+            self.horizontal_vps = camera.unit(np.concatenate([pts, np.ones((len(pts), 1))], axis=1))
+        return self
+
+
+def load_official_list(list_csv: str | Path, root: str | Path | None = None, image_size: tuple[int, int] | None = (640, 640)) -> list[ImageRecord]:
+    """An official GSV/SUN360 list (or a builder folder's CSV) -> records.
+
+    Paths in the CSV are relative to ``root`` (default: the CSV's folder). The official lists do
+    not store the image size; GSV and SUN360 test images are 640x640, the default. With
+    ``image_size=None`` the size is filled in when the image is read (``with_size``). Pitch and
+    roll are degrees in the file, radians here; the pseudo VPs are pixels of the listed image.
+    """
+    root = Path(root) if root is not None else Path(list_csv).parent
+    out = []
+    for row in read_official_list(list_csv):
+        rec = ImageRecord(
+            root / row.image, row.image, pitch=float(np.radians(row.pitch_deg)), roll=float(np.radians(row.roll_deg)),
+            focal_px=row.focal_px, line_file=root / row.line_file, pixel_gt={"horizontal_vps_px": row.pseudo_vps_px},
+        )
+        out.append(rec.with_size(*image_size) if image_size is not None else rec)
+    return out
+
+
+def read_line_file(path: str | Path, min_length_px: float = 10.0) -> np.ndarray:
+    """Official segment CSV (x0, y0, x1, y1 per row, pixels) -> (N, 4) float64, longer than min_length_px."""
+    try:
+        segs = np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64)
+    except (OSError, ValueError) as err:
+        raise DatasetFormatError(f"{path}: {err}") from err
+    if segs.size == 0:
+        return np.zeros((0, 4))
+    if segs.shape[1] < 4:
+        raise DatasetFormatError(f"{path}: expected 4 columns, got {segs.shape[1]}")
+    segs = segs[:, :4]
+    return segs[np.linalg.norm(segs[:, 2:] - segs[:, :2], axis=1) > min_length_px]
+
+
+def write_line_file(path: str | Path, segments_px: np.ndarray) -> None:
+    """(N, 4) pixel segments -> official segment CSV."""
+    np.savetxt(path, np.asarray(segments_px).reshape(-1, 4), delimiter=",", fmt="%.4f")
+
+
+def load_york_urban(path: str | Path) -> list[ImageRecord]:
+    """York Urban: our ``gt.csv`` (see ``read_york_urban_csv``) or the database root of the
+    original layout (``<root>/<name>/<name>.jpg``, ``<name>GroundTruthVP_Orthogonal_CamParams.mat``
+    and ``<root>/cameraParameters.mat``). The principal point is not the image centre; zenith VP,
+    horizon and horizontal VPs are exact for it. Pitch and roll are relative to the optical axis."""
+    path = Path(path)
+    yud = read_york_urban_csv(path) if path.suffix == ".csv" else read_york_urban_mat(path)
+    out = []
+    for r in yud:
+        pitch, roll = camera.pitch_roll_from_up(r.up)
+        out.append(ImageRecord(r.image_path, r.name, r.width, r.height, float(pitch), float(roll), r.vfov, r.focal_px, r.zenith_vp, r.horizon, r.horizontal_vps))
+    return out
+
+
+def read_york_urban_mat(root: str | Path) -> list[YorkUrbanRecord]:
+    """The original York Urban layout; directions in the database's y-up frame are converted."""
+    from scipy.io import loadmat
+
+    root = Path(root)
+    cam_file = root / "cameraParameters.mat"
+    if not cam_file.exists():
+        raise DatasetFormatError(f"{cam_file}: missing (York Urban camera parameters)")
+    cam = loadmat(str(cam_file))
+    focal_px = float(np.squeeze(cam["focal"])) / float(np.squeeze(cam["pixelSize"]))
+    pp = np.squeeze(cam["pp"]).astype(float) - 1.0  # MATLAB 1-based -> 0-based
+    records = []
+    for mat in sorted(root.glob("*/*GroundTruthVP_Orthogonal_CamParams.mat")):
+        name = mat.parent.name
+        image_path = mat.parent / f"{name}.jpg"
+        vps = np.asarray(loadmat(str(mat))["vp_orthogonal"], dtype=float)  # (3, 3) columns are directions
+        dirs = camera.unit(vps.T * _YUD_TO_CAMERA)
+        zi = int(np.argmax(np.abs(dirs[:, 1])))  # the zenith is the most vertical direction
+        horiz = np.delete(dirs, zi, axis=0)
+        records.append(YorkUrbanRecord(name, image_path, 640, 480, camera.intrinsics_px(focal_px, 640, 480, pp[0], pp[1]), dirs[zi], horiz))
+    if not records:
+        raise DatasetFormatError(f"{root}: no */*GroundTruthVP_Orthogonal_CamParams.mat found")
+    return records
+
+
+def load_ecd(folder: str | Path) -> list[ImageRecord]:
+    """Eurasian Cities: ``<n>.jpg`` with ``<n>hor.mat`` holding ``horizon``, a homogeneous line
+    that we read as 1-based MATLAB pixel coordinates (the official loader passes it on as is).
+    Horizon only. Images without a ``hor.mat`` are left out."""
+    from scipy.io import loadmat
+
+    out = []
+    for image_path in sorted(Path(folder).glob("*.jpg")):
+        mat = image_path.with_name(image_path.stem + "hor.mat")
+        if not mat.exists():
+            continue
+        try:
+            a, b, c = np.asarray(loadmat(str(mat))["horizon"], dtype=float).reshape(-1)[:3]
+        except Exception as err:  # scipy raises several types for broken files
+            raise DatasetFormatError(f"{mat}: {err}") from err
+        out.append(ImageRecord(image_path, image_path.name, pixel_gt={"horizon_line_px": np.array([a, b, c + a + b])}))
+    return out
+
+
+def load_hlw(list_csv: str | Path, image_root: str | Path | None = None) -> list[ImageRecord]:
+    """HLW: rows ``image, x_left, y_left, x_right, y_right``: two horizon points in pixels relative
+    to the image centre with y pointing UP (HLW's convention; the official loader negates y too).
+    Horizon only. Images are under ``image_root`` (default: the CSV's folder)."""
+    list_csv = Path(list_csv)
+    image_root = Path(image_root) if image_root is not None else list_csv.parent
+    out = []
+    with open(list_csv, newline="") as fh:
+        for n, row in enumerate(csv.reader(fh), start=1):
+            if not row:
+                continue
+            if len(row) < 5:
+                raise DatasetFormatError(f"{list_csv}:{n}: expected 5 columns, got {len(row)}")
+            x1, y1, x2, y2 = (float(v) for v in row[1:5])
+            out.append(ImageRecord(image_root / row[0], row[0], pixel_gt={"horizon_centred_px": np.array([[x1, -y1], [x2, -y2]])}))
+    return out
+
+
+def load_image_folder(folder_or_glob: str | Path) -> list[ImageRecord]:
+    """A folder (recursively) or a glob of images, without ground truth."""
+    p = Path(folder_or_glob)
+    if p.is_dir():
+        paths = sorted(q for q in p.rglob("*") if q.suffix.lower() in IMAGE_SUFFIXES)
+    else:
+        paths = sorted(Path(q) for q in glob.glob(str(folder_or_glob), recursive=True) if Path(q).suffix.lower() in IMAGE_SUFFIXES)
+    return [ImageRecord(q, q.name) for q in paths]
