@@ -1,0 +1,244 @@
+"""Build a GSV/SUN360-style benchmark from a folder of equirectangular panoramas.
+
+Each panorama gives ``crops_per_pano`` perspective views (``panorama.py``) with sampled FoV,
+pitch, roll and yaw (the protocol of Lee et al.: FoV 40-80° for GSV, 40-90° for SUN360, pitch
+-30..40°, roll -20..20°, yaw uniform), or with (FoV, pitch, roll) drawn from an official list.
+Panoramas, not crops, are split into train/val/test. The output folder holds
+
+* ``images/<panorama stem>/<protocol>_<k>_<fov>_<pitch>_<roll>_<focal>.jpg`` (and ``..._line.csv``
+  with ``write_lines``: LSD segments x0, y0, x1, y1 in pixels, the official line-file format);
+* ``<protocol>_train.csv``, ``<protocol>_val.csv``, ``<protocol>_test.csv`` in the OFFICIAL list
+  format (no header): image path, line-file path (empty without ``write_lines``), FoV [deg],
+  pitch [deg], roll [deg], focal [px], then the two pseudo horizontal VPs x0, y0, x1, y1 in
+  pixels. Paths are relative to the output folder, so ``formats.load_official_list`` reads it;
+* ``build_report.json``: the settings, each panorama's split, the skipped files and why.
+
+The pseudo VPs come from LSD on the written JPEG and ``labels.trace_labels`` with the exact GT
+zenith and horizon (angular horizon test, as the official generator). A view where fewer than two
+are found (or with at most 10 segments, which the official loader rejects) is drawn again, up to
+``max_tries`` times, then given up and counted. Angles drawn from ranges are rounded to 0.01° so
+that the CSV holds the exact ground truth of the image.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .. import camera
+from .. import labels as LB
+from .. import lines as L
+from .formats import IMAGE_SUFFIXES, read_official_list, write_line_file
+from .panorama import EquirectPanorama
+from .synthetic import CameraRanges
+
+PROTOCOLS = {
+    "gsv": CameraRanges(vfov_deg=(40.0, 80.0), pitch_deg=(-30.0, 40.0), roll_deg=(-20.0, 20.0)),
+    "sun360": CameraRanges(vfov_deg=(40.0, 90.0), pitch_deg=(-30.0, 40.0), roll_deg=(-20.0, 20.0)),
+}
+SPLITS = ("train", "val", "test")
+MIN_SEGMENTS = 11  # the official loader asserts more than 10 segments
+
+
+class PanoramaError(ValueError):
+    """A panorama file that cannot be used; the message says why."""
+
+
+@dataclass
+class BuildReport:
+    """What a build wrote: crops per split, each panorama's split, skipped files (path, reason),
+    views given up for lack of pseudo VPs, and the CSV paths."""
+
+    out_dir: Path
+    rows: dict = field(default_factory=lambda: {s: 0 for s in SPLITS})
+    panoramas: dict = field(default_factory=dict)
+    skipped: list = field(default_factory=list)
+    rejected_views: int = 0
+    csv_paths: dict = field(default_factory=dict)
+
+    @property
+    def crops(self) -> int:
+        return sum(self.rows.values())
+
+
+def list_panoramas(pano_dir: str | Path) -> list[Path]:
+    """Image files directly inside ``pano_dir``, sorted by name."""
+    return sorted(p for p in Path(pano_dir).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def _truncation(data: bytes) -> str | None:
+    """Why a JPEG or PNG byte string is incomplete, or None."""
+    if data[:2] == b"\xff\xd8":
+        sos = data.rfind(b"\xff\xda")
+        if sos < 0:
+            return "truncated JPEG (no image data)"
+        if data.rfind(b"\xff\xd9") < sos:
+            return "truncated JPEG (no end-of-image marker)"
+    elif data[:8] == b"\x89PNG\r\n\x1a\n" and data.rfind(b"IEND") < 0:
+        return "truncated PNG (no IEND chunk)"
+    return None
+
+
+def read_panorama(path: str | Path) -> np.ndarray:
+    """A 2:1 equirectangular image file -> (Hp, Wp, 3) uint8 RGB; raises PanoramaError."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise PanoramaError(f"cannot read file ({err.strerror})") from err
+    problem = _truncation(data)
+    if problem:
+        raise PanoramaError(problem)
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise PanoramaError("not a readable image")
+    h, w = bgr.shape[:2]
+    if h < 8 or abs(w - 2 * h) > 1:
+        raise PanoramaError(f"not a 2:1 equirectangular image ({w}x{h})")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def split_counts(n: int, fractions) -> tuple[int, ...]:
+    """Split n items by fractions (largest remainder), so the counts always sum to n."""
+    f = np.asarray(fractions, float)
+    raw = f / f.sum() * n
+    counts = np.floor(raw).astype(int)
+    for i in np.argsort(-(raw - counts), kind="stable")[: n - counts.sum()]:
+        counts[i] += 1
+    return tuple(int(c) for c in counts)
+
+
+def assign_splits(names: list[str], fractions, seed: int) -> dict:
+    """name -> "train" / "val" / "test", a seeded shuffle cut by ``split_counts``."""
+    order = np.random.default_rng([seed, 1]).permutation(len(names))
+    counts = split_counts(len(names), fractions)
+    bounds = np.cumsum((0,) + counts)
+    return {names[i]: SPLITS[int(np.searchsorted(bounds, k, side="right") - 1)] for k, i in enumerate(order)}
+
+
+def read_param_list(path: str | Path) -> np.ndarray:
+    """(N, 3) (FoV, pitch, roll) in degrees from an official list CSV such as the GSV test list."""
+    rows = read_official_list(path)
+    if not rows:
+        raise ValueError(f"{path}: no rows")
+    return np.array([[r.vfov_deg, r.pitch_deg, r.roll_deg] for r in rows], float)
+
+
+def sample_view(rng: np.random.Generator, ranges: CameraRanges, params: np.ndarray | None = None) -> tuple[float, float, float, float]:
+    """(vfov_deg, pitch_deg, roll_deg, yaw rad): from ``params`` rows when given, else uniform over
+    ``ranges`` and rounded to 0.01°; yaw uniform in [-pi, pi)."""
+    if params is not None:
+        fov, pitch, roll = params[rng.integers(len(params))]
+    else:
+        fov, pitch, roll = (round(float(rng.uniform(*r)), 2) for r in (ranges.vfov_deg, ranges.pitch_deg, ranges.roll_deg))
+    return float(fov), float(pitch), float(roll), float(rng.uniform(-np.pi, np.pi))
+
+
+def pseudo_vps(image_rgb: np.ndarray, geo: camera.CameraGeometry, rng: np.random.Generator):
+    """LSD segments (N, 4) px and the pseudo horizontal VPs (k, 3) normalized of one view, with
+    the trace's status string."""
+    ls = L.extract_lines(image_rgb)
+    trace = LB.trace_labels(ls.lines, ls.lengths, geo.zenith_vp, geo.horizon, seed=rng, focal_n=geo.focal_n)
+    return ls.segments_px, trace.horizontal_vps, trace.status
+
+
+def vps_to_pixels(vps: np.ndarray, width: int, height: int, min_z: float = 1e-6) -> np.ndarray:
+    """(k, 3) homogeneous normalized points -> (k, 2) pixels; points at infinity are pushed out to
+    |z| = min_z (huge but finite coordinates, as the official lists hold)."""
+    v = np.asarray(vps, float).reshape(-1, 3)
+    z = np.where(np.abs(v[:, 2]) < min_z, np.copysign(min_z, np.where(v[:, 2] == 0, 1.0, v[:, 2])), v[:, 2])
+    return camera.normalized_to_pixels(v[:, :2] / z[:, None], width, height)
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def build_benchmark(
+    pano_dir: str | Path,
+    out_dir: str | Path,
+    protocol: str = "gsv",
+    crops_per_pano: int = 10,
+    size: tuple[int, int] = (640, 640),
+    split: tuple[float, float, float] = (0.8, 0.1, 0.1),
+    seed: int = 0,
+    write_lines: bool = False,
+    param_list: str | Path | None = None,
+    max_tries: int = 5,
+    jpeg_quality: int = 95,
+    progress: bool = True,
+) -> BuildReport:
+    """Write the benchmark (module docstring). Bad panoramas are reported on stderr and skipped.
+
+    size (W, H) of the crops in pixels; split: fractions of the usable panoramas for
+    train/val/test; seed fixes splits, views and pseudo-VP sampling (every panorama has its own
+    random stream, ``default_rng([seed, 2, index])`` with its index among the usable ones).
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+    ranges = PROTOCOLS[protocol]
+    params = read_param_list(param_list) if param_list is not None else None
+    width, height = (int(v) for v in size)
+    out_dir = Path(out_dir)
+    report = BuildReport(out_dir)
+    panos = []
+    for path in tqdm(list_panoramas(pano_dir), desc="checking panoramas", unit="pano", disable=not progress):
+        try:
+            read_panorama(path)
+            panos.append(path)
+        except PanoramaError as err:
+            report.skipped.append((str(path), str(err)))
+            tqdm.write(f"skipped {path}: {err}", file=sys.stderr)
+    splits = assign_splits([p.name for p in panos], split, seed)  # among the usable panoramas only
+    rows: dict[str, list] = {s: [] for s in SPLITS}
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    bar = tqdm(panos, desc=f"{protocol} crops", unit="pano", disable=not progress)
+    for index, path in enumerate(bar):
+        pano = EquirectPanorama(read_panorama(path))
+        rng = np.random.default_rng([seed, 2, index])
+        sub = Path("images") / path.stem
+        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+        report.panoramas[path.name] = splits[path.name]
+        for k in range(crops_per_pano):
+            for _ in range(max_tries):
+                fov, pitch, roll, yaw = sample_view(rng, ranges, params)
+                view, geo = pano.view(width, height, np.radians(fov), np.radians(pitch), np.radians(roll), yaw)
+                _, jpeg = cv2.imencode(".jpg", cv2.cvtColor(view, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+                stored = cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)  # what readers will see
+                segs, hvps, status = pseudo_vps(stored, geo, rng)
+                if status == "ok" and len(segs) >= MIN_SEGMENTS:
+                    break
+            else:
+                report.rejected_views += 1
+                continue
+            name = f"{protocol}_{k:03d}_{fov:.0f}_{pitch:.0f}_{roll:.0f}_{geo.focal_px:.0f}"
+            image_rel = (sub / f"{name}.jpg").as_posix()
+            (out_dir / image_rel).write_bytes(jpeg.tobytes())
+            line_rel = ""
+            if write_lines:
+                line_rel = (sub / f"{name}_line.csv").as_posix()
+                write_line_file(out_dir / line_rel, segs)
+            vps_px = vps_to_pixels(hvps[:2], width, height)
+            rows[splits[path.name]].append([image_rel, line_rel, _fmt(fov), _fmt(pitch), _fmt(roll), _fmt(geo.focal_px),
+                                            *(_fmt(v) for v in vps_px.ravel())])
+        bar.set_postfix(crops=sum(len(r) for r in rows.values()), skipped=len(report.skipped))
+    bar.close()
+
+    for s in SPLITS:
+        report.csv_paths[s] = out_dir / f"{protocol}_{s}.csv"
+        with open(report.csv_paths[s], "w", newline="") as fh:
+            csv.writer(fh).writerows(rows[s])
+        report.rows[s] = len(rows[s])
+    info = dict(protocol=protocol, crops_per_pano=crops_per_pano, size=[width, height], split=list(split), seed=seed,
+                write_lines=write_lines, param_list=None if param_list is None else str(param_list), max_tries=max_tries,
+                rows=report.rows, rejected_views=report.rejected_views, panoramas=report.panoramas,
+                skipped=[{"path": p, "reason": r} for p, r in report.skipped])
+    (out_dir / "build_report.json").write_text(json.dumps(info, indent=1))
+    return report
