@@ -39,6 +39,7 @@ def main() -> None:
         if pano is None:
             print(f"skipped unreadable {row['file']}")
             continue
+        pano = pano[:, :, ::-1]  # RGB, as everywhere in core
         group = row["scene"]  # indoor, outdoor (man-made), outdoor-natural
         for _ in range(args.crops):
             vfov, pitch, roll = np.radians([rng.uniform(40, 80), rng.uniform(-30, 40), rng.uniform(-20, 20)])

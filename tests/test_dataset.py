@@ -154,3 +154,10 @@ def test_ecd_hlw_and_folder_loaders(tmp_path):
     with pytest.raises(F.DatasetFormatError, match="hlw.csv:1"):
         (tmp_path / "hlw.csv").write_text("1.jpg,1,2\n")
         F.load_hlw(tmp_path / "hlw.csv")
+
+
+def test_official_list_without_line_files(tmp_path):
+    (tmp_path / "l.csv").write_text("a.jpg,,60,1,2,554.3,10,300,600,310\n")
+    (rec,) = F.load_official_list(tmp_path / "l.csv")
+    assert rec.line_file is None and rec.image_path == tmp_path / "a.jpg"
+    assert rec.horizontal_vps.shape == (2, 3)

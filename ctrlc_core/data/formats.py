@@ -223,7 +223,7 @@ def load_official_list(list_csv: str | Path, root: str | Path | None = None, ima
     for row in read_official_list(list_csv):
         rec = ImageRecord(
             root / row.image, row.image, pitch=float(np.radians(row.pitch_deg)), roll=float(np.radians(row.roll_deg)),
-            focal_px=row.focal_px, line_file=root / row.line_file, pixel_gt={"horizontal_vps_px": row.pseudo_vps_px},
+            focal_px=row.focal_px, line_file=(root / row.line_file) if row.line_file.strip() else None, pixel_gt={"horizontal_vps_px": row.pseudo_vps_px},
         )
         out.append(rec.with_size(*image_size) if image_size is not None else rec)
     return out
