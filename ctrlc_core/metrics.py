@@ -1,10 +1,18 @@
-"""Evaluation metrics. Angles in degrees at this interface (they are reported to users)."""
+"""Evaluation metrics. Errors come out in degrees (they are reported to users); angles given as
+inputs (pitch, roll, FoV) are radians, as everywhere in the core.
+
+VP directions (one-to-one matching), up direction, pitch, roll and FoV errors, the horizon error
+(max over the two image borders, over the image height) and its AUC on [0, 0.25], AUC@1/5/10°
+(GeoCalib), mean/median summaries and line-classification accuracy (the paper's Table 3).
+"""
 
 from __future__ import annotations
 
 from itertools import permutations
 
 import numpy as np
+
+from . import camera
 
 
 def direction_angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -34,3 +42,114 @@ def matched_direction_errors_deg(predicted: np.ndarray, truth: np.ndarray) -> np
         if best is None or errs.sum() < best.sum():
             best = errs
     return best
+
+
+# ---------------------------------------------------------------------------------------------
+# Camera errors (the columns of the paper's tables)
+# ---------------------------------------------------------------------------------------------
+
+
+def up_direction_errors_deg(up_pred: np.ndarray, up_true: np.ndarray) -> np.ndarray:
+    """(N, 3) and (N, 3) up vectors (any norm, oriented) -> (N,) angles between them in degrees.
+
+    The sign counts: an up vector pointing down is 180° off. Use ``camera.up_from_zenith_vp`` (which
+    orients the VP upwards) to turn a zenith VP plus focal into an up vector.
+    """
+    a = np.asarray(up_pred, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(up_true, dtype=np.float64).reshape(-1, 3)
+    a = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-300)
+    b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-300)
+    return np.degrees(np.arccos(np.clip((a * b).sum(axis=1), -1.0, 1.0)))
+
+
+def angle_errors_deg(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Absolute differences of angles given in RADIANS (pitch, roll, FoV) -> degrees, wrapped to
+    [0, 180] so that a roll of +179° against -179° is 2° off. Shapes broadcast."""
+    d = np.asarray(pred, dtype=np.float64) - np.asarray(true, dtype=np.float64)
+    d = (d + np.pi) % (2.0 * np.pi) - np.pi
+    return np.degrees(np.abs(d))
+
+
+def horizon_errors(pred_horizon: np.ndarray, true_horizon: np.ndarray, width: float, height: float) -> np.ndarray:
+    """Horizon error of each image: the larger of the vertical distances between the two lines at
+    the left and right image borders (x = 0 and x = W pixels), divided by the image height.
+
+    (N, 3) and (N, 3) normalized homogeneous lines (``camera.py``) -> (N,) unitless. Border
+    points come from ``camera.horizon_border_points_px`` (near-vertical lines give large finite
+    values, as in the official code).
+    """
+    p = camera.horizon_border_points_px(np.asarray(pred_horizon, dtype=np.float64).reshape(-1, 3), width, height)
+    t = camera.horizon_border_points_px(np.asarray(true_horizon, dtype=np.float64).reshape(-1, 3), width, height)
+    return np.abs(p[..., 1] - t[..., 1]).max(axis=-1) / float(height)
+
+
+def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
+    """Area under the cumulative horizon-error curve on [0, max_error], normalized to [0, 1].
+
+    As the horizon benchmarks compute it: sort the errors and clip them at ``max_error``,
+    x = [e_1 … e_n, max_error], y = [1/n … 1, 1], AUC = trapezoid(y, x) / max_error. (The curve
+    starts at the smallest error, not at 0; this is the published protocol.) Empty input -> NaN.
+    """
+    e = np.sort(np.minimum(np.asarray(errors, dtype=np.float64).reshape(-1), max_error))
+    n = len(e)
+    if n == 0:
+        return float("nan")
+    x = np.append(e, max_error)
+    y = np.append(np.arange(1, n + 1) / n, 1.0)
+    return float(np.trapezoid(y, x) / max_error)
+
+
+def auc_at_deg(errors_deg: np.ndarray, thresholds=(1.0, 5.0, 10.0)) -> dict:
+    """AUC of the recall curve up to each threshold (degrees), as GeoCalib reports for roll,
+    pitch and FoV (the pose AUC of SuperGlue): recall r_i = i/n at the sorted errors, the curve
+    starts at (0, 0), is cut at the threshold, and its area is divided by the threshold.
+
+    -> {threshold: auc in [0, 1]}. Empty input gives NaN.
+    """
+    e = np.sort(np.asarray(errors_deg, dtype=np.float64).reshape(-1))
+    n = len(e)
+    out = {}
+    for t in thresholds:
+        t = float(t)
+        if n == 0:
+            out[t] = float("nan")
+            continue
+        x = np.concatenate([[0.0], e])
+        y = np.concatenate([[0.0], np.arange(1, n + 1) / n])
+        k = int(np.searchsorted(x, t))  # points with error < t
+        xs = np.append(x[:k], t)
+        ys = np.append(y[:k], y[k - 1])
+        out[t] = float(np.trapezoid(ys, xs) / t)
+    return out
+
+
+def mean_median(errors: np.ndarray) -> dict:
+    """{"mean", "median", "n"} of finite errors (NaN where none)."""
+    e = np.asarray(errors, dtype=np.float64).reshape(-1)
+    e = e[np.isfinite(e)]
+    if len(e) == 0:
+        return {"mean": float("nan"), "median": float("nan"), "n": 0}
+    return {"mean": float(e.mean()), "median": float(np.median(e)), "n": int(len(e))}
+
+
+def line_classification_accuracy(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5, ignore: int = -1) -> dict:
+    """Accuracy of a binary line classifier (the paper's Table 3: vertical or horizontal lines).
+
+    scores (N,) probabilities or 0/1 predictions, labels (N,) in {1, 0, ``ignore``}; a line is
+    predicted positive when its score is >= ``threshold``. Lines labelled ``ignore`` (or NaN
+    scores) are left out. -> {"accuracy", "precision", "recall", "n"} (NaN where undefined).
+    """
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels).reshape(-1)
+    keep = (y != ignore) & np.isfinite(s)
+    pred = s[keep] >= threshold
+    truth = y[keep] == 1
+    n = int(keep.sum())
+    tp = int((pred & truth).sum())
+    nan = float("nan")
+    return {
+        "accuracy": float((pred == truth).mean()) if n else nan,
+        "precision": tp / int(pred.sum()) if pred.any() else nan,
+        "recall": tp / int(truth.sum()) if truth.any() else nan,
+        "n": n,
+    }

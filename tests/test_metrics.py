@@ -1,0 +1,84 @@
+"""Every metric against hand-computed cases."""
+
+import numpy as np
+import pytest
+
+from ctrlc_core import camera
+from ctrlc_core import metrics as M
+
+
+def test_up_direction_errors_hand_cases():
+    up = np.array([[0, -1, 0], [0, -1, 0], [0, -1, 0], [0, -2, 0]], dtype=float)
+    pred = np.array([[0, -1, 0], [1, -1, 0], [0, 1, 0], [0, -1, np.tan(np.radians(10))]])
+    np.testing.assert_allclose(M.up_direction_errors_deg(pred, up), [0.0, 45.0, 180.0, 10.0], atol=1e-9)
+
+
+def test_angle_errors_are_absolute_wrapped_degrees_of_radian_inputs():
+    pred = np.radians([10.0, -5.0, 179.0, 0.0])
+    true = np.radians([7.0, 5.0, -179.0, 360.0])
+    np.testing.assert_allclose(M.angle_errors_deg(pred, true), [3.0, 10.0, 2.0, 0.0], atol=1e-9)
+
+
+def test_horizon_error_is_the_larger_border_gap_over_the_height():
+    w, h = 640, 480
+
+    def line_px(y_left, y_right):
+        return camera.horizon_from_border_points_px(np.array([[0.0, y_left], [w, y_right]]), w, h)
+
+    truth = line_px(240, 240)
+    # 24 px lower at the left border, 48 px higher at the right: max(24, 48) / 480 = 0.1
+    assert M.horizon_errors(line_px(264, 192), truth, w, h)[0] == pytest.approx(0.1)
+    assert M.horizon_errors(truth, truth, w, h)[0] == pytest.approx(0.0, abs=1e-12)
+    # the borders are the true ones (x = 0 and x = W), not x_n = ±1: a tilted line shows the difference
+    tilted = line_px(100, 380)
+    assert M.horizon_errors(tilted, truth, w, h)[0] == pytest.approx(140 / 480)
+    # vectorised, and the line's sign does not matter
+    e = M.horizon_errors(np.stack([tilted, -tilted]), np.stack([truth, truth]), w, h)
+    np.testing.assert_allclose(e, [140 / 480, 140 / 480])
+
+
+def test_horizon_auc_hand_cases():
+    # x = [0, 0.1, 0.25], y = [0.5, 1, 1]: 0.1 * 0.75 + 0.15 * 1 = 0.225, / 0.25 = 0.9
+    assert M.horizon_auc([0.1, 0.0]) == pytest.approx(0.9)
+    assert M.horizon_auc([0.0, 0.0]) == pytest.approx(1.0)
+    # errors beyond 0.25 are clipped: x = [0.25, 0.25, 0.25], no area
+    assert M.horizon_auc([0.3, 1.0]) == pytest.approx(0.0)
+    # one error of 0.05: x = [0.05, 0.25], y = [1, 1] -> 0.2 / 0.25 = 0.8 (the curve starts at e_1)
+    assert M.horizon_auc([0.05]) == pytest.approx(0.8)
+    assert np.isnan(M.horizon_auc([]))
+
+
+def test_auc_at_degrees_hand_cases():
+    aucs = M.auc_at_deg([0.5, 2.0, 20.0])
+    # t = 1: points (0,0), (0.5,1/3), (1,1/3): 0.5*(1/6) + 0.5*(1/3) = 0.25
+    assert aucs[1.0] == pytest.approx(0.25)
+    # t = 5: + (2, 2/3), (5, 2/3): 1/12 + 1.5*0.5 + 3*(2/3) = 2.8333 / 5
+    assert aucs[5.0] == pytest.approx((1 / 12 + 0.75 + 2.0) / 5)
+    # t = 10: + (10, 2/3): 2.8333 + 5*(2/3) over 10
+    assert aucs[10.0] == pytest.approx((1 / 12 + 0.75 + 2.0 + 10 / 3) / 10)
+    assert M.auc_at_deg([0.0, 0.0], thresholds=(1,))[1.0] == pytest.approx(1.0)
+    assert M.auc_at_deg([30.0], thresholds=(10,))[10.0] == pytest.approx(0.0)
+    assert np.isnan(M.auc_at_deg([])[1.0])
+
+
+def test_mean_median_ignores_nan():
+    s = M.mean_median([1.0, 2.0, 6.0, np.nan])
+    assert s == {"mean": 3.0, "median": 2.0, "n": 3}
+    assert M.mean_median([np.nan])["n"] == 0
+
+
+def test_line_classification_accuracy_hand_case():
+    scores = np.array([0.9, 0.2, 0.6, 0.4, 0.8, 0.1])
+    labels = np.array([1, 0, 0, 1, -1, 0])  # the fifth is ignored
+    r = M.line_classification_accuracy(scores, labels)
+    # predictions 1,0,1,0 on labels 1,0,0,1 (then 0 on 0): right 1st, 2nd, 6th -> 3/5
+    assert r["n"] == 5 and r["accuracy"] == pytest.approx(3 / 5)
+    assert r["precision"] == pytest.approx(1 / 2) and r["recall"] == pytest.approx(1 / 2)
+    hard = M.line_classification_accuracy(np.array([1, 1, 0]), np.array([1, 0, 0]))
+    assert hard["accuracy"] == pytest.approx(2 / 3)
+    assert np.isnan(M.line_classification_accuracy(np.array([0.1]), np.array([-1]))["accuracy"])
+
+
+def test_matched_direction_errors_still_one_to_one():
+    truth = np.eye(3)
+    assert np.allclose(M.matched_direction_errors_deg(truth[[2, 0]], truth), 0.0)
