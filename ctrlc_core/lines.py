@@ -18,50 +18,63 @@ DEFAULT_MIN_LENGTH_PX = 10.0  # official MIN_LINE_LENGTH
 DEFAULT_NUM_SAMPLES = 512  # official NUM_INPUT_LINES
 DEFAULT_VERTICAL_ANGLE_DEG = 22.5  # official VERT_LINE_ANGLE
 
-_LSD = None
+DEFAULT_LSD_SCALE = 0.8  # LSD's own Gaussian down-scaling (OpenCV and pylsd default)
+
+_LSD: dict = {}
 
 
-def to_gray_u8(image: np.ndarray) -> np.ndarray:
-    """Any image -> (H, W) uint8 grayscale.
+def to_rgb_u8(image: np.ndarray) -> np.ndarray:
+    """Any image -> (H, W, 3) uint8 RGB.
 
     Accepts (H, W), (H, W, 1), (H, W, 3) RGB and (H, W, 4) RGBA; uint8, uint16 (scaled by 1/257),
-    other integer types and floats (assumed in [0, 1] when max <= 1, else [0, 255]).
+    bool, other integer types and floats (assumed in [0, 1] when max <= 1, else [0, 255]).
+    Raises ValueError for other shapes.
     """
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
-    if img.ndim == 3:
-        if img.shape[2] == 4:
-            img = img[..., :3]
-        if img.shape[2] != 3:
-            raise ValueError(f"expected 1, 3 or 4 channels, got shape {img.shape}")
-    elif img.ndim != 2:
-        raise ValueError(f"expected an (H, W) or (H, W, C) image, got shape {img.shape}")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[..., :3]
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
+        what = "channels" if img.ndim == 3 else "image"
+        raise ValueError(f"expected an (H, W) or (H, W, 1|3|4) image, got shape {img.shape} (unsupported {what})")
     if img.dtype == np.uint16:
         img = (img.astype(np.float32) / 257.0).round().astype(np.uint8)
     elif np.issubdtype(img.dtype, np.floating):
         f = np.nan_to_num(img.astype(np.float32))
         f = f * 255.0 if f.size and f.max() <= 1.0 else f
         img = np.clip(f, 0, 255).round().astype(np.uint8)
+    elif img.dtype == np.bool_:
+        img = img.astype(np.uint8) * 255
     elif img.dtype != np.uint8:
         img = np.clip(img, 0, 255).astype(np.uint8)
-    if img.ndim == 3:
-        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
     return np.ascontiguousarray(img)
 
 
-def _detector():
-    global _LSD
-    if _LSD is None:
-        _LSD = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
-    return _LSD
+def to_gray_u8(image: np.ndarray) -> np.ndarray:
+    """Any image ``to_rgb_u8`` takes -> (H, W) uint8 grayscale."""
+    img = np.asarray(image)
+    if img.ndim == 2 and img.dtype == np.uint8:
+        return np.ascontiguousarray(img)
+    return cv2.cvtColor(to_rgb_u8(img), cv2.COLOR_RGB2GRAY)
 
 
-def detect_segments_px(image: np.ndarray, scale: float = 1.0, min_length_px: float = DEFAULT_MIN_LENGTH_PX) -> np.ndarray:
+def _detector(lsd_scale: float):
+    if lsd_scale not in _LSD:
+        _LSD[lsd_scale] = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, lsd_scale)
+    return _LSD[lsd_scale]
+
+
+def detect_segments_px(image: np.ndarray, scale: float = 1.0, min_length_px: float = DEFAULT_MIN_LENGTH_PX,
+                       lsd_scale: float = DEFAULT_LSD_SCALE) -> np.ndarray:
     """OpenCV LSD on the grayscale image -> (N, 4) float32 pixel segments, longer than ``min_length_px``.
 
     ``scale`` resizes the image before detection (e.g. 0.5 for speed); the segments are mapped back
-    to the original pixel grid. Returns an empty (0, 4) array when nothing is found.
+    to the original pixel grid. ``lsd_scale`` is LSD's own scale parameter (the official ECD/HLW
+    loaders call pylsd with ``scale=0.5``; pass ``lsd_scale=0.5`` to match them). Returns an empty
+    (0, 4) array when nothing is found.
     """
     gray = to_gray_u8(image)
     if gray.shape[0] < 2 or gray.shape[1] < 2:
@@ -70,7 +83,7 @@ def detect_segments_px(image: np.ndarray, scale: float = 1.0, min_length_px: flo
         if scale <= 0:
             raise ValueError(f"scale must be positive, got {scale}")
         gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    found = _detector().detect(gray)[0]
+    found = _detector(float(lsd_scale)).detect(gray)[0]
     if found is None:
         return np.zeros((0, 4), np.float32)
     segs = found.reshape(-1, 4).astype(np.float32)  # OpenCV 4 gives (N,1,4), OpenCV 5 (N,4)
@@ -193,7 +206,8 @@ class LineSet:
         return LineSet(self.segments_px[index], self.segments[index], self.lines[index], self.lengths[index], self.width, self.height)
 
 
-def extract_lines(image: np.ndarray, scale: float = 1.0, min_length_px: float = DEFAULT_MIN_LENGTH_PX) -> LineSet:
+def extract_lines(image: np.ndarray, scale: float = 1.0, min_length_px: float = DEFAULT_MIN_LENGTH_PX,
+                  lsd_scale: float = DEFAULT_LSD_SCALE) -> LineSet:
     """LSD on ``image`` -> ``LineSet`` in the project's normalized coordinates."""
     height, width = np.asarray(image).shape[:2]
-    return LineSet.from_segments_px(detect_segments_px(image, scale, min_length_px), width, height)
+    return LineSet.from_segments_px(detect_segments_px(image, scale, min_length_px, lsd_scale), width, height)

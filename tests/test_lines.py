@@ -101,3 +101,11 @@ def test_near_vertical_subset():
     assert L.near_vertical_mask(segs).tolist() == [True, False, True, False]  # 16.7° in, 26.6° out
     assert len(L.near_vertical_segments(segs)) == 2
     assert len(L.near_vertical_segments(segs[1:2])) == 1  # falls back to all, as official
+
+
+def test_lsd_scale_parameter_changes_detection():
+    img = cv2.GaussianBlur(_box_image(), (0, 0), 1.0)
+    fine = L.detect_segments_px(img)
+    coarse = L.detect_segments_px(img, lsd_scale=0.5)
+    assert len(fine) >= 4 and len(coarse) >= 4
+    assert not (len(fine) == len(coarse) and np.allclose(fine, coarse))
