@@ -1,0 +1,334 @@
+"""The inference API: preprocessing, the rewritten fast network, Calibration fields, batching,
+checkpoints, bad images and the classical route."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from ctrlc_core import calibrate as C
+from ctrlc_core import camera
+from ctrlc_core import lines as L
+from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.fastpath import FusedResNetBody, prepare_for_inference
+from ctrlc_core.model import CTRLC, get_config
+from ctrlc_core.model.backbone import FrozenBatchNorm2d
+
+REQUIRED = ("image", "width", "height", "pitch_deg", "roll_deg", "vfov_deg", "focal_px", "horizon_px",
+            "zenith_vp_px", "method", "checkpoint")
+
+
+def _randomize_bn(model: CTRLC, seed: int = 0) -> CTRLC:
+    """Non-trivial frozen batch-norm statistics, so folding them is really tested."""
+    g = torch.Generator().manual_seed(seed)
+    for m in model.modules():
+        if isinstance(m, FrozenBatchNorm2d):
+            n = m.weight.numel()
+            m.weight.copy_(0.5 + torch.rand(n, generator=g))
+            m.bias.copy_(0.2 * torch.randn(n, generator=g))
+            m.running_mean.copy_(0.2 * torch.randn(n, generator=g))
+            m.running_var.copy_(0.5 + torch.rand(n, generator=g))
+    return model
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+    torch.manual_seed(0)
+    return _randomize_bn(CTRLC(get_config("official-tiny")).eval())
+
+
+@pytest.fixture(scope="module")
+def calibrator(tiny_model):
+    return C.Calibrator(tiny_model)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_demo_scene()
+
+
+def _inputs(b=2, n=40, h=96, w=128, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    lines = torch.nn.functional.normalize(torch.randn(b, n, 3, generator=g), dim=-1)
+    mask = torch.ones(b, n, dtype=torch.bool)
+    mask[1, n // 2:] = False
+    return torch.randn(b, 3, h, w, generator=g), lines, mask
+
+
+# --- the rewritten network -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("channels_last,padded", [(False, True), (True, True), (True, False)])
+def test_fp32_fast_network_equals_original(tiny_model, channels_last, padded):
+    fast = prepare_for_inference(tiny_model, "fp32", channels_last=channels_last)
+    assert isinstance(fast.backbone[0].body, FusedResNetBody) == channels_last
+    assert not any(isinstance(m, FrozenBatchNorm2d) for m in fast.modules())
+    assert any(isinstance(m, FrozenBatchNorm2d) for m in tiny_model.modules())  # original untouched
+    x, lines, mask = _inputs()
+    if not padded:  # no padding: the attention runs without a mask
+        mask[:] = True
+    with torch.inference_mode():
+        ref = tiny_model(x, lines, mask, return_layers=False)
+        out = fast(x, lines, mask, return_layers=False)
+    for k in ("zvp", "fovy", "hl", "vline_logits", "hline_logits"):
+        a, b = getattr(ref, k), getattr(out, k)
+        assert b.dtype == torch.float32
+        assert torch.allclose(a, b, atol=2e-5, rtol=1e-4), (k, (a - b).abs().max().item())
+    # another input size, then the first again: weights prepacked per shape stay right
+    x2 = torch.randn(1, 3, 64, 64, generator=torch.Generator().manual_seed(5))
+    with torch.inference_mode():
+        assert torch.allclose(tiny_model(x2, lines[:1]).zvp, fast(x2, lines[:1]).zvp, atol=2e-5)
+        assert torch.allclose(fast(x, lines, mask).hl, ref.hl, atol=2e-5)
+
+
+def test_bf16_fast_network_outputs_float32_and_stays_close(tiny_model):
+    fast = prepare_for_inference(tiny_model, "bf16")
+    assert fast.backbone[0].body.body.conv1.weight.dtype == torch.bfloat16
+    assert fast.zvp_embed.weight.dtype == torch.float32  # heads stay float32
+    x, lines, mask = _inputs()
+    with torch.inference_mode():
+        ref = tiny_model(x, lines, mask, return_layers=False)
+        feats_ref = tiny_model.backbone(x)[0]
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = fast(x, lines, mask, return_layers=False)
+            feats = fast.backbone(x.contiguous(memory_format=torch.channels_last))[0]
+    assert out.zvp.dtype == torch.float32 and out.hl.dtype == torch.float32
+    for k in ("zvp", "fovy", "hl"):
+        assert torch.isfinite(getattr(out, k)).all()
+    rel = ((feats.float() - feats_ref).norm() / feats_ref.norm()).item()
+    assert rel < 0.03, rel  # bfloat16 has 8 significant bits; the features are 1-2 % off
+    cos = (out.zvp * ref.zvp).sum(-1).abs()
+    assert (cos > 0.99).all()
+
+
+def test_prepare_rejects_bad_precision(tiny_model):
+    with pytest.raises(ValueError, match="precision"):
+        prepare_for_inference(tiny_model, "fp16")
+    with pytest.raises(ValueError, match="precision"):
+        C.Calibrator(tiny_model, precision="int8")
+
+
+# --- preprocessing ---------------------------------------------------------------------------
+
+
+def test_network_pixels_match_official_transform(scene):
+    rgb = scene.image
+    pix = C.network_pixels(rgb, (512, 512))
+    assert pix.shape == (3, 512, 512) and pix.dtype == np.float32
+    expect = (cv2.resize(rgb, (512, 512)).astype(np.float32) / 255.0 - C.IMAGENET_MEAN) / C.IMAGENET_STD
+    np.testing.assert_allclose(pix, expect.transpose(2, 0, 1), atol=1e-6)
+    try:
+        from ctrlc_core.data.dataset import prepare_image
+    except ImportError:
+        return
+    ref, mask = prepare_image(rgb, (512, 512), keep_aspect=False)
+    np.testing.assert_allclose(pix, ref, atol=1e-6)  # training and inference agree
+    assert not mask.any()
+
+
+def test_preprocess_lines_are_normalized_with_original_size_and_seeded(scene):
+    rgb = scene.image
+    h, w = rgb.shape[:2]
+    p = C.preprocess(rgb)
+    assert (p.width, p.height) == (w, h)
+    assert p.lines.shape == (512, 3) and p.mask.shape == (512,) and p.lines.dtype == np.float32
+    assert p.mask.sum() == min(512, len(p.segments_px))
+    assert np.all(L.segment_lengths(p.segments_px) > 10.0)
+    np.testing.assert_allclose(np.linalg.norm(p.lines[p.mask], axis=1), 1.0, atol=1e-5)
+    # each valid slot is the normalized line of its segment
+    segs_n = L.normalize_segments(p.segments_px[p.index[p.mask]], w, h)
+    expect = L.segments_to_lines(segs_n)
+    np.testing.assert_allclose(p.lines[p.mask], expect, atol=1e-6)
+    again = C.preprocess(rgb)
+    np.testing.assert_array_equal(p.index, again.index)
+    other = C.preprocess(rgb, C.PreprocessOptions(seed=1))
+    if len(p.segments_px) > 512:
+        assert not np.array_equal(p.index, other.index)
+
+
+# --- Calibration -----------------------------------------------------------------------------
+
+
+def _check_fields(cal: C.Calibration, w: int, h: int):
+    assert (cal.width, cal.height) == (w, h)
+    for name in ("pitch_deg", "roll_deg", "vfov_deg", "focal_px"):
+        assert math.isfinite(getattr(cal, name)), name
+    assert -90 <= cal.pitch_deg <= 90 and -180 <= cal.roll_deg <= 180
+    assert 0 < cal.vfov_deg < 180 and cal.focal_px > 0
+    assert cal.focal_px == pytest.approx(h / (2 * math.tan(math.radians(cal.vfov_deg) / 2)), rel=1e-9)
+    for v in (cal.up, cal.zenith_vp, cal.horizon):
+        assert v.shape == (3,) and abs(np.linalg.norm(v) - 1) < 1e-9
+    assert cal.horizon_px.shape == (2, 2)
+    assert cal.horizon_px[0, 0] == 0 and cal.horizon_px[1, 0] == w
+    assert np.all(np.isfinite(cal.horizon_px))
+    # pitch and roll come from the zenith VP and the FoV, through camera.py
+    pitch, roll = camera.pitch_roll_from_zenith_vp(cal.zenith_vp, cal.vfov, w, h)
+    assert math.degrees(pitch) == pytest.approx(cal.pitch_deg, abs=1e-9)
+    assert math.degrees(roll) == pytest.approx(cal.roll_deg, abs=1e-9)
+    # the horizon pixels are those of the horizon line
+    np.testing.assert_allclose(cal.horizon_px, camera.horizon_border_points_px(cal.horizon, w, h))
+    if cal.zenith_vp_px is not None:
+        v = cal.zenith_vp
+        np.testing.assert_allclose(cal.zenith_vp_px, camera.normalized_to_pixels(v[:2] / v[2], w, h))
+    n = len(cal.segments_px)
+    assert cal.segments_px.shape == (n, 4)
+    for arr in (cal.vline_scores, cal.hline_scores, cal.vline_labels, cal.hline_labels):
+        assert arr.shape == (n,)
+    assert np.all((cal.vline_scores >= 0) & (cal.vline_scores <= 1))
+    d = cal.to_json_dict()
+    for k in REQUIRED:
+        assert k in d, k
+    json.dumps(d, allow_nan=False)
+
+
+def test_calibrator_fields_in_range(calibrator, scene):
+    h, w = scene.image.shape[:2]
+    cal = calibrator.calibrate(scene.image)
+    assert cal.method == "network" and cal.precision == "fp32" and cal.checkpoint is None
+    _check_fields(cal, w, h)
+    assert len(cal.segments_px) == len(np.unique(cal.segments_px, axis=0))  # each segment once
+    assert cal.extras["num_line_slots"] == min(512, cal.extras["num_segments_detected"])
+
+
+def test_batch_equals_singles(calibrator, scene):
+    rgb = scene.image
+    images = [rgb, cv2.resize(rgb, (400, 300)), np.ascontiguousarray(rgb[40:440, 100:600])]
+    batch = calibrator.calibrate_batch(images)
+    singles = [calibrator.calibrate(im) for im in images]
+    for b, s in zip(batch, singles):
+        assert (b.width, b.height) == (s.width, s.height)
+        for name in ("pitch_deg", "roll_deg", "vfov_deg"):
+            assert getattr(b, name) == pytest.approx(getattr(s, name), abs=1e-3)
+        np.testing.assert_allclose(b.horizon_px, s.horizon_px, atol=1e-2)
+        np.testing.assert_allclose(b.vline_scores, s.vline_scores, atol=1e-4)
+    assert calibrator.calibrate_batch([]) == []
+
+
+def test_bf16_calibrator_runs(tiny_model, scene):
+    cal = C.Calibrator(tiny_model, precision="bf16").calibrate(scene.image)
+    assert cal.precision == "bf16"
+    _check_fields(cal, scene.image.shape[1], scene.image.shape[0])
+
+
+def test_array_inputs_of_any_type(calibrator, scene):
+    gray = cv2.cvtColor(scene.image, cv2.COLOR_RGB2GRAY)
+    for im in (gray, scene.image.astype(np.float32) / 255.0, np.dstack([scene.image, np.full(gray.shape, 255, np.uint8)])):
+        _check_fields(calibrator.calibrate(im), gray.shape[1], gray.shape[0])
+    with pytest.raises(C.ImageError, match="shape"):
+        calibrator.calibrate(np.zeros((4, 4, 4, 4), np.uint8))
+
+
+# --- images ----------------------------------------------------------------------------------
+
+
+def test_bad_image_files_raise_one_line_errors(tmp_path, scene):
+    good = tmp_path / "good.jpg"
+    cv2.imwrite(str(good), scene.image[:, :, ::-1])
+    data = good.read_bytes()
+    (tmp_path / "trunc.jpg").write_bytes(data[: len(data) // 2])
+    cv2.imwrite(str(tmp_path / "good.png"), scene.image[:, :, ::-1])
+    png = (tmp_path / "good.png").read_bytes()
+    (tmp_path / "trunc.png").write_bytes(png[: len(png) // 2])
+    (tmp_path / "text.jpg").write_text("not an image\n")
+    (tmp_path / "empty.png").write_bytes(b"")
+    cv2.imwrite(str(tmp_path / "tiny.png"), np.zeros((8, 8, 3), np.uint8))
+    cases = {"missing.jpg": "not found", "trunc.jpg": "truncated", "trunc.png": "truncated",
+             "text.jpg": "not a readable image", "empty.png": "empty", "tiny.png": "too small"}
+    for name, words in cases.items():
+        with pytest.raises(C.ImageError) as info:
+            C.load_image(tmp_path / name)
+        msg = str(info.value)
+        assert words in msg and "\n" not in msg and name in msg
+    loaded = C.load_image(good)
+    assert loaded.rgb.shape == scene.image.shape and (loaded.width, loaded.height) == (640, 480)
+    # JPEG data after the end-of-image marker is fine (some cameras append data)
+    (tmp_path / "trailing.jpg").write_bytes(data + b"EXTRA")
+    assert C.load_image(tmp_path / "trailing.jpg").width == 640
+
+
+def test_exif_orientation_is_applied_like_imread(tmp_path):
+    from PIL import Image
+
+    im = Image.fromarray(np.random.default_rng(0).integers(0, 255, (300, 400, 3), dtype=np.uint8))
+    exif = Image.Exif()
+    exif[0x0112] = 6  # rotate 90 degrees
+    im.save(tmp_path / "rot.jpg", exif=exif.tobytes())
+    loaded = C.load_image(tmp_path / "rot.jpg")
+    assert loaded.rgb.shape[:2] == cv2.imread(str(tmp_path / "rot.jpg")).shape[:2] == (400, 300)
+    assert (loaded.width, loaded.height) == (300, 400)
+
+
+def test_huge_image_uses_a_small_working_copy(tmp_path):
+    h, w = 9000, 12000
+    im = np.full((h, w), 120, np.uint8)
+    cv2.rectangle(im, (3000, 2000), (9000, 7000), 255, -1)  # a bright box: long straight edges
+    ok, buf = cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    assert ok
+    path = tmp_path / "huge.jpg"
+    buf.tofile(str(path))
+    del im, buf
+    loaded = C.load_image(path)
+    assert (loaded.width, loaded.height) == (w, h)
+    assert max(loaded.rgb.shape[:2]) <= C.MAX_SIDE_PX
+    segs = C.detect_segments(loaded)
+    assert len(segs) > 0
+    assert segs[:, [0, 2]].max() > 8000  # in ORIGINAL pixels
+    p = C.preprocess(loaded)
+    assert (p.width, p.height) == (w, h) and p.pixels.shape == (3, 512, 512)
+
+
+# --- checkpoints -----------------------------------------------------------------------------
+
+
+def test_checkpoint_roundtrip_and_official_layout(tmp_path, tiny_model, scene):
+    ours = tmp_path / "ours.pt"
+    C.save_checkpoint(tiny_model, ours)
+    cal = C.Calibrator.from_checkpoint(ours).calibrate(scene.image)
+    ref = C.Calibrator(tiny_model).calibrate(scene.image)
+    assert cal.checkpoint == str(ours)
+    assert cal.pitch_deg == pytest.approx(ref.pitch_deg, abs=1e-6)
+    # official layout: {"model": state_dict, ...} without our config -> the config must be named
+    official = tmp_path / "official.pth"
+    torch.save({"model": tiny_model.state_dict(), "epoch": 3}, official)
+    cal2 = C.Calibrator.from_checkpoint(official, config="official-tiny").calibrate(scene.image)
+    assert cal2.pitch_deg == pytest.approx(ref.pitch_deg, abs=1e-6)
+
+
+def test_wrong_architecture_checkpoint_is_a_clear_error(tmp_path, tiny_model):
+    path = tmp_path / "tiny.pt"
+    C.save_checkpoint(tiny_model, path)
+    with pytest.raises(C.CheckpointLoadError) as info:
+        C.Calibrator.from_checkpoint(path, config="cpu-small")
+    msg = str(info.value)
+    assert "does not match" in msg and "\n" not in msg and "cpu-small" in msg
+    official = tmp_path / "official.pth"
+    torch.save({"model": tiny_model.state_dict()}, official)
+    with pytest.raises(C.CheckpointLoadError, match="paper"):  # default architecture: paper
+        C.load_model(official)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_text("definitely not a checkpoint")
+    with pytest.raises(C.CheckpointLoadError, match="not a readable"):
+        C.load_model(garbage)
+    with pytest.raises(C.CheckpointLoadError, match="not found"):
+        C.load_model(tmp_path / "nope.pt")
+
+
+# --- classical route -------------------------------------------------------------------------
+
+
+def test_classical_route(scene):
+    if not C.classical_available():
+        pytest.skip("ctrlc_core.classical is not available")
+    h, w = scene.image.shape[:2]
+    cal = C.classical_calibrate(scene.image, seed=0)
+    assert cal.method == "classical" and cal.checkpoint is None and cal.precision is None
+    _check_fields(cal, w, h)
+    assert cal.vline_labels.sum() > 0
+    # the demo scene has exact ground truth; the classical estimator should be near it
+    assert cal.pitch_deg == pytest.approx(math.degrees(scene.camera.pitch), abs=3.0)
+    assert cal.roll_deg == pytest.approx(math.degrees(scene.camera.roll), abs=3.0)
