@@ -1,0 +1,296 @@
+"""The ``ctrlc`` command.
+
+    ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method network|classical]
+                             [--json PATH|-] [--overlay DIR] [--device cpu|cuda] [--precision fp32|bf16]
+
+IMAGE may be a file, a folder (its images, not recursive) or a quoted glob. Results go to stdout
+(one line per image) or, with ``--json``, to a JSON Lines file written and flushed image by
+image (``-`` = stdout; a failed image gives an ``{"image", "error"}`` line). Bad images get a
+one-line error on stderr, the batch continues, and the exit code is 2 if any image failed.
+
+Adding a subcommand is one function decorated with ``@command`` that adds its parser and sets
+``func`` (see ``add_calibrate``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
+
+
+def command(add_parser: Callable) -> Callable:
+    """Register a function ``add(subparsers)`` that adds one subcommand (and sets ``func``)."""
+    COMMANDS.append(add_parser)
+    return add_parser
+
+
+def error(msg: str) -> None:
+    """One line on stderr (without breaking a progress bar)."""
+    msg = " ".join(str(msg).split())
+    try:
+        from tqdm import tqdm
+
+        tqdm.write(msg, file=sys.stderr)
+    except Exception:  # pragma: no cover
+        print(msg, file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------------------------
+# calibrate
+# ---------------------------------------------------------------------------------------------
+
+
+def expand_inputs(args: list[str]) -> list[tuple[str, str | None]]:
+    """Files, folders and globs -> ``[(path, error or None)]`` in order. A folder gives its image
+    files (sorted, not recursive); a glob that matches nothing, or an empty folder, gives an
+    error entry; a missing file is kept (it fails with 'file not found')."""
+    out: list[tuple[str, str | None]] = []
+    for a in args:
+        p = Path(a)
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                out.append((a, f"{a}: no image files in this folder"))
+            out.extend((str(f), None) for f in files)
+        elif not p.exists() and glob.has_magic(a):
+            matches = sorted(glob.glob(a))
+            if not matches:
+                out.append((a, f"{a}: no files match"))
+            out.extend((m, None) for m in matches if not Path(m).is_dir())
+        else:
+            out.append((a, None))
+    return out
+
+
+def _overlay_path(folder: Path, image: str, used: set[str]) -> Path:
+    stem = Path(image).stem or "image"
+    name, k = f"{stem}.png", 2
+    while name in used:
+        name, k = f"{stem}_{k}.png", k + 1
+    used.add(name)
+    return folder / name
+
+
+def _human(cal) -> str:
+    return (f"{cal.image}: pitch {cal.pitch_deg:+.2f} deg, roll {cal.roll_deg:+.2f} deg, "
+            f"vfov {cal.vfov_deg:.2f} deg, focal {cal.focal_px:.1f} px ({cal.method})")
+
+
+@command
+def add_calibrate(sub) -> None:
+    from ctrlc_core.model import config_names
+
+    p = sub.add_parser("calibrate", help="pitch, roll, FoV and horizon of images",
+                       description="Calibrate images: pitch, roll, vertical FoV, horizon and zenith VP.")
+    p.add_argument("images", nargs="+", metavar="IMAGE", help="image files, folders or quoted globs")
+    p.add_argument("--checkpoint", metavar="PATH", help="trained weights (this project's or an official CTRL-C checkpoint)")
+    p.add_argument("--config", choices=config_names(), default=None,
+                   help="model architecture (default: from the checkpoint, else paper)")
+    p.add_argument("--method", choices=("network", "classical"), default=None,
+                   help="default: network with --checkpoint, classical without")
+    p.add_argument("--json", metavar="PATH", help="write JSON Lines (one object per image; - for stdout)")
+    p.add_argument("--lines", action="store_true", help="include per-line segments, scores and labels in the JSON")
+    p.add_argument("--overlay", metavar="DIR", help="write one PNG overlay per image into DIR")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                   help="bf16: autocast fast path (network only)")
+    p.add_argument("--batch-size", type=int, default=1, metavar="N", help="images per network forward (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the line sampling / classical estimator")
+    p.add_argument("--max-side", type=int, default=None, metavar="PX",
+                   help="process images larger than this on a downscaled copy (default 2048)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_calibrate)
+
+
+def _setup_calibrator(args):
+    """-> (method, Calibrator or None for the classical method), or None after a one-line error."""
+    from ctrlc_core import calibrate as C
+
+    method = args.method
+    if method == "network" and not args.checkpoint:
+        error("ctrlc calibrate: --method network needs --checkpoint PATH (no trained weights are bundled)")
+        return None
+    if not args.checkpoint:
+        method = "classical"
+        error("ctrlc calibrate: no trained weights given (--checkpoint); using the classical line-based estimator")
+    elif method is None:
+        method = "network"
+    if method == "classical":
+        if not C.classical_available():
+            error("ctrlc calibrate: the classical estimator (ctrlc_core.classical) is not available")
+            return None
+        if args.checkpoint:
+            error(f"ctrlc calibrate: --method classical: ignoring --checkpoint {args.checkpoint}")
+        return method, None
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            error("ctrlc calibrate: --device cuda requested but CUDA is not available")
+            return None
+    try:
+        model, _ = C.load_model(args.checkpoint, args.config)
+        opts = C.PreprocessOptions(seed=args.seed, max_side=args.max_side or C.MAX_SIDE_PX,
+                                   num_lines=model.config.max_lines)
+        cal = C.Calibrator(model, device=args.device, precision=args.precision, checkpoint=args.checkpoint,
+                           options=opts, copy_model=False)
+    except C.CheckpointLoadError as err:
+        error(f"ctrlc calibrate: {err}")
+        return None
+    return method, cal
+
+
+def run_calibrate(args) -> int:
+    from tqdm import tqdm
+
+    from ctrlc_core import calibrate as C
+
+    if args.batch_size < 1:
+        error("ctrlc calibrate: --batch-size must be at least 1")
+        return EXIT_BAD_INPUT
+    if args.max_side is not None and args.max_side < C.MIN_SIDE_PX:
+        error(f"ctrlc calibrate: --max-side must be at least {C.MIN_SIDE_PX}")
+        return EXIT_BAD_INPUT
+    setup = _setup_calibrator(args)
+    if setup is None:
+        return EXIT_BAD_INPUT
+    method, calibrator = setup
+    max_side = args.max_side or C.MAX_SIDE_PX
+    options = calibrator.options if calibrator is not None else C.PreprocessOptions(seed=args.seed, max_side=max_side)
+
+    overlay_dir = None
+    if args.overlay:
+        overlay_dir = Path(args.overlay)
+        try:
+            overlay_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            error(f"ctrlc calibrate: cannot create overlay folder {overlay_dir}: {err.strerror or err}")
+            return EXIT_BAD_INPUT
+    out = None
+    if args.json == "-":
+        out = sys.stdout
+    elif args.json:
+        try:
+            out = open(args.json, "w", encoding="utf-8")
+        except OSError as err:
+            error(f"ctrlc calibrate: cannot write {args.json}: {err.strerror or err}")
+            return EXIT_BAD_INPUT
+
+    inputs = expand_inputs(args.images)
+    failed = done = 0
+    used_names: set[str] = set()
+
+    def emit(obj: dict) -> None:
+        if out is not None:
+            out.write(json.dumps(obj, allow_nan=False) + "\n")
+            out.flush()
+
+    def fail(path: str, msg: str) -> None:
+        nonlocal failed
+        failed += 1
+        error(f"ctrlc calibrate: {msg}")
+        emit({"image": path, "error": msg})
+
+    def finish(loaded, cal) -> None:
+        nonlocal done
+        cal.image = loaded.path
+        emit(cal.to_json_dict(include_lines=args.lines))
+        if out is not sys.stdout:
+            tqdm.write(_human(cal), file=sys.stdout)
+        if overlay_dir is not None:
+            from ctrlc_viz.calibration import save_calibration_overlay
+
+            target = _overlay_path(overlay_dir, loaded.path, used_names)
+            try:
+                save_calibration_overlay(target, loaded.rgb, cal)
+            except OSError as err:
+                fail(loaded.path, f"{loaded.path}: cannot write overlay {target}: {err}")
+                return
+        done += 1
+
+    pending: list = []  # (loaded, prepared) waiting for a batched forward
+
+    def flush_batch() -> None:
+        if not pending:
+            return
+        try:
+            cals = calibrator.calibrate_prepared([p for _, p in pending])
+        except Exception as err:  # one failing batch must not stop the run
+            for loaded, _ in pending:
+                fail(loaded.path, f"{loaded.path}: network failed: {type(err).__name__}: {err}")
+        else:
+            for (loaded, _), cal in zip(pending, cals):
+                finish(loaded, cal)
+        pending.clear()
+
+    try:
+        bar = tqdm(inputs, desc="calibrate", unit="img", disable=args.no_progress or len(inputs) < 2, file=sys.stderr)
+        for path, problem in bar:
+            if problem:
+                fail(path, problem)
+                continue
+            try:
+                loaded = C.load_image(path, max_side)
+                if method == "classical":
+                    finish(loaded, C.classical_calibrate(loaded, seed=args.seed, options=options))
+                else:
+                    pending.append((loaded, calibrator.prepare(loaded)))
+                    if len(pending) >= args.batch_size:
+                        flush_batch()
+            except C.ImageError as err:
+                fail(path, str(err))
+            except MemoryError:
+                fail(path, f"{path}: out of memory")
+            except Exception as err:  # keep going past any single bad image
+                fail(path, f"{path}: {type(err).__name__}: {err}")
+        flush_batch()
+    finally:
+        if out is not None and out is not sys.stdout:
+            out.close()
+    if len(inputs) > 1 or failed:
+        error(f"ctrlc calibrate: {done} image(s) calibrated, {failed} failed")
+    return EXIT_BAD_INPUT if failed else EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# entry point
+# ---------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ctrlc", description="CTRL-C single-image camera calibration")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``ctrlc`` command; returns the exit code (0 ok, 2 bad input)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        error("ctrlc: interrupted")
+        return 130
+    except BrokenPipeError:  # e.g. `ctrlc calibrate ... --json - | head`
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,61 @@
+"""PNG overlay of one :class:`ctrlc_core.calibrate.Calibration`: the classified segments, the
+horizon, the zenith VP (or an arrow along the up direction when the VP is off the image) and a
+legend with pitch, roll and FoV. Drawing only; the geometry comes from the Calibration and
+``camera.vp_to_pixels``."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ctrlc_core import camera
+
+from . import colors, overlay
+
+DEFAULT_MAX_SIDE = 2048  # overlays of larger images are drawn on a downscaled copy
+
+
+def calibration_overlay(image_rgb: np.ndarray, cal, max_side: int = DEFAULT_MAX_SIDE) -> np.ndarray:
+    """(h, w, 3) uint8 RGB image (the original or any scaled copy of it) and a Calibration of the
+    original (``cal.width`` x ``cal.height`` px) -> (h', w', 3) uint8 RGB overlay, at most
+    ``max_side`` px on the long side."""
+    img = np.ascontiguousarray(np.asarray(image_rgb)[..., :3])
+    if img.ndim != 3:
+        img = np.repeat(np.asarray(image_rgb)[..., None], 3, axis=2)
+    h, w = img.shape[:2]
+    if max_side and max(h, w) > max_side:
+        s = max_side / max(h, w)
+        img = cv2.resize(img, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+        h, w = img.shape[:2]
+    sx, sy = w / cal.width, h / cal.height
+    scale = np.array([sx, sy, sx, sy])
+
+    segs = np.asarray(cal.segments_px, dtype=np.float64).reshape(-1, 4) * scale
+    rgb = overlay.line_label_colors(np.asarray(cal.vline_labels), np.asarray(cal.hline_labels))
+    thickness = max(1, round(min(h, w) / 320))
+    out = overlay.draw_segments(img, segs, rgb, thickness=thickness)
+
+    horizon = np.asarray(cal.horizon_px, dtype=np.float64) * np.array([sx, sy])
+    out = overlay.draw_polyline(out, horizon, colors.HORIZON, thickness=thickness + 1)
+
+    point_px, _ = camera.vp_to_pixels(cal.zenith_vp, cal.width, cal.height)
+    point = None if not np.all(np.isfinite(point_px)) else point_px * np.array([sx, sy])
+    up_dir = np.asarray(cal.up, dtype=np.float64)[:2]  # image direction of "up" (y down)
+    inside = point is not None and 0 <= point[0] < w and 0 <= point[1] < h
+    label = ("zenith VP" if cal.pitch_deg >= 0 else "nadir VP") if inside else "up"
+    out = overlay.draw_point_or_direction(out, point, up_dir, colors.ZENITH_DIRECTION, label)
+
+    text = f"pitch {cal.pitch_deg:+.2f}  roll {cal.roll_deg:+.2f}  vfov {cal.vfov_deg:.1f} deg  ({cal.method})"
+    out = overlay.draw_legend(out, [
+        (text, colors.HORIZON),
+        ("vertical (zenith) lines", colors.ZENITH),
+        ("horizontal lines", colors.HORIZONTAL),
+        ("other lines", colors.NEGATIVE),
+        ("zenith VP / up direction", colors.ZENITH_DIRECTION),
+    ])
+    return out
+
+
+def save_calibration_overlay(path, image_rgb: np.ndarray, cal, max_side: int = DEFAULT_MAX_SIDE) -> None:
+    """Draw :func:`calibration_overlay` and write it as PNG to ``path``."""
+    overlay.save_png(path, calibration_overlay(image_rgb, cal, max_side))

@@ -1,0 +1,151 @@
+"""The `ctrlc` command, run in-process through ``apps.cli.main``."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from apps import cli
+from ctrlc_core import calibrate as C
+from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.model import CTRLC, get_config
+
+REQUIRED = ("image", "width", "height", "pitch_deg", "roll_deg", "vfov_deg", "focal_px", "horizon_px",
+            "zenith_vp_px", "method", "checkpoint")
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    torch.manual_seed(0)
+    C.save_checkpoint(CTRLC(get_config("official-tiny")).eval(), d / "tiny.pt")
+    torch.manual_seed(0)
+    C.save_checkpoint(CTRLC(get_config("official-tiny", hidden_dim=32, dim_feedforward=64)).eval(), d / "other.pt")
+    rgb = load_demo_scene().image
+    imgs = d / "imgs"
+    imgs.mkdir()
+    cv2.imwrite(str(imgs / "a.jpg"), rgb[:, :, ::-1])
+    cv2.imwrite(str(imgs / "b.png"), cv2.resize(rgb, (480, 360))[:, :, ::-1])
+    (imgs / "notes.txt").write_text("not an image, and not picked up from the folder")
+    bad = d / "bad"
+    bad.mkdir()
+    data = (imgs / "a.jpg").read_bytes()
+    (bad / "truncated.jpg").write_bytes(data[: len(data) // 3])
+    (bad / "text.jpg").write_text("hello\n")
+    cv2.imwrite(str(bad / "tiny.png"), np.zeros((8, 8, 3), np.uint8))
+    return d
+
+
+def _records(path):
+    lines = path.read_text().splitlines()
+    return [json.loads(s) for s in lines]
+
+
+def test_cli_writes_jsonl_with_required_fields(files, tmp_path, capsys):
+    out = tmp_path / "out.jsonl"
+    rc = cli.main(["calibrate", str(files / "imgs"), "--checkpoint", str(files / "tiny.pt"), "--json", str(out),
+                   "--no-progress"])
+    assert rc == 0
+    recs = _records(out)
+    assert [r["image"].rsplit("/", 1)[-1] for r in recs] == ["a.jpg", "b.png"]  # folder: images only, sorted
+    for r in recs:
+        for k in REQUIRED:
+            assert k in r, k
+        assert r["method"] == "network" and r["checkpoint"] == str(files / "tiny.pt")
+        assert len(r["horizon_px"]) == 2 and r["horizon_px"][1][0] == r["width"]
+    assert (recs[1]["width"], recs[1]["height"]) == (480, 360)
+    err = capsys.readouterr().err
+    assert "no trained weights" not in err
+
+
+def test_cli_json_to_stdout_glob_and_lines(files, capsys):
+    rc = cli.main(["calibrate", str(files / "imgs" / "*.jpg"), "--checkpoint", str(files / "tiny.pt"), "--json", "-",
+                   "--lines", "--precision", "bf16"])
+    assert rc == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1
+    rec = json.loads(lines[0])
+    assert rec["precision"] == "bf16" and len(rec["segments_px"]) == rec["num_lines"] == len(rec["vline_scores"])
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_cli_bad_inputs_continue_and_exit_2(files, tmp_path, capsys, batch):
+    out = tmp_path / "out.jsonl"
+    good = str(files / "imgs" / "a.jpg")
+    bad = ["missing.jpg", str(files / "bad" / "truncated.jpg"), str(files / "bad" / "text.jpg"), str(files / "bad" / "tiny.png")]
+    rc = cli.main(["calibrate", bad[0], bad[1], good, bad[2], bad[3], "--checkpoint", str(files / "tiny.pt"),
+                   "--json", str(out), "--no-progress", "--batch-size", str(batch)])
+    assert rc == 2
+    err = [s for s in capsys.readouterr().err.splitlines() if s.strip()]
+    for name in bad:  # exactly one line per bad image
+        assert sum(name in s for s in err) == 1, (name, err)
+    assert any("1 image(s) calibrated, 4 failed" in s for s in err)
+    recs = _records(out)
+    assert len(recs) == 5
+    ok = [r for r in recs if "error" not in r]
+    assert len(ok) == 1 and ok[0]["image"] == good  # the batch went on past the bad images
+    for r in recs:
+        if "error" in r:
+            assert "\n" not in r["error"]
+
+
+def test_cli_wrong_architecture_checkpoint(files, capsys):
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--checkpoint", str(files / "other.pt"),
+                   "--config", "official-tiny"])
+    assert rc == 2
+    err = [s for s in capsys.readouterr().err.splitlines() if s.strip()]
+    assert len(err) == 1 and "does not match" in err[0]
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--checkpoint", str(files / "imgs" / "notes.txt")])
+    assert rc == 2
+    err = [s for s in capsys.readouterr().err.splitlines() if s.strip()]
+    assert len(err) == 1 and "checkpoint" in err[0]
+
+
+def test_cli_without_checkpoint_says_so_and_uses_classical(files, tmp_path, capsys):
+    if not C.classical_available():
+        pytest.skip("ctrlc_core.classical is not available")
+    out = tmp_path / "out.jsonl"
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--json", str(out)])
+    assert rc == 0
+    err = capsys.readouterr().err.splitlines()
+    assert sum("no trained weights" in s for s in err) == 1
+    (rec,) = _records(out)
+    assert rec["method"] == "classical" and rec["checkpoint"] is None
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--method", "network"])
+    assert rc == 2
+    assert "--checkpoint" in capsys.readouterr().err
+
+
+def test_cli_overlay_png(files, tmp_path):
+    rc = cli.main(["calibrate", str(files / "imgs"), "--checkpoint", str(files / "tiny.pt"), "--overlay",
+                   str(tmp_path / "ov"), "--no-progress"])
+    assert rc == 0
+    a = cv2.imread(str(tmp_path / "ov" / "a.png"))
+    b = cv2.imread(str(tmp_path / "ov" / "b.png"))
+    assert a is not None and a.shape == (480, 640, 3)
+    assert b is not None and b.shape == (360, 480, 3)
+    src = cv2.imread(str(files / "imgs" / "a.jpg"))
+    assert np.abs(a.astype(int) - src.astype(int)).mean() > 1.0  # something was drawn
+
+
+def test_cli_usage_errors_return_2_and_help_0(capsys):
+    assert cli.main([]) == 2
+    assert cli.main(["calibrate"]) == 2
+    assert cli.main(["calibrate", "x.jpg", "--precision", "fp8"]) == 2
+    assert cli.main(["--help"]) == 0
+    capsys.readouterr()
+
+
+def test_adding_a_subcommand_is_one_function(monkeypatch, capsys):
+    calls = []
+
+    def add_hello(sub):
+        p = sub.add_parser("hello")
+        p.set_defaults(func=lambda args: calls.append(args.command) or 0)
+
+    monkeypatch.setattr(cli, "COMMANDS", cli.COMMANDS + [add_hello])
+    assert cli.main(["hello"]) == 0 and calls == ["hello"]
