@@ -2,6 +2,8 @@
 
     ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method network|classical]
                              [--json PATH|-] [--overlay DIR] [--device cpu|cuda] [--precision fp32|bf16]
+    ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--json PATH]
+    ctrlc build-benchmark PANO_DIR OUT_DIR [options of apps.build_benchmark]
 
 IMAGE may be a file, a folder (its images, not recursive) or a quoted glob. Results go to stdout
 (one line per image) or, with ``--json``, to a JSON Lines file written and flushed image by
@@ -118,25 +120,25 @@ def _setup_calibrator(args):
 
     method = args.method
     if method == "network" and not args.checkpoint:
-        error("ctrlc calibrate: --method network needs --checkpoint PATH (no trained weights are bundled)")
+        error(f"ctrlc {args.command}: --method network needs --checkpoint PATH (no trained weights are bundled)")
         return None
     if not args.checkpoint:
         method = "classical"
-        error("ctrlc calibrate: no trained weights given (--checkpoint); using the classical line-based estimator")
+        error(f"ctrlc {args.command}: no trained weights given (--checkpoint); using the classical line-based estimator")
     elif method is None:
         method = "network"
     if method == "classical":
         if not C.classical_available():
-            error("ctrlc calibrate: the classical estimator (ctrlc_core.classical) is not available")
+            error(f"ctrlc {args.command}: the classical estimator (ctrlc_core.classical) is not available")
             return None
         if args.checkpoint:
-            error(f"ctrlc calibrate: --method classical: ignoring --checkpoint {args.checkpoint}")
+            error(f"ctrlc {args.command}: --method classical: ignoring --checkpoint {args.checkpoint}")
         return method, None
     if args.device == "cuda":
         import torch
 
         if not torch.cuda.is_available():
-            error("ctrlc calibrate: --device cuda requested but CUDA is not available")
+            error(f"ctrlc {args.command}: --device cuda requested but CUDA is not available")
             return None
     try:
         model, _ = C.load_model(args.checkpoint, args.config)
@@ -145,7 +147,7 @@ def _setup_calibrator(args):
         cal = C.Calibrator(model, device=args.device, precision=args.precision, checkpoint=args.checkpoint,
                            options=opts, copy_model=False)
     except C.CheckpointLoadError as err:
-        error(f"ctrlc calibrate: {err}")
+        error(f"ctrlc {args.command}: {err}")
         return None
     return method, cal
 
@@ -263,6 +265,188 @@ def run_calibrate(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# evaluate
+# ---------------------------------------------------------------------------------------------
+
+DATA_FORMATS = ("auto", "yud", "official", "hlw", "ecd")
+
+
+@command
+def add_evaluate(sub) -> None:
+    from ctrlc_core.model import config_names
+
+    p = sub.add_parser("evaluate", help="score a method on a dataset with ground truth",
+                       description="Run the network or the classical estimator over a dataset and report the "
+                                   "paper's metrics (horizon AUC, up/pitch/roll/FoV errors, AUC@1/5/10 deg), "
+                                   "using only the ground truth the dataset has.")
+    p.add_argument("data", metavar="DATA", help="York Urban gt.csv or .mat root, an official GSV/SUN360 list, "
+                                              "an HLW csv, or an ECD folder")
+    p.add_argument("--format", choices=DATA_FORMATS, default="auto")
+    p.add_argument("--root", metavar="DIR", help="folder the paths of an official list or HLW csv are relative to")
+    p.add_argument("--method", choices=("network", "classical"), default=None,
+                   help="default: network with --checkpoint, classical without")
+    p.add_argument("--checkpoint", metavar="PATH")
+    p.add_argument("--config", choices=config_names(), default=None)
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-side", type=int, default=None, metavar="PX")
+    p.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N images")
+    p.add_argument("--json", metavar="PATH", help="per-image errors as JSON Lines, then a summary line")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run_evaluate)
+
+
+def _detect_format(path: Path) -> str:
+    if path.is_dir():
+        if (path / "cameraParameters.mat").exists():
+            return "yud"
+        if any(path.glob("*hor.mat")):
+            return "ecd"
+        raise ValueError(f"{path}: a folder that is neither York Urban (.mat layout) nor ECD")
+    with open(path, newline="") as fh:
+        first = fh.readline()
+    if first.startswith("name,index,width"):
+        return "yud"
+    n = len(first.rstrip("\n").split(","))
+    if n >= 10:
+        return "official"
+    if n == 5:
+        return "hlw"
+    raise ValueError(f"{path}: cannot tell the format from its first line; pass --format")
+
+
+def _evaluation_records(args):
+    """-> list of (EvalRecord or None, ImageRecord or None): York Urban gives EvalRecords with the
+    true intrinsics directly; other formats give ImageRecords converted once each image is read."""
+    from ctrlc_core.data import formats as F
+    from ctrlc_core.evaluate import records_from_york_urban
+
+    path = Path(args.data)
+    if not path.exists():
+        raise ValueError(f"{path}: not found")
+    fmt = _detect_format(path) if args.format == "auto" else args.format
+    if fmt == "yud":
+        yud = F.read_york_urban_csv(path) if path.suffix == ".csv" else F.read_york_urban_mat(path)
+        return fmt, [(r, None) for r in records_from_york_urban(yud)]
+    if fmt == "official":
+        recs = F.load_official_list(path, root=args.root, image_size=None)
+    elif fmt == "hlw":
+        recs = F.load_hlw(path, image_root=args.root)
+    else:
+        recs = F.load_ecd(path)
+    return fmt, [(None, r) for r in recs]
+
+
+def run_evaluate(args) -> int:
+    from tqdm import tqdm
+
+    from ctrlc_core import calibrate as C
+    from ctrlc_core.data.formats import DatasetFormatError
+    from ctrlc_core.evaluate import evaluate_predictions, record_from_image_record
+
+    try:
+        fmt, items = _evaluation_records(args)
+    except (ValueError, OSError, DatasetFormatError) as err:
+        error(f"ctrlc evaluate: {err}")
+        return EXIT_BAD_INPUT
+    if args.limit is not None:
+        items = items[: max(0, args.limit)]
+    if not items:
+        error(f"ctrlc evaluate: no images in {args.data}")
+        return EXIT_BAD_INPUT
+    setup = _setup_calibrator(args)
+    if setup is None:
+        return EXIT_BAD_INPUT
+    method, calibrator = setup
+    options = calibrator.options if calibrator is not None else C.PreprocessOptions(
+        seed=args.seed, max_side=args.max_side or C.MAX_SIDE_PX)
+
+    out = None
+    if args.json:
+        try:
+            out = sys.stdout if args.json == "-" else open(args.json, "w", encoding="utf-8")
+        except OSError as err:
+            error(f"ctrlc evaluate: cannot write {args.json}: {err.strerror or err}")
+            return EXIT_BAD_INPUT
+    preds, records, times, failed = [], [], [], 0
+    import time
+
+    try:
+        for ev, rec in tqdm(items, desc=f"evaluate {method}", unit="img", disable=args.no_progress, file=sys.stderr):
+            path = str(ev.image_path if ev is not None else rec.image_path)
+            try:
+                loaded = C.load_image(path, options.max_side)
+                if ev is None:
+                    ev = record_from_image_record(rec.with_size(loaded.width, loaded.height))
+                t = time.perf_counter()
+                cal = (C.classical_calibrate(loaded, seed=args.seed, options=options) if method == "classical"
+                       else calibrator.calibrate(loaded))
+                times.append(time.perf_counter() - t)
+            except (C.ImageError, ValueError, OSError) as err:
+                failed += 1
+                error(f"ctrlc evaluate: {err}")
+                continue
+            cal.status = cal.extras.get("status", "ok")
+            preds.append(cal)
+            records.append(ev)
+        result = evaluate_predictions(preds, records, times) if preds else None
+        if out is not None and result is not None:
+            for row in result.rows:
+                out.write(json.dumps(_json_ready(row), allow_nan=False) + "\n")
+            out.write(json.dumps(_json_ready({"summary": result.summary, "method": method, "format": fmt,
+                                              "checkpoint": args.checkpoint, "failed": failed}), allow_nan=False) + "\n")
+            out.flush()
+    finally:
+        if out is not None and out is not sys.stdout:
+            out.close()
+    if result is None:
+        error("ctrlc evaluate: no image could be evaluated")
+        return EXIT_BAD_INPUT
+    _print_summary(result.summary, method, fmt, len(items), failed)
+    return EXIT_BAD_INPUT if failed else EXIT_OK
+
+
+def _json_ready(obj):
+    """NaN -> None (strict JSON), numpy scalars -> Python, recursively."""
+    if isinstance(obj, dict):
+        return {str(k): _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_ready(v) for v in obj]
+    if hasattr(obj, "item"):
+        obj = obj.item()
+    if isinstance(obj, float) and obj != obj:
+        return None
+    return obj
+
+
+def _print_summary(s: dict, method: str, fmt: str, n_items: int, failed: int) -> None:
+    import numpy as np
+
+    def mm(key: str) -> str:
+        v = s[key]
+        return "n/a" if not np.isfinite(v["median"]) else f"mean {v['mean']:.2f}, median {v['median']:.2f}"
+
+    print(f"method: {method}, data: {fmt}, images: {s['n']} scored, {failed} failed of {n_items}")
+    if np.isfinite(s["horizon_auc"]):
+        print(f"horizon AUC: {s['horizon_auc'] * 100:.2f}%   horizon error (/H): {mm('horizon_error')}")
+    for key, name in (("up_error_deg", "up"), ("zenith_error_deg", "zenith"), ("pitch_error_deg", "pitch"),
+                      ("roll_error_deg", "roll"), ("fov_error_deg", "FoV")):
+        if np.isfinite(s[key]["median"]):
+            auc = s.get(key.replace("_error_deg", "_auc")) or {}
+            auc_txt = ("   AUC@1/5/10: " + " / ".join(f"{v * 100:.1f}" for v in auc.values())) if auc else ""
+            print(f"{name} error (deg): {mm(key)}{auc_txt}")
+    print(f"time per image: median {s['time_s']['median'] * 1e3:.1f} ms   status: {s['status']}")
+
+
+@command
+def add_build_benchmark(sub) -> None:
+    p = sub.add_parser("build-benchmark", add_help=False, help="perspective benchmark from a panorama folder",
+                       description="Same as python -m apps.build_benchmark; see ctrlc build-benchmark --help.")
+    p.set_defaults(func=None)  # main() hands the arguments to apps.build_benchmark as they are
+
+
+# ---------------------------------------------------------------------------------------------
 # entry point
 # ---------------------------------------------------------------------------------------------
 
@@ -278,6 +462,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``ctrlc`` command; returns the exit code (0 ok, 2 bad input)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["build-benchmark"]:
+        from apps import build_benchmark
+
+        try:
+            return int(build_benchmark.main(argv[1:]) or 0)
+        except SystemExit as exc:  # its argparse: usage errors exit 2, --help exits 0
+            return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -99,6 +99,20 @@ def record_from_camera(name: str, geo: camera.CameraGeometry, image: np.ndarray 
                       vfov=geo.vfov, pitch=geo.pitch, roll=geo.roll, up=geo.up, image=image, meta=dict(meta))
 
 
+def record_from_image_record(rec, image: np.ndarray | None = None) -> EvalRecord:
+    """``formats.ImageRecord`` (size filled in, e.g. after reading the image) -> EvalRecord with the
+    ground truth it has; the principal point is taken as the image centre."""
+    if rec.width is None or rec.height is None:
+        raise ValueError(f"{rec.image_path}: image size unknown (call with_size first)")
+    up = None
+    if rec.pitch is not None and rec.roll is not None:
+        up = camera.up_from_pitch_roll(rec.pitch, rec.roll)
+    elif rec.zenith_vp is not None and rec.vfov is not None:
+        up = camera.up_from_zenith_vp(rec.zenith_vp, camera.focal_normalized_from_vfov(rec.vfov, rec.width, rec.height))
+    return EvalRecord(name=rec.name, width=rec.width, height=rec.height, zenith_vp=rec.zenith_vp, horizon=rec.horizon,
+                      vfov=rec.vfov, pitch=rec.pitch, roll=rec.roll, up=up, image=image, image_path=rec.image_path)
+
+
 def _get(pred, key):
     v = getattr(pred, key, None)
     if v is None and isinstance(pred, dict):
