@@ -114,6 +114,8 @@ def test_bad_samples_raise_or_skip(tmp_path):
     with pytest.warns(UserWarning, match="skipped"):
         assert skipping[0]["name"] == "good.png"
     assert len(skipping.skipped) == 3
+    report = skipping.skip_report()
+    assert report.startswith("skipped 3 of 4 images") and "missing.jpg" in report
 
 
 def test_york_urban_loaders(tmp_path, yud_dir):

@@ -112,6 +112,14 @@ class CalibrationDataset(Dataset):
     def __len__(self) -> int:
         return len(self.records)
 
+    def skip_report(self) -> str:
+        """One line for the end of a run: how many images were skipped and why (first few)."""
+        if not self.skipped:
+            return "skipped 0 images"
+        first = "; ".join(list(self.skipped.values())[:3])
+        more = f" (+{len(self.skipped) - 3} more)" if len(self.skipped) > 3 else ""
+        return f"skipped {len(self.skipped)} of {len(self.records)} images: {first}{more}"
+
     def __getitem__(self, index: int) -> dict:
         if self.options.on_error == "raise":
             return self.load(index)
