@@ -19,7 +19,11 @@ from . import camera
 POSITIVE_THRESHOLD = float(np.sin(np.radians(2.0)))  # δ0: d <= δ0 -> label 1
 NEGATIVE_THRESHOLD = float(np.sin(np.radians(5.0)))  # δ1: d >= δ1 -> label 0
 HORIZON_THRESHOLD = float(np.sin(np.radians(2.5)))  # δ: candidates this close to the GT horizon
-DEFAULT_NUM_PAIRS = 2048  # random line pairs -> candidate intersections (see docs/BENCHMARKS.md)
+# Random line pairs -> candidate intersections. The paper gives no count. 2048 keeps the whole
+# trace under 5 ms for 512 lines on 2 cores, and on York Urban the pseudo VPs are as accurate as
+# with 1024 or 4096 (median 1.77° against 1.65° and 1.75°; docs/BENCHMARKS.md) while varying less
+# between seeds than 1024: with ~30% of lines per VP, ~180 pairs fall inside each family.
+DEFAULT_NUM_PAIRS = 2048
 INFINITY_EPS = 1e-9  # |z| of a unit homogeneous point below this: at infinity
 DEGENERATE_EPS = 1e-9  # ‖l_i × l_j‖ below this: the two lines coincide, no intersection
 
@@ -160,7 +164,7 @@ class PseudoVPTrace:
         counts = self.label_counts()
         lines = [
             f"lines: {len(self.lines)} ({int(self.valid.sum())} valid)",
-            f"1. candidates: {k} from {k} random pairs ({int(self.candidate_valid.sum())} valid, {int((self.candidate_at_infinity & self.candidate_valid).sum())} at infinity)",
+            f"1. candidates: {k} random pairs -> {int(self.candidate_valid.sum())} intersections ({int((self.candidate_at_infinity & self.candidate_valid).sum())} at infinity)",
             f"2. near the horizon (d <= sin {np.degrees(np.arcsin(self.params['horizon_threshold'])):.1f}°): {int(self.near_horizon.sum())}",
             f"3. support: best m_i = {self.support.max() if k else 0.0:.3f} ({int(self.inlier_count.max()) if k else 0} inliers)",
             f"4. first VP: " + (f"candidate {self.first_index}, {int(self.first_inliers.sum())} inliers" if self.first_index >= 0 else "none"),
