@@ -20,9 +20,9 @@ POSITIVE_THRESHOLD = float(np.sin(np.radians(2.0)))  # δ0: d <= δ0 -> label 1
 NEGATIVE_THRESHOLD = float(np.sin(np.radians(5.0)))  # δ1: d >= δ1 -> label 0
 HORIZON_THRESHOLD = float(np.sin(np.radians(2.5)))  # δ: candidates this close to the GT horizon
 # Random line pairs -> candidate intersections. The paper gives no count. 2048 keeps the whole
-# trace under 5 ms for 512 lines on 2 cores, and on York Urban the pseudo VPs are as accurate as
-# with 1024 or 4096 (median 1.77° against 1.65° and 1.75°; docs/BENCHMARKS.md) while varying less
-# between seeds than 1024: with ~30% of lines per VP, ~180 pairs fall inside each family.
+# trace under 5 ms for 512 lines on 2 cores, and on York Urban the pseudo VPs are about as
+# accurate as with 1024 or 4096 pairs (median 1.77° against 1.65° and 1.75°; docs/BENCHMARKS.md).
+# With ~30% of the lines on one VP, ~180 of the pairs fall inside each family.
 DEFAULT_NUM_PAIRS = 2048
 INFINITY_EPS = 1e-9  # |z| of a unit homogeneous point below this: at infinity
 DEGENERATE_EPS = 1e-9  # ‖l_i × l_j‖ below this: the two lines coincide, no intersection
