@@ -215,10 +215,11 @@ def test_estimate_on_the_embedded_demo_image():
 
 
 def test_york_urban_targets(yud_dir):
-    """The targets this implementation reaches on the 51 training images (see docs/CLASSICAL.md):
-    median zenith error <= 1° (target 1°), median FoV error <= 4° (target 4°); horizon AUC >= 90%.
-    The issue's 93% horizon-AUC target is NOT reached (91.3%); the ground truth itself disagrees
-    with the images' lines in the worst images, see docs/CLASSICAL.md."""
+    """What this implementation reaches on the 51 training images (docs/CLASSICAL.md, seed 0):
+    horizon AUC 91.28%, median zenith error 0.43° (target 1°), median FoV error 0.82° (target 4°).
+    The issue's 93% horizon-AUC target is NOT reached: the threshold below is the measured value
+    rounded down (91%), not the target. In 11 of the 51 images the ground-truth VPs disagree
+    with the images' segments (they hold 46% of the horizon error; AUC 94.0% on the other 40)."""
     from ctrlc_core import evaluate as E
     from ctrlc_core.data.formats import read_york_urban_csv
 
@@ -228,4 +229,4 @@ def test_york_urban_targets(yud_dir):
     assert s["n"] == 51
     assert s["zenith_error_deg"]["median"] <= 1.0
     assert s["fov_error_deg"]["median"] <= 4.0
-    assert s["horizon_auc"] >= 0.90
+    assert s["horizon_auc"] >= 0.91  # measured 0.9128; the 0.93 target is not met
