@@ -104,8 +104,9 @@ def add_calibrate(sub) -> None:
     p.add_argument("--lines", action="store_true", help="include per-line segments, scores and labels in the JSON")
     p.add_argument("--overlay", metavar="DIR", help="write one PNG overlay per image into DIR")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
-                   help="bf16: autocast fast path (network only)")
+    p.add_argument("--precision", choices=("fp32", "bf16", "mixed"), default="fp32",
+                   help="network only. bf16: the fast path; mixed: bf16 backbone, float32 transformer "
+                        "(closer to fp32, a little slower)")
     p.add_argument("--batch-size", type=int, default=1, metavar="N", help="images per network forward (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the line sampling / classical estimator")
     p.add_argument("--max-side", type=int, default=None, metavar="PX",
@@ -288,7 +289,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--checkpoint", metavar="PATH")
     p.add_argument("--config", choices=config_names(), default=None)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
+    p.add_argument("--precision", choices=("fp32", "bf16", "mixed"), default="fp32")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-side", type=int, default=None, metavar="PX")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N images")

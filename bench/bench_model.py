@@ -90,6 +90,7 @@ def bench_forward(repeats: int, warmup: int) -> None:
         # Calibrator's networks: folded BN, fused conv/ReLU/add, channels-last, SDPA, no padding mask
         "ours fp32 (Calibrator default)": (prepare_for_inference(base, "fp32"), fp32, dict(return_layers=False)),
         "ours bf16 fast path": (prepare_for_inference(base, "bf16"), bf16, dict(return_layers=False)),
+        "ours mixed (bf16 backbone, fp32 transformer)": (prepare_for_inference(base, "mixed"), bf16, dict(return_layers=False)),
     }
 
     def run(net, ctx, kw):
@@ -146,32 +147,36 @@ def _compare(a: C.Calibration, b: C.Calibration) -> dict:
     }
 
 
-def bench_agree(image_dir: Path) -> None:
+def bench_agree(image_dir: Path, checkpoint: Path | None = None) -> None:
     files = sorted(p for p in image_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     if not files:
         print(f"\n## agreement: no images in {image_dir}, skipped")
         return
-    base = paper_model()
+    base = C.load_model(str(checkpoint), None)[0] if checkpoint else paper_model()
+    weights = f"checkpoint {checkpoint}" if checkpoint else "random init (seed 0)"
     c32 = C.Calibrator(base, precision="fp32")
     c16 = C.Calibrator(base, precision="bf16")
+    cmx = C.Calibrator(base, precision="mixed")
     rng = np.random.default_rng(0)
-    rows_bf16, rows_noise = [], []
+    rows_bf16, rows_mixed, rows_noise = [], [], []
     for f in files:
         p = c32.prepare(f)
         a = c32.calibrate_prepared([p])[0]
         rows_bf16.append(_compare(a, c16.calibrate_prepared([p])[0]))
+        rows_mixed.append(_compare(a, cmx.calibrate_prepared([p])[0]))
         noisy = C.Prepared(**{**p.__dict__})
         noise = rng.uniform(-0.5, 0.5, size=p.pixels.shape).astype(np.float32) / 255.0
         noisy.pixels = p.pixels + noise / C.IMAGENET_STD[:, None, None]
         rows_noise.append(_compare(a, c32.calibrate_prepared([noisy])[0]))
-    print(f"\n## fp32 vs bf16 fast path, paper model, random init (seed 0), {len(files)} images of {image_dir}")
+    print(f"\n## fp32 vs bf16 fast path, {base.config.backbone} model, {weights}, {len(files)} images of {image_dir}")
     print("target: horizon <= 0.001 H, zenith <= 0.1 deg\n")
-    print("| quantity | bf16 max | bf16 median | reference: fp32 with +-0.5 grey level, max | median |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| quantity | bf16 max | bf16 median | mixed max | mixed median | reference: fp32 with +-0.5 grey level, max | median |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for k in rows_bf16[0]:
         b = np.array([r[k] for r in rows_bf16])
+        m = np.array([r[k] for r in rows_mixed])
         n = np.array([r[k] for r in rows_noise])
-        print(f"| {k} | {b.max():.4g} | {np.median(b):.4g} | {n.max():.4g} | {np.median(n):.4g} |")
+        print(f"| {k} | {b.max():.4g} | {np.median(b):.4g} | {m.max():.4g} | {np.median(m):.4g} | {n.max():.4g} | {np.median(n):.4g} |")
     near_vertical = sum(1 for r in rows_bf16 if r["horizon (fraction of H)"] > 1)
     print(f"\n(images whose horizon border difference exceeds one image height: {near_vertical}; an untrained "
           f"network often predicts steep horizons whose border points are far outside the image)")
@@ -237,6 +242,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (0: leave the default)")
     ap.add_argument("--images", type=Path, default=shared_data_dir() / "yud_train" / "images")
     ap.add_argument("--keep", action="store_true", help="keep the temporary checkpoint and outputs")
+    ap.add_argument("--checkpoint", type=Path, help="agreement on these weights instead of a random-init paper model")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -246,7 +252,7 @@ def main() -> None:
         bench_forward(max(1, args.repeats), args.warmup)
     if "agree" in parts:
         if args.images.is_dir():
-            bench_agree(args.images)
+            bench_agree(args.images, args.checkpoint)
         else:
             print(f"\n## agreement: {args.images} not found, skipped")
     if "cli" in parts:

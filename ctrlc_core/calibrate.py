@@ -106,7 +106,7 @@ class Calibration:
         classifiers; for the classical method the hard 0/1 assignments.
     vline_labels, hline_labels: (N,) int8, 1 = the line belongs to the class (score > 0.5), else 0.
     method: "network" or "classical"; checkpoint: path of the weights or None.
-    precision: "fp32" / "bf16" for the network, None for the classical method.
+    precision: "fp32" / "bf16" / "mixed" for the network, None for the classical method.
     extras: method-specific details (JSON-ready), e.g. ``num_segments_detected``.
     """
 
@@ -578,7 +578,8 @@ class Calibrator:
     Args:
         model: a :class:`CTRLC` network (not modified; a rewritten copy runs the inference).
         device: ``"cpu"`` or ``"cuda"`` (or a torch.device).
-        precision: ``"fp32"`` (default) or ``"bf16"`` (autocast fast path, see the module doc).
+        precision: ``"fp32"`` (default), ``"bf16"`` (autocast fast path, see the module doc) or
+            ``"mixed"`` (bf16 backbone, float32 transformer: closer to fp32, ~50 ms slower).
         checkpoint: path the weights came from (reported in the results).
         options: :class:`PreprocessOptions`; ``num_lines`` defaults to the model's ``max_lines``.
         channels_last: backbone memory format (default: True; both precisions are faster with it).
@@ -617,7 +618,7 @@ class Calibrator:
     # -- running the network -------------------------------------------------------------------
 
     def _autocast(self):
-        if self.precision == "bf16":
+        if self.precision in ("bf16", "mixed"):
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 

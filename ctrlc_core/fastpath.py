@@ -12,7 +12,9 @@ not modified, unless ``copy=False``) in eval mode where
   ``in_proj`` matrices) are cast to bfloat16 ONCE, so ``torch.autocast`` has nothing to cast at
   each call (it re-casts float32 weights on every forward otherwise). LayerNorm, the embeddings
   and everything else stay float32, exactly what autocast would use;
-* with ``precision="bf16"`` and ``fp32_heads`` (default) the final decoder LayerNorm and the
+* with ``precision="mixed"`` only the backbone and ``input_proj`` are cast; the transformer and
+  the line embedding compute in float32 inside autocast;
+* with ``precision="bf16"`` or ``"mixed"`` and ``fp32_heads`` (default) the final decoder LayerNorm and the
   five output heads run in float32 even under autocast, so the outputs are not rounded to
   bfloat16 (a bfloat16 unit vector is only good to about 0.2-1 degree);
 * with ``channels_last`` the backbone and ``input_proj`` use ``torch.channels_last``
@@ -40,9 +42,9 @@ from torch import nn
 
 from .model.backbone import FrozenBatchNorm2d
 from .model.ctrlc import CTRLC
-from .model.transformer import MultiheadAttention, TransformerDecoderLayer, TransformerEncoderLayer
+from .model.transformer import MultiheadAttention, Transformer, TransformerDecoderLayer, TransformerEncoderLayer
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "mixed")  # mixed: bf16 backbone, float32 transformer
 HEAD_NAMES = ("zvp_embed", "fovy_embed", "hl_embed", "vline_class_embed", "hline_class_embed")
 
 
@@ -61,6 +63,16 @@ class Float32LayerNorm(nn.LayerNorm):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         with torch.autocast(x.device.type, enabled=False):
             return F.layer_norm(x.float(), self.normalized_shape, self.weight.float(), self.bias.float(), self.eps)
+
+
+class Float32Transformer(Transformer):
+    """The encoder and decoder computing in float32 inside ``torch.autocast``: with a bfloat16
+    backbone this keeps the transformer's ~3 significant digits from compounding over 12 layers."""
+
+    def forward(self, src, mask, query_embed, tgt, tgt_key_padding_mask, pos_embed, **kwargs):
+        f = lambda t: t.float() if t is not None and t.is_floating_point() else t
+        with torch.autocast(src.device.type, enabled=False):
+            return super().forward(f(src), mask, f(query_embed), f(tgt), tgt_key_padding_mask, f(pos_embed), **kwargs)
 
 
 class FusedResNetBody(nn.Module):
@@ -261,8 +273,11 @@ def prepare_for_inference(model: CTRLC, precision: str = "fp32", channels_last: 
 
     Args:
         model: a CTRLC network (not modified unless ``copy=False``).
-        precision: ``"fp32"`` or ``"bf16"`` (the caller runs the bf16 copy under
-            ``torch.autocast("cpu", dtype=torch.bfloat16)``).
+        precision: ``"fp32"``, ``"bf16"`` or ``"mixed"`` (the caller runs the bf16 and mixed
+            copies under ``torch.autocast("cpu", dtype=torch.bfloat16)``). ``"mixed"``: only the
+            backbone and ``input_proj`` compute in bfloat16; the line embedding, encoder and
+            decoder compute in float32 (:class:`Float32Transformer`). It costs ~50 ms on the
+            paper model on 2 cores and agrees with fp32 ~40x more closely (docs/BENCHMARKS.md).
         channels_last: channels-last backbone (default True: oneDNN's preferred layout, faster in
             both precisions, and needed by the fused ResNet body).
         fold_bn: fold the frozen batch norms into the convolutions.
@@ -288,8 +303,14 @@ def prepare_for_inference(model: CTRLC, precision: str = "fp32", channels_last: 
     fast.requires_grad_(False)
     if fold_bn:
         fold_backbone_bn(fast.backbone)
-    if precision == "bf16":
-        cast_matmul_weights(fast, torch.bfloat16)
+    if precision in ("bf16", "mixed"):
+        if precision == "mixed":
+            cast_matmul_weights(fast.backbone, torch.bfloat16)
+            cast_matmul_weights(fast.input_proj, torch.bfloat16)
+            _retype(fast.transformer, Float32Transformer)
+            _retype(fast.input_line_proj, Float32Linear)
+        else:
+            cast_matmul_weights(fast, torch.bfloat16)
         if fp32_heads:
             for name in HEAD_NAMES:
                 _retype(getattr(fast, name), Float32Linear)

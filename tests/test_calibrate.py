@@ -106,6 +106,27 @@ def test_bf16_fast_network_outputs_float32_and_stays_close(tiny_model):
     assert (cos > 0.99).all()
 
 
+def test_mixed_precision_keeps_the_transformer_float32_and_is_closer_than_bf16(tiny_model):
+    from ctrlc_core.fastpath import Float32Transformer
+
+    mixed = prepare_for_inference(tiny_model, "mixed")
+    bf16 = prepare_for_inference(tiny_model, "bf16")
+    assert isinstance(mixed.transformer, Float32Transformer)
+    assert mixed.backbone[0].body.body.conv1.weight.dtype == torch.bfloat16
+    assert mixed.transformer.decoder.layers[0].linear1.weight.dtype == torch.float32
+    assert bf16.transformer.decoder.layers[0].linear1.weight.dtype == torch.bfloat16
+    x, lines, mask = _inputs()
+    with torch.inference_mode():
+        ref = tiny_model(x, lines, mask, return_layers=False)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out_m = mixed(x, lines, mask, return_layers=False)
+            out_b = bf16(x, lines, mask, return_layers=False)
+    err = lambda o: float((o.hl - ref.hl).abs().max() + (o.zvp - ref.zvp).abs().max())
+    assert out_m.hl.dtype == torch.float32 and err(out_m) < err(out_b)
+    cal = C.Calibrator(tiny_model, precision="mixed")
+    assert cal.precision == "mixed"
+
+
 def test_prepare_rejects_bad_precision(tiny_model):
     with pytest.raises(ValueError, match="precision"):
         prepare_for_inference(tiny_model, "fp16")
