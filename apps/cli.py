@@ -23,9 +23,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from ctrlc_core.data.formats import IMAGE_SUFFIXES
+
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 

@@ -56,6 +56,7 @@ import torch
 from . import camera
 from . import lines as L
 from .fastpath import PRECISIONS, prepare_for_inference
+from .imagefile import truncation_problem
 from .model import CTRLC, CheckpointError, ModelConfig, get_config, load_official_state_dict
 from .model.official import read_checkpoint
 
@@ -224,32 +225,10 @@ class LoadedImage:
 
 
 def _check_container(path: Path, data_head: bytes, tail: bytes) -> None:
-    """Reject truncated JPEG / PNG files before decoding (OpenCV decodes a truncated JPEG
-    partially, filling the rest with grey, and says so only on the C++ stderr)."""
-    if data_head.startswith(b"\xff\xd8"):
-        body = tail.rstrip(b"\x00\r\n\t ")
-        if not body.endswith(b"\xff\xd9"):
-            # Some cameras append data after the end-of-image marker: let Pillow decide.
-            if not _pillow_loads(path):
-                raise ImageError(f"{path}: truncated or corrupt JPEG (no end-of-image marker)")
-    elif data_head.startswith(b"\x89PNG\r\n\x1a\n"):
-        if b"IEND" not in tail[-16:] and not _pillow_loads(path):
-            raise ImageError(f"{path}: truncated or corrupt PNG (no IEND chunk)")
-
-
-def _pillow_loads(path: Path) -> bool:
-    try:
-        from PIL import Image
-    except ImportError:  # pragma: no cover - Pillow comes with torchvision
-        return False
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            with Image.open(path) as im:
-                im.load()
-        return True
-    except Exception:
-        return False
+    """Reject truncated JPEG / PNG files before decoding (``imagefile.truncation_problem``)."""
+    problem = truncation_problem(path, data_head, tail)
+    if problem:
+        raise ImageError(f"{path}: {problem}")
 
 
 def _image_size(path: Path) -> tuple[int, int] | None:

@@ -101,7 +101,7 @@ def test_pseudo_vps_computed_when_the_record_has_none(tmp_path):
 
 def test_bad_samples_raise_or_skip(tmp_path):
     cv2.imwrite(str(tmp_path / "blank.png"), np.zeros((50, 50, 3), np.uint8))
-    (tmp_path / "broken.jpg").write_bytes(b"\xff\xd8garbage")
+    (tmp_path / "broken.jpg").write_bytes(b"not an image at all")
     cam = camera.CameraGeometry.from_degrees(160, 120, 0.0, 0.0, 60.0)
     _draw_scene(tmp_path / "good.png", cam)
     recs = [F.ImageRecord(tmp_path / n, n, pitch=0.0, roll=0.0, vfov=cam.vfov) for n in ("missing.jpg", "broken.jpg", "blank.png", "good.png")]
@@ -163,3 +163,13 @@ def test_official_list_without_line_files(tmp_path):
     (rec,) = F.load_official_list(tmp_path / "l.csv")
     assert rec.line_file is None and rec.image_path == tmp_path / "a.jpg"
     assert rec.horizontal_vps.shape == (2, 3)
+
+
+def test_truncated_jpeg_is_a_sample_error(tmp_path):
+    cam = camera.CameraGeometry.from_degrees(160, 120, 0.0, 0.0, 60.0)
+    _draw_scene(tmp_path / "full.jpg", cam)
+    data = (tmp_path / "full.jpg").read_bytes()
+    (tmp_path / "half.jpg").write_bytes(data[: len(data) // 2])
+    rec = F.ImageRecord(tmp_path / "half.jpg", "half.jpg", pitch=0.0, roll=0.0, vfov=cam.vfov)
+    with pytest.raises(SampleError, match="truncated"):
+        CalibrationDataset([rec], DatasetOptions(input_size=(32, 32), num_lines=16))[0]

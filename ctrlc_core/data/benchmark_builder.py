@@ -35,6 +35,7 @@ from tqdm import tqdm
 from .. import camera
 from .. import labels as LB
 from .. import lines as L
+from ..imagefile import truncation_problem
 from .formats import IMAGE_SUFFIXES, read_official_list, write_line_file
 from .panorama import EquirectPanorama
 from .synthetic import CameraRanges
@@ -73,26 +74,13 @@ def list_panoramas(pano_dir: str | Path) -> list[Path]:
     return sorted(p for p in Path(pano_dir).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def _truncation(data: bytes) -> str | None:
-    """Why a JPEG or PNG byte string is incomplete, or None."""
-    if data[:2] == b"\xff\xd8":
-        sos = data.rfind(b"\xff\xda")
-        if sos < 0:
-            return "truncated JPEG (no image data)"
-        if data.rfind(b"\xff\xd9") < sos:
-            return "truncated JPEG (no end-of-image marker)"
-    elif data[:8] == b"\x89PNG\r\n\x1a\n" and data.rfind(b"IEND") < 0:
-        return "truncated PNG (no IEND chunk)"
-    return None
-
-
 def read_panorama(path: str | Path) -> np.ndarray:
     """A 2:1 equirectangular image file -> (Hp, Wp, 3) uint8 RGB; raises PanoramaError."""
     try:
         data = Path(path).read_bytes()
     except OSError as err:
         raise PanoramaError(f"cannot read file ({err.strerror})") from err
-    problem = _truncation(data)
+    problem = truncation_problem(path, data[:16], data[-4096:])
     if problem:
         raise PanoramaError(problem)
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)

@@ -32,6 +32,7 @@ from torch.utils.data import Dataset
 from .. import camera
 from .. import labels as LB
 from .. import lines as L
+from ..imagefile import truncation_problem
 from .formats import DatasetFormatError, ImageRecord, read_line_file
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -65,6 +66,9 @@ def read_rgb(path: Path) -> np.ndarray:
     """Image file -> (H, W, 3) uint8 RGB; raises SampleError naming the file."""
     if not Path(path).is_file():
         raise SampleError(f"{path}: file not found")
+    problem = truncation_problem(path)
+    if problem:
+        raise SampleError(f"{path}: {problem}")
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise SampleError(f"{path}: not a readable image")
