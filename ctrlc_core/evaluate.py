@@ -6,7 +6,8 @@ in normalized homogeneous coordinates (``camera.py``, principal point at the ima
 ``vfov``, ``pitch``, ``roll`` in radians, optionally ``status``. Missing or None attributes give
 NaN errors for the metrics that need them.
 
-Ground truth is an ``EvalRecord``: only what exists is scored. York Urban records carry the true
+Ground truth is a ``data.formats.ImageRecord`` (``EvalRecord`` is the same class): only what
+exists is scored. York Urban records carry the true
 principal point, so their ``zenith_vp`` / ``horizon`` are the true ones in the project's
 normalized coordinates, and the horizon is compared in pixels at the true image borders
 (``metrics.horizon_errors``) whatever principal point the method assumed.
@@ -24,93 +25,50 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Callable, Iterable
 
 import numpy as np
 
 from . import camera
 from . import metrics as M
+from .data.formats import ImageRecord
 
 ERROR_KEYS = ("horizon_error", "up_error_deg", "zenith_error_deg", "pitch_error_deg", "roll_error_deg", "fov_error_deg")
 
 
-@dataclass
-class EvalRecord:
-    """Ground truth of one image. Angles in radians; VPs and horizon normalized homogeneous.
-
-    ``K_n`` (3, 3) are the true intrinsics in normalized coordinates (``N @ K_px``); when None the
-    principal point is the image centre and the focal comes from ``vfov``. ``image`` holds the
-    pixels (H, W, 3) uint8 RGB, or ``image_path`` says where to read them.
-    """
-
-    name: str
-    width: int
-    height: int
-    zenith_vp: np.ndarray | None = None
-    horizon: np.ndarray | None = None
-    vfov: float | None = None
-    pitch: float | None = None
-    roll: float | None = None
-    up: np.ndarray | None = None
-    K_n: np.ndarray | None = None
-    image: np.ndarray | None = None
-    image_path: Path | None = None
-    meta: dict = field(default_factory=dict)
-
-    def load_image(self) -> np.ndarray:
-        if self.image is not None:
-            return self.image
-        if self.image_path is None:
-            raise ValueError(f"record {self.name} has neither image nor image_path")
-        import cv2
-
-        bgr = cv2.imread(str(self.image_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"cannot read {self.image_path}")
-        return np.ascontiguousarray(bgr[:, :, ::-1])
-
-    @property
-    def intrinsics_n(self) -> np.ndarray | None:
-        if self.K_n is not None:
-            return self.K_n
-        if self.vfov is None:
-            return None
-        return camera.intrinsics_normalized(float(camera.focal_normalized_from_vfov(self.vfov, self.width, self.height)))
+EvalRecord = ImageRecord  # the ground truth of one image; one record type for loading and evaluation
 
 
-def records_from_york_urban(yud_records: Iterable) -> list[EvalRecord]:
-    """``formats.YorkUrbanRecord`` -> EvalRecords with the true K (principal point included)."""
+def records_from_york_urban(yud_records: Iterable) -> list[ImageRecord]:
+    """``formats.YorkUrbanRecord`` -> records with the true K (principal point included)."""
     out = []
     for r in yud_records:
         pitch, roll = camera.pitch_roll_from_up(r.up)
-        out.append(EvalRecord(
-            name=r.name, width=r.width, height=r.height, zenith_vp=r.zenith_vp, horizon=r.horizon, vfov=r.vfov,
-            pitch=float(pitch), roll=float(roll), up=r.up, K_n=camera.normalization_matrix(r.width, r.height) @ r.K,
-            image_path=r.image_path,
+        out.append(ImageRecord(
+            image_path=r.image_path, name=r.name, width=r.width, height=r.height, zenith_vp=r.zenith_vp, horizon=r.horizon,
+            vfov=r.vfov, focal_px=r.focal_px, pitch=float(pitch), roll=float(roll), up=r.up,
+            horizontal_vps=r.horizontal_vps, K_n=camera.normalization_matrix(r.width, r.height) @ r.K,
         ))
     return out
 
 
-def record_from_camera(name: str, geo: camera.CameraGeometry, image: np.ndarray | None = None, **meta) -> EvalRecord:
+def record_from_camera(name: str, geo: camera.CameraGeometry, image: np.ndarray | None = None, **meta) -> ImageRecord:
     """A record with exact ground truth from a ``CameraGeometry`` (synthetic or panorama crops)."""
-    return EvalRecord(name=name, width=geo.width, height=geo.height, zenith_vp=geo.zenith_vp, horizon=geo.horizon,
-                      vfov=geo.vfov, pitch=geo.pitch, roll=geo.roll, up=geo.up, image=image, meta=dict(meta))
+    return ImageRecord(name=name, width=geo.width, height=geo.height, zenith_vp=geo.zenith_vp, horizon=geo.horizon,
+                       vfov=geo.vfov, focal_px=geo.focal_px, pitch=geo.pitch, roll=geo.roll, up=geo.up, image=image,
+                       meta=dict(meta))
 
 
-def record_from_image_record(rec, image: np.ndarray | None = None) -> EvalRecord:
-    """``formats.ImageRecord`` (size filled in, e.g. after reading the image) -> EvalRecord with the
-    ground truth it has; the principal point is taken as the image centre."""
+def record_from_image_record(rec: ImageRecord, image: np.ndarray | None = None) -> ImageRecord:
+    """A loader's record, ready to score: its size must be known (``with_size``), which also fills
+    in the true up vector. The principal point is the image centre unless ``K_n`` says otherwise."""
     if rec.width is None or rec.height is None:
         raise ValueError(f"{rec.image_path}: image size unknown (call with_size first)")
-    up = None
-    if rec.pitch is not None and rec.roll is not None:
-        up = camera.up_from_pitch_roll(rec.pitch, rec.roll)
-    elif rec.zenith_vp is not None and rec.vfov is not None:
-        up = camera.up_from_zenith_vp(rec.zenith_vp, camera.focal_normalized_from_vfov(rec.vfov, rec.width, rec.height))
-    return EvalRecord(name=rec.name, width=rec.width, height=rec.height, zenith_vp=rec.zenith_vp, horizon=rec.horizon,
-                      vfov=rec.vfov, pitch=rec.pitch, roll=rec.roll, up=up, image=image, image_path=rec.image_path)
+    rec.with_size(rec.width, rec.height)
+    if image is not None:
+        rec.image = image
+    return rec
 
 
 def _get(pred, key):

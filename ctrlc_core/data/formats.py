@@ -158,10 +158,14 @@ class ImageRecord:
     ``pixel_gt`` holds it until ``with_size`` converts it: ``horizon_line_px`` (3,) a homogeneous
     line in 0-based pixels, ``horizon_centred_px`` (2, 2) two horizon points relative to the image
     centre with y down, ``horizontal_vps_px`` (k, 2) pixel points.
+
+    For evaluation: ``up`` (3,) the true up vector, ``K_n`` (3, 3) the true intrinsics in
+    normalized coordinates when the principal point is not the image centre (York Urban), and
+    ``image`` the pixels when the record is made in memory (synthetic scenes, crops).
     """
 
-    image_path: Path
-    name: str
+    image_path: Path | None = None
+    name: str = ""
     width: int | None = None
     height: int | None = None
     pitch: float | None = None
@@ -173,6 +177,32 @@ class ImageRecord:
     horizontal_vps: np.ndarray | None = None
     line_file: Path | None = None
     pixel_gt: dict = field(default_factory=dict, repr=False)
+    up: np.ndarray | None = None
+    K_n: np.ndarray | None = None
+    image: np.ndarray | None = field(default=None, repr=False)
+    meta: dict = field(default_factory=dict, repr=False)
+
+    def load_image(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB: ``image`` if set, else read from ``image_path``."""
+        if self.image is not None:
+            return self.image
+        if self.image_path is None:
+            raise ValueError(f"record {self.name} has neither image nor image_path")
+        import cv2
+
+        bgr = cv2.imread(str(self.image_path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"cannot read {self.image_path}")
+        return np.ascontiguousarray(bgr[:, :, ::-1])
+
+    @property
+    def intrinsics_n(self) -> np.ndarray | None:
+        """The true normalized intrinsics: ``K_n``, else ``diag(f, f, 1)`` from the FoV, else None."""
+        if self.K_n is not None:
+            return self.K_n
+        if self.vfov is None or self.width is None:
+            return None
+        return camera.intrinsics_normalized(float(camera.focal_normalized_from_vfov(self.vfov, self.width, self.height)))
 
     @property
     def has(self) -> frozenset:
@@ -198,6 +228,10 @@ class ImageRecord:
         if self.pitch is not None and self.roll is not None and self.vfov is not None and self.zenith_vp is None:
             cam = camera.CameraGeometry(self.width, self.height, self.pitch, self.roll, self.vfov)
             self.zenith_vp, self.horizon = cam.zenith_vp, cam.horizon
+        if self.up is None and self.pitch is not None and self.roll is not None:
+            self.up = camera.up_from_pitch_roll(self.pitch, self.roll)
+        elif self.up is None and self.zenith_vp is not None and self.vfov is not None:
+            self.up = camera.up_from_zenith_vp(self.zenith_vp, camera.focal_normalized_from_vfov(self.vfov, width, height))
         gt = self.pixel_gt
         if self.horizon is None and "horizon_line_px" in gt:
             self.horizon = camera.homogeneous_lines_px_to_normalized(gt["horizon_line_px"], width, height)
@@ -258,7 +292,9 @@ def load_york_urban(path: str | Path) -> list[ImageRecord]:
     out = []
     for r in yud:
         pitch, roll = camera.pitch_roll_from_up(r.up)
-        out.append(ImageRecord(r.image_path, r.name, r.width, r.height, float(pitch), float(roll), r.vfov, r.focal_px, r.zenith_vp, r.horizon, r.horizontal_vps))
+        out.append(ImageRecord(r.image_path, r.name, r.width, r.height, float(pitch), float(roll), r.vfov, r.focal_px,
+                               r.zenith_vp, r.horizon, r.horizontal_vps, up=r.up,
+                               K_n=camera.normalization_matrix(r.width, r.height) @ r.K))
     return out
 
 
