@@ -205,3 +205,14 @@ def test_matched_direction_errors_is_one_to_one():
     assert errs.shape == (2,) and errs.max() > 45
     assert np.allclose(matched_direction_errors_deg(-truth[::-1], truth), 0)
     assert len(matched_direction_errors_deg(truth[:1], truth)) == 1
+
+
+def test_zenith_at_infinity_labels_vertical_lines():
+    cam = camera.CameraGeometry.from_degrees(640, 480, 0.0, 5.0, 60.0)  # pitch 0: zenith VP at infinity
+    assert abs(cam.zenith_vp[2]) < 1e-12
+    rng = np.random.default_rng(0)
+    segs = _segments_towards(cam.zenith_vp, 30, rng)
+    segs = np.concatenate([segs, _segments_towards(np.array([1.0, 0.2, 0.5]), 30, rng)])
+    tr = LB.trace_labels(L.segments_to_lines(segs), L.segment_lengths(segs), cam.zenith_vp, cam.horizon)
+    assert np.all(tr.zenith_labels[:30] == 1) and np.all(tr.zenith_labels[30:] != 1)
+    assert np.all(np.isfinite(tr.zenith_distance))
