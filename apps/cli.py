@@ -117,8 +117,13 @@ def add_calibrate(sub) -> None:
 
 
 def _setup_calibrator(args):
-    """-> (method, Calibrator or None for the classical method), or None after a one-line error."""
+    """-> (method, Calibrator or None for the classical method, PreprocessOptions), or None after
+    a one-line error."""
     from ctrlc_core import calibrate as C
+
+    if args.max_side is not None and args.max_side < C.MIN_SIDE_PX:
+        error(f"ctrlc {args.command}: --max-side must be at least {C.MIN_SIDE_PX}")
+        return None
 
     method = args.method
     if method == "network" and not args.checkpoint:
@@ -135,7 +140,7 @@ def _setup_calibrator(args):
             return None
         if args.checkpoint:
             error(f"ctrlc {args.command}: --method classical: ignoring --checkpoint {args.checkpoint}")
-        return method, None
+        return method, None, C.PreprocessOptions(seed=args.seed, max_side=args.max_side or C.MAX_SIDE_PX)
     if args.device == "cuda":
         import torch
 
@@ -151,7 +156,20 @@ def _setup_calibrator(args):
     except C.CheckpointLoadError as err:
         error(f"ctrlc {args.command}: {err}")
         return None
-    return method, cal
+    return method, cal, cal.options
+
+
+def _open_output(path: str | None, command_name: str):
+    """``--json`` target: None, stdout for ``-``, or a new file; False after a one-line error."""
+    if not path:
+        return None
+    if path == "-":
+        return sys.stdout
+    try:
+        return open(path, "w", encoding="utf-8")
+    except OSError as err:
+        error(f"ctrlc {command_name}: cannot write {path}: {err.strerror or err}")
+        return False
 
 
 def run_calibrate(args) -> int:
@@ -162,15 +180,11 @@ def run_calibrate(args) -> int:
     if args.batch_size < 1:
         error("ctrlc calibrate: --batch-size must be at least 1")
         return EXIT_BAD_INPUT
-    if args.max_side is not None and args.max_side < C.MIN_SIDE_PX:
-        error(f"ctrlc calibrate: --max-side must be at least {C.MIN_SIDE_PX}")
-        return EXIT_BAD_INPUT
     setup = _setup_calibrator(args)
     if setup is None:
         return EXIT_BAD_INPUT
-    method, calibrator = setup
-    max_side = args.max_side or C.MAX_SIDE_PX
-    options = calibrator.options if calibrator is not None else C.PreprocessOptions(seed=args.seed, max_side=max_side)
+    method, calibrator, options = setup
+    max_side = options.max_side
 
     overlay_dir = None
     if args.overlay:
@@ -180,15 +194,9 @@ def run_calibrate(args) -> int:
         except OSError as err:
             error(f"ctrlc calibrate: cannot create overlay folder {overlay_dir}: {err.strerror or err}")
             return EXIT_BAD_INPUT
-    out = None
-    if args.json == "-":
-        out = sys.stdout
-    elif args.json:
-        try:
-            out = open(args.json, "w", encoding="utf-8")
-        except OSError as err:
-            error(f"ctrlc calibrate: cannot write {args.json}: {err.strerror or err}")
-            return EXIT_BAD_INPUT
+    out = _open_output(args.json, "calibrate")
+    if out is False:
+        return EXIT_BAD_INPUT
 
     inputs = expand_inputs(args.images)
     failed = done = 0
@@ -360,17 +368,11 @@ def run_evaluate(args) -> int:
     setup = _setup_calibrator(args)
     if setup is None:
         return EXIT_BAD_INPUT
-    method, calibrator = setup
-    options = calibrator.options if calibrator is not None else C.PreprocessOptions(
-        seed=args.seed, max_side=args.max_side or C.MAX_SIDE_PX)
+    method, calibrator, options = setup
 
-    out = None
-    if args.json:
-        try:
-            out = sys.stdout if args.json == "-" else open(args.json, "w", encoding="utf-8")
-        except OSError as err:
-            error(f"ctrlc evaluate: cannot write {args.json}: {err.strerror or err}")
-            return EXIT_BAD_INPUT
+    out = _open_output(args.json, "evaluate")
+    if out is False:
+        return EXIT_BAD_INPUT
     preds, records, times, failed = [], [], [], 0
     import time
 
@@ -389,7 +391,7 @@ def run_evaluate(args) -> int:
                 failed += 1
                 error(f"ctrlc evaluate: {err}")
                 continue
-            cal.status = cal.extras.get("status", "ok")
+            cal.status = cal.extras.get("classical_status", "ok")  # the network has no fallback status
             preds.append(cal)
             records.append(ev)
         result = evaluate_predictions(preds, records, times) if preds else None

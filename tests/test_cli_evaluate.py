@@ -46,3 +46,24 @@ def test_evaluate_york_urban(yud_dir, capsys):
 def test_build_benchmark_subcommand_reports_bad_input(tmp_path, capsys):
     assert main(["build-benchmark", str(tmp_path / "none"), str(tmp_path / "out")]) == 2
     assert "build_benchmark" in capsys.readouterr().err
+
+
+def test_evaluate_reports_the_estimators_fallback_status(tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    lst = _official_folder(tmp_path, n=2, size=(320, 240))
+    img = np.full((240, 320, 3), 40, np.uint8)
+    cv2.line(img, (20, 50), (300, 60), (255, 255, 255), 2)  # one line: the estimator falls back
+    cv2.imwrite(str(tmp_path / "im1.jpg"), img)
+    rc = main(["evaluate", str(lst), "--json", str(tmp_path / "ev.jsonl"), "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    summary = json.loads((tmp_path / "ev.jsonl").read_text().splitlines()[-1])["summary"]
+    assert summary["status"].get("too_few_lines") == 1
+
+
+def test_evaluate_checks_max_side(tmp_path, capsys):
+    lst = _official_folder(tmp_path, n=1, size=(320, 240))
+    assert main(["evaluate", str(lst), "--max-side", "4", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--max-side" in err[0]
