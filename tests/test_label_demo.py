@@ -32,12 +32,16 @@ def test_demo_on_a_given_image_writes_overlay(tmp_path, capsys):
         (["--image", "x.jpg"], "missing --pitch-deg"),
         (["--image", "BAD", "--pitch-deg", "0", "--roll-deg", "0", "--vfov-deg", "60"], "not a readable image"),
         (["--image", "GOOD", "--pitch-deg", "0", "--roll-deg", "0", "--vfov-deg", "500"], "--vfov-deg"),
+        (["--image", "HALF", "--pitch-deg", "0", "--roll-deg", "0", "--vfov-deg", "60"], "truncated"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     (tmp_path / "bad.jpg").write_bytes(b"not an image")
     _grid_image(tmp_path / "good.png")
-    argv = [a.replace("BAD", str(tmp_path / "bad.jpg")).replace("GOOD", str(tmp_path / "good.png")) for a in argv]
+    cv2.imwrite(str(tmp_path / "full.jpg"), cv2.imread(str(tmp_path / "good.png")))
+    data = (tmp_path / "full.jpg").read_bytes()
+    (tmp_path / "half.jpg").write_bytes(data[: len(data) // 2])
+    argv = [a.replace("BAD", str(tmp_path / "bad.jpg")).replace("GOOD", str(tmp_path / "good.png")).replace("HALF", str(tmp_path / "half.jpg")) for a in argv]
     assert label_demo.main(argv + ["--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
