@@ -106,8 +106,8 @@ def add_calibrate(sub) -> None:
     p.add_argument("--overlay", metavar="DIR", help="write one PNG overlay per image into DIR")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--precision", choices=("fp32", "bf16", "mixed"), default="fp32",
-                   help="network only. bf16: the fast path; mixed: bf16 backbone, float32 transformer "
-                        "(closer to fp32, a little slower)")
+                   help="network only. bf16: the fast path (bf16 backbone, feed-forward and attention "
+                        "products); mixed: bf16 backbone, float32 transformer (closer to fp32, slower)")
     p.add_argument("--batch-size", type=int, default=1, metavar="N", help="images per network forward (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the line sampling / classical estimator")
     p.add_argument("--max-side", type=int, default=None, metavar="PX",

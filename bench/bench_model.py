@@ -148,7 +148,7 @@ def _compare(a: C.Calibration, b: C.Calibration) -> dict:
 
 
 def bench_agree(image_dir: Path, checkpoint: Path | None = None) -> None:
-    files = sorted(p for p in image_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    files = sorted(p for p in image_dir.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     if not files:
         print(f"\n## agreement: no images in {image_dir}, skipped")
         return
@@ -198,7 +198,7 @@ def _time_v(cmd: list[str]) -> tuple[float, float, int]:
 
 
 def bench_cli(image_dir: Path, keep: bool) -> None:
-    files = sorted(p for p in image_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    files = sorted(p for p in image_dir.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     if not files:
         print(f"\n## CLI: no images in {image_dir}, skipped")
         return

@@ -33,7 +33,9 @@ identical outputs (no positional part), so each distinct segment is reported onc
 
 Fast path: ``precision="bf16"`` runs under ``torch.autocast(device, dtype=torch.bfloat16)`` on a
 rewritten copy of the network (``fastpath.prepare_for_inference``: frozen batch norms folded into
-the convolutions, weights cast to bfloat16 once, channels-last backbone, output heads in float32);
+the convolutions, backbone weights cast to bfloat16 once, channels-last backbone; the transformer
+keeps its residual stream, layer norms and attention projections in float32 and runs only its
+feed-forward blocks and attention products in bfloat16; line embedding and heads in float32);
 the attention always uses ``scaled_dot_product_attention`` because no attention maps are asked
 for. Everything runs under ``torch.inference_mode()``.
 """
@@ -558,7 +560,7 @@ class Calibrator:
         model: a :class:`CTRLC` network (not modified; a rewritten copy runs the inference).
         device: ``"cpu"`` or ``"cuda"`` (or a torch.device).
         precision: ``"fp32"`` (default), ``"bf16"`` (autocast fast path, see the module doc) or
-            ``"mixed"`` (bf16 backbone, float32 transformer: closer to fp32, ~50 ms slower).
+            ``"mixed"`` (bf16 backbone, float32 transformer: closer to fp32, ~35 ms slower).
         checkpoint: path the weights came from (reported in the results).
         options: :class:`PreprocessOptions`; ``num_lines`` defaults to the model's ``max_lines``.
         channels_last: backbone memory format (default: True; both precisions are faster with it).

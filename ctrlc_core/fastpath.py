@@ -8,15 +8,21 @@ not modified, unless ``copy=False``) in eval mode where
   float64), so the backbone runs one convolution with bias instead of convolution, multiply and
   add; in bfloat16 this also removes the float32 round trip that the float32 BN buffers force
   on every layer;
-* with ``precision="bf16"`` the weights of convolutions and linear layers (and the attention
-  ``in_proj`` matrices) are cast to bfloat16 ONCE, so ``torch.autocast`` has nothing to cast at
-  each call (it re-casts float32 weights on every forward otherwise). LayerNorm, the embeddings
-  and everything else stay float32, exactly what autocast would use;
-* with ``precision="mixed"`` only the backbone and ``input_proj`` are cast; the transformer and
-  the line embedding compute in float32 inside autocast;
-* with ``precision="bf16"`` or ``"mixed"`` and ``fp32_heads`` (default) the final decoder LayerNorm and the
-  five output heads run in float32 even under autocast, so the outputs are not rounded to
-  bfloat16 (a bfloat16 unit vector is only good to about 0.2-1 degree);
+* with ``precision="bf16"`` or ``"mixed"`` the weights of the backbone convolutions and of
+  ``input_proj`` are cast to bfloat16 ONCE, so ``torch.autocast`` has nothing to cast at each
+  call (it re-casts float32 weights on every forward otherwise);
+* the transformer then computes in float32 (:class:`Float32Transformer`: residual stream, layer
+  norms, attention projections), and with ``precision="bf16"`` only its two bulk products run in
+  bfloat16: the feed-forward blocks (:class:`Bf16FFNEncoderLayer` / :class:`Bf16FFNDecoderLayer`,
+  ~60% of the transformer's FLOPs) and the attention products ``softmax(q k^T) v``
+  (:class:`Bf16ProductAttention`). Measured on trained weights, rounding the decoder's attention
+  projection weights or the line embedding to bfloat16 moves the horizon by ~0.05% of the image
+  height each, while the feed-forward weights and the encoder hardly matter; an all-bfloat16
+  transformer reached 0.13% of H against fp32, this split 0.08% (docs/BENCHMARKS.md).
+  ``precision="mixed"`` keeps the whole transformer in float32;
+* the line embedding ``input_line_proj`` and, with ``fp32_heads`` (default), the final decoder
+  LayerNorm and the five output heads run in float32 even under autocast, so the outputs are not
+  rounded to bfloat16 (a bfloat16 unit vector is only good to about 0.2-1 degree);
 * with ``channels_last`` the backbone and ``input_proj`` use ``torch.channels_last``
   (oneDNN's preferred layout; the input is converted by ``CTRLC.forward``);
 * with ``fuse`` (and folded batch norms, channels-last, CPU) the ResNet body runs each
@@ -44,7 +50,7 @@ from .model.backbone import FrozenBatchNorm2d
 from .model.ctrlc import CTRLC
 from .model.transformer import MultiheadAttention, Transformer, TransformerDecoderLayer, TransformerEncoderLayer
 
-PRECISIONS = ("fp32", "bf16", "mixed")  # mixed: bf16 backbone, float32 transformer
+PRECISIONS = ("fp32", "bf16", "mixed")  # bf16: bf16 backbone, FFN and attention products; mixed: fp32 transformer
 HEAD_NAMES = ("zvp_embed", "fovy_embed", "hl_embed", "vline_class_embed", "hline_class_embed")
 
 
@@ -100,16 +106,22 @@ class FusedResNetBody(nn.Module):
     def _weight(self, c: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
         if not self.prepack:
             return c.weight
-        key = (id(c), tuple(x.shape), x.dtype)
-        w = self._packed.get(key)
+        packed = self._packed[self._body_shape]
+        w = packed.get(id(c))
         if w is None:
-            shapes = {k[1:] for k in self._packed}
-            if len(shapes) >= self.max_shapes and key[1:] not in shapes:
-                self._packed.clear()
             w = torch.ops.mkldnn._reorder_convolution_weight(c.weight, list(c.padding), list(c.stride),
                                                              list(c.dilation), c.groups, list(x.shape))
-            self._packed[key] = w
+            packed[id(c)] = w
         return w
+
+    def _select_shape(self, x: torch.Tensor) -> None:
+        """Key the packed weights by the BODY's input shape and dtype (each convolution sees its
+        own input shape, which follows from it); keep at most ``max_shapes`` of them."""
+        key = (tuple(x.shape), x.dtype)
+        if key not in self._packed and len(self._packed) >= self.max_shapes:
+            self._packed.clear()
+        self._packed.setdefault(key, {})
+        self._body_shape = key
 
     def _conv(self, c: nn.Conv2d, x: torch.Tensor, relu: bool = True) -> torch.Tensor:
         return torch.ops.mkldnn._convolution_pointwise(x, self._weight(c, x), c.bias, list(c.padding), list(c.stride),
@@ -139,6 +151,7 @@ class FusedResNetBody(nn.Module):
                 and w.dtype in (torch.float32, torch.bfloat16) and not torch.is_grad_enabled()):
             return self.body(x)
         x = x.to(w.dtype).contiguous(memory_format=torch.channels_last)
+        self._select_shape(x)
         out = self.body.maxpool(self._conv(self.body.conv1, x))
         for layer in (self.body.layer1, self.body.layer2, self.body.layer3, self.body.layer4):
             for b in layer:
@@ -170,6 +183,33 @@ class MaskSkippingAttention(MultiheadAttention):
         return super().forward(query, key, value, key_padding_mask, need_weights)
 
 
+class Bf16ProductAttention(MaskSkippingAttention):
+    """Attention of the bf16 fast path: float32 projections (the caller runs it with autocast
+    off, inside :class:`Float32Transformer`), ``scaled_dot_product_attention`` on bfloat16
+    q, k, v, float32 output projection. Attention maps, when requested, come from the float32
+    explicit path of the parent class."""
+
+    def forward(self, query, key, value, key_padding_mask=None, need_weights=False):
+        if need_weights:
+            return super().forward(query, key, value, key_padding_mask, need_weights)
+        if key_padding_mask is not None and not bool(key_padding_mask.any()):
+            key_padding_mask = None
+        e = self.embed_dim
+        w, bias = self.in_proj_weight, self.in_proj_bias
+        if query is key:
+            q, k = F.linear(query, w[: 2 * e], bias[: 2 * e]).chunk(2, dim=-1)
+        else:
+            q = F.linear(query, w[:e], bias[:e])
+            k = F.linear(key, w[e: 2 * e], bias[e: 2 * e])
+        v = F.linear(value, w[2 * e:], bias[2 * e:])
+        q, k, v = (self._heads(t).to(torch.bfloat16) for t in (q, k, v))
+        mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
+        b, _, lq, _ = out.shape
+        out = out.transpose(1, 2).reshape(b, lq, e).to(query.dtype)
+        return self.out_proj(out), None
+
+
 def _ffn_fused(layer, x: torch.Tensor) -> torch.Tensor:
     """``linear2(relu(linear1(x)))`` with oneDNN's fused linear + ReLU (CPU, eval, ReLU only)."""
     w1 = layer.linear1.weight
@@ -192,6 +232,26 @@ class FusedFFNDecoderLayer(TransformerDecoderLayer):
 
     def _ffn(self, x: torch.Tensor) -> torch.Tensor:
         return _ffn_fused(self, x)
+
+
+def _ffn_bf16(layer, x: torch.Tensor) -> torch.Tensor:
+    """The feed-forward block with bfloat16 weights on a bfloat16 copy of ``x``; returns ``x``'s
+    dtype (float32 inside :class:`Float32Transformer`)."""
+    return _ffn_fused(layer, x.to(layer.linear1.weight.dtype)).to(x.dtype)
+
+
+class Bf16FFNEncoderLayer(TransformerEncoderLayer):
+    """Encoder layer whose feed-forward block computes in bfloat16 (:func:`_ffn_bf16`)."""
+
+    def _ffn(self, x: torch.Tensor) -> torch.Tensor:
+        return _ffn_bf16(self, x)
+
+
+class Bf16FFNDecoderLayer(TransformerDecoderLayer):
+    """Decoder layer whose feed-forward block computes in bfloat16 (:func:`_ffn_bf16`)."""
+
+    def _ffn(self, x: torch.Tensor) -> torch.Tensor:
+        return _ffn_bf16(self, x)
 
 
 def _retype(module: nn.Module, cls: type) -> nn.Module:
@@ -274,22 +334,24 @@ def prepare_for_inference(model: CTRLC, precision: str = "fp32", channels_last: 
     Args:
         model: a CTRLC network (not modified unless ``copy=False``).
         precision: ``"fp32"``, ``"bf16"`` or ``"mixed"`` (the caller runs the bf16 and mixed
-            copies under ``torch.autocast("cpu", dtype=torch.bfloat16)``). ``"mixed"``: only the
-            backbone and ``input_proj`` compute in bfloat16; the line embedding, encoder and
-            decoder compute in float32 (:class:`Float32Transformer`). It costs ~50 ms on the
-            paper model on 2 cores and agrees with fp32 ~40x more closely (docs/BENCHMARKS.md).
+            copies under ``torch.autocast("cpu", dtype=torch.bfloat16)``). Both compute the
+            backbone and ``input_proj`` in bfloat16 and the line embedding and heads in float32;
+            ``"bf16"`` runs the transformer's feed-forward blocks and attention products in
+            bfloat16 and the rest of it in float32, ``"mixed"`` the whole transformer in float32
+            (~40 ms slower on the paper model on 2 cores, ~20x closer to fp32; docs/BENCHMARKS.md).
         channels_last: channels-last backbone (default True: oneDNN's preferred layout, faster in
             both precisions, and needed by the fused ResNet body).
         fold_bn: fold the frozen batch norms into the convolutions.
         fuse: with ``fold_bn`` and ``channels_last``, run the ResNet body with oneDNN
             convolution + bias + ReLU (+ residual add) fusion (:class:`FusedResNetBody`; CPU only,
             other devices use the plain modules).
-        fp32_heads: bf16 only: the final decoder LayerNorm and the five output heads compute in
-            float32 (negligible cost; without it the outputs are rounded to bfloat16).
+        fp32_heads: bf16 / mixed: the final decoder LayerNorm and the five output heads compute
+            in float32 (negligible cost; without it the outputs are rounded to bfloat16).
         prepack: with ``fuse``, reorder the convolution weights once per input shape
             (:class:`FusedResNetBody`).
         skip_empty_masks: drop key-padding masks that pad nothing (:class:`MaskSkippingAttention`).
-        fuse_ffn: oneDNN linear + ReLU in the feed-forward blocks (CPU only).
+        fuse_ffn: fp32 / mixed: oneDNN linear + ReLU in the feed-forward blocks (CPU only; the
+            bf16 feed-forward blocks always use it on CPU).
         copy: work on a deep copy (default). ``copy=False`` rewrites ``model`` itself and saves
             one copy of the weights in memory (for callers that own the model, e.g. the CLI).
     """
@@ -304,13 +366,18 @@ def prepare_for_inference(model: CTRLC, precision: str = "fp32", channels_last: 
     if fold_bn:
         fold_backbone_bn(fast.backbone)
     if precision in ("bf16", "mixed"):
-        if precision == "mixed":
-            cast_matmul_weights(fast.backbone, torch.bfloat16)
-            cast_matmul_weights(fast.input_proj, torch.bfloat16)
-            _retype(fast.transformer, Float32Transformer)
-            _retype(fast.input_line_proj, Float32Linear)
-        else:
-            cast_matmul_weights(fast, torch.bfloat16)
+        cast_matmul_weights(fast.backbone, torch.bfloat16)
+        cast_matmul_weights(fast.input_proj, torch.bfloat16)
+        _retype(fast.transformer, Float32Transformer)
+        _retype(fast.input_line_proj, Float32Linear)
+        if precision == "bf16":
+            for m in fast.transformer.modules():
+                if type(m) in (TransformerEncoderLayer, TransformerDecoderLayer):
+                    m.linear1.to(torch.bfloat16)
+                    m.linear2.to(torch.bfloat16)
+                    _retype(m, Bf16FFNEncoderLayer if type(m) is TransformerEncoderLayer else Bf16FFNDecoderLayer)
+                elif type(m) is MultiheadAttention:
+                    _retype(m, Bf16ProductAttention)
         if fp32_heads:
             for name in HEAD_NAMES:
                 _retype(getattr(fast, name), Float32Linear)

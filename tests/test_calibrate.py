@@ -3,6 +3,7 @@ checkpoints, bad images and the classical route."""
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 
@@ -104,6 +105,61 @@ def test_bf16_fast_network_outputs_float32_and_stays_close(tiny_model):
     assert rel < 0.03, rel  # bfloat16 has 8 significant bits; the features are 1-2 % off
     cos = (out.zvp * ref.zvp).sum(-1).abs()
     assert (cos > 0.99).all()
+
+
+def test_prepacked_convolution_weights_are_reused_per_input_shape(tiny_model):
+    fast = prepare_for_inference(tiny_model, "fp32")
+    body = fast.backbone[0].body
+    n_convs = sum(isinstance(m, torch.nn.Conv2d) for m in body.body.modules())
+    x, lines, mask = _inputs()
+    with torch.inference_mode():
+        fast(x, lines, mask)
+        (key,) = body._packed
+        first = dict(body._packed[key])
+        assert len(first) == n_convs  # one packed weight per convolution, not per its input shape
+        fast(x, lines, mask)
+        assert all(body._packed[key][k] is w for k, w in first.items())  # reused, not re-packed
+        for size in (64, 80, 112, 128):  # more input shapes than max_shapes: the cache is bounded
+            fast(torch.randn(1, 3, size, size), lines[:1])
+    assert len(body._packed) <= body.max_shapes
+
+
+def test_bf16_network_keeps_projections_float32_and_products_bfloat16(tiny_model):
+    from ctrlc_core.fastpath import Bf16FFNDecoderLayer, Bf16FFNEncoderLayer, Bf16ProductAttention
+
+    fast = prepare_for_inference(tiny_model, "bf16")
+    dec, enc = fast.transformer.decoder.layers[0], fast.transformer.encoder.layers[0]
+    assert isinstance(dec, Bf16FFNDecoderLayer) and isinstance(enc, Bf16FFNEncoderLayer)
+    assert dec.linear1.weight.dtype == torch.bfloat16
+    for attn in (dec.self_attn, dec.multihead_attn, enc.self_attn):
+        assert isinstance(attn, Bf16ProductAttention)
+        assert attn.in_proj_weight.dtype == torch.float32 and attn.out_proj.weight.dtype == torch.float32
+    assert fast.input_line_proj.weight.dtype == torch.float32
+
+
+def test_bf16_product_attention_matches_float32_and_respects_padding():
+    from ctrlc_core.fastpath import Bf16ProductAttention
+    from ctrlc_core.model.transformer import MultiheadAttention
+
+    torch.manual_seed(0)
+    ref = MultiheadAttention(32, 4).eval()
+    fast = copy.deepcopy(ref)
+    fast.__class__ = Bf16ProductAttention
+    q, kv = torch.randn(2, 7, 32), torch.randn(2, 11, 32)
+    pad = torch.zeros(2, 11, dtype=torch.bool)
+    pad[1, 6:] = True
+    with torch.inference_mode():
+        a = ref(q, kv, kv, pad)[0]
+        b = fast(q, kv, kv, pad)[0]
+        assert b.dtype == torch.float32
+        assert (a - b).abs().max() < 0.02 * a.abs().max()
+        kv2 = kv.clone()
+        kv2[1, 6:] = 100.0  # padded keys and values must not matter
+        assert torch.equal(fast(q, kv2, kv2, pad)[0], b)
+        self_out = fast(q, q, q)[0]  # self-attention, no mask
+        assert (self_out - ref(q, q, q)[0]).abs().max() < 0.02 * self_out.abs().max()
+        # attention maps come from the float32 explicit path
+        assert torch.allclose(fast(q, kv, kv, pad, need_weights=True)[1], ref(q, kv, kv, pad, need_weights=True)[1])
 
 
 def test_mixed_precision_keeps_the_transformer_float32_and_is_closer_than_bf16(tiny_model):
