@@ -560,7 +560,7 @@ class Calibrator:
         model: a :class:`CTRLC` network (not modified; a rewritten copy runs the inference).
         device: ``"cpu"`` or ``"cuda"`` (or a torch.device).
         precision: ``"fp32"`` (default), ``"bf16"`` (autocast fast path, see the module doc) or
-            ``"mixed"`` (bf16 backbone, float32 transformer: closer to fp32, ~35 ms slower).
+            ``"mixed"`` (bf16 backbone, float32 transformer: closer to fp32, ~40 ms slower).
         checkpoint: path the weights came from (reported in the results).
         options: :class:`PreprocessOptions`; ``num_lines`` defaults to the model's ``max_lines``.
         channels_last: backbone memory format (default: True; both precisions are faster with it).
