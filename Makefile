@@ -24,6 +24,7 @@ bench: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[dev,bench]"
 	cd bench && ../$(PY) bench_labels.py && ../$(PY) bench_lsd.py && ../$(PY) bench_synthetic.py && ../$(PY) bench_model.py
 	@echo "with shared data: bench_yud_pseudo_vps.py, bench_pano_zenith.py, eval_classical.py, bench_lu_vp.py (see docs/BENCHMARKS.md)"
+	@echo "bf16 agreement needs trained weights: train_briefly.py --minutes 12, then bench_model.py --only agree --checkpoint PATH"
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

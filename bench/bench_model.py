@@ -9,8 +9,15 @@ forward: the paper model (resnet50, 512x512, 512 valid lines, batch 1), random i
 eval mode, forward only, ``torch.inference_mode``. Variants run interleaved (one call of each in
 turn) after warm-up, so a change of machine load hits all of them alike; medians and minima.
 
-agree: the same random-init network through ``Calibrator`` in fp32 and in the bf16 fast path on
-the York Urban images (same preprocessed inputs for both): horizon difference at the image
+agree: the same network through ``Calibrator`` in fp32, in the bf16 fast path and in ``mixed`` on
+the York Urban images, or on any folder given with ``--images`` (searched recursively; same
+preprocessed inputs for all). A random-init network is too sensitive to show agreement (its outputs
+move as much under half a grey level of noise), so pass trained weights::
+
+    .venv/bin/python bench/train_briefly.py --minutes 12 --out /tmp/ctrlc_brief.pth
+    .venv/bin/python bench/bench_model.py --only agree --checkpoint /tmp/ctrlc_brief.pth
+
+It reports horizon difference at the image
 borders as a fraction of the image height, angle between the zenith VPs and between the up
 vectors, pitch / roll / FoV differences. As a reference for how sensitive this (untrained)
 network is, the fp32 network is also run on the same inputs with the image changed by at most
