@@ -19,7 +19,7 @@ move as much under half a grey level of noise), so pass trained weights::
 
 It reports horizon difference at the image
 borders as a fraction of the image height, angle between the zenith VPs and between the up
-vectors, pitch / roll / FoV differences. As a reference for how sensitive this (untrained)
+vectors, pitch / roll / FoV differences. As a reference for how sensitive the
 network is, the fp32 network is also run on the same inputs with the image changed by at most
 half a grey level (uniform noise of +-0.5/255 before normalization: less than JPEG or 8-bit
 re-quantization changes an image).
