@@ -260,7 +260,8 @@ def load_image(path: str | PathLike, max_side: int = MAX_SIDE_PX) -> LoadedImage
     ``MIN_SIDE_PX`` or larger than ``MAX_PIXELS`` raise :class:`ImageError`. Images whose long
     side exceeds ``max_side`` are returned as a working copy no larger than about ``max_side``
     (JPEGs are decoded at 1/2, 1/4 or 1/8 size by libjpeg, then resized with INTER_AREA), so a
-    12000 x 9000 photo never needs its full-size decode in memory.
+    12000 x 9000 photo never needs its full-size decode in memory. Other large formats (PNG,
+    TIFF, ...) are decoded once by Pillow and box-reduced before anything else is allocated.
     """
     p = Path(path)
     if not p.exists():
@@ -280,6 +281,12 @@ def load_image(path: str | PathLike, max_side: int = MAX_SIDE_PX) -> LoadedImage
         w, h = wh
         if w * h > MAX_PIXELS:
             raise ImageError(f"{p}: image too large ({w}x{h} px > {MAX_PIXELS // 1_000_000} Mpx)")
+    if wh is not None and not head.startswith(b"\xff\xd8") and max_side and max(wh) > 2 * max_side:
+        rgb = _load_reduced_with_pillow(p, max_side)  # OpenCV's PNG decoder needs ~2x the image
+        if rgb is not None:
+            w, h = wh if (rgb.shape[1] > rgb.shape[0]) == (wh[0] > wh[1]) else (wh[1], wh[0])
+            _check_size(int(w), int(h), p)
+            return LoadedImage(_downscale(rgb, max_side), int(w), int(h), str(p))
     flag = cv2.IMREAD_COLOR
     if wh is not None and head.startswith(b"\xff\xd8") and max(wh) > 2 * max_side:
         reduce = max(r for r in (1, 2, 4, 8) if max(wh) / r >= max_side)
@@ -298,8 +305,37 @@ def load_image(path: str | PathLike, max_side: int = MAX_SIDE_PX) -> LoadedImage
         wh = (wh[1], wh[0])
     width, height = int(wh[0]), int(wh[1])
     _check_size(width, height, p)
-    rgb = _downscale(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
-    return LoadedImage(rgb, width, height, str(p))
+    bgr = _downscale(bgr, max_side)  # before the colour conversion: no second full-size copy
+    return LoadedImage(np.ascontiguousarray(bgr[..., ::-1]), width, height, str(p))
+
+
+def _load_reduced_with_pillow(path: Path, max_side: int) -> np.ndarray | None:
+    """A large non-JPEG image decoded by Pillow (one full-size buffer, where OpenCV's PNG
+    decoder holds two) and box-reduced by an integer factor to a long side >= ``max_side``;
+    EXIF orientation applied as ``cv2.imread`` does. RGB uint8, or None if Pillow cannot."""
+    try:
+        from PIL import Image, ImageOps
+    except ImportError:  # pragma: no cover
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            old = Image.MAX_IMAGE_PIXELS
+            Image.MAX_IMAGE_PIXELS = None
+            try:
+                with Image.open(path) as im:
+                    if im.getexif().get(0x0112, 1) != 1:  # EXIF orientation (a copy only then)
+                        im = ImageOps.exif_transpose(im)
+                    if im.mode != "RGB":
+                        im = im.convert("RGB")
+                    factor = max(1, max(im.size) // max_side)
+                    if factor > 1:
+                        im = im.reduce(factor)
+                    return np.asarray(im, dtype=np.uint8).copy()
+            finally:
+                Image.MAX_IMAGE_PIXELS = old
+    except Exception:
+        return None
 
 
 def _check_size(width: int, height: int, name) -> None:
@@ -428,7 +464,7 @@ def _config_from_official_cfg(cfg: Mapping) -> ModelConfig | None:
                   use_structure_tensor=bool(m.get("USE_STRUCTURE_TENSOR", True)))
     except (KeyError, TypeError, ValueError):
         return None
-    return get_config("paper", **kw, structure_tensor_order="official")
+    return get_config("paper", **kw, structure_tensor_order="official")  # ValueError: bad values
 
 
 def _config_from_ours(d: Mapping) -> ModelConfig:
@@ -439,15 +475,21 @@ def _config_from_ours(d: Mapping) -> ModelConfig:
     return ModelConfig(**dict(d))
 
 
+def _listing(items: list[str], limit: int = 5) -> str:
+    more = f", ... ({len(items) - limit} more)" if len(items) > limit else ""
+    return ", ".join(items[:limit]) + more
+
+
 def _summary(err: CheckpointError) -> str:
+    """One line naming the first few keys of each kind (the full list is the error's ``detail``)."""
     parts = []
     if err.missing:
-        parts.append(f"{len(err.missing)} missing key(s) e.g. {err.missing[0]}")
+        parts.append(f"{len(err.missing)} missing key(s): {_listing(list(err.missing))}")
     if err.unexpected:
-        parts.append(f"{len(err.unexpected)} unexpected key(s) e.g. {err.unexpected[0]}")
+        parts.append(f"{len(err.unexpected)} unexpected key(s): {_listing(list(err.unexpected))}")
     if err.mismatched:
-        k, a, b = err.mismatched[0]
-        parts.append(f"{len(err.mismatched)} shape mismatch(es) e.g. {k} {tuple(a)} vs {tuple(b)}")
+        shapes = [f"{k} {tuple(a)} vs {tuple(b)}" for k, a, b in err.mismatched]
+        parts.append(f"{len(err.mismatched)} shape mismatch(es) (checkpoint vs model): {_listing(shapes)}")
     if not parts:
         parts.append(str(err).splitlines()[-1].strip())
     return "; ".join(parts)
@@ -473,24 +515,28 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
         raise CheckpointLoadError(f"{p}: not a readable PyTorch checkpoint ({type(err).__name__}: {first[:160]})") from err
     if not isinstance(obj, Mapping):
         raise CheckpointLoadError(f"{p}: not a checkpoint (a {type(obj).__name__}, expected a dict)")
-    if isinstance(config, str):
-        try:
-            cfg, name = get_config(config), config
-        except ValueError as err:
-            raise CheckpointLoadError(str(err)) from err
-    elif isinstance(config, ModelConfig):
-        cfg, name = config, "given config"
-    elif isinstance(obj.get("config"), Mapping):
-        cfg, name = _config_from_ours(obj["config"]), "checkpoint config"
-    elif isinstance(obj.get("cfg"), Mapping) and _config_from_official_cfg(obj["cfg"]) is not None:
-        cfg, name = _config_from_official_cfg(obj["cfg"]), "official checkpoint cfg"
-    else:
-        cfg, name = get_config("paper"), "paper"
     try:
+        if isinstance(config, str):
+            cfg, name = get_config(config), config
+        elif isinstance(config, ModelConfig):
+            cfg, name = config, "given config"
+        elif isinstance(obj.get("config"), Mapping):
+            cfg, name = _config_from_ours(obj["config"]), "checkpoint config"
+        elif isinstance(obj.get("cfg"), Mapping) and _config_from_official_cfg(obj["cfg"]) is not None:
+            cfg, name = _config_from_official_cfg(obj["cfg"]), "official checkpoint cfg"
+        else:
+            cfg, name = get_config("paper"), "paper"
         with torch.device("meta"):
             model = CTRLC(cfg)
+    except (ValueError, TypeError) as err:  # a config field of the wrong type or value
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointLoadError(f"{p}: invalid model config: {first[:200]}") from err
+    # Our own checkpoints store input_line_proj in the order their config names; weights from
+    # anywhere else are official and must meet a model in the official structure-tensor order.
+    ours = obj.get("format") == CHECKPOINT_FORMAT and name == "checkpoint config"
+    try:
         model.to_empty(device="cpu")
-        load_official_state_dict(model, obj)
+        load_official_state_dict(model, obj, require_official_order=not ours)
     except CheckpointError as err:
         raise CheckpointLoadError(f"{p}: checkpoint does not match the {name} architecture "
                                   f"({cfg.backbone}, hidden {cfg.hidden_dim}, {cfg.enc_layers}+{cfg.dec_layers} layers): "

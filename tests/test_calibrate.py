@@ -359,6 +359,25 @@ def test_huge_image_uses_a_small_working_copy(tmp_path):
     assert (p.width, p.height) == (w, h) and p.pixels.shape == (3, 512, 512)
 
 
+@pytest.mark.parametrize("orientation", [1, 6])
+def test_large_png_working_copy_matches_opencv_decode(tmp_path, orientation):
+    from PIL import Image
+
+    yy, xx = np.mgrid[0:200, 0:300]
+    img = np.stack([xx * 0.8, yy * 1.2, 255 - xx * 0.5], -1).astype(np.uint8)
+    cv2.rectangle(img, (60, 40), (220, 150), (250, 250, 250), -1)
+    pil = Image.fromarray(img)
+    exif = pil.getexif()
+    exif[0x0112] = orientation
+    path = tmp_path / "big.png"
+    pil.save(path, exif=exif.tobytes())
+    loaded = C.load_image(path, max_side=64)  # long side 300 > 2 x 64: the reduced decode
+    full = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)  # OpenCV: EXIF applied
+    assert (loaded.height, loaded.width) == full.shape[:2]
+    ref = cv2.resize(full, (loaded.rgb.shape[1], loaded.rgb.shape[0]), interpolation=cv2.INTER_AREA)
+    assert np.abs(loaded.rgb.astype(int) - ref.astype(int)).mean() < 6.0
+
+
 # --- checkpoints -----------------------------------------------------------------------------
 
 
@@ -374,6 +393,35 @@ def test_checkpoint_roundtrip_and_official_layout(tmp_path, tiny_model, scene):
     torch.save({"model": tiny_model.state_dict(), "epoch": 3}, official)
     cal2 = C.Calibrator.from_checkpoint(official, config="official-tiny").calibrate(scene.image)
     assert cal2.pitch_deg == pytest.approx(ref.pitch_deg, abs=1e-6)
+
+
+def test_own_checkpoint_in_paper_structure_tensor_order_reloads(tmp_path):
+    torch.manual_seed(0)
+    model = CTRLC(get_config("official-tiny", structure_tensor_order="paper")).eval()
+    path = tmp_path / "paper_order.pt"
+    C.save_checkpoint(model, path)
+    loaded, name = C.load_model(path)
+    assert name == "checkpoint config" and loaded.config.structure_tensor_order == "paper"
+    assert torch.equal(loaded.input_line_proj.weight, model.input_line_proj.weight)
+    official = tmp_path / "official.pth"  # official-style weights still need the official order
+    torch.save({"model": model.state_dict()}, official)
+    with pytest.raises(C.CheckpointLoadError, match="official"):
+        C.load_model(official, get_config("official-tiny", structure_tensor_order="paper"))
+
+
+def test_checkpoint_error_names_the_keys_on_one_line(tmp_path, tiny_model):
+    state = tiny_model.state_dict()
+    keys = list(state)
+    broken = {k: v for k, v in state.items() if k not in keys[:7]}
+    broken["extra.weight"] = torch.zeros(1)
+    path = tmp_path / "broken.pth"
+    torch.save({"model": broken}, path)
+    with pytest.raises(C.CheckpointLoadError) as info:
+        C.load_model(path, "official-tiny")
+    msg = str(info.value)
+    assert "\n" not in msg and "7 missing key(s)" in msg and "(2 more)" in msg
+    assert all(k in msg for k in keys[:5]) and "extra.weight" in msg
+    assert all(k in info.value.detail for k in keys[:7])  # the full list
 
 
 def test_wrong_architecture_checkpoint_is_a_clear_error(tmp_path, tiny_model):

@@ -65,7 +65,7 @@ def extract_state_dict(obj) -> dict[str, Tensor]:
     return state
 
 
-def load_official_state_dict(model: CTRLC, state_dict_or_path) -> CTRLC:
+def load_official_state_dict(model: CTRLC, state_dict_or_path, require_official_order: bool = True) -> CTRLC:
     """Strictly load official weights into ``model`` (in place; returns it).
 
     Args:
@@ -75,12 +75,15 @@ def load_official_state_dict(model: CTRLC, state_dict_or_path) -> CTRLC:
         state_dict_or_path: a checkpoint path, a checkpoint dict with the state dict under
             ``model`` (``torch.load(path, map_location="cpu", weights_only=True)``), or a raw state
             dict. Floating values are cast to the model's dtype (e.g. float16 fixtures).
+        require_official_order: refuse a model in the paper structure-tensor order (official
+            weights are laid out in the official order). Only this project's own checkpoints,
+            saved from a paper-order model, pass False.
 
     Raises:
         CheckpointError: listing all missing / unexpected keys and wrong shapes.
     """
     cfg = model.config
-    if cfg.use_structure_tensor and cfg.structure_tensor_order != "official":
+    if require_official_order and cfg.use_structure_tensor and cfg.structure_tensor_order != "official":
         raise CheckpointError(note="official weights need structure_tensor_order='official' "
                                    f"(model uses {cfg.structure_tensor_order!r})")
     obj = state_dict_or_path
