@@ -85,8 +85,10 @@ def _overlay_path(folder: Path, image: str, used: set[str]) -> Path:
 
 
 def _human(cal) -> str:
+    status = cal.extras.get("classical_status")
+    note = f", {status}: see the JSON's classical_* fields" if status not in (None, "ok") else ""
     return (f"{cal.image}: pitch {cal.pitch_deg:+.2f} deg, roll {cal.roll_deg:+.2f} deg, "
-            f"vfov {cal.vfov_deg:.2f} deg, focal {cal.focal_px:.1f} px ({cal.method})")
+            f"vfov {cal.vfov_deg:.2f} deg, focal {cal.focal_px:.1f} px ({cal.method}{note})")
 
 
 @command
@@ -140,6 +142,10 @@ def _setup_calibrator(args):
             return None
         if args.checkpoint:
             error(f"ctrlc {args.command}: --method classical: ignoring --checkpoint {args.checkpoint}")
+        ignored = [f"--{k} {getattr(args, k)}" for k, default in (("device", "cpu"), ("precision", "fp32"))
+                   if getattr(args, k, default) != default]
+        if ignored:
+            error(f"ctrlc {args.command}: {' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
         return method, None, C.PreprocessOptions(seed=args.seed, max_side=args.max_side or C.MAX_SIDE_PX)
     if args.device == "cuda":
         import torch
@@ -214,11 +220,11 @@ def run_calibrate(args) -> int:
         emit({"image": path, "error": msg})
 
     def finish(loaded, cal) -> None:
-        nonlocal done
+        """One JSON line per image; an overlay that cannot be written is an error of that image,
+        reported in the same line, which keeps the calibration."""
+        nonlocal done, failed
         cal.image = loaded.path
-        emit(cal.to_json_dict(include_lines=args.lines))
-        if out is not sys.stdout:
-            tqdm.write(_human(cal), file=sys.stdout)
+        record = cal.to_json_dict(include_lines=args.lines)
         if overlay_dir is not None:
             from ctrlc_viz.calibration import save_calibration_overlay
 
@@ -226,30 +232,49 @@ def run_calibrate(args) -> int:
             try:
                 save_calibration_overlay(target, loaded.rgb, cal)
             except OSError as err:
-                fail(loaded.path, f"{loaded.path}: cannot write overlay {target}: {err}")
-                return
-        done += 1
+                record["error"] = f"{loaded.path}: cannot write overlay {target}: {err}"
+        emit(record)
+        if out is not sys.stdout:
+            tqdm.write(_human(cal), file=sys.stdout)
+        if "error" in record:
+            failed += 1
+            error(f"ctrlc calibrate: {record['error']}")
+        else:
+            done += 1
 
-    pending: list = []  # (loaded, prepared) waiting for a batched forward
+    # (loaded, prepared) waiting for a batched forward, or (path, error message) of an input that
+    # failed meanwhile: flushed in input order, so the JSON lines follow the inputs.
+    pending: list = []
+
+    def fail_in_order(path: str, msg: str) -> None:
+        if pending:
+            pending.append((path, msg))
+        else:
+            fail(path, msg)
 
     def flush_batch() -> None:
         if not pending:
             return
+        batch = [p for _, p in pending if not isinstance(p, str)]
         try:
-            cals = calibrator.calibrate_prepared([p for _, p in pending])
+            cals = iter(calibrator.calibrate_prepared(batch))
+            problem = None
         except Exception as err:  # one failing batch must not stop the run
-            for loaded, _ in pending:
-                fail(loaded.path, f"{loaded.path}: network failed: {type(err).__name__}: {err}")
-        else:
-            for (loaded, _), cal in zip(pending, cals):
-                finish(loaded, cal)
+            problem = f"network failed: {type(err).__name__}: {err}"
+        for item, p in pending:
+            if isinstance(p, str):
+                fail(item, p)
+            elif problem:
+                fail(item.path, f"{item.path}: {problem}")
+            else:
+                finish(item, next(cals))
         pending.clear()
 
     try:
         bar = tqdm(inputs, desc="calibrate", unit="img", disable=args.no_progress or len(inputs) < 2, file=sys.stderr)
         for path, problem in bar:
             if problem:
-                fail(path, problem)
+                fail_in_order(path, problem)
                 continue
             try:
                 loaded = C.load_image(path, max_side)
@@ -260,11 +285,11 @@ def run_calibrate(args) -> int:
                     if len(pending) >= args.batch_size:
                         flush_batch()
             except C.ImageError as err:
-                fail(path, str(err))
+                fail_in_order(path, str(err))
             except MemoryError:
-                fail(path, f"{path}: out of memory")
+                fail_in_order(path, f"{path}: out of memory")
             except Exception as err:  # keep going past any single bad image
-                fail(path, f"{path}: {type(err).__name__}: {err}")
+                fail_in_order(path, f"{path}: {type(err).__name__}: {err}")
         flush_batch()
     finally:
         if out is not None and out is not sys.stdout:

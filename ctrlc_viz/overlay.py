@@ -72,12 +72,19 @@ def draw_point_or_direction(image_rgb: np.ndarray, point_px, direction_px, rgb, 
 
 
 def draw_legend(image_rgb: np.ndarray, entries: list[tuple[str, tuple]]) -> np.ndarray:
+    """Colour swatches and white text on a dimmed panel in the top-left corner."""
     out = image_rgb.copy()
+    if not entries:
+        return out
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.42
+    width = max(cv2.getTextSize(text, font, scale, 1)[0][0] for text, _ in entries)
+    x1, y1 = min(out.shape[1], 26 + width + 8), min(out.shape[0], 8 + 16 * len(entries) + 4)
+    panel = out[2:y1, 2:x1]
+    panel[:] = (panel.astype(np.float32) * 0.35).astype(out.dtype)  # dim what lies behind the text
     y = 18
     for text, rgb in entries:
         cv2.rectangle(out, (8, y - 10), (20, y + 2), tuple(int(c) for c in rgb), -1)
-        cv2.putText(out, text, (26, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 2, cv2.LINE_AA)
-        cv2.putText(out, text, (26, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (20, 20, 20), 1, cv2.LINE_AA)
+        cv2.putText(out, text, (26, y), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
         y += 16
     return out
 

@@ -86,6 +86,8 @@ def test_cli_bad_inputs_continue_and_exit_2(files, tmp_path, capsys, batch):
     assert any("1 image(s) calibrated, 4 failed" in s for s in err)
     recs = _records(out)
     assert len(recs) == 5
+    names = [r["image"].rsplit("/", 1)[-1] for r in recs]
+    assert names == ["missing.jpg", "truncated.jpg", "a.jpg", "text.jpg", "tiny.png"]  # input order, any batch size
     ok = [r for r in recs if "error" not in r]
     assert len(ok) == 1 and ok[0]["image"] == good  # the batch went on past the bad images
     for r in recs:
@@ -103,6 +105,41 @@ def test_cli_wrong_architecture_checkpoint(files, capsys):
     assert rc == 2
     err = [s for s in capsys.readouterr().err.splitlines() if s.strip()]
     assert len(err) == 1 and "checkpoint" in err[0]
+
+
+def test_cli_checkpoint_with_invalid_config_is_one_line(files, tmp_path, capsys):
+    state = torch.load(files / "tiny.pt", weights_only=True)
+    for i, config in enumerate(({**state["config"], "backbone": "resnet101"}, {**state["config"], "hidden_dim": "64"})):
+        path = tmp_path / f"bad{i}.pt"
+        torch.save({**state, "config": config}, path)
+        rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--checkpoint", str(path)])
+        assert rc == 2
+        err = [s for s in capsys.readouterr().err.splitlines() if s.strip()]
+        assert len(err) == 1 and "invalid model config" in err[0], err
+
+
+def test_cli_overlay_that_cannot_be_written_keeps_the_calibration(files, tmp_path, capsys):
+    (tmp_path / "ov" / "a.png").mkdir(parents=True)  # a folder where the overlay file should go
+    out = tmp_path / "out.jsonl"
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--checkpoint", str(files / "tiny.pt"),
+                   "--overlay", str(tmp_path / "ov"), "--json", str(out)])
+    assert rc == 2
+    (rec,) = _records(out)  # one line: the calibration and the overlay error
+    assert "overlay" in rec["error"] and all(k in rec for k in REQUIRED)
+    err = [s for s in capsys.readouterr().err.splitlines() if "overlay" in s]
+    assert len(err) == 1
+
+
+def test_cli_classical_reports_its_fallback_and_ignored_network_options(files, tmp_path, capsys):
+    if not C.classical_available():
+        pytest.skip("ctrlc_core.classical is not available")
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((240, 320, 3), 128, np.uint8))
+    rc = cli.main(["calibrate", str(blank), "--method", "classical", "--precision", "bf16"])
+    assert rc == 0
+    captured = capsys.readouterr()
+    assert "too_few_lines" in captured.out  # the human line says the values are a fallback
+    assert sum("--precision bf16" in s and "ignored" in s for s in captured.err.splitlines()) == 1
 
 
 def test_cli_without_checkpoint_says_so_and_uses_classical(files, tmp_path, capsys):
