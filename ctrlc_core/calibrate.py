@@ -233,22 +233,28 @@ def _check_container(path: Path, data_head: bytes, tail: bytes) -> None:
         raise ImageError(f"{path}: {problem}")
 
 
+@contextlib.contextmanager
+def _pillow_open(path: Path):
+    """``PIL.Image.open`` without Pillow's decompression-bomb limit and warnings (the size is
+    checked against ``MAX_PIXELS`` here). Raises ImportError without Pillow."""
+    from PIL import Image
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        old = Image.MAX_IMAGE_PIXELS
+        Image.MAX_IMAGE_PIXELS = None
+        try:
+            with Image.open(path) as im:
+                yield im
+        finally:
+            Image.MAX_IMAGE_PIXELS = old
+
+
 def _image_size(path: Path) -> tuple[int, int] | None:
     """(width, height) from the file header without decoding, or None if unknown."""
     try:
-        from PIL import Image
-    except ImportError:  # pragma: no cover
-        return None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            old = Image.MAX_IMAGE_PIXELS
-            Image.MAX_IMAGE_PIXELS = None
-            try:
-                with Image.open(path) as im:
-                    return im.size
-            finally:
-                Image.MAX_IMAGE_PIXELS = old
+        with _pillow_open(path) as im:
+            return im.size
     except Exception:
         return None
 
@@ -314,26 +320,17 @@ def _load_reduced_with_pillow(path: Path, max_side: int) -> np.ndarray | None:
     decoder holds two) and box-reduced by an integer factor to a long side >= ``max_side``;
     EXIF orientation applied as ``cv2.imread`` does. RGB uint8, or None if Pillow cannot."""
     try:
-        from PIL import Image, ImageOps
-    except ImportError:  # pragma: no cover
-        return None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            old = Image.MAX_IMAGE_PIXELS
-            Image.MAX_IMAGE_PIXELS = None
-            try:
-                with Image.open(path) as im:
-                    if im.getexif().get(0x0112, 1) != 1:  # EXIF orientation (a copy only then)
-                        im = ImageOps.exif_transpose(im)
-                    if im.mode != "RGB":
-                        im = im.convert("RGB")
-                    factor = max(1, max(im.size) // max_side)
-                    if factor > 1:
-                        im = im.reduce(factor)
-                    return np.asarray(im, dtype=np.uint8).copy()
-            finally:
-                Image.MAX_IMAGE_PIXELS = old
+        from PIL import ImageOps
+
+        with _pillow_open(path) as im:
+            if im.getexif().get(0x0112, 1) != 1:  # EXIF orientation (a copy only then)
+                im = ImageOps.exif_transpose(im)
+            if im.mode != "RGB":
+                im = im.convert("RGB")
+            factor = max(1, max(im.size) // max_side)
+            if factor > 1:
+                im = im.reduce(factor)
+            return np.asarray(im, dtype=np.uint8).copy()
     except Exception:
         return None
 
