@@ -286,6 +286,21 @@ def test_batch_equals_singles(calibrator, scene):
     assert calibrator.calibrate_batch([]) == []
 
 
+@pytest.mark.parametrize("precision", ["bf16", "mixed"])
+def test_fast_precisions_batch_equals_singles_with_padded_lines(tiny_model, scene, precision):
+    sparse = np.full_like(scene.image, 128)  # 4 line slots used: the batch pads the other 508
+    cv2.line(sparse, (100, 50), (120, 400), (255, 255, 255), 3)
+    cv2.line(sparse, (300, 200), (600, 220), (0, 0, 0), 3)
+    cal = C.Calibrator(tiny_model, precision=precision)
+    prepared = [cal.prepare(scene.image), cal.prepare(sparse)]
+    assert prepared[1].mask.sum() < prepared[0].mask.sum() == len(prepared[0].mask)
+    batch = cal.calibrate_prepared(prepared)
+    for b, p in zip(batch, prepared):
+        s = cal.calibrate_prepared([p])[0]
+        assert b.pitch_deg == pytest.approx(s.pitch_deg, abs=1e-3) and b.roll_deg == pytest.approx(s.roll_deg, abs=1e-3)
+        np.testing.assert_allclose(b.horizon_px, s.horizon_px, atol=1e-2)
+
+
 def test_bf16_calibrator_runs(tiny_model, scene):
     cal = C.Calibrator(tiny_model, precision="bf16").calibrate(scene.image)
     assert cal.precision == "bf16"
