@@ -184,30 +184,14 @@ class MaskSkippingAttention(MultiheadAttention):
 
 
 class Bf16ProductAttention(MaskSkippingAttention):
-    """Attention of the bf16 fast path: float32 projections (the caller runs it with autocast
-    off, inside :class:`Float32Transformer`), ``scaled_dot_product_attention`` on bfloat16
-    q, k, v, float32 output projection. Attention maps, when requested, come from the float32
-    explicit path of the parent class."""
+    """Attention of the bf16 fast path: float32 projections (it runs with autocast off, inside
+    :class:`Float32Transformer`) and ``scaled_dot_product_attention`` on bfloat16 q, k, v, whose
+    result returns to float32 for the output projection. Attention maps, when requested, come
+    from the float32 explicit path."""
 
-    def forward(self, query, key, value, key_padding_mask=None, need_weights=False):
-        if need_weights:
-            return super().forward(query, key, value, key_padding_mask, need_weights)
-        if key_padding_mask is not None and not bool(key_padding_mask.any()):
-            key_padding_mask = None
-        e = self.embed_dim
-        w, bias = self.in_proj_weight, self.in_proj_bias
-        if query is key:
-            q, k = F.linear(query, w[: 2 * e], bias[: 2 * e]).chunk(2, dim=-1)
-        else:
-            q = F.linear(query, w[:e], bias[:e])
-            k = F.linear(key, w[e: 2 * e], bias[e: 2 * e])
-        v = F.linear(value, w[2 * e:], bias[2 * e:])
-        q, k, v = (self._heads(t).to(torch.bfloat16) for t in (q, k, v))
-        mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
-        b, _, lq, _ = out.shape
-        out = out.transpose(1, 2).reshape(b, lq, e).to(query.dtype)
-        return self.out_proj(out), None
+    def _attend(self, q, k, v, mask, dropout_p):
+        bf16 = torch.bfloat16
+        return super()._attend(q.to(bf16), k.to(bf16), v.to(bf16), mask, dropout_p).to(q.dtype)
 
 
 def _ffn_fused(layer, x: torch.Tensor) -> torch.Tensor:

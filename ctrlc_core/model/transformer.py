@@ -55,6 +55,11 @@ class MultiheadAttention(nn.Module):
         b, n, _ = x.shape
         return x.view(b, n, self.num_heads, self.head_dim).transpose(1, 2)
 
+    def _attend(self, q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None, dropout_p: float) -> Tensor:
+        """softmax(q k^T / sqrt(d)) v without the weights: q (B,h,Lq,d), k and v (B,h,Lk,d),
+        mask (B,1,1,Lk) True = attend, or None -> (B,h,Lq,d)."""
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=dropout_p)
+
     def forward(self, query: Tensor, key: Tensor, value: Tensor,
                 key_padding_mask: Tensor | None = None,
                 need_weights: bool = False) -> tuple[Tensor, Tensor | None]:
@@ -84,7 +89,7 @@ class MultiheadAttention(nn.Module):
         else:
             attn = None
             mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
-            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)
+            out = self._attend(q, k, v, mask, p)
         b, _, lq, _ = out.shape
         out = out.transpose(1, 2).reshape(b, lq, e)
         return self.out_proj(out), attn
