@@ -282,7 +282,7 @@ def run_calibrate(args) -> int:
                     finish(loaded, C.classical_calibrate(loaded, seed=args.seed, options=options))
                 else:
                     pending.append((loaded, calibrator.prepare(loaded)))
-                    if len(pending) >= args.batch_size:
+                    if sum(not isinstance(p, str) for _, p in pending) >= args.batch_size:
                         flush_batch()
             except C.ImageError as err:
                 fail_in_order(path, str(err))
