@@ -117,7 +117,7 @@ def self_calibrated_lambda(lineset: L.LineSet, est: C.Estimate) -> float:
 
 def diagnose(name: str, records: list, grays: list, seed: int) -> dict:
     diffs, lams, linesets = [], [], []
-    for rec, gray in tqdm(list(zip(records, grays)), desc=name, leave=False):
+    for gray in tqdm(grays, desc=name, leave=False):
         ls = L.extract_lines(gray)
         est = C.estimate_from_lines(ls, seed=seed)
         rows = zenith_row_pitches_deg(ls, est)
