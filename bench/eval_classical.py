@@ -9,7 +9,8 @@
    panorama, seeded), scored per MANIFEST.tsv ``scene`` (indoor, outdoor, outdoor-natural).
    Skipped when the panorama module or the data is missing.
 
-Prints one markdown table (machine and date above it). Time is the whole ``classical.estimate``
+Prints one markdown table (machine and date above it), then per set the 95% bootstrap interval
+of the horizon AUC over its images (``metrics.horizon_auc_interval``). Time is the whole ``classical.estimate``
 call (LSD included): per York Urban image the median of ``--repeats`` calls, then the median over
 the images (panorama crops: one call each).
 """
@@ -30,6 +31,7 @@ from _common import machine, shared_data_dir  # noqa: E402
 
 from ctrlc_core import classical as C  # noqa: E402
 from ctrlc_core import evaluate as E  # noqa: E402
+from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core.data.formats import read_york_urban_csv  # noqa: E402
 
 GSV = dict(vfov_deg=(40.0, 80.0), pitch_deg=(-30.0, 40.0), roll_deg=(-20.0, 20.0))
@@ -100,7 +102,10 @@ def main() -> None:
     print()
     for name, res in results.items():
         s = res.summary
-        print(f"{name}: AUC@1/5/10° {auc_text(s)}; status {s['status']}")
+        hor = res.column("horizon_error")
+        lo, hi = M.horizon_auc_interval(hor[np.isfinite(hor)])
+        print(f"{name}: horizon AUC 95% bootstrap interval over the images {lo * 100:.1f}–{hi * 100:.1f}%; "
+              f"AUC@1/5/10° {auc_text(s)}; status {s['status']}")
     if args.json:
         args.json.write_text(json.dumps({k: {"summary": v.summary, "rows": v.rows} for k, v in results.items()}, indent=1, default=float))
 

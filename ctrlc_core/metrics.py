@@ -2,7 +2,8 @@
 inputs (pitch, roll, FoV) are radians, as everywhere in the core.
 
 VP directions (one-to-one matching), up direction, pitch, roll and FoV errors, the horizon error
-(max over the two image borders, over the image height) and its AUC on [0, 0.25], AUC@1/5/10°
+(max over the two image borders, over the image height), its AUC on [0, 0.25] and a bootstrap
+interval of that AUC over the images, AUC@1/5/10°
 (GeoCalib), mean/median summaries and line-classification accuracy (the paper's Table 3).
 """
 
@@ -97,6 +98,23 @@ def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
     x = np.append(e, max_error)
     y = np.append(np.arange(1, n + 1) / n, 1.0)
     return float(np.trapezoid(y, x) / max_error)
+
+
+def horizon_auc_interval(errors: np.ndarray, level: float = 0.95, resamples: int = 2000, seed: int = 0,
+                         max_error: float = 0.25) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``horizon_auc`` over the images: how much the AUC of this
+    many images moves with which images were drawn. (N,) errors -> (low, high) in [0, 1];
+    deterministic per seed. Empty input -> (NaN, NaN).
+    """
+    e = np.asarray(errors, dtype=np.float64).reshape(-1)
+    n = len(e)
+    if n == 0:
+        return float("nan"), float("nan")
+    draws = np.random.default_rng(seed).integers(0, n, size=(resamples, n))
+    aucs = np.array([horizon_auc(e[d], max_error) for d in draws])
+    tail = 100.0 * (1.0 - level) / 2.0
+    low, high = np.percentile(aucs, [tail, 100.0 - tail])
+    return float(low), float(high)
 
 
 def auc_at_deg(errors_deg: np.ndarray, thresholds=(1.0, 5.0, 10.0)) -> dict:

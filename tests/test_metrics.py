@@ -48,6 +48,19 @@ def test_horizon_auc_hand_cases():
     assert np.isnan(M.horizon_auc([]))
 
 
+
+def test_horizon_auc_interval_brackets_the_auc_and_narrows_with_more_images():
+    rng = np.random.default_rng(3)
+    few = rng.exponential(0.03, 50)
+    many = rng.exponential(0.03, 2000)
+    lo, hi = M.horizon_auc_interval(few)
+    assert lo < M.horizon_auc(few) < hi
+    lo2, hi2 = M.horizon_auc_interval(many, resamples=300)
+    assert hi2 - lo2 < 0.5 * (hi - lo)
+    assert M.horizon_auc_interval(few) == (lo, hi)  # deterministic per seed
+    assert M.horizon_auc_interval([0.02] * 10) == pytest.approx((0.92, 0.92))  # no spread, no interval
+    assert all(np.isnan(M.horizon_auc_interval([])))
+
 def test_auc_at_degrees_hand_cases():
     aucs = M.auc_at_deg([0.5, 2.0, 20.0])
     # t = 1: points (0,0), (0.5,1/3), (1,1/3): 0.5*(1/6) + 0.5*(1/3) = 0.25
