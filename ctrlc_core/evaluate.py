@@ -17,8 +17,8 @@ Per-image errors (``EvalResult.rows``): ``horizon_error`` (max over the two bord
 true up), ``zenith_error_deg`` (the predicted zenith VP back-projected with the TRUE intrinsics
 against the true zenith direction: the VP position alone, free of the focal estimate),
 ``pitch_error_deg``, ``roll_error_deg``, ``fov_error_deg``, ``time_s`` (the method call only), and
-``status``. ``EvalResult.summary`` has mean / median of each, the horizon AUC on [0, 0.25], AUC@1/5/10°
-of pitch, roll and FoV, and the status counts.
+``status``. ``EvalResult.summary`` has mean / median of each, the horizon AUC on [0, 0.25] and its
+95% bootstrap interval over the images, AUC@1/5/10° of pitch, roll and FoV, and the status counts.
 """
 
 from __future__ import annotations
@@ -128,6 +128,7 @@ def summarize(rows: list) -> dict:
     hor = col("horizon_error")
     hor = hor[np.isfinite(hor)]
     out["horizon_auc"] = M.horizon_auc(hor) if len(hor) else float("nan")
+    out["horizon_auc_interval"] = M.horizon_auc_interval(hor)
     for k in ("pitch_error_deg", "roll_error_deg", "fov_error_deg"):
         e = col(k)
         e = e[np.isfinite(e)]

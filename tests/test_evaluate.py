@@ -40,6 +40,7 @@ def test_missing_fields_give_nan_and_summary_uses_what_exists():
     s = res.summary
     assert s["n"] == 2 and s["up_error_deg"]["n"] == 1 and s["horizon_error"]["n"] == 2
     assert s["horizon_auc"] == pytest.approx(1.0) and s["time_s"]["median"] == pytest.approx(0.02)
+    assert s["horizon_auc_interval"] == pytest.approx((1.0, 1.0))
     assert s["status"] == {"ok": 1, "x": 1}
     assert s["pitch_auc"][1.0] == pytest.approx(1.0)
     with pytest.raises(ValueError):
