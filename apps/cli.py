@@ -459,8 +459,8 @@ def _print_summary(s: dict, method: str, fmt: str, n_items: int, failed: int) ->
     print(f"method: {method}, data: {fmt}, images: {s['n']} scored, {failed} failed of {n_items}")
     if np.isfinite(s["horizon_auc"]):
         lo, hi = s["horizon_auc_interval"]
-        print(f"horizon AUC: {s['horizon_auc'] * 100:.2f}% (95% bootstrap over the images: {lo * 100:.1f}–{hi * 100:.1f}%)"
-              f"   horizon error (/H): {mm('horizon_error')}")
+        interval = f" (95% bootstrap over the images: {lo * 100:.1f} to {hi * 100:.1f}%)" if np.isfinite(lo) else ""
+        print(f"horizon AUC: {s['horizon_auc'] * 100:.2f}%{interval}   horizon error (/H): {mm('horizon_error')}")
     for key, name in (("up_error_deg", "up"), ("zenith_error_deg", "zenith"), ("pitch_error_deg", "pitch"),
                       ("roll_error_deg", "roll"), ("fov_error_deg", "FoV")):
         if np.isfinite(s[key]["median"]):

@@ -103,7 +103,7 @@ def main() -> None:
     for name, res in results.items():
         s = res.summary
         hor = res.column("horizon_error")
-        lo, hi = M.horizon_auc_interval(hor[np.isfinite(hor)])
+        lo, hi = M.horizon_auc_interval(hor)
         print(f"{name}: horizon AUC 95% bootstrap interval over the images {lo * 100:.1f}–{hi * 100:.1f}%; "
               f"AUC@1/5/10° {auc_text(s)}; status {s['status']}")
     if args.json:

@@ -103,15 +103,22 @@ def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
 def horizon_auc_interval(errors: np.ndarray, level: float = 0.95, resamples: int = 2000, seed: int = 0,
                          max_error: float = 0.25) -> tuple[float, float]:
     """Percentile bootstrap interval of ``horizon_auc`` over the images: how much the AUC of this
-    many images moves with which images were drawn. (N,) errors -> (low, high) in [0, 1];
-    deterministic per seed. Empty input -> (NaN, NaN).
+    many images moves with which images were drawn. (N,) errors (non-finite ones are left out)
+    -> (low, high) in [0, 1]; deterministic per seed. Fewer than 2 finite errors -> (NaN, NaN).
     """
+    if not 0.0 < level < 1.0 or resamples < 1:
+        raise ValueError(f"need 0 < level < 1 and resamples >= 1, got level={level}, resamples={resamples}")
     e = np.asarray(errors, dtype=np.float64).reshape(-1)
+    e = e[np.isfinite(e)]
     n = len(e)
-    if n == 0:
+    if n < 2:
         return float("nan"), float("nan")
-    draws = np.random.default_rng(seed).integers(0, n, size=(resamples, n))
-    aucs = np.array([horizon_auc(e[d], max_error) for d in draws])
+    rng = np.random.default_rng(seed)
+    aucs = np.empty(resamples)
+    chunk = max(1, 2_000_000 // n)  # bounded memory for the index draws
+    for start in range(0, resamples, chunk):
+        draws = rng.integers(0, n, size=(min(chunk, resamples - start), n))
+        aucs[start:start + len(draws)] = [horizon_auc(e[d], max_error) for d in draws]
     tail = 100.0 * (1.0 - level) / 2.0
     low, high = np.percentile(aucs, [tail, 100.0 - tail])
     return float(low), float(high)

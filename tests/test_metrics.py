@@ -58,8 +58,14 @@ def test_horizon_auc_interval_brackets_the_auc_and_narrows_with_more_images():
     lo2, hi2 = M.horizon_auc_interval(many, resamples=300)
     assert hi2 - lo2 < 0.5 * (hi - lo)
     assert M.horizon_auc_interval(few) == (lo, hi)  # deterministic per seed
+    lo50, hi50 = M.horizon_auc_interval(few, level=0.5)
+    assert lo < lo50 < M.horizon_auc(few) < hi50 < hi
+    assert M.horizon_auc_interval(np.append(few, [np.nan, np.inf])) == (lo, hi)  # non-finite errors left out
     assert M.horizon_auc_interval([0.02] * 10) == pytest.approx((0.92, 0.92))  # no spread, no interval
     assert all(np.isnan(M.horizon_auc_interval([])))
+    assert all(np.isnan(M.horizon_auc_interval([0.05])))
+    with pytest.raises(ValueError):
+        M.horizon_auc_interval(few, level=1.5)
 
 def test_auc_at_degrees_hand_cases():
     aucs = M.auc_at_deg([0.5, 2.0, 20.0])
