@@ -1,6 +1,6 @@
 """bench/diagnose_distortion.py: on exact Manhattan line scenes with a known division-model
 distortion, the row-split test sees the bowing and the self-calibration recovers λ; without
-distortion both stay near zero."""
+distortion every row group gives the true pitch and λ stays at zero."""
 
 import sys
 from pathlib import Path
@@ -41,20 +41,21 @@ def test_distort_and_undistort_are_inverse():
         np.testing.assert_allclose(D.undistort_division(distort_division(segs, lam), lam), segs, atol=1e-12)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, 1, 2])
 def test_self_calibration_recovers_barrel_distortion_and_finds_none_without(seed):
-    for lam_true in (-0.008, 0.0):
+    # -0.006 and -0.008 lie between grid points (step 0.0025): only the parabolic step gets within 1e-4.
+    for lam_true in (-0.008, -0.006, 0.0):
         ls = distorted_scene(lam_true, seed)
         est = C.estimate_from_lines(ls, seed=0)
         assert est.status == "ok"
-        assert abs(D.self_calibrated_lambda(ls, est) - lam_true) < 0.0015
+        assert abs(D.self_calibrated_lambda(ls, est) - lam_true) < 1e-4
 
 
 def test_row_split_sees_the_bowing_of_vertical_lines():
-    diffs = {}
-    for lam in (-0.008, 0.0):
-        ls = distorted_scene(lam)
-        rows = D.zenith_row_pitches_deg(ls, C.estimate_from_lines(ls, seed=0))
-        diffs[lam] = rows["top"] - rows["bottom"]
-    assert abs(diffs[0.0]) < 0.2
-    assert diffs[-0.008] > 1.0  # barrel: upper fragments lean in at the top, as on York Urban
+    pitch_deg = 10.0
+    straight = distorted_scene(0.0, pitch=pitch_deg)
+    rows = D.zenith_row_pitches_deg(straight, C.estimate_from_lines(straight, seed=0))
+    assert [rows[k] for k in ("top", "middle", "bottom")] == pytest.approx([pitch_deg] * 3, abs=0.1)
+    bowed = distorted_scene(-0.008, pitch=pitch_deg)
+    rows = D.zenith_row_pitches_deg(bowed, C.estimate_from_lines(bowed, seed=0))
+    assert rows["top"] - rows["bottom"] > 1.0  # barrel: upper fragments lean in at the top, as on York Urban
