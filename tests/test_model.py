@@ -55,9 +55,10 @@ def test_output_shapes_and_ranges(model, images):
     assert {k: tuple(v.shape) for k, v in out.layers.items()} == {
         "zvp": (L, B, 3), "fovy": (L, B, 1), "hl": (L, B, 3),
         "vline_logits": (L, B, N, 1), "hline_logits": (L, B, N, 1)}
-    assert out.attention["enc_self"].shape == (B, cfg.enc_layers, nh, 2, 3, 2, 3)
-    assert out.attention["dec_self"].shape == (B, L, nh, t, t)
-    assert out.attention["dec_cross"].shape == (B, L, nh, t, 2, 3)
+    # layer first, like the per-layer outputs
+    assert out.attention["enc_self"].shape == (cfg.enc_layers, B, nh, 2, 3, 2, 3)
+    assert out.attention["dec_self"].shape == (L, B, nh, t, t)
+    assert out.attention["dec_cross"].shape == (L, B, nh, t, 2, 3)
     # probabilities over the source axes
     one = torch.ones(())
     assert torch.allclose(out.attention["enc_self"].sum((-2, -1)), one, atol=1e-5)

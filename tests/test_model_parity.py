@@ -76,7 +76,7 @@ def test_outputs_match_official(outputs, tiny_npz, path):
 
 def test_attention_matches_official(outputs, tiny_npz):
     out = outputs[0]
-    heads = get_config("official-tiny").nheads
+    heads = get_config("official-tiny").nheads  # layer first (2 layers), then batch (2 images)
     assert out.attention["enc_self"].shape == (2, 2, heads, 4, 5, 4, 5)
     assert out.attention["dec_self"].shape == (2, 2, heads, 27, 27)
     assert out.attention["dec_cross"].shape == (2, 2, heads, 27, 4, 5)
@@ -84,7 +84,7 @@ def test_attention_matches_official(outputs, tiny_npz):
         assert v.shape == tiny_npz[f"attention/{k}"].shape, k
         assert _max_err(v, tiny_npz[f"attention/{k}"]) <= TOL, k
     # padded lines (sample 1, lines 16..23 -> tokens 19..26) receive no attention
-    assert out.attention["dec_self"][1, :, :, :, 19:].abs().max() == 0
+    assert out.attention["dec_self"][:, 1, :, :, 19:].abs().max() == 0
 
 
 def test_fast_path_equals_explicit_path(outputs):

@@ -20,6 +20,10 @@ from .transformer import Transformer
 from ..lines import structure_tensor  # (..., 3) -> (..., 6), official or paper order
 
 HEAD_KEYS = ("zvp", "fovy", "hl", "vline_logits", "hline_logits")
+# The decoder's tokens, in order: the three learned queries, then one token per line slot.
+QUERY_NAMES = ("zenith", "fov", "horizon")
+TOKEN_ORDER = QUERY_NAMES + ("lines...",)
+NUM_QUERY_TOKENS = len(QUERY_NAMES)
 
 
 @dataclass
@@ -32,11 +36,12 @@ class CTRLCOutput:
     layers: dict with the same keys stacked over EVERY decoder layer (zvp (L,B,3), fovy (L,B,1),
         hl (L,B,3), vline_logits / hline_logits (L,B,N,1)); ``layers[k][-1]`` is the final
         output. None when called with ``return_layers=False``.
-    attention: None unless ``return_attention=True``; then per-head probabilities with
-        T = 3 + N decoder tokens (queries first), h x w the feature-map size:
-        ``enc_self`` (B,L_enc,heads,h,w,h,w) target (h,w) by source (h,w);
-        ``dec_self`` (B,L_dec,heads,T,T); ``dec_cross`` (B,L_dec,heads,T,h,w).
-        ``.mean(2)`` gives the head-averaged maps that the official code returns.
+    attention: None unless ``return_attention=True``; then per-head probabilities, layer first
+        like ``layers``, with T = 3 + N decoder tokens in ``TOKEN_ORDER`` (the zenith, FoV and
+        horizon queries, then the lines), h x w the feature-map size:
+        ``enc_self`` (L_enc,B,heads,h,w,h,w) target (h,w) by source (h,w);
+        ``dec_self`` (L_dec,B,heads,T,T) target by source; ``dec_cross`` (L_dec,B,heads,T,h,w).
+        :meth:`official_attention` gives the official head-averaged, batch-first maps.
     """
 
     zvp: Tensor
@@ -62,9 +67,8 @@ class CTRLCOutput:
         (B,L_enc,h,w,h,w), ``dec_self_attns`` (B,L_dec,T,T), ``dec_cross_attns`` (B,L_dec,T,h,w)."""
         if self.attention is None:
             raise ValueError("run the model with return_attention=True")
-        a = self.attention
-        return {"enc_attns": a["enc_self"].mean(2), "dec_self_attns": a["dec_self"].mean(2),
-                "dec_cross_attns": a["dec_cross"].mean(2)}
+        return {name: self.attention[key].mean(2).transpose(0, 1)
+                for name, key in (("enc_attns", "enc_self"), ("dec_self_attns", "dec_self"), ("dec_cross_attns", "dec_cross"))}
 
 
 class CTRLC(nn.Module):

@@ -280,8 +280,8 @@ class Transformer(nn.Module):
         Returns:
             hs (L,B,Q+N,E) normalised decoder outputs (L = decoder layers, or 1 if not
             ``return_intermediate``), memory (B,E,h,w), and with ``need_weights`` a dict of
-            per-head attention: ``enc_self`` (B,L_enc,heads,h,w,h,w), ``dec_self``
-            (B,L_dec,heads,Q+N,Q+N), ``dec_cross`` (B,L_dec,heads,Q+N,h,w); else None.
+            per-head attention, layer first like ``hs``: ``enc_self`` (L_enc,B,heads,h,w,h,w),
+            ``dec_self`` (L_dec,B,heads,Q+N,Q+N), ``dec_cross`` (L_dec,B,heads,Q+N,h,w); else None.
         """
         b, c, h, w = src.shape
         nq = query_embed.shape[0]
@@ -306,12 +306,12 @@ class Transformer(nn.Module):
         t = tgt.shape[1]
         nh = self.nhead
         if enc_attns:
-            enc = torch.stack(enc_attns, dim=1).reshape(b, len(enc_attns), nh, h, w, h, w)
+            enc = torch.stack(enc_attns).reshape(len(enc_attns), b, nh, h, w, h, w)
         else:
-            enc = src.new_zeros(b, 0, nh, h, w, h, w)
-        attention = {
+            enc = src.new_zeros(0, b, nh, h, w, h, w)
+        attention = {  # layer first, as hs and the per-layer outputs
             "enc_self": enc,
-            "dec_self": torch.stack(self_attns, dim=1),  # (B,L,heads,T,T)
-            "dec_cross": torch.stack(cross_attns, dim=1).reshape(b, len(cross_attns), nh, t, h, w),
+            "dec_self": torch.stack(self_attns),  # (L,B,heads,T,T)
+            "dec_cross": torch.stack(cross_attns).reshape(len(cross_attns), b, nh, t, h, w),
         }
         return hs, memory, attention
