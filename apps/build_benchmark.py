@@ -10,8 +10,11 @@ count is printed at the end. See ``ctrlc_core/data/benchmark_builder.py`` and do
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+
+from tqdm import tqdm
 
 from ctrlc_core.data import benchmark_builder as B
 from ctrlc_core.data.formats import DatasetFormatError
@@ -60,13 +63,37 @@ def main(argv=None) -> int:
     if not B.list_panoramas(args.pano_dir):
         sys.stderr.write(f"build_benchmark: error: no images in {args.pano_dir}\n")
         return 2
+    bars: dict = {}
+    reported: set = set()
+
+    def progress(stage: str, done: int, total: int, report: B.BuildReport) -> None:
+        for path, reason in report.skipped:
+            if path not in reported:
+                reported.add(path)
+                tqdm.write(f"skipped {path}: {reason}", file=sys.stderr)
+        if args.quiet:
+            return
+        if stage not in bars:
+            desc = "checking panoramas" if stage == "check" else f"{args.protocol} crops"
+            bars[stage] = tqdm(total=total, desc=desc, unit="pano", file=sys.stderr)
+        bar = bars[stage]
+        bar.update(done - bar.n)
+        if stage == "crop":
+            bar.set_postfix(crops=report.crops, skipped=len(report.skipped))
+        if done == total:
+            bar.close()
+
     try:
         report = B.build_benchmark(args.pano_dir, args.out_dir, args.protocol, args.crops_per_pano, tuple(args.size),
                                    tuple(args.split), args.seed, args.write_lines, args.param_list, args.max_tries,
-                                   progress=not args.quiet)
+                                   progress=progress)
     except (DatasetFormatError, ValueError) as err:
         sys.stderr.write(f"build_benchmark: error: {err}\n")
         return 2
+    finally:
+        for bar in bars.values():
+            bar.close()
+    (args.out_dir / "build_report.json").write_text(json.dumps(report.as_dict(), indent=1))
     used = len(report.panoramas)
     print(f"wrote {report.crops} crops from {used} panoramas to {report.out_dir} "
           f"(train {report.rows['train']}, val {report.rows['val']}, test {report.rows['test']})")

@@ -17,13 +17,10 @@ Adding a subcommand is one function decorated with ``@command`` that adds its pa
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
-
-from ctrlc_core.data.formats import IMAGE_SUFFIXES
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -51,28 +48,6 @@ def error(msg: str) -> None:
 # ---------------------------------------------------------------------------------------------
 # calibrate
 # ---------------------------------------------------------------------------------------------
-
-
-def expand_inputs(args: list[str]) -> list[tuple[str, str | None]]:
-    """Files, folders and globs -> ``[(path, error or None)]`` in order. A folder gives its image
-    files (sorted, not recursive); a glob that matches nothing, or an empty folder, gives an
-    error entry; a missing file is kept (it fails with 'file not found')."""
-    out: list[tuple[str, str | None]] = []
-    for a in args:
-        p = Path(a)
-        if p.is_dir():
-            files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
-            if not files:
-                out.append((a, f"{a}: no image files in this folder"))
-            out.extend((str(f), None) for f in files)
-        elif not p.exists() and glob.has_magic(a):
-            matches = sorted(glob.glob(a))
-            if not matches:
-                out.append((a, f"{a}: no files match"))
-            out.extend((m, None) for m in matches if not Path(m).is_dir())
-        else:
-            out.append((a, None))
-    return out
 
 
 def _overlay_path(folder: Path, image: str, used: set[str]) -> Path:
@@ -119,50 +94,24 @@ def add_calibrate(sub) -> None:
 
 
 def _setup_calibrator(args):
-    """-> (method, Calibrator or None for the classical method, PreprocessOptions), or None after
-    a one-line error."""
+    """-> the calibrator of ``calibrate.build_calibrator`` for the parsed options (its notes on
+    stderr), or None after a one-line error."""
     from ctrlc_core import calibrate as C
+    from ctrlc_core.imageio import MAX_SIDE_PX, MIN_SIDE_PX
+    from ctrlc_core.preprocess import PreprocessOptions
 
-    if args.max_side is not None and args.max_side < C.MIN_SIDE_PX:
-        error(f"ctrlc {args.command}: --max-side must be at least {C.MIN_SIDE_PX}")
+    if args.max_side is not None and args.max_side < MIN_SIDE_PX:
+        error(f"ctrlc {args.command}: --max-side must be at least {MIN_SIDE_PX}")
         return None
-
-    method = args.method
-    if method == "network" and not args.checkpoint:
-        error(f"ctrlc {args.command}: --method network needs --checkpoint PATH (no trained weights are bundled)")
-        return None
-    if not args.checkpoint:
-        method = "classical"
-        error(f"ctrlc {args.command}: no trained weights given (--checkpoint); using the classical line-based estimator")
-    elif method is None:
-        method = "network"
-    if method == "classical":
-        if not C.classical_available():
-            error(f"ctrlc {args.command}: the classical estimator (ctrlc_core.classical) is not available")
-            return None
-        if args.checkpoint:
-            error(f"ctrlc {args.command}: --method classical: ignoring --checkpoint {args.checkpoint}")
-        ignored = [f"--{k} {getattr(args, k)}" for k, default in (("device", "cpu"), ("precision", "fp32"))
-                   if getattr(args, k, default) != default]
-        if ignored:
-            error(f"ctrlc {args.command}: {' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
-        return method, None, C.PreprocessOptions(seed=args.seed, max_side=args.max_side or C.MAX_SIDE_PX)
-    if args.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            error(f"ctrlc {args.command}: --device cuda requested but CUDA is not available")
-            return None
+    options = PreprocessOptions(seed=args.seed, max_side=args.max_side or MAX_SIDE_PX)
     try:
-        model, _ = C.load_model(args.checkpoint, args.config)
-        opts = C.PreprocessOptions(seed=args.seed, max_side=args.max_side or C.MAX_SIDE_PX,
-                                   num_lines=model.config.max_lines)
-        cal = C.Calibrator(model, device=args.device, precision=args.precision, checkpoint=args.checkpoint,
-                           options=opts, copy_model=False)
-    except C.CheckpointLoadError as err:
+        calibrator, notes = C.build_calibrator(args.checkpoint, args.method, args.config, args.device, args.precision, options)
+    except (ValueError, C.CheckpointLoadError) as err:
         error(f"ctrlc {args.command}: {err}")
         return None
-    return method, cal, cal.options
+    for note in notes:
+        error(f"ctrlc {args.command}: {note}")
+    return calibrator
 
 
 def _open_output(path: str | None, command_name: str):
@@ -181,17 +130,15 @@ def _open_output(path: str | None, command_name: str):
 def run_calibrate(args) -> int:
     from tqdm import tqdm
 
-    from ctrlc_core import calibrate as C
+    from ctrlc_core.calibrate import calibrate_paths
+    from ctrlc_core.imageio import expand_inputs
 
     if args.batch_size < 1:
         error("ctrlc calibrate: --batch-size must be at least 1")
         return EXIT_BAD_INPUT
-    setup = _setup_calibrator(args)
-    if setup is None:
+    calibrator = _setup_calibrator(args)
+    if calibrator is None:
         return EXIT_BAD_INPUT
-    method, calibrator, options = setup
-    max_side = options.max_side
-
     overlay_dir = None
     if args.overlay:
         overlay_dir = Path(args.overlay)
@@ -207,91 +154,34 @@ def run_calibrate(args) -> int:
     inputs = expand_inputs(args.images)
     failed = done = 0
     used_names: set[str] = set()
-
-    def emit(obj: dict) -> None:
-        if out is not None:
-            out.write(json.dumps(obj, allow_nan=False) + "\n")
-            out.flush()
-
-    def fail(path: str, msg: str) -> None:
-        nonlocal failed
-        failed += 1
-        error(f"ctrlc calibrate: {msg}")
-        emit({"image": path, "error": msg})
-
-    def finish(loaded, cal) -> None:
-        """One JSON line per image; an overlay that cannot be written is an error of that image,
-        reported in the same line, which keeps the calibration."""
-        nonlocal done, failed
-        cal.image = loaded.path
-        record = cal.to_json_dict(include_lines=args.lines)
-        if overlay_dir is not None:
-            from ctrlc_viz.calibration import save_calibration_overlay
-
-            target = _overlay_path(overlay_dir, loaded.path, used_names)
-            try:
-                save_calibration_overlay(target, loaded.rgb, cal)
-            except OSError as err:
-                record["error"] = f"{loaded.path}: cannot write overlay {target}: {err}"
-        emit(record)
-        if out is not sys.stdout:
-            tqdm.write(_human(cal), file=sys.stdout)
-        if "error" in record:
-            failed += 1
-            error(f"ctrlc calibrate: {record['error']}")
-        else:
-            done += 1
-
-    # (loaded, prepared) waiting for a batched forward, or (path, error message) of an input that
-    # failed meanwhile: flushed in input order, so the JSON lines follow the inputs.
-    pending: list = []
-
-    def fail_in_order(path: str, msg: str) -> None:
-        if pending:
-            pending.append((path, msg))
-        else:
-            fail(path, msg)
-
-    def flush_batch() -> None:
-        if not pending:
-            return
-        batch = [p for _, p in pending if not isinstance(p, str)]
-        try:
-            cals = iter(calibrator.calibrate_prepared(batch))
-            problem = None
-        except Exception as err:  # one failing batch must not stop the run
-            problem = f"network failed: {type(err).__name__}: {err}"
-        for item, p in pending:
-            if isinstance(p, str):
-                fail(item, p)
-            elif problem:
-                fail(item.path, f"{item.path}: {problem}")
-            else:
-                finish(item, next(cals))
-        pending.clear()
-
+    bar = tqdm(total=len(inputs), desc="calibrate", unit="img", disable=args.no_progress or len(inputs) < 2, file=sys.stderr)
     try:
-        bar = tqdm(inputs, desc="calibrate", unit="img", disable=args.no_progress or len(inputs) < 2, file=sys.stderr)
-        for path, problem in bar:
-            if problem:
-                fail_in_order(path, problem)
-                continue
-            try:
-                loaded = C.load_image(path, max_side)
-                if method == "classical":
-                    finish(loaded, C.classical_calibrate(loaded, seed=args.seed, options=options))
-                else:
-                    pending.append((loaded, calibrator.prepare(loaded)))
-                    if sum(not isinstance(p, str) for _, p in pending) >= args.batch_size:
-                        flush_batch()
-            except C.ImageError as err:
-                fail_in_order(path, str(err))
-            except MemoryError:
-                fail_in_order(path, f"{path}: out of memory")
-            except Exception as err:  # keep going past any single bad image
-                fail_in_order(path, f"{path}: {type(err).__name__}: {err}")
-        flush_batch()
+        for result in calibrate_paths(inputs, calibrator, batch_size=args.batch_size):
+            bar.update(1)
+            if result.ok:
+                record = result.calibration.to_json_dict(include_lines=args.lines)
+                if overlay_dir is not None:  # an overlay that cannot be written fails this image, in its one line
+                    from ctrlc_viz.calibration import save_calibration_overlay
+
+                    target = _overlay_path(overlay_dir, result.path, used_names)
+                    try:
+                        save_calibration_overlay(target, result.image.rgb, result.calibration)
+                    except OSError as err:
+                        record["error"] = f"{result.path}: cannot write overlay {target}: {err}"
+                if out is not sys.stdout:
+                    tqdm.write(_human(result.calibration), file=sys.stdout)
+            else:
+                record = {"image": result.path, "error": result.error}
+            if out is not None:
+                out.write(json.dumps(record, allow_nan=False) + "\n")
+                out.flush()
+            if "error" in record:
+                failed += 1
+                error(f"ctrlc calibrate: {record['error']}")
+            else:
+                done += 1
     finally:
+        bar.close()
         if out is not None and out is not sys.stdout:
             out.close()
     if len(inputs) > 1 or failed:
@@ -303,11 +193,9 @@ def run_calibrate(args) -> int:
 # evaluate
 # ---------------------------------------------------------------------------------------------
 
-DATA_FORMATS = ("auto", "yud", "official", "hlw", "ecd")
-
-
 @command
 def add_evaluate(sub) -> None:
+    from ctrlc_core.data.formats import DATA_FORMATS
     from ctrlc_core.model import config_names
 
     p = sub.add_parser("evaluate", help="score a method on a dataset with ground truth",
@@ -332,99 +220,56 @@ def add_evaluate(sub) -> None:
     p.set_defaults(func=run_evaluate)
 
 
-def _detect_format(path: Path) -> str:
-    if path.is_dir():
-        if (path / "cameraParameters.mat").exists():
-            return "yud"
-        if any(path.glob("*hor.mat")):
-            return "ecd"
-        raise ValueError(f"{path}: a folder that is neither York Urban (.mat layout) nor ECD")
-    with open(path, newline="") as fh:
-        first = fh.readline()
-    if first.startswith("name,index,width"):
-        return "yud"
-    n = len(first.rstrip("\n").split(","))
-    if n >= 10:
-        return "official"
-    if n == 5:
-        return "hlw"
-    raise ValueError(f"{path}: cannot tell the format from its first line; pass --format")
-
-
-def _evaluation_records(args):
-    """-> list of (EvalRecord or None, ImageRecord or None): York Urban gives EvalRecords with the
-    true intrinsics directly; other formats give ImageRecords converted once each image is read."""
-    from ctrlc_core.data import formats as F
-    from ctrlc_core.evaluate import records_from_york_urban
-
-    path = Path(args.data)
-    if not path.exists():
-        raise ValueError(f"{path}: not found")
-    fmt = _detect_format(path) if args.format == "auto" else args.format
-    if fmt == "yud":
-        yud = F.read_york_urban_csv(path) if path.suffix == ".csv" else F.read_york_urban_mat(path)
-        return fmt, [(r, None) for r in records_from_york_urban(yud)]
-    if fmt == "official":
-        recs = F.load_official_list(path, root=args.root, image_size=None)
-    elif fmt == "hlw":
-        recs = F.load_hlw(path, image_root=args.root)
-    else:
-        recs = F.load_ecd(path)
-    return fmt, [(None, r) for r in recs]
-
-
 def run_evaluate(args) -> int:
+    import time
+
     from tqdm import tqdm
 
-    from ctrlc_core import calibrate as C
-    from ctrlc_core.data.formats import DatasetFormatError
+    from ctrlc_core.data.formats import DatasetFormatError, load_records
     from ctrlc_core.evaluate import evaluate_predictions, record_from_image_record
+    from ctrlc_core.imageio import ImageError, load_image
+    from ctrlc_core.jsonable import json_ready
 
     try:
-        fmt, items = _evaluation_records(args)
-    except (ValueError, OSError, DatasetFormatError) as err:
+        fmt, records = load_records(args.data, args.format, args.root)
+    except (DatasetFormatError, OSError) as err:
         error(f"ctrlc evaluate: {err}")
         return EXIT_BAD_INPUT
     if args.limit is not None:
-        items = items[: max(0, args.limit)]
-    if not items:
+        records = records[: max(0, args.limit)]
+    if not records:
         error(f"ctrlc evaluate: no images in {args.data}")
         return EXIT_BAD_INPUT
-    setup = _setup_calibrator(args)
-    if setup is None:
+    calibrator = _setup_calibrator(args)
+    if calibrator is None:
         return EXIT_BAD_INPUT
-    method, calibrator, options = setup
+    method = calibrator.method
 
     out = _open_output(args.json, "evaluate")
     if out is False:
         return EXIT_BAD_INPUT
-    preds, records, times, failed = [], [], [], 0
-    import time
-
+    preds, scored, times, failed = [], [], [], 0
+    result = None
     try:
-        for ev, rec in tqdm(items, desc=f"evaluate {method}", unit="img", disable=args.no_progress, file=sys.stderr):
-            path = str(ev.image_path if ev is not None else rec.image_path)
+        for rec in tqdm(records, desc=f"evaluate {method}", unit="img", disable=args.no_progress, file=sys.stderr):
             try:
-                loaded = C.load_image(path, options.max_side)
-                if ev is None:
-                    ev = record_from_image_record(rec.with_size(loaded.width, loaded.height))
+                loaded = load_image(rec.image_path, calibrator.options.max_side)
+                rec = record_from_image_record(rec.with_size(loaded.width, loaded.height))
                 t = time.perf_counter()
-                cal = (C.classical_calibrate(loaded, seed=args.seed, options=options) if method == "classical"
-                       else calibrator.calibrate(loaded))
+                cal = calibrator.calibrate(loaded)
                 times.append(time.perf_counter() - t)
-            except (C.ImageError, ValueError, OSError) as err:
+            except (ImageError, ValueError, OSError) as err:
                 failed += 1
                 error(f"ctrlc evaluate: {err}")
                 continue
-            cal.status = cal.extras.get("classical_status", "ok")  # the network has no fallback status
             preds.append(cal)
-            records.append(ev)
-        result = evaluate_predictions(preds, records, times) if preds else None
+            scored.append(rec)
+        result = evaluate_predictions(preds, scored, times) if preds else None
         if out is not None and result is not None:
             for row in result.rows:
-                out.write(json.dumps(_json_ready(row), allow_nan=False) + "\n")
-            out.write(json.dumps(_json_ready({"summary": result.summary, "method": method, "format": fmt,
-                                              "checkpoint": args.checkpoint, "failed": failed}), allow_nan=False) + "\n")
+                out.write(json.dumps(json_ready(row), allow_nan=False) + "\n")
+            out.write(json.dumps(json_ready({"summary": result.summary, "method": method, "format": fmt,
+                                             "checkpoint": args.checkpoint, "failed": failed}), allow_nan=False) + "\n")
             out.flush()
     finally:
         if out is not None and out is not sys.stdout:
@@ -432,21 +277,8 @@ def run_evaluate(args) -> int:
     if result is None:
         error("ctrlc evaluate: no image could be evaluated")
         return EXIT_BAD_INPUT
-    _print_summary(result.summary, method, fmt, len(items), failed)
+    _print_summary(result.summary, method, fmt, len(records), failed)
     return EXIT_BAD_INPUT if failed else EXIT_OK
-
-
-def _json_ready(obj):
-    """NaN -> None (strict JSON), numpy scalars -> Python, recursively."""
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_ready(v) for v in obj]
-    if hasattr(obj, "item"):
-        obj = obj.item()
-    if isinstance(obj, float) and obj != obj:
-        return None
-    return obj
 
 
 def _print_summary(s: dict, method: str, fmt: str, n_items: int, failed: int) -> None:

@@ -20,7 +20,7 @@ from ctrlc_core import camera
 from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
 from ctrlc_core.demo_scene import load_demo_scene
-from ctrlc_core.imagefile import truncation_problem
+from ctrlc_core.imageio import read_rgb
 from ctrlc_viz import colors, overlay
 
 
@@ -46,14 +46,7 @@ def load_input(args) -> tuple[np.ndarray, camera.CameraGeometry, str]:
         raise ValueError(f"--image needs its ground truth: missing {', '.join('--' + m.replace('_', '-') for m in missing)}")
     if not args.image.is_file():
         raise ValueError(f"image not found: {args.image}")
-    problem = truncation_problem(args.image)
-    if problem:
-        raise ValueError(f"{args.image}: {problem}")
-    image = cv2.imread(str(args.image), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise ValueError(f"not a readable image: {args.image}")
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    image = read_rgb(args.image)  # ImageError (a ValueError) names the file
     h, w = image.shape[:2]
     if not 10 <= args.vfov_deg <= 170:
         raise ValueError(f"--vfov-deg must be in [10, 170], got {args.vfov_deg}")

@@ -1,31 +1,20 @@
 """Single-image calibration: image in, pitch / roll / FoV / horizon / zenith VP out.
 
-``Calibrator`` wraps a CTRL-C network (``ctrlc_core.model``) with the official inference
-pipeline; ``classical_calibrate`` wraps the weight-free estimator (``ctrlc_core.classical``). Both
-return a :class:`Calibration`.
+``Calibrator`` wraps a CTRL-C network (``ctrlc_core.model``) with the official inference pipeline
+(``preprocess.py``, shared with training); ``ClassicalCalibrator`` wraps the weight-free estimator
+(``ctrlc_core.classical``) on the same segments. Both return a
+:class:`~ctrlc_core.calibration.Calibration`, and :func:`calibrate_paths` runs either over many
+files in input order, carrying on past bad images (what the CLI and the viewers use).
 
-Pipeline of the network route (official ``datasets/*_dataset.py`` + ``test.py`` of
-jwlee-vcl/CTRL-C, and this project's ``data/dataset.py`` used for training):
-
-1. The image is read as RGB. Images larger than ``max_side`` px (default 2048) are processed
-   on a downscaled working copy (JPEGs are decoded directly at 1/2, 1/4 or 1/8 size); every
-   output is still in ORIGINAL pixel coordinates and normalized with the original size.
-2. The network input is the image resized to ``input_size`` (512x512, aspect not kept, OpenCV
-   bilinear, as official), scaled to [0, 1] and ImageNet-normalized.
-3. LSD segments (``ctrlc_core.lines``) of at least ``min_length_px`` (10) original pixels, in
-   normalized coordinates of the original image, length-weighted sampled to ``num_lines`` (512)
-   with a validity mask (seeded; the official code used the global numpy RNG), turned into unit
-   lines ``p0 x p1``. The structure tensor (and its order) is applied inside the network, per
-   the model config.
-4. Outputs: the network predicts the zenith VP (``zvp``), the vertical FoV (``fovy``, radians)
-   and the horizon line (``hl``) with separate heads. As in the official evaluation
-   (``test.py``: ``compute_up_vector(pred_zvp, pred_fovy)`` for the up vector, pitch and roll;
-   ``compute_hl_np(pred_hl)`` for the horizon error), **pitch and roll come from the zenith VP and
-   the FoV** (``camera.pitch_roll_from_zenith_vp``) and **the horizon comes from the horizon head**.
-   The two heads are not forced to agree; ``extras["horizon_pitch_deg"]``,
-   ``extras["horizon_roll_deg"]`` (pitch and roll implied by the horizon head with the same FoV)
-   and ``extras["zenith_horizon_angle_deg"]`` (angle between the two up vectors) show how far
-   they disagree.
+Outputs of the network route: the network predicts the zenith VP (``zvp``), the vertical FoV
+(``fovy``, radians) and the horizon line (``hl``) with separate heads. As in the official
+evaluation (``test.py``: ``compute_up_vector(pred_zvp, pred_fovy)`` for the up vector, pitch and
+roll; ``compute_hl_np(pred_hl)`` for the horizon error), **pitch and roll come from the zenith VP
+and the FoV** (``camera.pitch_roll_from_zenith_vp``) and **the horizon comes from the horizon
+head**. The two heads are not forced to agree; ``extras["horizon_pitch_deg"]``,
+``extras["horizon_roll_deg"]`` (pitch and roll implied by the horizon head with the same FoV) and
+``extras["zenith_horizon_angle_deg"]`` (angle between the two up vectors) show how far they
+disagree.
 
 Line outputs: the network gives every line token a vertical (zenith) and a horizontal logit.
 Sampling draws with replacement, so a segment can fill several slots; identical tokens give
@@ -35,514 +24,157 @@ Fast path: ``precision="bf16"`` runs under ``torch.autocast(device, dtype=torch.
 rewritten copy of the network (``fastpath.prepare_for_inference``: frozen batch norms folded into
 the convolutions, backbone weights cast to bfloat16 once, channels-last backbone; the transformer
 keeps its residual stream, layer norms and attention projections in float32 and runs only its
-feed-forward blocks and attention products in bfloat16; line embedding and heads in float32);
-the attention always uses ``scaled_dot_product_attention`` because no attention maps are asked
-for. Everything runs under ``torch.inference_mode()``.
+feed-forward blocks and attention products in bfloat16; line embedding and heads in float32).
+Everything runs under ``torch.inference_mode()``.
+
+:meth:`Calibrator.inspect` returns what the attention inspector shows: every decoder layer's
+outputs, per-head attention, the line-slot -> segment mapping and the feature grid's place in
+the image (:class:`Inspection`).
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
-import warnings
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from os import PathLike
-from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-from . import camera
+from . import classical
 from . import lines as L
+from .calibration import Calibration, calibration_from_geometry
 from .fastpath import PRECISIONS, prepare_for_inference
-from .imagefile import truncation_problem
-from .model import CTRLC, CheckpointError, ModelConfig, get_config, load_official_state_dict
-from .model.official import read_checkpoint
+from .imageio import ImageError, LoadedImage, as_loaded_image, load_image
+from .jsonable import json_ready
+from .model import CTRLC, ModelConfig
+from .model.checkpoint import CheckpointLoadError, load_model
+from .model.ctrlc import NUM_QUERY_TOKENS, QUERY_NAMES
+from .preprocess import PreprocessOptions, Prepared, detect_segments, preprocess
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
-
-MAX_SIDE_PX = 2048  # images with a longer side are processed on a downscaled working copy
-MIN_SIDE_PX = 32  # smaller images carry no usable line geometry: clear error
-MAX_PIXELS = 400_000_000  # larger images (e.g. decompression bombs) are refused before decoding
-CHECKPOINT_FORMAT = "ctrlc-checkpoint-v1"
 METHODS = ("network", "classical")
 
 
-class ImageError(ValueError):
-    """An image that cannot be calibrated. The message is one line and starts with the path."""
-
-
-class CheckpointLoadError(ValueError):
-    """A checkpoint that cannot be used (unreadable or of another architecture). One line.
-    ``detail`` holds the full :class:`CheckpointError` text when there is one."""
-
-    def __init__(self, message: str, detail: str = ""):
-        super().__init__(message)
-        self.detail = detail
-
-
 # ---------------------------------------------------------------------------------------------
-# Result
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class Calibration:
-    """The calibration of one image. Degrees and pixels at this interface (``_deg``, ``_px``),
-    the origin of pixel coordinates is the top-left corner of the ORIGINAL image.
-
-    pitch_deg, roll_deg: official convention (``camera.py``; positive pitch looks up, positive
-        roll raises the right end of the horizon), from the zenith VP and the FoV.
-    vfov_deg: vertical field of view; focal_px: ``H / (2 tan(vfov / 2))``.
-    zenith_vp_px: (2,) [x, y] pixels, or None when the VP is at infinity (|w| < 1e-9).
-    horizon_px: (2, 2) ``[[0, y_left], [width, y_right]]``.
-    up: (3,) unit up vector in the camera frame (from the zenith VP and the FoV).
-    zenith_vp: (3,) unit homogeneous VP, normalized coordinates, oriented so that w >= 0.
-    horizon: (3,) unit homogeneous line, normalized coordinates, oriented so that b >= 0.
-    width, height: original image size in pixels.
-    segments_px: (N, 4) ``[x0, y0, x1, y1]`` pixel segments that were classified.
-    vline_scores, hline_scores: (N,) sigmoid probabilities of the vertical (zenith) and horizontal
-        classifiers; for the classical method the hard 0/1 assignments.
-    vline_labels, hline_labels: (N,) int8, 1 = the line belongs to the class (score > 0.5), else 0.
-    method: "network" or "classical"; checkpoint: path of the weights or None.
-    precision: "fp32" / "bf16" / "mixed" for the network, None for the classical method.
-    extras: method-specific details (JSON-ready), e.g. ``num_segments_detected``.
-    """
-
-    pitch_deg: float
-    roll_deg: float
-    vfov_deg: float
-    focal_px: float
-    zenith_vp_px: np.ndarray | None
-    horizon_px: np.ndarray
-    up: np.ndarray
-    zenith_vp: np.ndarray
-    horizon: np.ndarray
-    width: int
-    height: int
-    segments_px: np.ndarray
-    vline_scores: np.ndarray
-    hline_scores: np.ndarray
-    vline_labels: np.ndarray
-    hline_labels: np.ndarray
-    method: str
-    checkpoint: str | None = None
-    precision: str | None = None
-    image: str | None = None
-    extras: dict = field(default_factory=dict)
-
-    @property
-    def pitch(self) -> float:
-        """Pitch in radians."""
-        return math.radians(self.pitch_deg)
-
-    @property
-    def roll(self) -> float:
-        """Roll in radians."""
-        return math.radians(self.roll_deg)
-
-    @property
-    def vfov(self) -> float:
-        """Vertical FoV in radians."""
-        return math.radians(self.vfov_deg)
-
-    def to_json_dict(self, include_lines: bool = False) -> dict:
-        """A JSON-ready dict (finite floats or None, no numpy types).
-
-        Always: image, width, height, pitch_deg, roll_deg, vfov_deg, focal_px, horizon_px,
-        zenith_vp_px, up, zenith_vp, horizon, method, checkpoint, precision, num_lines,
-        num_vertical_lines, num_horizontal_lines and the extras. With ``include_lines`` also
-        segments_px, vline_scores, hline_scores, vline_labels, hline_labels.
-        """
-        out = {
-            "image": self.image,
-            "width": int(self.width),
-            "height": int(self.height),
-            "pitch_deg": self.pitch_deg,
-            "roll_deg": self.roll_deg,
-            "vfov_deg": self.vfov_deg,
-            "focal_px": self.focal_px,
-            "horizon_px": self.horizon_px,
-            "zenith_vp_px": self.zenith_vp_px,
-            "up": self.up,
-            "zenith_vp": self.zenith_vp,
-            "horizon": self.horizon,
-            "method": self.method,
-            "checkpoint": self.checkpoint,
-            "precision": self.precision,
-            "num_lines": int(len(self.segments_px)),
-            "num_vertical_lines": int(np.sum(self.vline_labels == 1)),
-            "num_horizontal_lines": int(np.sum(self.hline_labels == 1)),
-        }
-        for k, v in self.extras.items():
-            out.setdefault(k, v)
-        if include_lines:
-            out.update(segments_px=self.segments_px, vline_scores=self.vline_scores, hline_scores=self.hline_scores,
-                       vline_labels=self.vline_labels, hline_labels=self.hline_labels)
-        return _jsonable(out)
-
-
-def _jsonable(x):
-    """numpy / torch scalars and arrays -> Python; non-finite floats -> None."""
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer, int)):
-        return int(x)
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, (Path, PathLike)):
-        return str(x)
-    return x
-
-
-# ---------------------------------------------------------------------------------------------
-# Images
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class LoadedImage:
-    """A decoded image. ``rgb`` (h, w, 3) uint8 is the working copy (downscaled when the original
-    is larger than ``max_side``); ``width`` x ``height`` is the ORIGINAL size in pixels."""
-
-    rgb: np.ndarray
-    width: int
-    height: int
-    path: str | None = None
-
-    @property
-    def factor(self) -> tuple[float, float]:
-        """(fx, fy): original pixels per working pixel."""
-        return self.width / self.rgb.shape[1], self.height / self.rgb.shape[0]
-
-
-def _check_container(path: Path, data_head: bytes, tail: bytes) -> None:
-    """Reject truncated JPEG / PNG files before decoding (``imagefile.truncation_problem``)."""
-    problem = truncation_problem(path, data_head, tail)
-    if problem:
-        raise ImageError(f"{path}: {problem}")
-
-
-@contextlib.contextmanager
-def _pillow_open(path: Path):
-    """``PIL.Image.open`` without Pillow's decompression-bomb limit and warnings (the size is
-    checked against ``MAX_PIXELS`` here). Raises ImportError without Pillow."""
-    from PIL import Image
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        old = Image.MAX_IMAGE_PIXELS
-        Image.MAX_IMAGE_PIXELS = None
-        try:
-            with Image.open(path) as im:
-                yield im
-        finally:
-            Image.MAX_IMAGE_PIXELS = old
-
-
-def _image_size(path: Path) -> tuple[int, int] | None:
-    """(width, height) from the file header without decoding, or None if unknown."""
-    try:
-        with _pillow_open(path) as im:
-            return im.size
-    except Exception:
-        return None
-
-
-def load_image(path: str | PathLike, max_side: int = MAX_SIDE_PX) -> LoadedImage:
-    """Read an image file as RGB, with clear one-line errors.
-
-    Missing files, directories, non-images, truncated JPEG/PNG files, images smaller than
-    ``MIN_SIDE_PX`` or larger than ``MAX_PIXELS`` raise :class:`ImageError`. Images whose long
-    side exceeds ``max_side`` are returned as a working copy no larger than about ``max_side``
-    (JPEGs are decoded at 1/2, 1/4 or 1/8 size by libjpeg, then resized with INTER_AREA), so a
-    12000 x 9000 photo never needs its full-size decode in memory. Other large formats (PNG,
-    TIFF, ...) are decoded once by Pillow and box-reduced before anything else is allocated.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise ImageError(f"{p}: file not found")
-    if not p.is_file():
-        raise ImageError(f"{p}: not a file")
-    size = p.stat().st_size
-    if size == 0:
-        raise ImageError(f"{p}: empty file")
-    with open(p, "rb") as fh:
-        head = fh.read(16)
-        fh.seek(max(0, size - 4096))
-        tail = fh.read()
-    _check_container(p, head, tail)
-    wh = _image_size(p)
-    if wh is not None:
-        w, h = wh
-        if w * h > MAX_PIXELS:
-            raise ImageError(f"{p}: image too large ({w}x{h} px > {MAX_PIXELS // 1_000_000} Mpx)")
-    if wh is not None and not head.startswith(b"\xff\xd8") and max_side and max(wh) > 2 * max_side:
-        rgb = _load_reduced_with_pillow(p, max_side)  # OpenCV's PNG decoder needs ~2x the image
-        if rgb is not None:
-            w, h = wh if (rgb.shape[1] > rgb.shape[0]) == (wh[0] > wh[1]) else (wh[1], wh[0])
-            _check_size(int(w), int(h), p)
-            return LoadedImage(_downscale(rgb, max_side), int(w), int(h), str(p))
-    flag = cv2.IMREAD_COLOR
-    if wh is not None and head.startswith(b"\xff\xd8") and max(wh) > 2 * max_side:
-        reduce = max(r for r in (1, 2, 4, 8) if max(wh) / r >= max_side)
-        flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
-                8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
-    data = np.fromfile(p, dtype=np.uint8)
-    bgr = cv2.imdecode(data, flag)  # EXIF orientation applied, as cv2.imread (official, training)
-    del data
-    if bgr is None:
-        raise ImageError(f"{p}: not a readable image")
-    if bgr.ndim == 2:
-        bgr = cv2.cvtColor(bgr, cv2.COLOR_GRAY2BGR)
-    if wh is None or flag == cv2.IMREAD_COLOR:
-        wh = (bgr.shape[1], bgr.shape[0])
-    elif (bgr.shape[1] > bgr.shape[0]) != (wh[0] > wh[1]):  # rotated by its EXIF orientation
-        wh = (wh[1], wh[0])
-    width, height = int(wh[0]), int(wh[1])
-    _check_size(width, height, p)
-    bgr = _downscale(bgr, max_side)  # before the colour conversion: no second full-size copy
-    return LoadedImage(np.ascontiguousarray(bgr[..., ::-1]), width, height, str(p))
-
-
-def _load_reduced_with_pillow(path: Path, max_side: int) -> np.ndarray | None:
-    """A large non-JPEG image decoded by Pillow (one full-size buffer, where OpenCV's PNG
-    decoder holds two) and box-reduced by an integer factor to a long side >= ``max_side``;
-    EXIF orientation applied as ``cv2.imread`` does. RGB uint8, or None if Pillow cannot."""
-    try:
-        from PIL import ImageOps
-
-        with _pillow_open(path) as im:
-            if im.getexif().get(0x0112, 1) != 1:  # EXIF orientation (a copy only then)
-                im = ImageOps.exif_transpose(im)
-            if im.mode != "RGB":
-                im = im.convert("RGB")
-            factor = max(1, max(im.size) // max_side)
-            if factor > 1:
-                im = im.reduce(factor)
-            return np.asarray(im, dtype=np.uint8).copy()
-    except Exception:
-        return None
-
-
-def _check_size(width: int, height: int, name) -> None:
-    if min(width, height) < MIN_SIDE_PX:
-        raise ImageError(f"{name}: image too small to calibrate ({width}x{height} px; need at least "
-                         f"{MIN_SIDE_PX} px per side)")
-
-
-def _downscale(rgb: np.ndarray, max_side: int) -> np.ndarray:
-    h, w = rgb.shape[:2]
-    if max_side and max(h, w) > max_side:
-        s = max_side / max(h, w)
-        rgb = cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
-    return np.ascontiguousarray(rgb)
-
-
-def to_rgb_u8(image: np.ndarray) -> np.ndarray:
-    """``lines.to_rgb_u8`` with its shape error as an ``ImageError``."""
-    try:
-        return L.to_rgb_u8(image)
-    except ValueError as err:
-        raise ImageError(str(err)) from err
-
-
-def as_loaded_image(image, max_side: int = MAX_SIDE_PX) -> LoadedImage:
-    """A path, an RGB array or a :class:`LoadedImage` -> :class:`LoadedImage`."""
-    if isinstance(image, LoadedImage):
-        return image
-    if isinstance(image, (str, PathLike)):
-        return load_image(image, max_side)
-    rgb = to_rgb_u8(image)
-    h, w = rgb.shape[:2]
-    _check_size(w, h, "image")
-    return LoadedImage(_downscale(rgb, max_side), w, h, None)
-
-
-# ---------------------------------------------------------------------------------------------
-# Preprocessing (the official pipeline)
+# Inspection data
 # ---------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
-class PreprocessOptions:
-    """input_size (W, H) of the network (official INPUT_WIDTH/HEIGHT 512); num_lines (official
-    NUM_INPUT_LINES 512); min_length_px (official MIN_LINE_LENGTH 10, original pixels);
-    lsd_scale: ``lines.detect_segments_px`` scale on the working copy (1.0 as this project's
-    training pipeline; see the note in ``docs/CALIBRATE.md``); max_side: working-copy limit in
-    pixels; seed of the line sampling."""
+class FeatureGrid:
+    """Where the encoder's ``h x w`` feature grid lies in the ORIGINAL image.
 
-    input_size: tuple[int, int] = (512, 512)
-    num_lines: int = L.DEFAULT_NUM_SAMPLES
-    min_length_px: float = L.DEFAULT_MIN_LENGTH_PX
-    lsd_scale: float = 1.0
-    max_side: int = MAX_SIDE_PX
-    seed: int = 0
+    The network input is ``input_size`` (W_in, H_in) pixels, of which ``content_size`` (W_c, H_c)
+    (top-left aligned) hold the image (all of it unless the input keeps the aspect ratio and pads);
+    the image is ``image_size`` (W, H) original pixels. Cell (i, j) covers input pixels
+    ``[j W_in / w, (j + 1) W_in / w) x [i H_in / h, (i + 1) H_in / h)`` (the backbone's stride).
+    """
+
+    shape: tuple[int, int]
+    input_size: tuple[int, int]
+    content_size: tuple[int, int]
+    image_size: tuple[int, int]
+
+    @property
+    def cell_size_px(self) -> tuple[float, float]:
+        """(width, height) of one cell in original image pixels."""
+        (h, w), (wi, hi), (wc, hc), (W, H) = self.shape, self.input_size, self.content_size, self.image_size
+        return wi / w * W / wc, hi / h * H / hc
+
+    def cell_bounds_px(self) -> np.ndarray:
+        """(h, w, 4) ``[x0, y0, x1, y1]`` of every cell in original image pixels (cells over the
+        padding of an aspect-keeping input lie beyond the image)."""
+        (h, w), (cw, ch) = self.shape, self.cell_size_px
+        x0 = np.arange(w) * cw
+        y0 = np.arange(h) * ch
+        xx, yy = np.meshgrid(x0, y0)
+        return np.stack([xx, yy, xx + cw, yy + ch], axis=-1)
+
+    def to_image(self, values: np.ndarray, size: tuple[int, int] | None = None, interpolation: str = "nearest") -> np.ndarray:
+        """(..., h, w) values on the grid -> (..., H', W') float32 resampled onto the image (or onto
+        a scaled copy of ``size`` (W', H')); ``interpolation`` "nearest" (one value per cell) or
+        "linear" (between cell centres)."""
+        values = np.asarray(values, dtype=np.float32)
+        h, w = self.shape
+        lead = values.shape[:-2]
+        W, H = self.image_size
+        wo, ho = (W, H) if size is None else (int(size[0]), int(size[1]))
+        cw, ch = self.cell_size_px
+        gx = ((np.arange(wo) + 0.5) * (W / wo) / cw).astype(np.float32)
+        gy = ((np.arange(ho) + 0.5) * (H / ho) / ch).astype(np.float32)
+        if interpolation == "nearest":
+            mx, my = np.floor(gx), np.floor(gy)
+            flag = cv2.INTER_NEAREST
+        elif interpolation == "linear":
+            mx, my = gx - 0.5, gy - 0.5
+            flag = cv2.INTER_LINEAR
+        else:
+            raise ValueError(f"interpolation must be 'nearest' or 'linear', got {interpolation!r}")
+        map_x = np.broadcast_to(mx[None, :], (ho, wo)).astype(np.float32)
+        map_y = np.broadcast_to(my[:, None], (ho, wo)).astype(np.float32)
+        flat = values.reshape(-1, h, w)
+        out = np.stack([cv2.remap(m, map_x, map_y, flag, borderMode=cv2.BORDER_REPLICATE) for m in flat])
+        return out.reshape(lead + (ho, wo))
 
 
 @dataclass
-class Prepared:
-    """One preprocessed image: ``pixels`` (3, H_in, W_in) float32 normalized; ``lines`` (N, 3)
-    float32 unit normalized lines; ``mask`` (N,) bool valid slots; ``index`` (N,) int64 row of
-    ``segments_px`` per slot (-1 = padding); ``segments_px`` (M, 4) all detected segments in
-    original pixels; width, height original size; path or None."""
+class Inspection:
+    """Everything inside the network for one image (numpy, float32 / float64).
 
-    pixels: np.ndarray
-    lines: np.ndarray
-    mask: np.ndarray
-    index: np.ndarray
-    segments_px: np.ndarray
-    width: int
-    height: int
-    path: str | None
-
-
-def network_pixels(rgb: np.ndarray, input_size: tuple[int, int] = (512, 512)) -> np.ndarray:
-    """(h, w, 3) uint8 RGB -> (3, H_in, W_in) float32: resized (OpenCV bilinear, aspect not kept),
-    /255, ImageNet mean/std, as the official ``cv2.resize`` + ``ToTensor`` + ``Normalize``."""
-    resized = cv2.resize(rgb, tuple(int(v) for v in input_size))
-    pix = (resized.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
-    return np.ascontiguousarray(pix.transpose(2, 0, 1))
-
-
-def detect_segments(loaded: LoadedImage, options: PreprocessOptions = PreprocessOptions()) -> np.ndarray:
-    """LSD on the working copy -> (M, 4) float64 segments in ORIGINAL pixels, each at least
-    ``options.min_length_px`` original pixels long."""
-    fx, fy = loaded.factor
-    segs = L.detect_segments_px(loaded.rgb, scale=options.lsd_scale,
-                                min_length_px=options.min_length_px / max(fx, fy)).astype(np.float64)
-    segs *= np.array([fx, fy, fx, fy])
-    return segs[L.segment_lengths(segs) > options.min_length_px] if max(fx, fy) > 1 else segs
-
-
-def preprocess(image, options: PreprocessOptions = PreprocessOptions()) -> Prepared:
-    """Image (path, array or LoadedImage) -> network inputs (:class:`Prepared`)."""
-    loaded = as_loaded_image(image, options.max_side)
-    segs_px = detect_segments(loaded, options)
-    segs = L.normalize_segments(segs_px, loaded.width, loaded.height)
-    sampled, mask, index = L.sample_segments(segs, options.num_lines, seed=np.random.default_rng(options.seed))
-    lines = L.segments_to_lines(sampled).astype(np.float32)
-    return Prepared(network_pixels(loaded.rgb, options.input_size), lines, mask, index, segs_px,
-                    loaded.width, loaded.height, loaded.path)
-
-
-# ---------------------------------------------------------------------------------------------
-# Checkpoints
-# ---------------------------------------------------------------------------------------------
-
-
-def save_checkpoint(model: CTRLC, path: str | PathLike, **extra) -> None:
-    """Save ``model`` in this project's format: ``{"format", "config", "model"}`` (+ ``extra``),
-    readable with ``torch.load(weights_only=True)``; ``model`` is the official-key state dict."""
-    payload = {"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(model.config),
-               "model": model.state_dict(), **extra}
-    torch.save(payload, path)
-
-
-def _config_from_official_cfg(cfg: Mapping) -> ModelConfig | None:
-    """The official yacs config (rebuilt as nested dicts) -> ModelConfig, or None."""
-    try:
-        m = cfg["MODELS"]
-        t = m["TRANSFORMER"]
-        kw = dict(backbone=str(m["BACKBONE"]), hidden_dim=int(t["HIDDEN_DIM"]), nheads=int(t["NHEADS"]),
-                  enc_layers=int(t["ENC_LAYERS"]), dec_layers=int(t["DEC_LAYERS"]),
-                  dim_feedforward=int(t["DIM_FEEDFORWARD"]), dropout=float(t["DROPOUT"]),
-                  pre_norm=bool(t["PRE_NORM"]), num_queries=int(t["NUM_QUERIES"]),
-                  use_structure_tensor=bool(m.get("USE_STRUCTURE_TENSOR", True)))
-    except (KeyError, TypeError, ValueError):
-        return None
-    return get_config("paper", **kw, structure_tensor_order="official")  # ValueError: bad values
-
-
-def _config_from_ours(d: Mapping) -> ModelConfig:
-    fields = {f.name for f in dataclasses.fields(ModelConfig)}
-    unknown = sorted(set(d) - fields)
-    if unknown:
-        raise CheckpointLoadError(f"checkpoint config has unknown fields: {', '.join(unknown)}")
-    return ModelConfig(**dict(d))
-
-
-def _listing(items: list[str], limit: int = 5) -> str:
-    more = f", ... ({len(items) - limit} more)" if len(items) > limit else ""
-    return ", ".join(items[:limit]) + more
-
-
-def _summary(err: CheckpointError) -> str:
-    """One line naming the first few keys of each kind (the full list is the error's ``detail``)."""
-    parts = []
-    if err.missing:
-        parts.append(f"{len(err.missing)} missing key(s): {_listing(list(err.missing))}")
-    if err.unexpected:
-        parts.append(f"{len(err.unexpected)} unexpected key(s): {_listing(list(err.unexpected))}")
-    if err.mismatched:
-        shapes = [f"{k} {tuple(a)} vs {tuple(b)}" for k, a, b in err.mismatched]
-        parts.append(f"{len(err.mismatched)} shape mismatch(es) (checkpoint vs model): {_listing(shapes)}")
-    if not parts:
-        parts.append(str(err).splitlines()[-1].strip())
-    return "; ".join(parts)
-
-
-def load_model(path: str | PathLike, config: str | ModelConfig | None = None) -> tuple[CTRLC, str]:
-    """Load a checkpoint (ours or official) into a new CTRLC in eval mode, strictly.
-
-    The architecture is, in order: ``config`` (a name or ModelConfig) if given; the ``config``
-    entry of our checkpoints; the ``cfg`` entry of official checkpoints; else ``paper``.
-    Returns ``(model, description of the config)``.
-
-    Raises:
-        CheckpointLoadError: one line; unreadable file, or a state dict of another architecture.
+    calibration: the final :class:`Calibration` (what :meth:`Calibrator.calibrate` returns).
+    layer_calibrations: one :class:`Calibration` per decoder layer, from that layer's heads and
+        line scores (the last equals ``calibration``).
+    layers: per decoder layer, layer first: ``zvp`` (L, 3), ``fovy`` (L,) radians, ``hl`` (L, 3),
+        ``vline`` / ``hline`` (L, N) sigmoid probabilities per line slot.
+    attention: per head, layer first like ``layers``, with T = 3 + N tokens in
+        ``model.ctrlc.TOKEN_ORDER`` (zenith, FoV, horizon queries, then the N line slots):
+        ``dec_self`` (L, heads, T, T) target by source, ``dec_cross`` (L, heads, T, h, w);
+        ``enc_self`` (L_enc, heads, h, w, h, w) only with ``encoder_attention=True``.
+    prepared: the network inputs (pixels, line slots, ``index`` = the slot -> segment mapping
+        into ``prepared.segments_px``, -1 on padding).
+    grid: the feature grid's place in the image (:class:`FeatureGrid`).
+    query_names: ``QUERY_NAMES``; num_queries: 3.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise CheckpointLoadError(f"{p}: checkpoint not found")
-    try:
-        obj = read_checkpoint(p)
-    except Exception as err:  # torch raises many types for non-checkpoints
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
-        raise CheckpointLoadError(f"{p}: not a readable PyTorch checkpoint ({type(err).__name__}: {first[:160]})") from err
-    if not isinstance(obj, Mapping):
-        raise CheckpointLoadError(f"{p}: not a checkpoint (a {type(obj).__name__}, expected a dict)")
-    try:
-        if isinstance(config, str):
-            cfg, name = get_config(config), config
-        elif isinstance(config, ModelConfig):
-            cfg, name = config, "given config"
-        elif isinstance(obj.get("config"), Mapping):
-            cfg, name = _config_from_ours(obj["config"]), "checkpoint config"
-        elif isinstance(obj.get("cfg"), Mapping) and _config_from_official_cfg(obj["cfg"]) is not None:
-            cfg, name = _config_from_official_cfg(obj["cfg"]), "official checkpoint cfg"
-        else:
-            cfg, name = get_config("paper"), "paper"
-        with torch.device("meta"):
-            model = CTRLC(cfg)
-    except (ValueError, TypeError) as err:  # a config field of the wrong type or value
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointLoadError(f"{p}: invalid model config: {first[:200]}") from err
-    # Our own checkpoints store input_line_proj in the order their config names; weights from
-    # anywhere else are official and must meet a model in the official structure-tensor order.
-    ours = obj.get("format") == CHECKPOINT_FORMAT and name == "checkpoint config"
-    try:
-        model.to_empty(device="cpu")
-        load_official_state_dict(model, obj, require_official_order=not ours)
-    except CheckpointError as err:
-        raise CheckpointLoadError(f"{p}: checkpoint does not match the {name} architecture "
-                                  f"({cfg.backbone}, hidden {cfg.hidden_dim}, {cfg.enc_layers}+{cfg.dec_layers} layers): "
-                                  f"{_summary(err)}", detail=str(err)) from err
-    return model.eval(), name
+
+    calibration: Calibration
+    layer_calibrations: list
+    layers: dict
+    attention: dict
+    prepared: Prepared
+    grid: FeatureGrid
+    query_names: tuple = QUERY_NAMES
+    num_queries: int = NUM_QUERY_TOKENS
+
+    @property
+    def num_layers(self) -> int:
+        return len(self.layer_calibrations)
+
+    @property
+    def slot_segment(self) -> np.ndarray:
+        """(N,) the row of ``prepared.segments_px`` in each line slot, -1 on padding."""
+        return self.prepared.index
+
+    def query_index(self, query: str | int) -> int:
+        """Token index of a query given by name (``"zenith"``, ``"fov"``, ``"horizon"``) or index."""
+        return QUERY_NAMES.index(query) if isinstance(query, str) else int(query)
+
+    def cross_attention(self, token: str | int, layer: int = -1, head: int | None = None) -> np.ndarray:
+        """(h, w) cross-attention of one token (a query name or a token index) at one layer,
+        one head or (``head=None``) averaged over heads."""
+        a = self.attention["dec_cross"][layer, :, self.query_index(token)]
+        return a.mean(0) if head is None else a[head]
+
+    def query_to_lines(self, query: str | int, layer: int = -1, head: int | None = None) -> np.ndarray:
+        """(N,) decoder self-attention from a query to each line slot (0 on padding)."""
+        a = self.attention["dec_self"][layer, :, self.query_index(query), self.num_queries:]
+        return a.mean(0) if head is None else a[head]
 
 
 # ---------------------------------------------------------------------------------------------
-# The calibrator
+# The network route
 # ---------------------------------------------------------------------------------------------
 
 
@@ -555,45 +187,8 @@ def _unique_slots(index: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return valid[first]
 
 
-def _orient_point(v: np.ndarray) -> np.ndarray:
-    v = camera.unit(v)
-    return -v if v[2] < 0 else v
-
-
-def _orient_line(h: np.ndarray) -> np.ndarray:
-    h = camera.unit(h)
-    return -h if h[1] < 0 else h
-
-
-def _vp_px(v: np.ndarray, width: int, height: int) -> np.ndarray | None:
-    if abs(v[2]) < 1e-9:
-        return None
-    return camera.normalized_to_pixels(v[:2] / v[2], width, height)
-
-
-def calibration_from_geometry(zenith_vp: np.ndarray, horizon: np.ndarray, vfov: float, width: int, height: int,
-                              **fields) -> Calibration:
-    """Fill a :class:`Calibration` from a zenith VP, a horizon (normalized, homogeneous) and a
-    vertical FoV (radians); pitch and roll from the zenith VP and the FoV. ``fields`` are the
-    remaining Calibration fields (segments, scores, labels, method, ...)."""
-    zvp = _orient_point(np.asarray(zenith_vp, np.float64).reshape(3))
-    hl = _orient_line(np.asarray(horizon, np.float64).reshape(3))
-    vfov = float(vfov)
-    focal_n = float(camera.focal_normalized_from_vfov(vfov, width, height))
-    up = camera.up_from_zenith_vp(zvp, focal_n)
-    pitch, roll = camera.pitch_roll_from_up(up)
-    up_h = camera.up_from_horizon(hl, focal_n)
-    hp, hr = camera.pitch_roll_from_up(up_h)
-    extras = dict(fields.pop("extras", {}) or {})
-    extras.setdefault("horizon_pitch_deg", math.degrees(float(hp)))
-    extras.setdefault("horizon_roll_deg", math.degrees(float(hr)))
-    extras.setdefault("zenith_horizon_angle_deg",
-                      math.degrees(math.acos(float(np.clip(abs(up @ up_h), 0.0, 1.0)))))
-    return Calibration(
-        pitch_deg=math.degrees(float(pitch)), roll_deg=math.degrees(float(roll)), vfov_deg=math.degrees(vfov),
-        focal_px=float(camera.focal_px_from_vfov(vfov, height)), zenith_vp_px=_vp_px(zvp, width, height),
-        horizon_px=camera.horizon_border_points_px(hl, width, height), up=up, zenith_vp=zvp, horizon=hl,
-        width=int(width), height=int(height), extras=extras, **fields)
+def _numpy(t: torch.Tensor) -> np.ndarray:
+    return t.detach().float().cpu().numpy().astype(np.float64)
 
 
 class Calibrator:
@@ -611,6 +206,8 @@ class Calibrator:
         copy_model: rewrite a copy of ``model`` (default); False rewrites ``model`` itself and
             saves one copy of the weights in memory (``from_checkpoint`` does this).
     """
+
+    method = "network"
 
     def __init__(self, model: CTRLC, device: str | torch.device = "cpu", precision: str = "fp32",
                  checkpoint: str | PathLike | None = None, options: PreprocessOptions | None = None,
@@ -637,6 +234,8 @@ class Calibrator:
         (one line) for unreadable files and checkpoints of another architecture."""
         model, _ = load_model(path, config)
         kwargs.setdefault("copy_model", False)
+        if "options" not in kwargs:
+            kwargs["options"] = PreprocessOptions(num_lines=model.config.max_lines)
         return cls(model, device=device, precision=precision, checkpoint=path, **kwargs)
 
     # -- running the network -------------------------------------------------------------------
@@ -646,25 +245,30 @@ class Calibrator:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def forward(self, prepared: Sequence[Prepared]) -> dict[str, np.ndarray]:
-        """Batched forward of preprocessed images -> float64 numpy ``zvp`` (B,3), ``fovy`` (B,),
-        ``hl`` (B,3), ``vline`` and ``hline`` probabilities (B,N)."""
+    def _run(self, prepared: Sequence[Prepared], attention: bool):
         pix = torch.from_numpy(np.stack([p.pixels for p in prepared])).to(self.device)
         lines = torch.from_numpy(np.stack([p.lines for p in prepared])).to(self.device)
         mask = torch.from_numpy(np.stack([p.mask for p in prepared])).to(self.device)
+        image_mask = None
+        if any(p.image_mask.any() for p in prepared):
+            image_mask = torch.from_numpy(np.stack([p.image_mask for p in prepared])).to(self.device)
         with torch.inference_mode(), self._autocast():
-            out = self.net(pix, lines, mask, return_layers=False)
-        f = lambda t: t.detach().float().cpu().numpy().astype(np.float64)  # noqa: E731
-        return {"zvp": f(out.zvp), "fovy": f(out.fovy)[:, 0], "hl": f(out.hl),
-                "vline": f(out.vline_logits.float().sigmoid())[..., 0],
-                "hline": f(out.hline_logits.float().sigmoid())[..., 0]}
+            return self.net(pix, lines, mask, image_mask=image_mask, return_layers=attention, return_attention=attention)
 
-    def _result(self, p: Prepared, out: dict[str, np.ndarray], i: int) -> Calibration:
+    def forward(self, prepared: Sequence[Prepared]) -> dict[str, np.ndarray]:
+        """Batched forward of preprocessed images -> float64 numpy ``zvp`` (B,3), ``fovy`` (B,),
+        ``hl`` (B,3), ``vline`` and ``hline`` probabilities (B,N)."""
+        out = self._run(prepared, attention=False)
+        return {"zvp": _numpy(out.zvp), "fovy": _numpy(out.fovy)[:, 0], "hl": _numpy(out.hl),
+                "vline": _numpy(out.vline_logits.float().sigmoid())[..., 0],
+                "hline": _numpy(out.hline_logits.float().sigmoid())[..., 0]}
+
+    def _result(self, p: Prepared, zvp, fovy, hl, vline, hline) -> Calibration:
         slots = _unique_slots(p.index, p.mask)
-        v, h = out["vline"][i, slots], out["hline"][i, slots]
+        v, h = vline[slots], hline[slots]
         extras = {"num_segments_detected": int(len(p.segments_px)), "num_line_slots": int(p.mask.sum())}
         return calibration_from_geometry(
-            out["zvp"][i], out["hl"][i], out["fovy"][i], p.width, p.height,
+            zvp, hl, fovy, p.width, p.height,
             segments_px=p.segments_px[p.index[slots]], vline_scores=v, hline_scores=h,
             vline_labels=(v > 0.5).astype(np.int8), hline_labels=(h > 0.5).astype(np.int8),
             method="network", checkpoint=self.checkpoint, precision=self.precision, image=p.path, extras=extras)
@@ -679,7 +283,8 @@ class Calibrator:
         if not prepared:
             return []
         out = self.forward(prepared)
-        return [self._result(p, out, i) for i, p in enumerate(prepared)]
+        return [self._result(p, *(out[k][i] for k in ("zvp", "fovy", "hl", "vline", "hline")))
+                for i, p in enumerate(prepared)]
 
     def calibrate(self, image) -> Calibration:
         """One image (path, (H, W[, C]) array or LoadedImage) -> :class:`Calibration`.
@@ -688,9 +293,35 @@ class Calibrator:
 
     def calibrate_batch(self, images: Sequence) -> list[Calibration]:
         """Several images in ONE batched forward (all are resized to the same input size).
-        Raises :class:`ImageError` at the first unusable image (preprocess with ``prepare`` one
-        by one to skip bad images, as the CLI does)."""
+        Raises :class:`ImageError` at the first unusable image (use :func:`calibrate_paths` to
+        carry on past bad images)."""
         return self.calibrate_prepared([self.prepare(im) for im in images])
+
+    def inspect(self, image, encoder_attention: bool = False) -> Inspection:
+        """One image (path, array, LoadedImage or :class:`Prepared`) -> :class:`Inspection`:
+        every decoder layer's outputs and per-head attention (the explicit attention path, in
+        float32 for every precision). Raises :class:`ImageError` for unusable images."""
+        p = image if isinstance(image, Prepared) else self.prepare(image)
+        out = self._run([p], attention=True)
+        lay = {"zvp": _numpy(out.layers["zvp"][:, 0]), "fovy": _numpy(out.layers["fovy"][:, 0, 0]),
+               "hl": _numpy(out.layers["hl"][:, 0]),
+               "vline": _numpy(out.layers["vline_logits"][:, 0, :, 0].float().sigmoid()),
+               "hline": _numpy(out.layers["hline_logits"][:, 0, :, 0].float().sigmoid())}
+        per_layer = [self._result(p, *(lay[k][i] for k in ("zvp", "fovy", "hl", "vline", "hline")))
+                     for i in range(len(lay["zvp"]))]
+        for i, c in enumerate(per_layer):
+            c.extras["decoder_layer"] = i
+        keys = ("dec_self", "dec_cross") + (("enc_self",) if encoder_attention else ())
+        attention = {k: out.attention[k][:, 0].float().cpu().numpy() for k in keys}
+        h, w = attention["dec_cross"].shape[-2:]
+        wi, hi = self.options.input_size
+        if p.image_mask.any():
+            content = (int((~p.image_mask).any(axis=0).sum()), int((~p.image_mask).any(axis=1).sum()))
+        else:
+            content = (int(wi), int(hi))
+        grid = FeatureGrid((int(h), int(w)), (int(wi), int(hi)), content, (p.width, p.height))
+        final = self._result(p, *(lay[k][-1] for k in ("zvp", "fovy", "hl", "vline", "hline")))
+        return Inspection(final, per_layer, lay, attention, p, grid)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -702,53 +333,156 @@ def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None 
     """The weight-free estimator of ``ctrlc_core.classical`` on the same segments as the network
     route (LSD on the working copy, original pixel coordinates) -> :class:`Calibration` with
     ``method="classical"``. Every detected segment is reported; its labels are the estimator's
-    assignments (vertical: the zenith VP; horizontal: one of the horizontal VPs).
-
-    Raises ImportError when ``ctrlc_core.classical`` is not available.
-    """
-    from . import classical
-
+    assignments (vertical: the zenith VP; horizontal: one of the horizontal VPs). The estimator's
+    own pitch, roll and focal (same convention) are reported; ``extras`` hold its status,
+    messages and confidence (``classical_*``)."""
     options = options or PreprocessOptions()
     loaded = as_loaded_image(image, options.max_side)
     segs_px = detect_segments(loaded, options)
-    if hasattr(classical, "estimate_from_lines"):
-        est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed)
-        assignment = np.asarray(getattr(est, "assignment", np.full(len(segs_px), -1)))
-    else:  # the described minimal API: estimate(image, seed)
-        est = classical.estimate(loaded.rgb, seed=seed)
-        assignment = np.full(len(segs_px), -1)
-    if len(assignment) != len(segs_px):
-        assignment = np.full(len(segs_px), -1)
-    v = (assignment == 0).astype(np.int8)
-    h = (assignment > 0).astype(np.int8)
-    extras = {"num_segments_detected": int(len(segs_px))}
-    for key in ("status", "messages", "confidence"):
-        if hasattr(est, key):
-            extras[f"classical_{key}"] = _jsonable(getattr(est, key))
+    est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed)
+    v = (est.assignment == classical.ZENITH).astype(np.int8)
+    h = (est.assignment > 0).astype(np.int8)
+    extras = {"num_segments_detected": int(len(segs_px)), "classical_status": est.status,
+              "classical_messages": list(est.messages), "classical_confidence": json_ready(est.confidence)}
     cal = calibration_from_geometry(est.zenith_vp, est.horizon, est.vfov, loaded.width, loaded.height,
                                     segments_px=segs_px, vline_scores=v.astype(np.float64), hline_scores=h.astype(np.float64),
                                     vline_labels=v, hline_labels=h, method="classical", checkpoint=None,
                                     precision=None, image=loaded.path, extras=extras)
-    # The estimator's own pitch and roll (same convention) are kept when it reports them.
-    if hasattr(est, "pitch") and hasattr(est, "roll"):
-        cal.pitch_deg, cal.roll_deg = math.degrees(float(est.pitch)), math.degrees(float(est.roll))
-    if hasattr(est, "focal_px"):
-        cal.focal_px = float(est.focal_px)
+    cal.pitch_deg, cal.roll_deg = math.degrees(float(est.pitch)), math.degrees(float(est.roll))
+    cal.focal_px = float(est.focal_px)
     return cal
 
 
-def classical_available() -> bool:
-    """Whether ``ctrlc_core.classical`` can be imported."""
-    try:
-        from . import classical  # noqa: F401
-    except ImportError:
-        return False
-    return True
+class ClassicalCalibrator:
+    """The classical estimator behind the interface of :class:`Calibrator` (``options``,
+    ``prepare``, ``calibrate_prepared``, ``calibrate``), for :func:`calibrate_paths` and the apps."""
+
+    method = "classical"
+    checkpoint = None
+    precision = None
+
+    def __init__(self, options: PreprocessOptions | None = None, seed: int | None = None):
+        self.options = options or PreprocessOptions()
+        self.seed = self.options.seed if seed is None else seed
+
+    def prepare(self, image) -> LoadedImage:
+        return as_loaded_image(image, self.options.max_side)
+
+    def calibrate_prepared(self, prepared: Sequence[LoadedImage]) -> list[Calibration]:
+        return [classical_calibrate(p, seed=self.seed, options=self.options) for p in prepared]
+
+    def calibrate(self, image) -> Calibration:
+        return self.calibrate_prepared([self.prepare(image)])[0]
+
+
+def build_calibrator(checkpoint: str | PathLike | None = None, method: str | None = None,
+                     config: str | ModelConfig | None = None, device: str = "cpu", precision: str = "fp32",
+                     options: PreprocessOptions | None = None) -> tuple["Calibrator | ClassicalCalibrator", list[str]]:
+    """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``, else the
+    classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
+    (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()`` with the
+    model's number of line slots.
+
+    Raises ValueError (one line) for an impossible request (``method="network"`` without weights,
+    CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
+    """
+    notes: list[str] = []
+    if method not in (None,) + METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "network" and not checkpoint:
+        raise ValueError("--method network needs --checkpoint PATH (no trained weights are bundled)")
+    if not checkpoint:
+        method = "classical"
+        notes.append("no trained weights given (--checkpoint); using the classical line-based estimator")
+    elif method is None:
+        method = "network"
+    options = options or PreprocessOptions()
+    if method == "classical":
+        if checkpoint:
+            notes.append(f"--method classical: ignoring --checkpoint {checkpoint}")
+        ignored = [f"--{k} {v}" for k, v, default in (("device", device, "cpu"), ("precision", precision, "fp32")) if v != default]
+        if ignored:
+            notes.append(f"{' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
+        return ClassicalCalibrator(options), notes
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda requested but CUDA is not available")
+    model, _ = load_model(checkpoint, config)
+    if options.num_lines != model.config.max_lines:
+        options = PreprocessOptions(**{**options.__dict__, "num_lines": model.config.max_lines})
+    return Calibrator(model, device=device, precision=precision, checkpoint=checkpoint, options=options,
+                      copy_model=False), notes
+
+
+# ---------------------------------------------------------------------------------------------
+# Many files
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PathResult:
+    """One input of :func:`calibrate_paths`: its path, and either a :class:`Calibration` with
+    the image it came from (the working copy, for overlays) or a one-line ``error``."""
+
+    path: str
+    calibration: Calibration | None = None
+    image: LoadedImage | None = None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def calibrate_paths(inputs: Iterable, calibrator: "Calibrator | ClassicalCalibrator",
+                    batch_size: int = 1) -> Iterator[PathResult]:
+    """Calibrate files one by one or in batches of ``batch_size`` network forwards, yielding one
+    :class:`PathResult` per input IN INPUT ORDER. ``inputs`` are paths or ``(path, error)``
+    pairs (``imageio.expand_inputs``: an entry with an error fails as it is). A bad image, or a
+    batch whose forward fails, gives results with ``error`` set; the rest carries on."""
+    if batch_size < 1:
+        raise ValueError("batch_size must be at least 1")
+    pending: list[PathResult] = []  # waiting for a forward (image set) or failed meanwhile (error set)
+    prepared: list = []
+
+    def flush() -> Iterator[PathResult]:
+        try:
+            cals = iter(calibrator.calibrate_prepared(prepared)) if prepared else iter(())
+            problem = None
+        except Exception as err:  # one failing batch must not stop the run
+            problem = f"network failed: {type(err).__name__}: {err}"
+        for r in pending:
+            if r.error is None:
+                if problem:
+                    r.error, r.image = f"{r.path}: {problem}", None
+                else:
+                    r.calibration = next(cals)
+                    r.calibration.image = r.path
+            yield r
+        pending.clear()
+        prepared.clear()
+
+    for item in inputs:
+        path, problem = (item if isinstance(item, tuple) else (item, None))
+        path = str(path)
+        if problem:
+            pending.append(PathResult(path, error=problem))
+        else:
+            try:
+                loaded = load_image(path, calibrator.options.max_side)
+                prepared.append(calibrator.prepare(loaded))
+                pending.append(PathResult(path, image=loaded))
+            except ImageError as err:
+                pending.append(PathResult(path, error=str(err)))
+            except MemoryError:
+                pending.append(PathResult(path, error=f"{path}: out of memory"))
+            except Exception as err:  # keep going past any single bad image
+                pending.append(PathResult(path, error=f"{path}: {type(err).__name__}: {err}"))
+        if len(prepared) >= batch_size or not prepared:
+            yield from flush()
+    yield from flush()
 
 
 __all__ = [
-    "Calibration", "Calibrator", "CheckpointLoadError", "ImageError", "LoadedImage", "MAX_SIDE_PX", "METHODS",
-    "MIN_SIDE_PX", "PreprocessOptions", "Prepared", "as_loaded_image", "calibration_from_geometry",
-    "classical_available", "classical_calibrate", "detect_segments", "load_image", "load_model",
-    "network_pixels", "preprocess", "save_checkpoint", "to_rgb_u8",
+    "Calibration", "Calibrator", "CheckpointLoadError", "ClassicalCalibrator", "FeatureGrid", "ImageError",
+    "Inspection", "METHODS", "PathResult", "build_calibrator", "calibrate_paths", "classical_calibrate",
 ]

@@ -32,25 +32,12 @@ import numpy as np
 
 from . import camera
 from . import metrics as M
-from .data.formats import ImageRecord
+from .data.formats import ImageRecord, records_from_york_urban  # noqa: F401 (part of this module's API)
 
 ERROR_KEYS = ("horizon_error", "up_error_deg", "zenith_error_deg", "pitch_error_deg", "roll_error_deg", "fov_error_deg")
 
 
 EvalRecord = ImageRecord  # the ground truth of one image; one record type for loading and evaluation
-
-
-def records_from_york_urban(yud_records: Iterable) -> list[ImageRecord]:
-    """``formats.YorkUrbanRecord`` -> records with the true K (principal point included)."""
-    out = []
-    for r in yud_records:
-        pitch, roll = camera.pitch_roll_from_up(r.up)
-        out.append(ImageRecord(
-            image_path=r.image_path, name=r.name, width=r.width, height=r.height, zenith_vp=r.zenith_vp, horizon=r.horizon,
-            vfov=r.vfov, focal_px=r.focal_px, pitch=float(pitch), roll=float(roll), up=r.up,
-            horizontal_vps=r.horizontal_vps, K_n=camera.normalization_matrix(r.width, r.height) @ r.K,
-        ))
-    return out
 
 
 def record_from_camera(name: str, geo: camera.CameraGeometry, image: np.ndarray | None = None, **meta) -> ImageRecord:

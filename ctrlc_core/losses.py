@@ -64,14 +64,26 @@ def _f(x: Tensor) -> Tensor:
     return x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
 
 
-def zvp_loss(pred: Tensor, target: Tensor) -> Tensor:
-    """pred, target (B,3) -> mean of 1 - |cos| (sign-invariant, homogeneous points)."""
-    return (1.0 - F.cosine_similarity(_f(pred), _f(target), dim=-1).abs()).mean()
+def batch_mean(per_sample: Tensor, mask: Tensor | None = None) -> Tensor:
+    """(B,) per-sample losses -> their mean; with ``mask`` (B,) bool, the mean over the samples
+    that have the target (0 when none has it)."""
+    if mask is None:
+        return per_sample.mean()
+    m = mask.to(per_sample.device, per_sample.dtype)
+    return (per_sample * m).sum() / m.sum().clamp(min=1.0)
 
 
-def fovy_loss(pred: Tensor, target: Tensor) -> Tensor:
-    """pred, target (B,1) radians -> mean absolute error."""
-    return F.l1_loss(_f(pred), _f(target).reshape(pred.shape))
+def zvp_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+    """pred, target (B,3) -> mean of 1 - |cos| (sign-invariant, homogeneous points) over the
+    samples in ``mask`` (B,) (all when None)."""
+    return batch_mean(1.0 - F.cosine_similarity(_f(pred), _f(target), dim=-1).abs(), mask)
+
+
+def fovy_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+    """pred, target (B,1) radians -> mean absolute error over the samples in ``mask``."""
+    if mask is None:
+        return F.l1_loss(_f(pred), _f(target).reshape(pred.shape))
+    return batch_mean((_f(pred) - _f(target).reshape(pred.shape)).abs().reshape(len(pred), -1).mean(-1), mask)
 
 
 def horizon_borders(hl: Tensor, eps: float = 1e-6) -> tuple[Tensor, Tensor]:
@@ -84,12 +96,13 @@ def horizon_borders(hl: Tensor, eps: float = 1e-6) -> tuple[Tensor, Tensor]:
     return left.unsqueeze(-1), right.unsqueeze(-1)
 
 
-def hl_loss(pred: Tensor, target: Tensor) -> Tensor:
-    """pred, target (B,3) -> mean over the batch of max(|d left|, |d right|) border errors.
-    The target is normalised first (as official); the prediction is used as given."""
+def hl_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+    """pred, target (B,3) -> mean over the batch (the samples in ``mask``) of max(|d left|,
+    |d right|) border errors. The target is normalised first (as official); the prediction is
+    used as given."""
     pl, pr = horizon_borders(_f(pred))
     tl, tr = horizon_borders(F.normalize(_f(target), p=2, dim=-1))
-    return torch.maximum((pl - tl).abs(), (pr - tr).abs()).mean()
+    return batch_mean(torch.maximum((pl - tl).abs(), (pr - tr).abs())[:, 0], mask)
 
 
 def project_to_image(points: Tensor, eps: float = 1e-7) -> Tensor:
@@ -100,13 +113,13 @@ def project_to_image(points: Tensor, eps: float = 1e-7) -> Tensor:
     return points / de
 
 
-def consistency_loss(zvp: Tensor, hl: Tensor, focal: Tensor) -> Tensor:
+def consistency_loss(zvp: Tensor, hl: Tensor, focal: Tensor, mask: Tensor | None = None) -> Tensor:
     """Official ``loss_consistency``: zvp, hl (B,3), focal (B,1) normalised -> mean 1 - |cos|
-    between (x/z, y/z, f) from the zenith VP and (f a, f b, c) from the horizon."""
+    between (x/z, y/z, f) from the zenith VP and (f a, f b, c) from the horizon (over ``mask``)."""
     zvp, hl, focal = _f(zvp), _f(hl), _f(focal).reshape(-1, 1)
     up_zvp = torch.cat([project_to_image(zvp)[:, :2], focal], dim=-1)
     up_hl = torch.cat([hl[:, :2] * focal, hl[:, 2:3]], dim=-1)
-    return (1.0 - F.cosine_similarity(up_zvp, up_hl, dim=-1).abs()).mean()
+    return batch_mean(1.0 - F.cosine_similarity(up_zvp, up_hl, dim=-1).abs(), mask)
 
 
 def line_class_targets(lines: Tensor, points: Tensor, line_mask: Tensor | None,
@@ -181,20 +194,23 @@ class CTRLCCriterion(nn.Module):
 
     def layer_losses(self, out: Mapping[str, Tensor], targets: Mapping[str, Tensor],
                      labels: dict[str, tuple[Tensor, Tensor]]) -> dict[str, Tensor]:
-        """Unweighted losses (official names) of one decoder layer's outputs."""
+        """Unweighted losses (official names) of one decoder layer's outputs. A geometric term
+        whose target the batch lacks is left out; with a ``has_<target>`` (B,) mask (``collate``
+        of a mixed batch) it averages over the samples that have the target."""
         w, losses = self.weights, {}
-        if w.zvp:
-            losses["loss_zvp"] = zvp_loss(out["zvp"], targets["zvp"])
-        if w.fovy:
-            losses["loss_fovy"] = fovy_loss(out["fovy"], targets["fovy"])
-        if w.hl:
-            losses["loss_hl"] = hl_loss(out["hl"], targets["hl"])
-        if w.vline:
+        has = lambda key: targets.get(f"has_{key}")  # noqa: E731
+        if w.zvp and "zvp" in targets:
+            losses["loss_zvp"] = zvp_loss(out["zvp"], targets["zvp"], has("zvp"))
+        if w.fovy and "fovy" in targets:
+            losses["loss_fovy"] = fovy_loss(out["fovy"], targets["fovy"], has("fovy"))
+        if w.hl and "hl" in targets:
+            losses["loss_hl"] = hl_loss(out["hl"], targets["hl"], has("hl"))
+        if "vline" in labels:
             losses["loss_vline_ce"] = line_bce_loss(out["vline_logits"], *labels["vline"])
-        if w.hline:
+        if "hline" in labels:
             losses["loss_hline_ce"] = line_bce_loss(out["hline_logits"], *labels["hline"])
-        if w.consistency:
-            losses["loss_consistency"] = consistency_loss(out["zvp"], out["hl"], targets["focal"])
+        if w.consistency and "focal" in targets:
+            losses["loss_consistency"] = consistency_loss(out["zvp"], out["hl"], targets["focal"], has("focal"))
         return losses
 
     def forward(self, outputs, targets: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
@@ -209,14 +225,17 @@ class CTRLCCriterion(nn.Module):
         labels = {}
         lmask = targets.get("line_mask")
         lines = _f(targets["lines"]) if (self.weights.vline or self.weights.hline) else None
-        if self.weights.vline:
-            labels["vline"] = (labels_from_classes(targets["vline_labels"], lmask) if "vline_labels" in targets else
-                               line_class_targets(lines, _f(targets["zvp"]).unsqueeze(1), lmask,
-                                                  self.pos_thresh, self.neg_thresh))
-        if self.weights.hline:
-            labels["hline"] = (labels_from_classes(targets["hline_labels"], lmask) if "hline_labels" in targets else
-                               line_class_targets(lines, _f(targets["hvps"]), lmask,
-                                                  self.pos_thresh, self.neg_thresh))
+        for name, point_key, weight in (("vline", "zvp", self.weights.vline), ("hline", "hvps", self.weights.hline)):
+            if not weight:
+                continue
+            if f"{name}_labels" in targets:
+                labels[name] = labels_from_classes(targets[f"{name}_labels"], lmask)
+            elif point_key in targets:
+                points = _f(targets[point_key]).reshape(len(lines), -1, 3)
+                target, wt = line_class_targets(lines, points, lmask, self.pos_thresh, self.neg_thresh)
+                if f"has_{point_key}" in targets:  # samples without the points label nothing
+                    wt = wt * targets[f"has_{point_key}"].to(wt.dtype).reshape(-1, 1, 1)
+                labels[name] = (target, wt)
         weight = self.weights.by_name()
         terms, total = {}, None
         for i, out in enumerate(layers):
@@ -225,7 +244,7 @@ class CTRLCCriterion(nn.Module):
                 terms[name + suffix] = value
                 total = value * weight[name] if total is None else total + value * weight[name]
         if total is None:
-            total = torch.zeros((), device=targets["zvp"].device)
+            total = torch.zeros((), device=targets["lines"].device)
         return total, terms
 
 

@@ -53,7 +53,7 @@ def pano_dir(tmp_path_factory):
 def built(pano_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     report = B.build_benchmark(pano_dir, out, crops_per_pano=2, size=(128, 128), split=(0.34, 0.33, 0.33),
-                               seed=3, write_lines=True, progress=False)
+                               seed=3, write_lines=True)
     return out, report
 
 
@@ -69,7 +69,7 @@ def test_bad_panoramas_are_reported_and_skipped(built):
     assert "truncated" in reasons["truncated.jpg"]
     assert "not a readable image" in reasons["noise.png"]
     assert "2:1" in reasons["square.png"] and "64x64" in reasons["square.png"]
-    info = json.loads((out / "build_report.json").read_text())
+    info = json.loads(json.dumps(report.as_dict()))  # JSON-ready
     assert len(info["skipped"]) == 3 and set(info["panoramas"]) == {"room0.jpg", "room1.jpg", "room2.jpg"}
 
 
@@ -133,10 +133,10 @@ def test_split_is_by_panorama_and_deterministic(built, pano_dir, tmp_path):
             assert split_of.setdefault(pano, split) == split  # never two splits for one panorama
     assert sorted(report.rows.values()) == [2, 2, 2]  # 3 panoramas over 3 splits
     again = B.build_benchmark(pano_dir, tmp_path / "again", crops_per_pano=2, size=(128, 128), split=(0.34, 0.33, 0.33),
-                              seed=3, write_lines=True, progress=False)
+                              seed=3, write_lines=True)
     for split in B.SPLITS:
         assert _rows(tmp_path / "again" / f"gsv_{split}.csv") == _rows(out / f"gsv_{split}.csv")
-    other = B.build_benchmark(pano_dir, tmp_path / "other", crops_per_pano=2, size=(128, 128), seed=4, progress=False)
+    other = B.build_benchmark(pano_dir, tmp_path / "other", crops_per_pano=2, size=(128, 128), seed=4)
     assert sum((_rows(tmp_path / "other" / f"gsv_{s}.csv") for s in B.SPLITS), []) != sum((_rows(out / f"gsv_{s}.csv") for s in B.SPLITS), [])
     assert all(row[1] == "" for s in B.SPLITS for row in _rows(tmp_path / "other" / f"gsv_{s}.csv"))  # no line files asked
 
@@ -145,7 +145,7 @@ def test_param_list_and_sun360(pano_dir, tmp_path):
     plist = tmp_path / "list.csv"
     plist.write_text("a.jpg,a_line.csv,64.0,-8,3,512.1,1,2,3,4\nb.jpg,b_line.csv,72.0,10,-14,440.4,1,2,3,4\n")
     out = tmp_path / "p"
-    B.build_benchmark(pano_dir, out, crops_per_pano=2, size=(96, 96), param_list=plist, progress=False)
+    B.build_benchmark(pano_dir, out, crops_per_pano=2, size=(96, 96), param_list=plist)
     got = {tuple(map(float, r[2:5])) for s in B.SPLITS for r in _rows(out / f"gsv_{s}.csv")}
     assert got and got <= {(64.0, -8.0, 3.0), (72.0, 10.0, -14.0)}
     rng = np.random.default_rng(0)
@@ -160,6 +160,8 @@ def test_command_line(pano_dir, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert rc == 0 and "wrote 3 crops from 3 panoramas" in printed and "skipped 3 panoramas" in printed
     assert (out / "gsv_train.csv").exists()
+    info = json.loads((out / "build_report.json").read_text())  # the app writes the report file
+    assert info["protocol"] == "gsv" and len(info["skipped"]) == 3 and sum(info["rows"].values()) == 3
     for bad in ([str(tmp_path / "missing"), str(out)],
                 [str(pano_dir), str(out), "--split", "0.5", "0.5", "0.5"],
                 [str(pano_dir), str(out), "--size", "0", "10"],
@@ -181,5 +183,5 @@ def test_real_panoramas(panorama_dir, tmp_path):
     picked.mkdir()
     for name in sorted(p.name for p in panorama_dir.glob("*.jpg"))[:2]:
         (picked / name).symlink_to(panorama_dir / name)
-    report = B.build_benchmark(picked, tmp_path / "out", crops_per_pano=1, size=(128, 128), progress=False)
+    report = B.build_benchmark(picked, tmp_path / "out", crops_per_pano=1, size=(128, 128))
     assert not report.skipped and report.crops + report.rejected_views == 2

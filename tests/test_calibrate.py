@@ -13,6 +13,9 @@ import pytest
 import torch
 
 from ctrlc_core import calibrate as C
+from ctrlc_core import imageio as IO
+from ctrlc_core import preprocess as P
+from ctrlc_core.model import checkpoint as CK
 from ctrlc_core import camera
 from ctrlc_core import lines as L
 from ctrlc_core.demo_scene import load_demo_scene
@@ -195,23 +198,32 @@ def test_prepare_rejects_bad_precision(tiny_model):
 
 def test_network_pixels_match_official_transform(scene):
     rgb = scene.image
-    pix = C.network_pixels(rgb, (512, 512))
-    assert pix.shape == (3, 512, 512) and pix.dtype == np.float32
-    expect = (cv2.resize(rgb, (512, 512)).astype(np.float32) / 255.0 - C.IMAGENET_MEAN) / C.IMAGENET_STD
+    pix, pad = P.network_input(rgb, (512, 512))
+    assert pix.shape == (3, 512, 512) and pix.dtype == np.float32 and not pad.any()
+    expect = (cv2.resize(rgb, (512, 512)).astype(np.float32) / 255.0 - P.IMAGENET_MEAN) / P.IMAGENET_STD
     np.testing.assert_allclose(pix, expect.transpose(2, 0, 1), atol=1e-6)
-    try:
-        from ctrlc_core.data.dataset import prepare_image
-    except ImportError:
-        return
-    ref, mask = prepare_image(rgb, (512, 512), keep_aspect=False)
-    np.testing.assert_allclose(pix, ref, atol=1e-6)  # training and inference agree
-    assert not mask.any()
+
+
+def test_training_and_inference_preprocess_alike(scene, tmp_path):
+    """The dataset and the calibrator share one preprocessing path: same pixels, same segments,
+    and the same line slots for the same random stream."""
+    from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions
+    from ctrlc_core.data.formats import ImageRecord
+
+    path = tmp_path / "scene.png"
+    cv2.imwrite(str(path), scene.image[:, :, ::-1])
+    rec = ImageRecord(path, "scene.png", pitch=scene.camera.pitch, roll=scene.camera.roll, vfov=scene.camera.vfov)
+    sample = CalibrationDataset([rec], DatasetOptions(), seed=5)[0]
+    prepared = P.preprocess(str(path), P.PreprocessOptions(), rng=np.random.default_rng([5, 0]))
+    np.testing.assert_array_equal(sample["image"].numpy(), prepared.pixels)
+    np.testing.assert_array_equal(sample["lines"].numpy(), prepared.lines)
+    np.testing.assert_array_equal(sample["org_segs_px"], prepared.sampled_segments_px)
 
 
 def test_preprocess_lines_are_normalized_with_original_size_and_seeded(scene):
     rgb = scene.image
     h, w = rgb.shape[:2]
-    p = C.preprocess(rgb)
+    p = P.preprocess(rgb)
     assert (p.width, p.height) == (w, h)
     assert p.lines.shape == (512, 3) and p.mask.shape == (512,) and p.lines.dtype == np.float32
     assert p.mask.sum() == min(512, len(p.segments_px))
@@ -221,9 +233,9 @@ def test_preprocess_lines_are_normalized_with_original_size_and_seeded(scene):
     segs_n = L.normalize_segments(p.segments_px[p.index[p.mask]], w, h)
     expect = L.segments_to_lines(segs_n)
     np.testing.assert_allclose(p.lines[p.mask], expect, atol=1e-6)
-    again = C.preprocess(rgb)
+    again = P.preprocess(rgb)
     np.testing.assert_array_equal(p.index, again.index)
-    other = C.preprocess(rgb, C.PreprocessOptions(seed=1))
+    other = P.preprocess(rgb, P.PreprocessOptions(seed=1))
     if len(p.segments_px) > 512:
         assert not np.array_equal(p.index, other.index)
 
@@ -311,7 +323,7 @@ def test_array_inputs_of_any_type(calibrator, scene):
     gray = cv2.cvtColor(scene.image, cv2.COLOR_RGB2GRAY)
     for im in (gray, scene.image.astype(np.float32) / 255.0, np.dstack([scene.image, np.full(gray.shape, 255, np.uint8)])):
         _check_fields(calibrator.calibrate(im), gray.shape[1], gray.shape[0])
-    with pytest.raises(C.ImageError, match="shape"):
+    with pytest.raises(IO.ImageError, match="shape"):
         calibrator.calibrate(np.zeros((4, 4, 4, 4), np.uint8))
 
 
@@ -332,15 +344,15 @@ def test_bad_image_files_raise_one_line_errors(tmp_path, scene):
     cases = {"missing.jpg": "not found", "trunc.jpg": "truncated", "trunc.png": "truncated",
              "text.jpg": "not a readable image", "empty.png": "empty", "tiny.png": "too small"}
     for name, words in cases.items():
-        with pytest.raises(C.ImageError) as info:
-            C.load_image(tmp_path / name)
+        with pytest.raises(IO.ImageError) as info:
+            IO.load_image(tmp_path / name)
         msg = str(info.value)
         assert words in msg and "\n" not in msg and name in msg
-    loaded = C.load_image(good)
+    loaded = IO.load_image(good)
     assert loaded.rgb.shape == scene.image.shape and (loaded.width, loaded.height) == (640, 480)
     # JPEG data after the end-of-image marker is fine (some cameras append data)
     (tmp_path / "trailing.jpg").write_bytes(data + b"EXTRA")
-    assert C.load_image(tmp_path / "trailing.jpg").width == 640
+    assert IO.load_image(tmp_path / "trailing.jpg").width == 640
 
 
 def test_exif_orientation_is_applied_like_imread(tmp_path):
@@ -350,7 +362,7 @@ def test_exif_orientation_is_applied_like_imread(tmp_path):
     exif = Image.Exif()
     exif[0x0112] = 6  # rotate 90 degrees
     im.save(tmp_path / "rot.jpg", exif=exif.tobytes())
-    loaded = C.load_image(tmp_path / "rot.jpg")
+    loaded = IO.load_image(tmp_path / "rot.jpg")
     assert loaded.rgb.shape[:2] == cv2.imread(str(tmp_path / "rot.jpg")).shape[:2] == (400, 300)
     assert (loaded.width, loaded.height) == (300, 400)
 
@@ -364,13 +376,13 @@ def test_huge_image_uses_a_small_working_copy(tmp_path):
     path = tmp_path / "huge.jpg"
     buf.tofile(str(path))
     del im, buf
-    loaded = C.load_image(path)
+    loaded = IO.load_image(path)
     assert (loaded.width, loaded.height) == (w, h)
-    assert max(loaded.rgb.shape[:2]) <= C.MAX_SIDE_PX
-    segs = C.detect_segments(loaded)
+    assert max(loaded.rgb.shape[:2]) <= IO.MAX_SIDE_PX
+    segs = P.detect_segments(loaded)
     assert len(segs) > 0
     assert segs[:, [0, 2]].max() > 8000  # in ORIGINAL pixels
-    p = C.preprocess(loaded)
+    p = P.preprocess(loaded)
     assert (p.width, p.height) == (w, h) and p.pixels.shape == (3, 512, 512)
 
 
@@ -386,7 +398,7 @@ def test_large_png_working_copy_matches_opencv_decode(tmp_path, orientation):
     exif[0x0112] = orientation
     path = tmp_path / "big.png"
     pil.save(path, exif=exif.tobytes())
-    loaded = C.load_image(path, max_side=64)  # long side 300 > 2 x 64: the reduced decode
+    loaded = IO.load_image(path, max_side=64)  # long side 300 > 2 x 64: the reduced decode
     full = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)  # OpenCV: EXIF applied
     assert (loaded.height, loaded.width) == full.shape[:2]
     ref = cv2.resize(full, (loaded.rgb.shape[1], loaded.rgb.shape[0]), interpolation=cv2.INTER_AREA)
@@ -398,7 +410,7 @@ def test_large_png_working_copy_matches_opencv_decode(tmp_path, orientation):
 
 def test_checkpoint_roundtrip_and_official_layout(tmp_path, tiny_model, scene):
     ours = tmp_path / "ours.pt"
-    C.save_checkpoint(tiny_model, ours)
+    CK.save_checkpoint(tiny_model, ours)
     cal = C.Calibrator.from_checkpoint(ours).calibrate(scene.image)
     ref = C.Calibrator(tiny_model).calibrate(scene.image)
     assert cal.checkpoint == str(ours)
@@ -414,14 +426,14 @@ def test_own_checkpoint_in_paper_structure_tensor_order_reloads(tmp_path):
     torch.manual_seed(0)
     model = CTRLC(get_config("official-tiny", structure_tensor_order="paper")).eval()
     path = tmp_path / "paper_order.pt"
-    C.save_checkpoint(model, path)
-    loaded, name = C.load_model(path)
+    CK.save_checkpoint(model, path)
+    loaded, name = CK.load_model(path)
     assert name == "checkpoint config" and loaded.config.structure_tensor_order == "paper"
     assert torch.equal(loaded.input_line_proj.weight, model.input_line_proj.weight)
     official = tmp_path / "official.pth"  # official-style weights still need the official order
     torch.save({"model": model.state_dict()}, official)
     with pytest.raises(C.CheckpointLoadError, match="official"):
-        C.load_model(official, get_config("official-tiny", structure_tensor_order="paper"))
+        CK.load_model(official, get_config("official-tiny", structure_tensor_order="paper"))
 
 
 def test_checkpoint_error_names_the_keys_on_one_line(tmp_path, tiny_model):
@@ -432,7 +444,7 @@ def test_checkpoint_error_names_the_keys_on_one_line(tmp_path, tiny_model):
     path = tmp_path / "broken.pth"
     torch.save({"model": broken}, path)
     with pytest.raises(C.CheckpointLoadError) as info:
-        C.load_model(path, "official-tiny")
+        CK.load_model(path, "official-tiny")
     msg = str(info.value)
     assert "\n" not in msg and "7 missing key(s)" in msg and "(2 more)" in msg
     assert all(k in msg for k in keys[:5]) and "extra.weight" in msg
@@ -441,7 +453,7 @@ def test_checkpoint_error_names_the_keys_on_one_line(tmp_path, tiny_model):
 
 def test_wrong_architecture_checkpoint_is_a_clear_error(tmp_path, tiny_model):
     path = tmp_path / "tiny.pt"
-    C.save_checkpoint(tiny_model, path)
+    CK.save_checkpoint(tiny_model, path)
     with pytest.raises(C.CheckpointLoadError) as info:
         C.Calibrator.from_checkpoint(path, config="cpu-small")
     msg = str(info.value)
@@ -449,21 +461,19 @@ def test_wrong_architecture_checkpoint_is_a_clear_error(tmp_path, tiny_model):
     official = tmp_path / "official.pth"
     torch.save({"model": tiny_model.state_dict()}, official)
     with pytest.raises(C.CheckpointLoadError, match="paper"):  # default architecture: paper
-        C.load_model(official)
+        CK.load_model(official)
     garbage = tmp_path / "garbage.pt"
     garbage.write_text("definitely not a checkpoint")
     with pytest.raises(C.CheckpointLoadError, match="not a readable"):
-        C.load_model(garbage)
+        CK.load_model(garbage)
     with pytest.raises(C.CheckpointLoadError, match="not found"):
-        C.load_model(tmp_path / "nope.pt")
+        CK.load_model(tmp_path / "nope.pt")
 
 
 # --- classical route -------------------------------------------------------------------------
 
 
 def test_classical_route(scene):
-    if not C.classical_available():
-        pytest.skip("ctrlc_core.classical is not available")
     h, w = scene.image.shape[:2]
     cal = C.classical_calibrate(scene.image, seed=0)
     assert cal.method == "classical" and cal.checkpoint is None and cal.precision is None

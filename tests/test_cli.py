@@ -11,6 +11,9 @@ import torch
 
 from apps import cli
 from ctrlc_core import calibrate as C
+from ctrlc_core import imageio as IO
+from ctrlc_core import preprocess as P
+from ctrlc_core.model import checkpoint as CK
 from ctrlc_core.demo_scene import load_demo_scene
 from ctrlc_core.model import CTRLC, get_config
 
@@ -22,9 +25,9 @@ REQUIRED = ("image", "width", "height", "pitch_deg", "roll_deg", "vfov_deg", "fo
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
     torch.manual_seed(0)
-    C.save_checkpoint(CTRLC(get_config("official-tiny")).eval(), d / "tiny.pt")
+    CK.save_checkpoint(CTRLC(get_config("official-tiny")).eval(), d / "tiny.pt")
     torch.manual_seed(0)
-    C.save_checkpoint(CTRLC(get_config("official-tiny", hidden_dim=32, dim_feedforward=64)).eval(), d / "other.pt")
+    CK.save_checkpoint(CTRLC(get_config("official-tiny", hidden_dim=32, dim_feedforward=64)).eval(), d / "other.pt")
     rgb = load_demo_scene().image
     imgs = d / "imgs"
     imgs.mkdir()
@@ -131,8 +134,6 @@ def test_cli_overlay_that_cannot_be_written_keeps_the_calibration(files, tmp_pat
 
 
 def test_cli_classical_reports_its_fallback_and_ignored_network_options(files, tmp_path, capsys):
-    if not C.classical_available():
-        pytest.skip("ctrlc_core.classical is not available")
     blank = tmp_path / "blank.png"
     cv2.imwrite(str(blank), np.full((240, 320, 3), 128, np.uint8))
     rc = cli.main(["calibrate", str(blank), "--method", "classical", "--precision", "bf16"])
@@ -143,8 +144,6 @@ def test_cli_classical_reports_its_fallback_and_ignored_network_options(files, t
 
 
 def test_cli_without_checkpoint_says_so_and_uses_classical(files, tmp_path, capsys):
-    if not C.classical_available():
-        pytest.skip("ctrlc_core.classical is not available")
     out = tmp_path / "out.jsonl"
     rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--json", str(out)])
     assert rc == 0

@@ -8,7 +8,8 @@ from ctrlc_core import camera
 from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
 from ctrlc_core.data import formats as F
-from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions, SampleError, collate, prepare_image
+from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions, SampleError, collate
+from ctrlc_core.preprocess import network_input
 from ctrlc_core.losses import CTRLCCriterion
 from ctrlc_core.model import build_model
 
@@ -80,10 +81,10 @@ def test_batch_trains_a_tiny_model_without_nan(tmp_path):
 
 def test_keep_aspect_pads_and_masks():
     image = np.full((100, 300, 3), 200, np.uint8)
-    pixel, mask = prepare_image(image, (128, 128), keep_aspect=True)
+    pixel, mask = network_input(image, (128, 128), keep_aspect=True)
     assert pixel.shape == (3, 128, 128)
     assert not mask[:43].any() and mask[43:].all()  # 300x100 -> 128x43, padded below
-    pixel, mask = prepare_image(image, (128, 128), keep_aspect=False)
+    pixel, mask = network_input(image, (128, 128), keep_aspect=False)
     assert not mask.any()
 
 

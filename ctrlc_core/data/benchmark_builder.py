@@ -11,7 +11,9 @@ Panoramas, not crops, are split into train/val/test. The output folder holds
   format (no header): image path, line-file path (empty without ``write_lines``), FoV [deg],
   pitch [deg], roll [deg], focal [px], then the two pseudo horizontal VPs x0, y0, x1, y1 in
   pixels. Paths are relative to the output folder, so ``formats.load_official_list`` reads it;
-* ``build_report.json``: the settings, each panorama's split, the skipped files and why.
+and returns a :class:`BuildReport` (the settings, each panorama's split, the skipped files and
+why), which ``apps/build_benchmark.py`` writes as ``build_report.json``; progress goes to an
+optional callback, so this module prints nothing.
 
 The pseudo VPs come from LSD on the written JPEG and ``labels.trace_labels`` with the exact GT
 zenith and horizon (angular horizon test, as the official generator). A view where fewer than two
@@ -23,20 +25,18 @@ that the CSV holds the exact ground truth of the image.
 from __future__ import annotations
 
 import csv
-import json
-import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from .. import camera
 from .. import labels as LB
 from .. import lines as L
-from ..imagefile import truncation_problem
-from .formats import IMAGE_SUFFIXES, read_official_list, write_line_file
+from ..imageio import ImageError, is_image_path, read_rgb
+from .formats import read_official_list, write_line_file
 from .panorama import EquirectPanorama
 from .synthetic import CameraRanges
 
@@ -54,10 +54,11 @@ class PanoramaError(ValueError):
 
 @dataclass
 class BuildReport:
-    """What a build wrote: crops per split, each panorama's split, skipped files (path, reason),
-    views given up for lack of pseudo VPs, and the CSV paths."""
+    """What a build wrote: its settings, crops per split, each panorama's split, skipped files
+    (path, reason), views given up for lack of pseudo VPs, and the CSV paths."""
 
     out_dir: Path
+    settings: dict = field(default_factory=dict)
     rows: dict = field(default_factory=lambda: {s: 0 for s in SPLITS})
     panoramas: dict = field(default_factory=dict)
     skipped: list = field(default_factory=list)
@@ -68,28 +69,28 @@ class BuildReport:
     def crops(self) -> int:
         return sum(self.rows.values())
 
+    def as_dict(self) -> dict:
+        """JSON-ready: the settings, rows per split, rejected views, panorama splits, skipped files."""
+        return dict(**self.settings, rows=self.rows, rejected_views=self.rejected_views, panoramas=self.panoramas,
+                    skipped=[{"path": p, "reason": r} for p, r in self.skipped])
+
 
 def list_panoramas(pano_dir: str | Path) -> list[Path]:
     """Image files directly inside ``pano_dir``, sorted by name."""
-    return sorted(p for p in Path(pano_dir).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    return sorted(p for p in Path(pano_dir).iterdir() if p.is_file() and is_image_path(p))
 
 
 def read_panorama(path: str | Path) -> np.ndarray:
-    """A 2:1 equirectangular image file -> (Hp, Wp, 3) uint8 RGB; raises PanoramaError."""
+    """A 2:1 equirectangular image file -> (Hp, Wp, 3) uint8 RGB at full size; raises
+    PanoramaError (the reason, without the path)."""
     try:
-        data = Path(path).read_bytes()
-    except OSError as err:
-        raise PanoramaError(f"cannot read file ({err.strerror})") from err
-    problem = truncation_problem(path, data[:16], data[-4096:])
-    if problem:
-        raise PanoramaError(problem)
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise PanoramaError("not a readable image")
-    h, w = bgr.shape[:2]
-    if h < 8 or abs(w - 2 * h) > 1:
+        rgb = read_rgb(path, min_side=8)
+    except ImageError as err:
+        raise PanoramaError(str(err).removeprefix(f"{Path(path)}: ")) from err
+    h, w = rgb.shape[:2]
+    if abs(w - 2 * h) > 1:
         raise PanoramaError(f"not a 2:1 equirectangular image ({w}x{h})")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return rgb
 
 
 def split_counts(n: int, fractions) -> tuple[int, ...]:
@@ -160,13 +161,15 @@ def build_benchmark(
     param_list: str | Path | None = None,
     max_tries: int = 5,
     jpeg_quality: int = 95,
-    progress: bool = True,
+    progress: Callable[[str, int, int, BuildReport], None] | None = None,
 ) -> BuildReport:
-    """Write the benchmark (module docstring). Bad panoramas are reported on stderr and skipped.
+    """Write the benchmark (module docstring). Bad panoramas are skipped and listed in the report.
 
     size (W, H) of the crops in pixels; split: fractions of the usable panoramas for
     train/val/test; seed fixes splits, views and pseudo-VP sampling (every panorama has its own
     random stream, ``default_rng([seed, 2, index])`` with its index among the usable ones).
+    ``progress(stage, done, total, report)`` is called after each panorama of each stage
+    (``"check"``, then ``"crop"``).
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
@@ -174,21 +177,24 @@ def build_benchmark(
     params = read_param_list(param_list) if param_list is not None else None
     width, height = (int(v) for v in size)
     out_dir = Path(out_dir)
-    report = BuildReport(out_dir)
+    settings = dict(protocol=protocol, crops_per_pano=crops_per_pano, size=[width, height], split=list(split), seed=seed,
+                    write_lines=write_lines, param_list=None if param_list is None else str(param_list), max_tries=max_tries)
+    report = BuildReport(out_dir, settings)
+    report_progress = progress or (lambda *a: None)
     panos = []
-    for path in tqdm(list_panoramas(pano_dir), desc="checking panoramas", unit="pano", disable=not progress):
+    candidates = list_panoramas(pano_dir)
+    for i, path in enumerate(candidates):
         try:
             read_panorama(path)
             panos.append(path)
         except PanoramaError as err:
             report.skipped.append((str(path), str(err)))
-            tqdm.write(f"skipped {path}: {err}", file=sys.stderr)
+        report_progress("check", i + 1, len(candidates), report)
     splits = assign_splits([p.name for p in panos], split, seed)  # among the usable panoramas only
     rows: dict[str, list] = {s: [] for s in SPLITS}
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    bar = tqdm(panos, desc=f"{protocol} crops", unit="pano", disable=not progress)
-    for index, path in enumerate(bar):
+    for index, path in enumerate(panos):
         pano = EquirectPanorama(read_panorama(path))
         rng = np.random.default_rng([seed, 2, index])
         sub = Path("images") / path.stem
@@ -216,17 +222,12 @@ def build_benchmark(
             vps_px = vps_to_pixels(hvps[:2], width, height)
             rows[splits[path.name]].append([image_rel, line_rel, _fmt(fov), _fmt(pitch), _fmt(roll), _fmt(geo.focal_px),
                                             *(_fmt(v) for v in vps_px.ravel())])
-        bar.set_postfix(crops=sum(len(r) for r in rows.values()), skipped=len(report.skipped))
-    bar.close()
+        report.rows = {s: len(r) for s, r in rows.items()}
+        report_progress("crop", index + 1, len(panos), report)
 
     for s in SPLITS:
         report.csv_paths[s] = out_dir / f"{protocol}_{s}.csv"
         with open(report.csv_paths[s], "w", newline="") as fh:
             csv.writer(fh).writerows(rows[s])
         report.rows[s] = len(rows[s])
-    info = dict(protocol=protocol, crops_per_pano=crops_per_pano, size=[width, height], split=list(split), seed=seed,
-                write_lines=write_lines, param_list=None if param_list is None else str(param_list), max_tries=max_tries,
-                rows=report.rows, rejected_views=report.rejected_views, panoramas=report.panoramas,
-                skipped=[{"path": p, "reason": r} for p, r in report.skipped])
-    (out_dir / "build_report.json").write_text(json.dumps(info, indent=1))
     return report

@@ -1,30 +1,27 @@
 """The torch ``Dataset`` and ``collate`` that feed CTRL-C, exactly like the official pipeline.
 
-Per image (official ``GSVDataset.__getitem__``):
+Per image (official ``GSVDataset.__getitem__``), through the same preprocessing as inference
+(``ctrlc_core.preprocess``), so training and inference cannot drift apart:
 * the image, RGB, resized to the model size (default 512x512, aspect NOT kept, as official) and
-  ImageNet-normalized;
+  ImageNet-normalized (``keep_aspect=True`` pads instead, with a padding mask);
 * LSD segments (or the record's official line file), at least 10 px, normalized with the
   ORIGINAL image size, length-weighted sampled to 512 with a mask; optionally the near-vertical
   subset instead (official ``RETURN_VERT_LINES``);
-* targets: zenith VP, horizon line, FoV, up vector, focal (normalized), pseudo horizontal VPs,
-  and the line-classification labels computed by ``ctrlc_core.labels`` from those targets.
+* targets: zenith VP, horizon line, FoV, up vector, focal (normalized), pseudo horizontal VPs
+  (from ALL segments, also with the near-vertical subset), and the line-classification labels
+  computed by ``ctrlc_core.labels`` from those targets.
 
-``keep_aspect=True`` instead scales the long side to the model size and pads the rest, with a
-padding mask (True on padding) that the backbone and position embedding honour: wide and tall
-photos keep their geometry, while the official squash stretches them. Line coordinates do not
-depend on this choice: they are always normalized from the original image.
-
-Samples are dicts of tensors and numpy arrays (the original image and pixel segments stay for
-visualization); ``collate`` stacks what stacks.
+Samples are dicts of tensors and numpy arrays (the working copy of the image and the pixel
+segments stay for visualization). ``collate`` stacks what stacks; a target that only some samples
+of a batch have (e.g. York Urban mixed with horizon-only HLW) is zero-filled, with a per-sample
+``has_<target>`` mask that the losses honour.
 """
 
 from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -32,11 +29,12 @@ from torch.utils.data import Dataset
 from .. import camera
 from .. import labels as LB
 from .. import lines as L
-from ..imagefile import truncation_problem
+from ..imageio import ImageError, as_loaded_image
+from ..preprocess import PreprocessOptions, detect_segments, preprocess
 from .formats import DatasetFormatError, ImageRecord, read_line_file
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+# Geometric targets and their per-sample shapes (collate zero-fills a missing one and masks it).
+TARGET_SHAPES = {"zvp": (3,), "hvps": (2, 3), "focal": (1,), "up_vector": (3,), "hl": (3,), "fovy": (1,), "rp": (2,)}
 
 
 class SampleError(RuntimeError):
@@ -44,61 +42,15 @@ class SampleError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class DatasetOptions:
-    """input_size (W, H) of the network; num_lines sampled; min_length_px of segments;
-    vertical_subset: feed the near-vertical subset (official option); keep_aspect: pad instead of
-    squash; lsd_max_side: LSD on a copy no larger than this (pixels, None = full size);
+class DatasetOptions(PreprocessOptions):
+    """The preprocessing (every field of :class:`~ctrlc_core.preprocess.PreprocessOptions`: input
+    size, line slots, minimum length, keep-aspect, near-vertical subset, working-copy size; its
+    ``seed`` is not used: samples are seeded by (dataset seed, index)) plus
     pseudo_vp_pairs: random pairs for pseudo horizontal VPs when the record has none;
     on_error: "raise" or "skip" (a bad sample is replaced by the next good one and counted)."""
 
-    input_size: tuple[int, int] = (512, 512)
-    num_lines: int = L.DEFAULT_NUM_SAMPLES
-    min_length_px: float = L.DEFAULT_MIN_LENGTH_PX
-    vertical_subset: bool = False
-    vertical_angle_deg: float = L.DEFAULT_VERTICAL_ANGLE_DEG
-    keep_aspect: bool = False
-    lsd_max_side: int | None = 2048
     pseudo_vp_pairs: int = LB.DEFAULT_NUM_PAIRS
     on_error: str = "raise"
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """Image file -> (H, W, 3) uint8 RGB; raises SampleError naming the file."""
-    if not Path(path).is_file():
-        raise SampleError(f"{path}: file not found")
-    problem = truncation_problem(path)
-    if problem:
-        raise SampleError(f"{path}: {problem}")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise SampleError(f"{path}: not a readable image")
-    return image[:, :, ::-1].copy()
-
-
-def prepare_image(image: np.ndarray, input_size: tuple[int, int], keep_aspect: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W, 3) uint8 RGB -> ((3, h, w) float32 normalized, (h, w) bool padding mask)."""
-    w_in, h_in = input_size
-    h, w = image.shape[:2]
-    if keep_aspect:
-        s = min(w_in / w, h_in / h)
-        rw, rh = max(1, round(w * s)), max(1, round(h * s))
-        resized = cv2.resize(image, (rw, rh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
-        canvas = np.zeros((h_in, w_in, 3), np.float32)
-        canvas[:rh, :rw] = (resized.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
-        mask = np.ones((h_in, w_in), bool)
-        mask[:rh, :rw] = False
-    else:
-        resized = cv2.resize(image, (w_in, h_in))  # official: cv2 default (bilinear), aspect not kept
-        canvas = (resized.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
-        mask = np.zeros((h_in, w_in), bool)
-    return np.ascontiguousarray(canvas.transpose(2, 0, 1)), mask
-
-
-def detect_segments_px(image: np.ndarray, min_length_px: float, max_side: int | None) -> np.ndarray:
-    """LSD, on a downscaled copy when the image is larger than ``max_side``."""
-    h, w = image.shape[:2]
-    scale = 1.0 if max_side is None or max(h, w) <= max_side else max_side / max(h, w)
-    return L.detect_segments_px(image, scale=scale, min_length_px=min_length_px)
 
 
 class CalibrationDataset(Dataset):
@@ -141,39 +93,34 @@ class CalibrationDataset(Dataset):
     def load(self, index: int) -> dict:
         opt = self.options
         rec = self.records[index]
-        image = read_rgb(rec.image_path)
-        h, w = image.shape[:2]
+        try:
+            loaded = as_loaded_image(rec.image if rec.image is not None else rec.image_path, opt.max_side)
+        except ImageError as err:
+            raise SampleError(str(err)) from err
+        w, h = loaded.width, loaded.height
         if rec.width is None or (rec.width, rec.height) != (w, h):
             rec.with_size(w, h)
-        if rec.line_file is not None:
-            segs_px = read_line_file(rec.line_file, opt.min_length_px)
-        else:
-            segs_px = detect_segments_px(image, opt.min_length_px, opt.lsd_max_side)
+        segs_px = read_line_file(rec.line_file, opt.min_length_px) if rec.line_file is not None else detect_segments(loaded, opt)
         if len(segs_px) == 0:
-            raise SampleError(f"{rec.image_path}: no line segments of at least {opt.min_length_px:g} px")
+            raise SampleError(f"{rec.image_path or rec.name}: no line segments of at least {opt.min_length_px:g} px")
         rng = np.random.default_rng([self.seed, index])
-        segs = L.normalize_segments(segs_px, w, h)
-        if opt.vertical_subset:
-            keep = L.near_vertical_mask(segs, opt.vertical_angle_deg)
-            if keep.sum() >= 2:
-                segs, segs_px = segs[keep], segs_px[keep]
-        sampled, mask, pick = L.sample_segments(segs, opt.num_lines, seed=rng)
-        lines = L.segments_to_lines(sampled)
-        pixel, pad_mask = prepare_image(image, opt.input_size, opt.keep_aspect)
-
+        p = preprocess(loaded, opt, rng=rng, segments_px=segs_px)
+        all_segs = L.normalize_segments(p.segments_px, w, h)
+        sampled = np.where(p.mask[:, None], all_segs[np.maximum(p.index, 0)], 0.0)
         sample = {
-            "image": torch.from_numpy(pixel),
-            "image_mask": torch.from_numpy(pad_mask),
-            "lines": torch.from_numpy(lines.astype(np.float32)),
-            "line_mask": torch.from_numpy(mask),
+            "image": torch.from_numpy(p.pixels),
+            "image_mask": torch.from_numpy(p.image_mask),
+            "lines": torch.from_numpy(p.lines),
+            "line_mask": torch.from_numpy(p.mask),
             "segs": torch.from_numpy(sampled.astype(np.float32)),
-            "org_img": image,
-            "org_segs_px": np.where(mask[:, None], segs_px[np.maximum(pick, 0)], 0.0),
+            "org_img": loaded.rgb,
+            "org_segs_px": p.sampled_segments_px,
             "org_size": (h, w),
             "name": rec.name,
-            "image_path": str(rec.image_path),
+            "image_path": None if rec.image_path is None else str(rec.image_path),
+            "index": index,
         }
-        sample.update(self._targets(rec, lines, mask, segs, rng))
+        sample.update(self._targets(rec, p.lines.astype(np.float64), p.mask, all_segs, rng))
         return sample
 
     def _targets(self, rec: ImageRecord, lines: np.ndarray, mask: np.ndarray, all_segs: np.ndarray, rng) -> dict:
@@ -216,11 +163,19 @@ class CalibrationDataset(Dataset):
 
 
 def collate(samples: list[dict]) -> dict:
-    """Stack tensors that every sample has; keep the rest as lists (original images, names...)."""
+    """Stack tensors that every sample has; keep the rest as lists (images, names...). Each
+    geometric target of ``TARGET_SHAPES`` present in any sample is stacked with zeros where a
+    sample lacks it, and ``has_<target>`` (B,) bool says which samples have it."""
     out = {}
-    for key in samples[0]:
+    keys = list(dict.fromkeys(k for s in samples for k in s))
+    for key in keys:
         values = [s.get(key) for s in samples]
-        if all(isinstance(v, torch.Tensor) for v in values) and len({tuple(v.shape) for v in values}) == 1:
+        if key in TARGET_SHAPES:
+            present = torch.tensor([v is not None for v in values])
+            zero = torch.zeros(TARGET_SHAPES[key])
+            out[key] = torch.stack([zero if v is None else v.reshape(TARGET_SHAPES[key]).float() for v in values])
+            out[f"has_{key}"] = present
+        elif all(isinstance(v, torch.Tensor) for v in values) and len({tuple(v.shape) for v in values}) == 1:
             out[key] = torch.stack(values)
         else:
             out[key] = values

@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import camera
-
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+from ..imageio import IMAGE_SUFFIXES, is_image_path, read_rgb
 
 
 class DatasetFormatError(ValueError):
@@ -183,17 +182,13 @@ class ImageRecord:
     meta: dict = field(default_factory=dict, repr=False)
 
     def load_image(self) -> np.ndarray:
-        """(H, W, 3) uint8 RGB: ``image`` if set, else read from ``image_path``."""
+        """(H, W, 3) uint8 RGB: ``image`` if set, else read from ``image_path`` at full size
+        (``imageio.read_rgb``; raises ``imageio.ImageError``)."""
         if self.image is not None:
             return self.image
         if self.image_path is None:
             raise ValueError(f"record {self.name} has neither image nor image_path")
-        import cv2
-
-        bgr = cv2.imread(str(self.image_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"cannot read {self.image_path}")
-        return np.ascontiguousarray(bgr[:, :, ::-1])
+        return read_rgb(self.image_path)
 
     @property
     def intrinsics_n(self) -> np.ndarray | None:
@@ -288,13 +283,19 @@ def load_york_urban(path: str | Path) -> list[ImageRecord]:
     and ``<root>/cameraParameters.mat``). The principal point is not the image centre; zenith VP,
     horizon and horizontal VPs are exact for it. Pitch and roll are relative to the optical axis."""
     path = Path(path)
-    yud = read_york_urban_csv(path) if path.suffix == ".csv" else read_york_urban_mat(path)
+    return records_from_york_urban(read_york_urban_csv(path) if path.suffix == ".csv" else read_york_urban_mat(path))
+
+
+def records_from_york_urban(yud_records) -> list[ImageRecord]:
+    """``YorkUrbanRecord`` -> ``ImageRecord`` with the true K (principal point included) as
+    ``K_n``, the true up vector and the exact zenith VP, horizon and horizontal VPs."""
     out = []
-    for r in yud:
+    for r in yud_records:
         pitch, roll = camera.pitch_roll_from_up(r.up)
-        out.append(ImageRecord(r.image_path, r.name, r.width, r.height, float(pitch), float(roll), r.vfov, r.focal_px,
-                               r.zenith_vp, r.horizon, r.horizontal_vps, up=r.up,
-                               K_n=camera.normalization_matrix(r.width, r.height) @ r.K))
+        out.append(ImageRecord(
+            image_path=r.image_path, name=r.name, width=r.width, height=r.height, pitch=float(pitch), roll=float(roll),
+            vfov=r.vfov, focal_px=r.focal_px, zenith_vp=r.zenith_vp, horizon=r.horizon, horizontal_vps=r.horizontal_vps,
+            up=r.up, K_n=camera.normalization_matrix(r.width, r.height) @ r.K))
     return out
 
 
@@ -364,7 +365,60 @@ def load_image_folder(folder_or_glob: str | Path) -> list[ImageRecord]:
     """A folder (recursively) or a glob of images, without ground truth."""
     p = Path(folder_or_glob)
     if p.is_dir():
-        paths = sorted(q for q in p.rglob("*") if q.suffix.lower() in IMAGE_SUFFIXES)
+        paths = sorted(q for q in p.rglob("*") if is_image_path(q))
     else:
-        paths = sorted(Path(q) for q in glob.glob(str(folder_or_glob), recursive=True) if Path(q).suffix.lower() in IMAGE_SUFFIXES)
+        paths = sorted(Path(q) for q in glob.glob(str(folder_or_glob), recursive=True) if is_image_path(q))
     return [ImageRecord(q, q.name) for q in paths]
+
+
+# ---------------------------------------------------------------------------------------------
+# Which format, and records ready to score
+# ---------------------------------------------------------------------------------------------
+
+DATA_FORMATS = ("auto", "yud", "official", "hlw", "ecd")
+
+
+def detect_format(path: str | Path) -> str:
+    """The format of a ground-truth file or folder: ``yud`` (York Urban ``gt.csv`` or ``.mat``
+    root), ``ecd`` (folder with ``*hor.mat``), ``official`` (GSV/SUN360 list: 10 columns) or
+    ``hlw`` (5 columns). Raises :class:`DatasetFormatError` when it cannot tell."""
+    path = Path(path)
+    if path.is_dir():
+        if (path / "cameraParameters.mat").exists():
+            return "yud"
+        if any(path.glob("*hor.mat")):
+            return "ecd"
+        raise DatasetFormatError(f"{path}: a folder that is neither York Urban (.mat layout) nor ECD")
+    try:
+        with open(path, newline="") as fh:
+            first = fh.readline()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetFormatError(f"{path}: cannot read ({err})") from err
+    if first.startswith("name,index,width"):
+        return "yud"
+    n = len(first.rstrip("\n").split(","))
+    if n >= 10:
+        return "official"
+    if n == 5:
+        return "hlw"
+    raise DatasetFormatError(f"{path}: cannot tell the format from its first line; pass --format")
+
+
+def load_records(path: str | Path, fmt: str = "auto", root: str | Path | None = None) -> tuple[str, list[ImageRecord]]:
+    """Any ground-truth file or folder -> (format, records). York Urban records are complete;
+    records of the other formats learn their image size (and the ground truth that needs it)
+    when the image is read (:meth:`ImageRecord.with_size`). ``root``: folder the paths of an
+    official list or an HLW csv are relative to. Raises :class:`DatasetFormatError`."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetFormatError(f"{path}: not found")
+    if fmt not in DATA_FORMATS:
+        raise DatasetFormatError(f"format must be one of {DATA_FORMATS}, got {fmt!r}")
+    fmt = detect_format(path) if fmt == "auto" else fmt
+    if fmt == "yud":
+        return fmt, load_york_urban(path)
+    if fmt == "official":
+        return fmt, load_official_list(path, root=root, image_size=None)
+    if fmt == "hlw":
+        return fmt, load_hlw(path, image_root=root)
+    return fmt, load_ecd(path)
