@@ -85,7 +85,7 @@ def with_segments(lineset: L.LineSet, segments: np.ndarray) -> L.LineSet:
 
 def zenith_row_pitches_deg(lineset: L.LineSet, est: C.Estimate) -> dict:
     """{"top" | "middle" | "bottom": pitch in degrees of the zenith refitted to that row group} (NaN if < 4 segments)."""
-    forms, valid = C._segment_forms(lineset.segments)
+    forms, valid = C.segment_forms(lineset.segments)
     on_zenith = est.assignment[valid] == 0
     mid_y = 0.5 * (lineset.segments[valid, 1] + lineset.segments[valid, 3])
     k_inv = np.linalg.inv(camera.intrinsics_normalized(float(camera.focal_normalized_from_vfov(est.vfov, lineset.width, lineset.height))))
@@ -104,7 +104,7 @@ def zenith_row_pitches_deg(lineset: L.LineSet, est: C.Estimate) -> dict:
 
 def vp_fit_cost(lineset: L.LineSet, est: C.Estimate, lam: float) -> float:
     """Σ length² min(sin²θ, cap) of the assigned segments after undistortion, each VP refitted, / Σ length²."""
-    forms, valid = C._segment_forms(undistort_division(lineset.segments, lam))
+    forms, valid = C.segment_forms(undistort_division(lineset.segments, lam))
     assigned = est.assignment[valid]
     vps = np.vstack([est.zenith_vp[None], est.horizontal_vps])
     total, weight = 0.0, 0.0
@@ -277,7 +277,7 @@ def print_extended(sets: list, lam_yud: float, e0: np.ndarray, seed: int) -> Non
     print()
     print("GT directions reprojected with another focal (same principal point): soft support (1°) of our segments for the three GT VPs, summed over the images, and our AUC (λ = 0) against the reprojected horizons")
     raw = read_york_urban_csv(shared_data_dir() / "yud_train" / "gt.csv")
-    forms = [C._segment_forms(ls.segments)[0] for ls in yud["linesets"]]
+    forms = [C.segment_forms(ls.segments)[0] for ls in yud["linesets"]]
     sin2_1deg = np.sin(np.radians(1.0)) ** 2
     for focal in (600.0, 674.918, 685.0, 692.0, 700.0, 710.0, 740.0, 770.0, 800.0, 850.0):
         errs, support = [], 0.0

@@ -77,7 +77,7 @@ def test_refine_vp_recovers_an_exact_vp_and_its_infinite_counterpart():
     rng = np.random.default_rng(1)
     for vp in (np.array([0.3, -4.0, 1.0]), np.array([1.0, 0.2, 0.0])):
         segs = segments_towards(camera.unit(vp), 30, rng)
-        forms, valid = C._segment_forms(segs)
+        forms, valid = C.segment_forms(segs)
         assert valid.all()
         start = camera.unit(vp + np.array([0.05, 0.3, 0.02]))
         v = C.refine_vp(forms.a, forms.b, forms.w, start, iters=5)

@@ -1,0 +1,79 @@
+"""The answers without a supported zenith: the horizon through two orthogonal horizontal VPs (the
+zenith implied), else an upright camera with the prior FoV."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import camera
+from .. import lines as L
+from .consistency import SegmentForms, assign
+from .focal import calibrated_cos, focal_from_profile
+from .hypotheses import horizontal_vps, zenith_prior_ok
+from .params import NO_VERTICAL_SUPPORT, NONE, ClassicalParams
+from .result import Estimate
+
+
+def upright_estimate(lineset: L.LineSet, f_prior: float, status: str, messages: list) -> Estimate:
+    """An upright camera (pitch = roll = 0) with the normalized focal ``f_prior``, no VP support,
+    every segment unassigned."""
+    width, height = lineset.width, lineset.height
+    assignment = np.full(len(lineset), NONE, dtype=np.int8)
+    f = f_prior
+    zenith = camera.zenith_vp_from_up(camera.up_from_pitch_roll(0.0, 0.0), f)
+    horizon = camera.horizon_from_zenith_vp(zenith, camera.intrinsics_normalized(f))
+    vfov = float(camera.vfov_from_focal_normalized(f, width, height))
+    conf = dict(zenith_support=0.0, horizontal_support=0.0, zenith_lines=0, horizontal_lines=[],
+                focal_source="prior", fov_interval_deg=None, orthogonality_deg=None)
+    return Estimate(zenith, np.zeros((0, 3)), horizon, float(camera.focal_px_from_normalized(f, width, height)),
+                    vfov, 0.0, 0.0, conf, status, assignment, lineset, messages)
+
+
+def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams,
+                 rng: np.random.Generator, lineset: L.LineSet, messages: list):
+    """Fallback without vertical support: the strongest pair of VPs that can be two orthogonal
+    horizontal directions (their line within ``max_roll_deg`` of the image horizontal, orthogonal
+    within the tolerance at some focal in range, the zenith they imply within the roll / pitch
+    prior). Its line is the horizon and the zenith is implied. -> Estimate or None."""
+    width, height = lineset.width, lineset.height
+    found = horizontal_vps(segs, lines, None, np.ones(len(segs.w), bool), grid, params, rng)
+    sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))
+    best = None
+    for i in range(len(found)):
+        for j in range(i + 1, len(found)):
+            (vi, ii, si), (vj, ij, sj) = found[i], found[j]
+            if min(si, sj) < params.min_second_ratio * max(si, sj) or (best is not None and si + sj <= best[0]):
+                continue
+            h = camera.unit(np.cross(vi, vj))
+            if np.degrees(np.arctan2(abs(h[0]), abs(h[1]))) > params.max_roll_deg:
+                continue
+            prof = calibrated_cos(vi, vj, grid)
+            if prof.min() > sin_tol:
+                continue
+            best = (si + sj, i, j, prof)
+    if best is None:
+        return None
+    _, i, j, prof = best
+    f, source, iv = focal_from_profile(prof, grid, f_prior, params)
+    vi, vj = found[i][0], found[j][0]
+    horizon = camera.unit(np.cross(vi, vj))
+    up = camera.up_from_horizon(horizon, f)
+    zenith = camera.zenith_vp_from_up(up, f)
+    if not zenith_prior_ok(zenith[None], params, f)[0]:
+        return None
+    messages.append("horizon through two orthogonal horizontal VPs, zenith implied" + ("" if source == "manhattan" else f"; focal unresolved: FoV prior {params.fov_prior_deg:g}°"))
+    vfov = float(camera.vfov_from_focal_normalized(f, width, height))
+    pitch, roll = camera.pitch_roll_from_up(up)
+    assignment = np.full(len(lineset), NONE, dtype=np.int8)
+    codes = assign(segs, np.stack([vi, vj]), params)
+    assignment[segs.index] = np.where(codes >= 0, codes + 1, NONE)
+    total = float(segs.w.sum())
+    interval = None
+    if iv is not None:
+        interval = (float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[1]], width, height))),
+                    float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[0]], width, height))))
+    conf = dict(zenith_support=0.0, horizontal_support=float(segs.w[codes >= 0].sum() / total), zenith_lines=0,
+                horizontal_lines=[int((codes == 0).sum()), int((codes == 1).sum())], focal_source=source,
+                fov_interval_deg=interval, orthogonality_deg=float(np.degrees(np.arcsin(min(1.0, calibrated_cos(vi, vj, np.array([f]))[0])))))
+    return Estimate(zenith, np.stack([vi, vj]), horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov,
+                    float(pitch), float(roll), conf, NO_VERTICAL_SUPPORT, assignment, lineset, messages)

@@ -1,0 +1,93 @@
+"""The focal length from orthogonality: the calibrated angle between VPs, the searched focal grid,
+the orthogonality profile over it, its consistent interval and the focal it resolves (or the prior).
+
+Focals are normalized (``camera.py``: the short image side is 2); the principal point is the centre.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import camera
+from .params import ClassicalParams
+
+
+def calibrated_cos(p: np.ndarray, q: np.ndarray, focal_n: np.ndarray) -> np.ndarray:
+    """|cos| of the 3-D angle between the directions K⁻¹p and K⁻¹q, K = diag(f, f, 1) (principal
+    point at the centre). p (..., 3), q (..., 3) broadcastable, focal_n (G,) -> (..., G)."""
+    p = np.asarray(p, dtype=np.float64)[..., None, :]
+    q = np.asarray(q, dtype=np.float64)[..., None, :]
+    g = 1.0 / np.asarray(focal_n, dtype=np.float64) ** 2
+    pq = (p[..., 0] * q[..., 0] + p[..., 1] * q[..., 1]) * g + p[..., 2] * q[..., 2]
+    pp = (p[..., 0] ** 2 + p[..., 1] ** 2) * g + p[..., 2] ** 2
+    qq = (q[..., 0] ** 2 + q[..., 1] ** 2) * g + q[..., 2] ** 2
+    return np.abs(pq) / np.sqrt(np.maximum(pp * qq, 1e-300))
+
+
+def focal_from_orthogonal_vps(v1: np.ndarray, v2: np.ndarray) -> float:
+    """Closed form for two orthogonal finite VPs and the principal point at the centre:
+    f² = -(v1·v2)_xy / (v1_w v2_w) (normalized units). NaN when not positive or not finite."""
+    v1 = np.asarray(v1, dtype=np.float64)
+    v2 = np.asarray(v2, dtype=np.float64)
+    den = v1[2] * v2[2]
+    if abs(den) < 1e-12:
+        return float("nan")
+    f2 = -(v1[0] * v2[0] + v1[1] * v2[1]) / den
+    return float(np.sqrt(f2)) if f2 > 0 else float("nan")
+
+
+def focal_grid(params: ClassicalParams, width: int, height: int, n: int) -> np.ndarray:
+    """(n,) normalized focals, geometric steps, increasing: the vertical FoV range
+    ``fov_range_deg`` of a width x height image, widest FoV first."""
+    lo, hi = np.radians(params.fov_range_deg[0]), np.radians(params.fov_range_deg[1])
+    f_hi = float(camera.focal_normalized_from_vfov(lo, width, height))
+    f_lo = float(camera.focal_normalized_from_vfov(hi, width, height))
+    return np.geomspace(f_lo, f_hi, n)
+
+
+def focal_profile(points: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """(P, 3) mutually orthogonal VPs -> (G,) largest |cos| over all pairs at each focal."""
+    pi, pj = np.triu_indices(len(points), k=1)
+    return calibrated_cos(points[pi], points[pj], grid).max(axis=0)
+
+
+def consistent_interval(profile: np.ndarray, sin_tol: float):
+    """Grid index range (lo, hi) around the profile's minimum where it stays <= sin_tol, or None."""
+    best = int(np.argmin(profile))
+    if profile[best] > sin_tol:
+        return None
+    ok = profile <= sin_tol
+    lo = best
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    hi = best
+    while hi < len(profile) - 1 and ok[hi + 1]:
+        hi += 1
+    return lo, hi
+
+
+def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: ClassicalParams):
+    """-> (focal_n, source "manhattan" | "prior", (lo, hi) grid interval of the consistent focals or None).
+
+    Consistent: the best orthogonality is within ``orthogonality_tol_deg``. Resolved: the focals
+    whose orthogonality is within ``focal_resolve_deg`` of the best form a bounded interval no
+    wider than the ratio ``focal_ratio_max``; otherwise the prior, clipped to the consistent interval.
+    """
+    if profile is None:
+        return f_prior, "prior", None
+    iv = consistent_interval(profile, np.sin(np.radians(params.orthogonality_tol_deg)))
+    if iv is None:
+        return f_prior, "prior", None
+    best_deg = float(np.degrees(np.arcsin(min(1.0, profile.min()))))
+    lo, hi = consistent_interval(profile, np.sin(np.radians(min(89.0, best_deg + params.focal_resolve_deg))))
+    if lo > 0 and hi < len(grid) - 1 and grid[hi] / grid[lo] <= params.focal_ratio_max:
+        k = int(np.argmin(profile))
+        f = float(grid[k])
+        if 0 < k < len(grid) - 1:  # parabola through the three grid values, in log f
+            y0, y1, y2 = profile[k - 1], profile[k], profile[k + 1]
+            den = y0 - 2 * y1 + y2
+            if den > 0:
+                t = float(np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0))
+                f = float(np.exp(np.log(grid[k]) + t * (np.log(grid[k + 1]) - np.log(grid[k]))))
+        return f, "manhattan", iv
+    return float(np.clip(f_prior, grid[iv[0]], grid[iv[1]])), "prior", iv

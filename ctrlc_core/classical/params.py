@@ -1,0 +1,61 @@
+"""The estimator's parameters (``ClassicalParams``, ``DEFAULT_PARAMS``), its status values and the
+per-segment assignment codes."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+# statuses, best first
+OK = "ok"
+FOCAL_UNRESOLVED = "focal_unresolved"
+NO_VERTICAL_SUPPORT = "no_vertical_support"
+TOO_FEW_LINES = "too_few_lines"
+
+ZENITH, NONE = 0, -1  # assignment codes; 1 and 2 are the rows of horizontal_vps
+
+
+@dataclass(frozen=True)
+class ClassicalParams:
+    """Parameters of the estimator (degrees where the name says so; lengths in normalized units,
+    where the short image side is 2). The defaults are the ones documented and benchmarked."""
+
+    inlier_deg: float = 1.5  # θ at or below which a segment supports a VP
+    score_deg: float = 2.0  # soft score: each segment adds length * max(0, 1 - sin²θ / sin²score_deg)
+    vertical_seed_deg: float = 40.0  # zenith hypotheses come from segments this close to the image vertical
+    vertical_score_deg: float = 65.0  # ... and are scored on the segments this close
+    zenith_candidates: int = 1  # distinct zenith hypotheses each carried through the horizontal search
+    zenith_seed_lines: int = 40  # ... the longest of them, all pairs
+    max_roll_deg: float = 35.0  # prior: |roll| of a zenith hypothesis
+    max_pitch_deg: float = 50.0  # prior: |pitch| of a zenith hypothesis (at the widest FoV, then at the estimated one)
+    zenith_exclusion_deg: float = 3.0  # segments this consistent with the zenith are not used for horizontal VPs
+    horizontal_seed_lines: int = 60  # horizontal hypotheses: all pairs of the longest remaining segments
+    random_pairs: int = 512  # ... plus this many length-weighted random pairs (the seed draws them)
+    max_horizontal_vps: int = 6  # distinct horizontal VPs extracted greedily before the Manhattan search
+    horizon_tol_deg: float = 6.0  # a horizontal hypothesis must be this close to orthogonal to the zenith for some FoV
+    orthogonality_tol_deg: float = 4.0  # Manhattan: all pairwise angles within this of 90° at the chosen focal
+    swap_support_ratio: float = 0.25  # a horizontal VP may become the zenith only with this fraction of its support
+    min_second_ratio: float = 0.1  # a Manhattan pair needs the weaker VP to have this fraction of the stronger's support
+    fov_range_deg: tuple[float, float] = (20.0, 120.0)  # vertical FoV searched
+    fov_prior_deg: float = 60.0  # used (clipped to the consistent range) when the focal is unresolved
+    focal_resolve_deg: float = 1.0  # focals within this of the best orthogonality count as equally good ...
+    focal_ratio_max: float = 2.0  # ... and the focal is unresolved when they span a wider ratio than this
+    min_lines: int = 8  # fewer valid segments: status too_few_lines
+    min_zenith_lines: int = 3  # fewer zenith inliers: status no_vertical_support
+    min_zenith_support: float = 1.0  # ... or less total inlier length than this
+    max_zenith_log10_nfa: float = 0.0  # ... or an inlier count this likely by chance (log10 NFA, see consistency.log10_nfa)
+    min_horizontal_lines: int = 3  # a horizontal VP needs this many inliers
+    min_horizontal_support: float = 0.1  # ... and this much inlier length
+    refine_iters: int = 3  # reweighted least-squares iterations per VP refinement
+    refine_power: float = 2.0  # refinement weights: length ** refine_power (2: endpoint-distance least squares)
+    manhattan_refine: str = "horizon"  # "off", "horizon" or "all": joint refinement of an orthogonal triple and the focal (see refine.manhattan_refine)
+    horizon_mode: str = "fused"  # "fused", "vps" or "polar" (see horizon.horizon_through)
+    horizon_vp_sigma_deg: float = 2.0  # fused horizon: angular error of a horizontal VP with one inlier
+    horizon_zenith_sigma_deg: float = 0.5  # fused horizon: angular error of the zenith direction
+
+    def replace(self, **kw) -> "ClassicalParams":
+        d = asdict(self)
+        d.update(kw)
+        return ClassicalParams(**d)
+
+
+DEFAULT_PARAMS = ClassicalParams()

@@ -1,0 +1,153 @@
+"""The pipeline: segments -> zenith candidates -> horizontal VPs and the Manhattan choice per
+candidate -> focal -> the zenith's role -> refinement -> horizon (``estimate_from_lines``), and
+``estimate`` from an image (LSD first). The package docstring gives the overview."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import camera
+from .. import lines as L
+from .consistency import SegmentForms, assign, consistency_sin2, segment_forms
+from .fallbacks import horizon_only, upright_estimate
+from .focal import focal_from_profile, focal_grid, focal_profile
+from .horizon import horizon_through
+from .hypotheses import horizontal_vps, zenith_candidates, zenith_prior_ok
+from .manhattan import manhattan_choice, verticality
+from .params import DEFAULT_PARAMS, FOCAL_UNRESOLVED, NO_VERTICAL_SUPPORT, NONE, OK, TOO_FEW_LINES, ClassicalParams
+from .refine import manhattan_refine
+from .result import Estimate
+
+
+def _solve_given_zenith(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarray, grid: np.ndarray, params: ClassicalParams, rng: np.random.Generator):
+    """Horizontal VPs and the Manhattan choice for one zenith -> (found, chosen, profile)."""
+    s2_ex = np.sin(np.radians(params.zenith_exclusion_deg)) ** 2
+    usable = consistency_sin2(segs.a, segs.b, zenith[None])[:, 0] > s2_ex
+    found = horizontal_vps(segs, lines, zenith, usable, grid, params, rng)
+    chosen, profile = manhattan_choice(zenith, found, grid, params)
+    return found, chosen, profile
+
+
+def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | None = 0, params: ClassicalParams = DEFAULT_PARAMS) -> Estimate:
+    """Calibrate from the segments of one image (``lines.LineSet``). Deterministic per seed.
+
+    Steps (``docs/CLASSICAL.md``): zenith hypotheses from pairs of long near-vertical segments
+    under the roll / pitch prior, soft length-weighted angular scoring, refinement; for each of
+    the best ``zenith_candidates`` zenith hypotheses, horizontal VPs extracted greedily from pairs
+    of the remaining segments and the Manhattan choice with its focal profile; the solution with
+    the largest total support wins; the VP of the triplet closest to the camera's vertical is the
+    zenith; focal from the profile (or the prior); with a resolved focal, a joint Gauss-Newton
+    refinement of an exactly orthogonal triple and the focal on the assigned segments gives the
+    focal, the horizontal VPs and the horizon (the polar of the refined zenith), while the reported
+    zenith stays the one fitted to its own segments (``manhattan_refine="horizon"``); otherwise the
+    horizon is fused from the VPs and the zenith.
+    """
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    width, height = lineset.width, lineset.height
+    n_all = len(lineset)
+    segs, _ = segment_forms(lineset.segments)
+    lines = segs.a / np.linalg.norm(segs.a, axis=1, keepdims=True) if len(segs.a) else np.zeros((0, 3))
+    total = float(segs.w.sum())
+    grid = focal_grid(params, width, height, 256)
+    f_prior = float(camera.focal_normalized_from_vfov(np.radians(params.fov_prior_deg), width, height))
+    messages: list[str] = []
+    assignment = np.full(n_all, NONE, dtype=np.int8)
+
+    if len(segs.w) < params.min_lines:
+        messages.append(f"{len(segs.w)} valid segments (< {params.min_lines}): upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
+        return upright_estimate(lineset, f_prior, TOO_FEW_LINES, messages)
+
+    candidates = [c[:3] for c in zenith_candidates(segs, lines, params, grid[0])
+                  if c[1].sum() >= params.min_zenith_lines and c[2] >= params.min_zenith_support and c[3] < params.max_zenith_log10_nfa]
+    if not candidates:
+        messages.append(f"no zenith VP with at least {params.min_zenith_lines} segments, support {params.min_zenith_support:g} "
+                        f"and an inlier count unlikely by chance (log10 NFA < {params.max_zenith_log10_nfa:g})")
+        est = horizon_only(segs, lines, grid, f_prior, params, rng, lineset, messages)
+        if est is not None:
+            return est
+        messages.append(f"upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
+        return upright_estimate(lineset, f_prior, NO_VERTICAL_SUPPORT, messages)
+
+    best = None
+    for zenith, z_inl, z_support in candidates:
+        zenith = zenith * (np.sign(zenith[2]) if abs(zenith[2]) > 1e-12 else 1.0)
+        found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng)
+        score = z_support + sum(found[c][2] for c in chosen)
+        if best is None or score > best[0] * (1.0 + 1e-9):
+            best = (score, zenith, z_inl, z_support, found, chosen, profile)
+    _, zenith, _, z_support, found, chosen, profile = best
+    hvps = [found[c][0] for c in chosen]
+    h_sup = [found[c][2] for c in chosen]
+
+    f, focal_source, iv = focal_from_profile(profile, grid, f_prior, params)
+    # The zenith is the VP of the triplet closest to the camera's vertical (a steep street VP can
+    # look more "vertical" in the image than the true zenith when the camera pitches up), among
+    # those that satisfy the roll / pitch prior at the chosen focal and have at least
+    # ``swap_support_ratio`` of the zenith hypothesis' support. A zenith hypothesis that fails the
+    # prior at the chosen focal, with no such replacement, is rejected.
+    cands = [zenith] + hvps
+    ok = zenith_prior_ok(np.stack(cands), params, f)
+    vert = verticality(np.stack(cands), f)
+    sup = np.array([z_support] + h_sup)
+    eligible = [k for k in range(1, len(cands)) if ok[k] and sup[k] >= params.swap_support_ratio * z_support]
+    k = max(eligible, key=lambda k: vert[k]) if eligible else 0
+    swap = k > 0 and ((focal_source == "manhattan" and vert[k] > vert[0]) or not ok[0])
+    if swap:
+        messages.append("a horizontal VP is closer to the camera's vertical than the zenith hypothesis: roles swapped")
+        zenith, hvps[k - 1] = hvps[k - 1], zenith
+        z_support, h_sup[k - 1] = h_sup[k - 1], z_support
+        zenith = zenith * (np.sign(zenith[2]) if abs(zenith[2]) > 1e-12 else 1.0)
+    elif not ok[0]:
+        messages.append(f"the zenith hypothesis breaks the roll / pitch prior at the estimated FoV {np.degrees(camera.vfov_from_focal_normalized(f, width, height)):.0f}°: rejected")
+        est = horizon_only(segs, lines, grid, f_prior, params, rng, lineset, messages)
+        if est is not None:
+            return est
+        messages.append(f"upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
+        return upright_estimate(lineset, f_prior, NO_VERTICAL_SUPPORT, messages)
+    if profile is None:
+        messages.append("no horizontal VP with enough support")
+    elif iv is None:
+        messages.append("the horizontal VPs are not orthogonal to the zenith for any FoV in range")
+    if focal_source == "prior":
+        messages.append(f"focal unresolved: FoV prior {params.fov_prior_deg:g}°" + (" clipped to the consistent interval" if iv else ""))
+
+    interval = None
+    if iv is not None:
+        interval = (float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[1]], width, height))),
+                    float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[0]], width, height))))
+    hvps_arr = np.array(hvps).reshape(-1, 3)
+    ortho = None
+    if len(hvps_arr):
+        ortho = float(np.degrees(np.arcsin(min(1.0, focal_profile(np.vstack([zenith[None], hvps_arr]), np.array([f]))[0]))))
+    codes = assign(segs, np.vstack([zenith[None], hvps_arr]), params)  # 0 zenith, k the row k - 1 of hvps
+    refined = None
+    if params.manhattan_refine != "off" and len(hvps_arr) and focal_source == "manhattan":
+        tri, f_new = manhattan_refine(segs, codes, np.vstack([zenith[None], hvps_arr]), f, True, params)
+        if grid[0] <= f_new <= grid[-1]:
+            f, refined = float(f_new), tri
+            hvps_arr = tri[1 : 1 + len(hvps_arr)]
+            if params.manhattan_refine == "all":
+                zenith = tri[0] * (np.sign(tri[0][2]) if abs(tri[0][2]) > 1e-12 else 1.0)
+            codes = assign(segs, np.vstack([zenith[None], hvps_arr]), params)
+    assignment[segs.index] = codes
+    counts = [int((codes == k + 1).sum()) for k in range(len(hvps_arr))]
+    if refined is not None:  # the refined triple is exactly orthogonal: its horizon is the polar of its zenith
+        horizon = camera.horizon_from_zenith_vp(refined[0], camera.intrinsics_normalized(f))
+        ortho = float(np.degrees(np.arcsin(min(1.0, focal_profile(np.vstack([zenith[None], hvps_arr]), np.array([f]))[0]))))
+    else:
+        horizon = horizon_through(hvps_arr, counts, zenith, f, params)
+    vfov = float(camera.vfov_from_focal_normalized(f, width, height))
+    pitch, roll = camera.pitch_roll_from_zenith_vp(zenith, vfov, width, height)
+    conf = dict(zenith_support=float(segs.w[codes == 0].sum() / total), horizontal_support=float(segs.w[codes > 0].sum() / total),
+                zenith_lines=int((codes == 0).sum()), horizontal_lines=counts,
+                focal_source=focal_source, fov_interval_deg=interval, orthogonality_deg=ortho)
+    status = OK if focal_source == "manhattan" else FOCAL_UNRESOLVED
+    return Estimate(zenith, hvps_arr, horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov, float(pitch), float(roll),
+                    conf, status, assignment, lineset, messages)
+
+
+def estimate(image: np.ndarray, seed: int | np.random.Generator | None = 0, params: ClassicalParams = DEFAULT_PARAMS,
+             lsd_scale: float = 1.0, min_length_px: float = L.DEFAULT_MIN_LENGTH_PX) -> Estimate:
+    """LSD on ``image`` ((H, W) or (H, W, C), any dtype ``lines.to_gray_u8`` takes), then
+    ``estimate_from_lines``."""
+    return estimate_from_lines(L.extract_lines(image, lsd_scale, min_length_px), seed=seed, params=params)
