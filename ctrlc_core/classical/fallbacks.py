@@ -8,16 +8,19 @@ import numpy as np
 from .. import camera
 from .. import lines as L
 from .consistency import SegmentForms, assign
-from .focal import calibrated_cos, focal_from_profile
+from .focal import calibrated_cos, focal_from_profile, fov_interval_deg, orthogonality_deg
 from .hypotheses import horizontal_vps, zenith_prior_ok
 from .params import NO_VERTICAL_SUPPORT, NONE, ClassicalParams
 from .result import Estimate
 
 
-def upright_estimate(lineset: L.LineSet, f_prior: float, status: str, messages: list) -> Estimate:
-    """An upright camera (pitch = roll = 0) with the normalized focal ``f_prior``, no VP support,
-    every segment unassigned."""
+def upright_estimate(lineset: L.LineSet, f_prior: float, params: ClassicalParams, status: str, messages: list,
+                     why: str = "") -> Estimate:
+    """An upright camera (pitch = roll = 0) with the normalized focal ``f_prior`` (the FoV prior
+    of ``params``), no VP support, every segment unassigned. Appends to ``messages`` that this
+    was assumed, after ``why``."""
     width, height = lineset.width, lineset.height
+    messages.append(f"{why}upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
     assignment = np.full(len(lineset), NONE, dtype=np.int8)
     f = f_prior
     zenith = camera.zenith_vp_from_up(camera.up_from_pitch_roll(0.0, 0.0), f)
@@ -68,12 +71,17 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
     codes = assign(segs, np.stack([vi, vj]), params)
     assignment[segs.index] = np.where(codes >= 0, codes + 1, NONE)
     total = float(segs.w.sum())
-    interval = None
-    if iv is not None:
-        interval = (float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[1]], width, height))),
-                    float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[0]], width, height))))
     conf = dict(zenith_support=0.0, horizontal_support=float(segs.w[codes >= 0].sum() / total), zenith_lines=0,
                 horizontal_lines=[int((codes == 0).sum()), int((codes == 1).sum())], focal_source=source,
-                fov_interval_deg=interval, orthogonality_deg=float(np.degrees(np.arcsin(min(1.0, calibrated_cos(vi, vj, np.array([f]))[0])))))
+                fov_interval_deg=fov_interval_deg(iv, grid, width, height), orthogonality_deg=orthogonality_deg(np.stack([vi, vj]), f))
     return Estimate(zenith, np.stack([vi, vj]), horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov,
                     float(pitch), float(roll), conf, NO_VERTICAL_SUPPORT, assignment, lineset, messages)
+
+
+def no_vertical_support(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams,
+                        rng: np.random.Generator, lineset: L.LineSet, messages: list) -> Estimate:
+    """Status ``no_vertical_support``: ``horizon_only`` when it finds a pair, else ``upright_estimate``."""
+    est = horizon_only(segs, lines, grid, f_prior, params, rng, lineset, messages)
+    if est is not None:
+        return est
+    return upright_estimate(lineset, f_prior, params, NO_VERTICAL_SUPPORT, messages)

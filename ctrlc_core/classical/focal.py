@@ -91,3 +91,18 @@ def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: Classi
                 f = float(np.exp(np.log(grid[k]) + t * (np.log(grid[k + 1]) - np.log(grid[k]))))
         return f, "manhattan", iv
     return float(np.clip(f_prior, grid[iv[0]], grid[iv[1]])), "prior", iv
+
+
+def fov_interval_deg(iv, grid: np.ndarray, width: int, height: int):
+    """The grid interval ``iv`` = (lo, hi) of consistent focals (``focal_from_profile``) as the
+    vertical FoV range (narrowest, widest) in degrees of a width x height image, or None for None."""
+    if iv is None:
+        return None
+    return (float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[1]], width, height))),
+            float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[0]], width, height))))
+
+
+def orthogonality_deg(points: np.ndarray, focal_n: float) -> float:
+    """Largest deviation from 90° in degrees among the pairwise 3-D angles of the VPs (P, 3),
+    P >= 2, at the normalized focal ``focal_n``."""
+    return float(np.degrees(np.arcsin(min(1.0, focal_profile(points, np.array([focal_n]))[0]))))

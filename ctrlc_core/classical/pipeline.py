@@ -9,14 +9,20 @@ import numpy as np
 from .. import camera
 from .. import lines as L
 from .consistency import SegmentForms, assign, consistency_sin2, segment_forms
-from .fallbacks import horizon_only, upright_estimate
-from .focal import focal_from_profile, focal_grid, focal_profile
+from .fallbacks import no_vertical_support, upright_estimate
+from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg
 from .horizon import horizon_through
 from .hypotheses import horizontal_vps, zenith_candidates, zenith_prior_ok
 from .manhattan import manhattan_choice, verticality
-from .params import DEFAULT_PARAMS, FOCAL_UNRESOLVED, NO_VERTICAL_SUPPORT, NONE, OK, TOO_FEW_LINES, ClassicalParams
+from .params import DEFAULT_PARAMS, FOCAL_UNRESOLVED, NONE, OK, TOO_FEW_LINES, ClassicalParams
 from .refine import manhattan_refine
 from .result import Estimate
+
+
+def _orient_zenith(v: np.ndarray) -> np.ndarray:
+    """The zenith VP (3,) with the sign that makes its homogeneous w positive (unchanged when
+    |w| <= 1e-12, a zenith at infinity)."""
+    return v * (np.sign(v[2]) if abs(v[2]) > 1e-12 else 1.0)
 
 
 def _solve_given_zenith(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarray, grid: np.ndarray, params: ClassicalParams, rng: np.random.Generator):
@@ -54,23 +60,18 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     assignment = np.full(n_all, NONE, dtype=np.int8)
 
     if len(segs.w) < params.min_lines:
-        messages.append(f"{len(segs.w)} valid segments (< {params.min_lines}): upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
-        return upright_estimate(lineset, f_prior, TOO_FEW_LINES, messages)
+        return upright_estimate(lineset, f_prior, params, TOO_FEW_LINES, messages, why=f"{len(segs.w)} valid segments (< {params.min_lines}): ")
 
     candidates = [c[:3] for c in zenith_candidates(segs, lines, params, grid[0])
                   if c[1].sum() >= params.min_zenith_lines and c[2] >= params.min_zenith_support and c[3] < params.max_zenith_log10_nfa]
     if not candidates:
         messages.append(f"no zenith VP with at least {params.min_zenith_lines} segments, support {params.min_zenith_support:g} "
                         f"and an inlier count unlikely by chance (log10 NFA < {params.max_zenith_log10_nfa:g})")
-        est = horizon_only(segs, lines, grid, f_prior, params, rng, lineset, messages)
-        if est is not None:
-            return est
-        messages.append(f"upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
-        return upright_estimate(lineset, f_prior, NO_VERTICAL_SUPPORT, messages)
+        return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages)
 
     best = None
     for zenith, z_inl, z_support in candidates:
-        zenith = zenith * (np.sign(zenith[2]) if abs(zenith[2]) > 1e-12 else 1.0)
+        zenith = _orient_zenith(zenith)
         found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng)
         score = z_support + sum(found[c][2] for c in chosen)
         if best is None or score > best[0] * (1.0 + 1e-9):
@@ -96,14 +97,10 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
         messages.append("a horizontal VP is closer to the camera's vertical than the zenith hypothesis: roles swapped")
         zenith, hvps[k - 1] = hvps[k - 1], zenith
         z_support, h_sup[k - 1] = h_sup[k - 1], z_support
-        zenith = zenith * (np.sign(zenith[2]) if abs(zenith[2]) > 1e-12 else 1.0)
+        zenith = _orient_zenith(zenith)
     elif not ok[0]:
         messages.append(f"the zenith hypothesis breaks the roll / pitch prior at the estimated FoV {np.degrees(camera.vfov_from_focal_normalized(f, width, height)):.0f}°: rejected")
-        est = horizon_only(segs, lines, grid, f_prior, params, rng, lineset, messages)
-        if est is not None:
-            return est
-        messages.append(f"upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
-        return upright_estimate(lineset, f_prior, NO_VERTICAL_SUPPORT, messages)
+        return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages)
     if profile is None:
         messages.append("no horizontal VP with enough support")
     elif iv is None:
@@ -111,14 +108,10 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     if focal_source == "prior":
         messages.append(f"focal unresolved: FoV prior {params.fov_prior_deg:g}°" + (" clipped to the consistent interval" if iv else ""))
 
-    interval = None
-    if iv is not None:
-        interval = (float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[1]], width, height))),
-                    float(np.degrees(camera.vfov_from_focal_normalized(grid[iv[0]], width, height))))
     hvps_arr = np.array(hvps).reshape(-1, 3)
     ortho = None
     if len(hvps_arr):
-        ortho = float(np.degrees(np.arcsin(min(1.0, focal_profile(np.vstack([zenith[None], hvps_arr]), np.array([f]))[0]))))
+        ortho = orthogonality_deg(np.vstack([zenith[None], hvps_arr]), f)
     codes = assign(segs, np.vstack([zenith[None], hvps_arr]), params)  # 0 zenith, k the row k - 1 of hvps
     refined = None
     if params.manhattan_refine != "off" and len(hvps_arr) and focal_source == "manhattan":
@@ -127,20 +120,20 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
             f, refined = float(f_new), tri
             hvps_arr = tri[1 : 1 + len(hvps_arr)]
             if params.manhattan_refine == "all":
-                zenith = tri[0] * (np.sign(tri[0][2]) if abs(tri[0][2]) > 1e-12 else 1.0)
+                zenith = _orient_zenith(tri[0])
             codes = assign(segs, np.vstack([zenith[None], hvps_arr]), params)
     assignment[segs.index] = codes
     counts = [int((codes == k + 1).sum()) for k in range(len(hvps_arr))]
     if refined is not None:  # the refined triple is exactly orthogonal: its horizon is the polar of its zenith
         horizon = camera.horizon_from_zenith_vp(refined[0], camera.intrinsics_normalized(f))
-        ortho = float(np.degrees(np.arcsin(min(1.0, focal_profile(np.vstack([zenith[None], hvps_arr]), np.array([f]))[0]))))
+        ortho = orthogonality_deg(np.vstack([zenith[None], hvps_arr]), f)
     else:
         horizon = horizon_through(hvps_arr, counts, zenith, f, params)
     vfov = float(camera.vfov_from_focal_normalized(f, width, height))
     pitch, roll = camera.pitch_roll_from_zenith_vp(zenith, vfov, width, height)
     conf = dict(zenith_support=float(segs.w[codes == 0].sum() / total), horizontal_support=float(segs.w[codes > 0].sum() / total),
                 zenith_lines=int((codes == 0).sum()), horizontal_lines=counts,
-                focal_source=focal_source, fov_interval_deg=interval, orthogonality_deg=ortho)
+                focal_source=focal_source, fov_interval_deg=fov_interval_deg(iv, grid, width, height), orthogonality_deg=ortho)
     status = OK if focal_source == "manhattan" else FOCAL_UNRESOLVED
     return Estimate(zenith, hvps_arr, horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov, float(pitch), float(roll),
                     conf, status, assignment, lineset, messages)
