@@ -38,6 +38,34 @@ def _intersections(lines: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     return v[ok] / nrm[ok, None]
 
 
+def _greedy(w: np.ndarray, kappa: np.ndarray, n_max: int, tries: int, too_weak, take) -> list:
+    """Greedy extraction of distinct VPs from K scored hypotheses.
+
+    w (n,) lengths and kappa (n, K) soft scores (``soft_scores``) of the n scored segments. Up to
+    ``tries`` times, while fewer than ``n_max`` items are taken: the untried hypothesis with the
+    best length-weighted score over the segments not yet claimed (the search ends when
+    ``too_weak(score)``) goes to ``take(k, free)`` (k its column, free (n,) the unclaimed mask),
+    which returns None to reject it or (item, claimed (n,) mask). -> the items taken, in order.
+    """
+    free = np.ones(len(w), bool)
+    out = []
+    tried = np.zeros(kappa.shape[1], bool)
+    for _ in range(tries):
+        if len(out) >= n_max:
+            break
+        score = np.where(tried, -1.0, weighted_sum(w * free, kappa))
+        k = int(np.argmax(score))
+        if too_weak(score[k]):
+            break
+        tried[k] = True
+        got = take(k, free)
+        if got is None:
+            continue
+        out.append(got[0])
+        free &= ~got[1]
+    return out
+
+
 def zenith_prior_ok(v: np.ndarray, params: ClassicalParams, focal_n: float) -> np.ndarray:
     """(K, 3) zenith hypotheses -> (K,) whether |roll| <= max_roll_deg and |pitch| <= max_pitch_deg
     at the normalized focal ``focal_n`` (pass the smallest focal of the range, the widest FoV,
@@ -68,26 +96,17 @@ def zenith_candidates(segs: SegmentForms, lines: np.ndarray, params: ClassicalPa
     scored = segs.vert_cos >= np.cos(np.radians(params.vertical_score_deg))
     sub = segs.take(scored)
     kappa = soft_scores(sub, hyp, np.sin(np.radians(params.score_deg)) ** 2)
-    free = np.ones(len(sub.w), bool)
-    out = []
-    tried = np.zeros(len(hyp), bool)
-    for _ in range(3 * params.zenith_candidates):
-        if len(out) >= params.zenith_candidates:
-            break
-        score = np.where(tried, -1.0, weighted_sum(sub.w * free, kappa))
-        k = int(np.argmax(score))
-        if score[k] <= 0:
-            break
-        tried[k] = True
+    p = min(0.5, params.inlier_deg / params.vertical_score_deg)  # a random direction within ±inlier_deg of the VP's
+
+    def take(k, free):  # the zenith's inliers are sought among all segments
         v, inl, support = refine_with_inliers(segs, hyp[k], np.ones(n, bool), params)
         if not zenith_prior_ok(v[None], params, f_min)[0]:
-            continue
+            return None
         k_in = int((inl & scored).sum())
-        p = min(0.5, params.inlier_deg / params.vertical_score_deg)  # a random direction within ±inlier_deg of the VP's
         # the two segments that made the hypothesis pass through it by construction: not evidence
-        out.append((v, inl, support, log10_nfa(k_in - 2, int(scored.sum()) - 2, p, len(hyp))))
-        free &= ~inl[scored]
-    return out
+        return (v, inl, support, log10_nfa(k_in - 2, int(scored.sum()) - 2, p, len(hyp))), inl[scored]
+
+    return _greedy(sub.w, kappa, params.zenith_candidates, 3 * params.zenith_candidates, lambda score: score <= 0, take)
 
 
 def horizontal_vps(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarray | None, usable: np.ndarray, grid: np.ndarray,
@@ -111,24 +130,16 @@ def horizontal_vps(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarray | N
         return []
     sub = segs.take(idx)
     kappa = soft_scores(sub, hyp, np.sin(np.radians(params.score_deg)) ** 2)
-    free = np.ones(len(idx), bool)
-    found = []
-    tried = np.zeros(len(hyp), bool)
-    for _ in range(params.max_horizontal_vps * 2):
-        if len(found) >= params.max_horizontal_vps:
-            break
-        score = np.where(tried, -1.0, weighted_sum(sub.w * free, kappa))
-        k = int(np.argmax(score))
-        if score[k] < params.min_horizontal_support:
-            break
-        tried[k] = True
+
+    def take(k, free):  # inliers only among the segments not yet claimed
         usable_now = np.zeros(len(segs.w), bool)
         usable_now[idx[free]] = True
         v, inl, support = refine_with_inliers(segs, hyp[k], usable_now, params)
         if zenith is not None and calibrated_cos(v, zenith, coarse).min() > sin_h:
-            continue
+            return None
         if inl.sum() < params.min_horizontal_lines or support < params.min_horizontal_support:
-            continue
-        found.append((v, inl, support))
-        free &= ~inl[idx]
-    return found
+            return None
+        return (v, inl, support), inl[idx]
+
+    return _greedy(sub.w, kappa, params.max_horizontal_vps, params.max_horizontal_vps * 2,
+                   lambda score: score < params.min_horizontal_support, take)
