@@ -1,5 +1,5 @@
 """The Manhattan choice: which of the found horizontal VPs form, with the zenith, the most
-supported set orthogonal at some focal of the grid, and how close a VP is to the camera's vertical.
+supported set orthogonal at some focal of the grid, and which VP of that set is the zenith.
 
 VPs are normalized homogeneous (3,); ``found`` is the list of (vp, inlier mask, support) of
 ``hypotheses.horizontal_vps``.
@@ -11,6 +11,7 @@ import numpy as np
 
 from .. import camera
 from .focal import focal_profile
+from .hypotheses import zenith_prior_ok
 from .params import ClassicalParams
 
 
@@ -41,3 +42,26 @@ def verticality(v: np.ndarray, focal_n: float) -> np.ndarray:
     """|cos| of the angle between the 3-D direction K⁻¹v and the camera's y axis, (K, 3) -> (K,)."""
     d = camera.unit(np.concatenate([v[:, :2] / focal_n, v[:, 2:3]], axis=1))
     return np.abs(d[:, 1])
+
+
+def zenith_role(zenith: np.ndarray, hvps: list, z_support: float, h_sup: list, focal_n: float, focal_source: str,
+                params: ClassicalParams) -> tuple[int, bool]:
+    """Which VP of the chosen set is the zenith, at the chosen normalized focal ``focal_n``.
+
+    The zenith is the VP closest to the camera's vertical (a steep street VP can look more
+    "vertical" in the image than the true zenith when the camera pitches up), among those that
+    satisfy the roll / pitch prior at ``focal_n`` and have at least ``swap_support_ratio`` of the
+    zenith hypothesis' support; a horizontal VP takes the role only when the focal is resolved
+    (``focal_source == "manhattan"``) or when the hypothesis fails the prior. zenith (3,) the
+    hypothesis, hvps the chosen horizontal VPs (3,), z_support and h_sup their supports.
+    -> (k, prior_ok): k = 0 keeps the hypothesis, k >= 1 makes hvps[k - 1] the zenith; prior_ok
+    whether the hypothesis satisfies the prior (when k = 0 and it does not, it is rejected).
+    """
+    cands = [zenith] + hvps
+    ok = zenith_prior_ok(np.stack(cands), params, focal_n)
+    vert = verticality(np.stack(cands), focal_n)
+    sup = np.array([z_support] + h_sup)
+    eligible = [k for k in range(1, len(cands)) if ok[k] and sup[k] >= params.swap_support_ratio * z_support]
+    k = max(eligible, key=lambda k: vert[k]) if eligible else 0
+    swap = k > 0 and ((focal_source == "manhattan" and vert[k] > vert[0]) or not ok[0])
+    return (k if swap else 0), bool(ok[0])

@@ -12,8 +12,8 @@ from .consistency import SegmentForms, assign, consistency_sin2, segment_forms
 from .fallbacks import no_vertical_support, upright_estimate
 from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg
 from .horizon import horizon_through
-from .hypotheses import horizontal_vps, zenith_candidates, zenith_prior_ok
-from .manhattan import manhattan_choice, verticality
+from .hypotheses import horizontal_vps, zenith_candidates
+from .manhattan import manhattan_choice, zenith_role
 from .params import DEFAULT_PARAMS, FOCAL_UNRESOLVED, NONE, OK, TOO_FEW_LINES, ClassicalParams
 from .refine import manhattan_refine
 from .result import Estimate
@@ -62,7 +62,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     if len(segs.w) < params.min_lines:
         return upright_estimate(lineset, f_prior, params, TOO_FEW_LINES, messages, why=f"{len(segs.w)} valid segments (< {params.min_lines}): ")
 
-    candidates = [c[:3] for c in zenith_candidates(segs, lines, params, grid[0])
+    candidates = [(c[0], c[2]) for c in zenith_candidates(segs, lines, params, grid[0])
                   if c[1].sum() >= params.min_zenith_lines and c[2] >= params.min_zenith_support and c[3] < params.max_zenith_log10_nfa]
     if not candidates:
         messages.append(f"no zenith VP with at least {params.min_zenith_lines} segments, support {params.min_zenith_support:g} "
@@ -70,35 +70,23 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
         return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages)
 
     best = None
-    for zenith, z_inl, z_support in candidates:
+    for zenith, z_support in candidates:
         zenith = _orient_zenith(zenith)
         found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng)
         score = z_support + sum(found[c][2] for c in chosen)
         if best is None or score > best[0] * (1.0 + 1e-9):
-            best = (score, zenith, z_inl, z_support, found, chosen, profile)
-    _, zenith, _, z_support, found, chosen, profile = best
+            best = (score, zenith, z_support, found, chosen, profile)
+    _, zenith, z_support, found, chosen, profile = best
     hvps = [found[c][0] for c in chosen]
     h_sup = [found[c][2] for c in chosen]
 
     f, focal_source, iv = focal_from_profile(profile, grid, f_prior, params)
-    # The zenith is the VP of the triplet closest to the camera's vertical (a steep street VP can
-    # look more "vertical" in the image than the true zenith when the camera pitches up), among
-    # those that satisfy the roll / pitch prior at the chosen focal and have at least
-    # ``swap_support_ratio`` of the zenith hypothesis' support. A zenith hypothesis that fails the
-    # prior at the chosen focal, with no such replacement, is rejected.
-    cands = [zenith] + hvps
-    ok = zenith_prior_ok(np.stack(cands), params, f)
-    vert = verticality(np.stack(cands), f)
-    sup = np.array([z_support] + h_sup)
-    eligible = [k for k in range(1, len(cands)) if ok[k] and sup[k] >= params.swap_support_ratio * z_support]
-    k = max(eligible, key=lambda k: vert[k]) if eligible else 0
-    swap = k > 0 and ((focal_source == "manhattan" and vert[k] > vert[0]) or not ok[0])
-    if swap:
+    k, zenith_ok = zenith_role(zenith, hvps, z_support, h_sup, f, focal_source, params)
+    if k > 0:
         messages.append("a horizontal VP is closer to the camera's vertical than the zenith hypothesis: roles swapped")
         zenith, hvps[k - 1] = hvps[k - 1], zenith
-        z_support, h_sup[k - 1] = h_sup[k - 1], z_support
         zenith = _orient_zenith(zenith)
-    elif not ok[0]:
+    elif not zenith_ok:
         messages.append(f"the zenith hypothesis breaks the roll / pitch prior at the estimated FoV {np.degrees(camera.vfov_from_focal_normalized(f, width, height)):.0f}°: rejected")
         return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages)
     if profile is None:
