@@ -28,9 +28,10 @@ Modules, one job each:
   single-VP refinement ``refine_vp`` and the NFA of an inlier count;
 - ``focal``: the calibrated angle between VPs, the focal grid, the orthogonality profile and the
   focal it resolves;
-- ``hypotheses``: VP hypotheses from pairs of segments, the roll / pitch prior, the zenith
-  candidates and the horizontal VPs;
-- ``manhattan``: the choice of the horizontal VPs orthogonal with the zenith, and verticality;
+- ``hypotheses``: VP hypotheses from pairs of segments, the roll / pitch prior, and the greedy
+  extraction of the zenith candidates and of the horizontal VPs;
+- ``manhattan``: the choice of the horizontal VPs orthogonal with the zenith, and which VP of
+  that set is the zenith;
 - ``refine``: the joint Gauss-Newton refinement of an orthogonal triple and the focal;
 - ``horizon``: the horizon through the chosen VPs;
 - ``fallbacks``: without a supported zenith, the horizon-only answer or an upright camera;

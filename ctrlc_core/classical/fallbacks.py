@@ -37,7 +37,9 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
     """Fallback without vertical support: the strongest pair of VPs that can be two orthogonal
     horizontal directions (their line within ``max_roll_deg`` of the image horizontal, orthogonal
     within the tolerance at some focal in range, the zenith they imply within the roll / pitch
-    prior). Its line is the horizon and the zenith is implied. -> Estimate or None."""
+    prior). Its line is the horizon and the zenith is implied. segs and lines (N, 3) the valid
+    segments, grid (G,) the normalized focals, f_prior the normalized prior focal; appends to
+    ``messages``. -> Estimate or None."""
     width, height = lineset.width, lineset.height
     found = horizontal_vps(segs, lines, None, np.ones(len(segs.w), bool), grid, params, rng)
     sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))

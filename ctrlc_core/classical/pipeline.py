@@ -50,14 +50,12 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     width, height = lineset.width, lineset.height
-    n_all = len(lineset)
     segs, _ = segment_forms(lineset.segments)
     lines = segs.a / np.linalg.norm(segs.a, axis=1, keepdims=True) if len(segs.a) else np.zeros((0, 3))
     total = float(segs.w.sum())
     grid = focal_grid(params, width, height, 256)
     f_prior = float(camera.focal_normalized_from_vfov(np.radians(params.fov_prior_deg), width, height))
     messages: list[str] = []
-    assignment = np.full(n_all, NONE, dtype=np.int8)
 
     if len(segs.w) < params.min_lines:
         return upright_estimate(lineset, f_prior, params, TOO_FEW_LINES, messages, why=f"{len(segs.w)} valid segments (< {params.min_lines}): ")
@@ -110,6 +108,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
             if params.manhattan_refine == "all":
                 zenith = _orient_zenith(tri[0])
             codes = assign(segs, np.vstack([zenith[None], hvps_arr]), params)
+    assignment = np.full(len(lineset), NONE, dtype=np.int8)
     assignment[segs.index] = codes
     counts = [int((codes == k + 1).sum()) for k in range(len(hvps_arr))]
     if refined is not None:  # the refined triple is exactly orthogonal: its horizon is the polar of its zenith
