@@ -1,0 +1,67 @@
+"""The Manhattan choice: which of the found horizontal VPs form, with the zenith, the most
+supported set orthogonal at some focal of the grid, and which VP of that set is the zenith.
+
+VPs are normalized homogeneous (3,); ``found`` is the list of (vp, inlier mask, support) of
+``hypotheses.horizontal_vps``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import camera
+from .focal import focal_profile
+from .hypotheses import zenith_prior_ok
+from .params import ClassicalParams
+
+
+def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: ClassicalParams):
+    """Best Manhattan-consistent choice among the found horizontal VPs, by summed support: a
+    single VP, or a pair whose three VPs (with the zenith) are pairwise orthogonal within the
+    tolerance at some focal in range and whose weaker VP has at least ``min_second_ratio`` of the
+    stronger's support. -> (indices into found, profile (G,) or None)."""
+    if not found:
+        return [], None
+    sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))
+    best, best_score = [0], found[0][2]
+    best_profile = None
+    for i in range(len(found)):
+        for j in range(i + 1, len(found)):
+            si, sj = found[i][2], found[j][2]
+            if si + sj <= best_score or min(si, sj) < params.min_second_ratio * max(si, sj):
+                continue
+            prof = focal_profile(np.stack([zenith, found[i][0], found[j][0]]), grid)
+            if prof.min() <= sin_tol:
+                best, best_score, best_profile = [i, j], si + sj, prof
+    if best_profile is None:  # the strongest alone; its angle to the zenith may still fix the focal
+        best_profile = focal_profile(np.stack([zenith, found[best[0]][0]]), grid)
+    return best, best_profile
+
+
+def verticality(v: np.ndarray, focal_n: float) -> np.ndarray:
+    """|cos| of the angle between the 3-D direction K⁻¹v and the camera's y axis, (K, 3) -> (K,)."""
+    d = camera.unit(np.concatenate([v[:, :2] / focal_n, v[:, 2:3]], axis=1))
+    return np.abs(d[:, 1])
+
+
+def zenith_role(zenith: np.ndarray, hvps: list, z_support: float, h_sup: list, focal_n: float, focal_source: str,
+                params: ClassicalParams) -> tuple[int, bool]:
+    """Which VP of the chosen set is the zenith, at the chosen normalized focal ``focal_n``.
+
+    The zenith is the VP closest to the camera's vertical (a steep street VP can look more
+    "vertical" in the image than the true zenith when the camera pitches up), among those that
+    satisfy the roll / pitch prior at ``focal_n`` and have at least ``swap_support_ratio`` of the
+    zenith hypothesis' support; a horizontal VP takes the role only when the focal is resolved
+    (``focal_source == "manhattan"``) or when the hypothesis fails the prior. zenith (3,) the
+    hypothesis, hvps the chosen horizontal VPs (3,), z_support and h_sup their supports.
+    -> (k, prior_ok): k = 0 keeps the hypothesis, k >= 1 makes hvps[k - 1] the zenith; prior_ok
+    whether the hypothesis satisfies the prior (when k = 0 and it does not, it is rejected).
+    """
+    cands = [zenith] + hvps
+    ok = zenith_prior_ok(np.stack(cands), params, focal_n)
+    vert = verticality(np.stack(cands), focal_n)
+    sup = np.array([z_support] + h_sup)
+    eligible = [k for k in range(1, len(cands)) if ok[k] and sup[k] >= params.swap_support_ratio * z_support]
+    k = max(eligible, key=lambda k: vert[k]) if eligible else 0
+    swap = k > 0 and ((focal_source == "manhattan" and vert[k] > vert[0]) or not ok[0])
+    return (k if swap else 0), bool(ok[0])
