@@ -314,7 +314,7 @@ class Calibrator:
         keys = ("dec_self", "dec_cross") + (("enc_self",) if encoder_attention else ())
         attention = {k: out.attention[k][:, 0].float().cpu().numpy() for k in keys}
         h, w = attention["dec_cross"].shape[-2:]
-        wi, hi = self.options.input_size
+        hi, wi = p.pixels.shape[1:]
         if p.image_mask.any():
             content = (int((~p.image_mask).any(axis=0).sum()), int((~p.image_mask).any(axis=1).sum()))
         else:
