@@ -51,6 +51,8 @@ import torch
 from _common import REPO, machine, shared_data_dir
 from ctrlc_core import calibrate as C
 from ctrlc_core.fastpath import prepare_for_inference
+from ctrlc_core.model.checkpoint import load_model, save_checkpoint
+from ctrlc_core.preprocess import IMAGENET_STD, Prepared
 from ctrlc_core.model import CTRLC, get_config
 
 
@@ -159,7 +161,7 @@ def bench_agree(image_dir: Path, checkpoint: Path | None = None) -> None:
     if not files:
         print(f"\n## agreement: no images in {image_dir}, skipped")
         return
-    base = C.load_model(str(checkpoint), None)[0] if checkpoint else paper_model()
+    base = load_model(str(checkpoint), None)[0] if checkpoint else paper_model()
     weights = f"checkpoint {checkpoint}" if checkpoint else "random init (seed 0)"
     c32 = C.Calibrator(base, precision="fp32")
     c16 = C.Calibrator(base, precision="bf16")
@@ -171,9 +173,9 @@ def bench_agree(image_dir: Path, checkpoint: Path | None = None) -> None:
         a = c32.calibrate_prepared([p])[0]
         rows_bf16.append(_compare(a, c16.calibrate_prepared([p])[0]))
         rows_mixed.append(_compare(a, cmx.calibrate_prepared([p])[0]))
-        noisy = C.Prepared(**{**p.__dict__})
+        noisy = Prepared(**{**p.__dict__})
         noise = rng.uniform(-0.5, 0.5, size=p.pixels.shape).astype(np.float32) / 255.0
-        noisy.pixels = p.pixels + noise / C.IMAGENET_STD[:, None, None]
+        noisy.pixels = p.pixels + noise / IMAGENET_STD[:, None, None]
         rows_noise.append(_compare(a, c32.calibrate_prepared([noisy])[0]))
     print(f"\n## fp32 vs bf16 fast path, {base.config.backbone} model, {weights}, {len(files)} images of {image_dir}")
     print("target: horizon <= 0.001 H, zenith <= 0.1 deg\n")
@@ -214,7 +216,7 @@ def bench_cli(image_dir: Path, keep: bool) -> None:
         return
     tmp = Path(tempfile.mkdtemp(prefix="ctrlc_bench_"))
     ckpt = tmp / "paper_random_seed0.pt"
-    C.save_checkpoint(paper_model(), ckpt)
+    save_checkpoint(paper_model(), ckpt)
     cli = [sys.executable, "-m", "apps.cli", "calibrate"]
     print(f"\n## CLI (`{' '.join(cli[1:])}`), paper checkpoint {ckpt} (random init, our format), load "
           f"{os.getloadavg()[0]:.2f}")

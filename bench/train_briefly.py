@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ctrlc_core.calibrate import save_checkpoint
+from ctrlc_core.model.checkpoint import save_checkpoint
 from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions, collate
 from ctrlc_core.data.formats import ImageRecord
 from ctrlc_core.data.synthetic import render_scene

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from . import camera
+from .imageio import to_rgb_u8
 
 DEFAULT_MIN_LENGTH_PX = 10.0  # official MIN_LINE_LENGTH
 DEFAULT_NUM_SAMPLES = 512  # official NUM_INPUT_LINES
@@ -21,36 +22,6 @@ DEFAULT_VERTICAL_ANGLE_DEG = 22.5  # official VERT_LINE_ANGLE
 DEFAULT_LSD_SCALE = 0.8  # LSD's own Gaussian down-scaling (OpenCV and pylsd default)
 
 _LSD: dict = {}
-
-
-def to_rgb_u8(image: np.ndarray) -> np.ndarray:
-    """Any image -> (H, W, 3) uint8 RGB.
-
-    Accepts (H, W), (H, W, 1), (H, W, 3) RGB and (H, W, 4) RGBA; uint8, uint16 (scaled by 1/257),
-    bool, other integer types and floats (assumed in [0, 1] when max <= 1, else [0, 255]).
-    Raises ValueError for other shapes.
-    """
-    img = np.asarray(image)
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[..., 0]
-    if img.ndim == 3 and img.shape[2] == 4:
-        img = img[..., :3]
-    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
-        what = "channels" if img.ndim == 3 else "image"
-        raise ValueError(f"expected an (H, W) or (H, W, 1|3|4) image, got shape {img.shape} (unsupported {what})")
-    if img.dtype == np.uint16:
-        img = (img.astype(np.float32) / 257.0).round().astype(np.uint8)
-    elif np.issubdtype(img.dtype, np.floating):
-        f = np.nan_to_num(img.astype(np.float32))
-        f = f * 255.0 if f.size and f.max() <= 1.0 else f
-        img = np.clip(f, 0, 255).round().astype(np.uint8)
-    elif img.dtype == np.bool_:
-        img = img.astype(np.uint8) * 255
-    elif img.dtype != np.uint8:
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    return np.ascontiguousarray(img)
 
 
 def to_gray_u8(image: np.ndarray) -> np.ndarray:

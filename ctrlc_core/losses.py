@@ -154,11 +154,12 @@ def labels_from_classes(classes: Tensor, line_mask: Tensor | None = None) -> tup
     return target, weight
 
 
-def line_bce_loss(logits: Tensor, target: Tensor, weight: Tensor) -> Tensor:
+def line_bce_loss(logits: Tensor, target: Tensor, weight: Tensor, mask: Tensor | None = None) -> Tensor:
     """logits, target, weight (B,N,1) -> batch mean of per-image weighted mean BCE.
-    An image with no weighted line contributes 0 (official: NaN)."""
+    An image with no weighted line contributes 0 (official: NaN); with ``mask`` (B,) bool the
+    mean runs over the images that have the ground truth the labels come from (a mixed batch)."""
     ce = F.binary_cross_entropy_with_logits(_f(logits), target, reduction="none") * weight
-    return (ce.sum(dim=1) / weight.sum(dim=1).clamp(min=1.0)).mean()
+    return batch_mean((ce.sum(dim=1) / weight.sum(dim=1).clamp(min=1.0))[:, 0], mask)
 
 
 def _layer_outputs(outputs) -> list[dict[str, Tensor]]:
@@ -206,9 +207,9 @@ class CTRLCCriterion(nn.Module):
         if w.hl and "hl" in targets:
             losses["loss_hl"] = hl_loss(out["hl"], targets["hl"], has("hl"))
         if "vline" in labels:
-            losses["loss_vline_ce"] = line_bce_loss(out["vline_logits"], *labels["vline"])
+            losses["loss_vline_ce"] = line_bce_loss(out["vline_logits"], *labels["vline"], has("zvp"))
         if "hline" in labels:
-            losses["loss_hline_ce"] = line_bce_loss(out["hline_logits"], *labels["hline"])
+            losses["loss_hline_ce"] = line_bce_loss(out["hline_logits"], *labels["hline"], has("hvps"))
         if w.consistency and "focal" in targets:
             losses["loss_consistency"] = consistency_loss(out["zvp"], out["hl"], targets["focal"], has("focal"))
         return losses
@@ -232,10 +233,7 @@ class CTRLCCriterion(nn.Module):
                 labels[name] = labels_from_classes(targets[f"{name}_labels"], lmask)
             elif point_key in targets:
                 points = _f(targets[point_key]).reshape(len(lines), -1, 3)
-                target, wt = line_class_targets(lines, points, lmask, self.pos_thresh, self.neg_thresh)
-                if f"has_{point_key}" in targets:  # samples without the points label nothing
-                    wt = wt * targets[f"has_{point_key}"].to(wt.dtype).reshape(-1, 1, 1)
-                labels[name] = (target, wt)
+                labels[name] = line_class_targets(lines, points, lmask, self.pos_thresh, self.neg_thresh)
         weight = self.weights.by_name()
         terms, total = {}, None
         for i, out in enumerate(layers):

@@ -482,3 +482,24 @@ def test_classical_route(scene):
     # the demo scene has exact ground truth; the classical estimator should be near it
     assert cal.pitch_deg == pytest.approx(math.degrees(scene.camera.pitch), abs=3.0)
     assert cal.roll_deg == pytest.approx(math.degrees(scene.camera.roll), abs=3.0)
+
+
+@pytest.mark.parametrize("batch_size", [1, 3])
+def test_calibrate_paths_keeps_input_order_and_carries_on(calibrator, scene, tmp_path, batch_size):
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), scene.image[:, :, ::-1])
+    (tmp_path / "text.jpg").write_text("not an image")
+    inputs = [str(good), str(tmp_path / "missing.jpg"), (str(tmp_path / "glob*"), "glob*: no files match"),
+              str(tmp_path / "text.jpg"), str(good)]
+    results = list(C.calibrate_paths(inputs, calibrator, batch_size=batch_size))
+    assert [r.path for r in results] == [str(good), str(tmp_path / "missing.jpg"), str(tmp_path / "glob*"),
+                                         str(tmp_path / "text.jpg"), str(good)]
+    assert [r.ok for r in results] == [True, False, False, False, True]
+    assert "file not found" in results[1].error and results[2].error == "glob*: no files match"
+    direct = calibrator.calibrate(str(good))
+    for r in (results[0], results[4]):
+        assert r.calibration.image == str(good) and r.image.width == scene.image.shape[1]
+        assert r.calibration.pitch_deg == pytest.approx(direct.pitch_deg, abs=1e-4)  # batched: float rounding
+    classical = list(C.calibrate_paths([str(good), str(tmp_path / "text.jpg")], C.ClassicalCalibrator()))
+    assert classical[0].calibration.method == "classical" and not classical[1].ok
+    assert classical[0].calibration.pitch_deg == pytest.approx(C.classical_calibrate(str(good)).pitch_deg)

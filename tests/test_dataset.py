@@ -174,3 +174,51 @@ def test_truncated_jpeg_is_a_sample_error(tmp_path):
     rec = F.ImageRecord(tmp_path / "half.jpg", "half.jpg", pitch=0.0, roll=0.0, vfov=cam.vfov)
     with pytest.raises(SampleError, match="truncated"):
         CalibrationDataset([rec], DatasetOptions(input_size=(32, 32), num_lines=16))[0]
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_vertical_subset_feeds_vertical_lines_but_labels_from_all(seed):
+    """With the near-vertical subset as input, the pseudo horizontal VPs still come from all
+    segments (before the fix they came from the vertical ones only: 0-2 VPs, 4-80 deg off)."""
+    from ctrlc_core.data.synthetic import render_scene
+    from ctrlc_core.metrics import matched_direction_errors_deg
+
+    sc = render_scene(seed=seed, width=640, height=480)
+    rec = F.ImageRecord(name=f"scene{seed}", pitch=sc.pitch, roll=sc.roll, vfov=sc.vfov, image=sc.image)
+    s = CalibrationDataset([rec], DatasetOptions(vertical_subset=True, input_size=(64, 64)))[0]
+    fed = s["segs"].numpy()[s["line_mask"].numpy()]
+    assert L.near_vertical_mask(fed).all()
+    assert s["num_hvps"] == 2
+    k_inv = np.linalg.inv(camera.intrinsics_normalized(sc.camera.focal_n))
+    errors = matched_direction_errors_deg(s["hvps"].numpy().astype(float) @ k_inv.T, sc.horizontal_vps @ k_inv.T)
+    assert errors.max() < 3.0
+
+
+def test_mixed_batch_of_full_and_horizon_only_records(tmp_path):
+    """A York-Urban-like record (every target) and an HLW-like one (horizon only) in one batch:
+    collate masks the missing targets and the loss averages each term over the samples that
+    have it."""
+    cam = camera.CameraGeometry.from_degrees(320, 240, 4.0, -2.0, 60.0)
+    _draw_scene(tmp_path / "a.png", cam)
+    _draw_scene(tmp_path / "b.png", camera.CameraGeometry.from_degrees(320, 240, -6.0, 3.0, 50.0), seed=1)
+    full = F.ImageRecord(tmp_path / "a.png", "a", pitch=cam.pitch, roll=cam.roll, vfov=cam.vfov)
+    pts = camera.CameraGeometry.from_degrees(320, 240, -6.0, 3.0, 50.0).horizon_px - np.array([160.0, 120.0])
+    horizon_only = F.ImageRecord(tmp_path / "b.png", "b", pixel_gt={"horizon_centred_px": pts})
+    ds = CalibrationDataset([full, horizon_only], DatasetOptions(input_size=(64, 64), num_lines=32))
+    batch = collate([ds[0], ds[1]])
+    assert batch["zvp"].shape == (2, 3) and batch["has_zvp"].tolist() == [True, False]
+    assert batch["has_hl"].tolist() == [True, True] and batch["has_fovy"].tolist() == [True, False]
+    assert torch.all(batch["zvp"][1] == 0) and np.all(batch["vline_labels"][1].numpy() == -1)
+    model = build_model("official-tiny").eval()
+    with torch.no_grad():
+        out = model(batch["image"], batch["lines"], batch["line_mask"])
+        _, terms = CTRLCCriterion()(out, batch)
+        alone = collate([ds[0]])
+        _, terms_a = CTRLCCriterion()(model(alone["image"], alone["lines"], alone["line_mask"]), alone)
+        only_b = collate([ds[1]])
+        _, terms_b = CTRLCCriterion()(model(only_b["image"], only_b["lines"], only_b["line_mask"]), only_b)
+    assert all(torch.isfinite(v) for v in terms.values())
+    for name in ("loss_zvp", "loss_fovy", "loss_vline_ce", "loss_hline_ce"):  # only the full record counts
+        assert float(terms[name]) == pytest.approx(float(terms_a[name]), rel=1e-5), name
+    assert float(terms["loss_hl"]) == pytest.approx((float(terms_a["loss_hl"]) + float(terms_b["loss_hl"])) / 2, rel=1e-5)
+    assert "loss_zvp" not in terms_b and "loss_hl" in terms_b  # a horizon-only batch has no zenith term

@@ -127,20 +127,31 @@ class OfficialListRow:
         return camera.CameraGeometry.from_focal_px(width, height, np.radians(self.pitch_deg), np.radians(self.roll_deg), self.focal_px)
 
 
-def read_official_list(path: str | Path) -> list[OfficialListRow]:
-    """Read an official CTRL-C list such as ``gsv_test_20210313.csv``."""
-    rows = []
+def _csv_rows(path: str | Path, min_columns: int):
+    """(line number, row) of the non-empty rows of a header-less CSV, each with at least
+    ``min_columns`` columns (else :class:`DatasetFormatError` naming the line)."""
     with open(path, newline="") as fh:
         for n, row in enumerate(csv.reader(fh), start=1):
             if not row:
                 continue
-            if len(row) < 10:
-                raise DatasetFormatError(f"{path}:{n}: expected 10 columns, got {len(row)}")
-            try:
-                v = [float(x) for x in row[2:10]]
-            except ValueError as err:
-                raise DatasetFormatError(f"{path}:{n}: {err}") from err
-            rows.append(OfficialListRow(row[0], row[1], v[0], v[1], v[2], v[3], np.array(v[4:8]).reshape(2, 2)))
+            if len(row) < min_columns:
+                raise DatasetFormatError(f"{path}:{n}: expected {min_columns} columns, got {len(row)}")
+            yield n, row
+
+
+def _floats(path, n: int, values) -> list[float]:
+    try:
+        return [float(x) for x in values]
+    except ValueError as err:
+        raise DatasetFormatError(f"{path}:{n}: {err}") from err
+
+
+def read_official_list(path: str | Path) -> list[OfficialListRow]:
+    """Read an official CTRL-C list such as ``gsv_test_20210313.csv``."""
+    rows = []
+    for n, row in _csv_rows(path, 10):
+        v = _floats(path, n, row[2:10])
+        rows.append(OfficialListRow(row[0], row[1], v[0], v[1], v[2], v[3], np.array(v[4:8]).reshape(2, 2)))
     return rows
 
 
@@ -350,14 +361,9 @@ def load_hlw(list_csv: str | Path, image_root: str | Path | None = None) -> list
     list_csv = Path(list_csv)
     image_root = Path(image_root) if image_root is not None else list_csv.parent
     out = []
-    with open(list_csv, newline="") as fh:
-        for n, row in enumerate(csv.reader(fh), start=1):
-            if not row:
-                continue
-            if len(row) < 5:
-                raise DatasetFormatError(f"{list_csv}:{n}: expected 5 columns, got {len(row)}")
-            x1, y1, x2, y2 = (float(v) for v in row[1:5])
-            out.append(ImageRecord(image_root / row[0], row[0], pixel_gt={"horizon_centred_px": np.array([[x1, -y1], [x2, -y2]])}))
+    for n, row in _csv_rows(list_csv, 5):
+        x1, y1, x2, y2 = _floats(list_csv, n, row[1:5])
+        out.append(ImageRecord(image_root / row[0], row[0], pixel_gt={"horizon_centred_px": np.array([[x1, -y1], [x2, -y2]])}))
     return out
 
 
