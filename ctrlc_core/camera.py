@@ -19,12 +19,22 @@ and CSV files work unchanged):
 * The same pose as a proper rotation (what the renderers use): world frame with x right,
   y DOWN (along gravity), z forward at zero pose, and
   ``R_world_to_cam = Rz(-roll) @ Rx(-pitch) @ Ry(yaw)``, so that ``up = R @ (0, -1, 0)``.
+  Positive yaw turns the optical axis to the left (towards world -x).
+* For 3-D viewers the same pose in a gravity-aligned y-UP world (x right, y up, z backward:
+  at zero pose the camera looks down -z, as in OpenGL / three.js / viser with up +y): that world
+  is the y-down one turned 180° about x, so ``R_cam_to_world_up = diag(1, -1, -1) @ R_world_to_cam^T
+  = Ry(yaw) @ Rx(pitch) @ Rz(-roll) @ diag(1, -1, -1)`` and ``R_cam_to_world_up @ up = (0, 1, 0)``.
+  The camera frame itself stays x right, y down, z forward (viser's frustums use it too).
 * Zenith VP (homogeneous, normalized): ``K up = (f up_x, f up_y, up_z)`` with ``K = diag(f, f, 1)``.
   It is kept homogeneous and unit-norm, so pitch 0 (VP at infinity) never divides by zero.
   The official code instead stores ``f * up / up_z`` (clamped at 1e-7); the direction is the same.
 * Horizon (homogeneous line, normalized): ``K^-T up ∝ (up_x, up_y, f up_z)``, unit-norm. Its
   border points are where it meets x = ±W/2 px (the official loss uses x_n = ±1, which is the
   border only for square or portrait images; see ``horizon_border_y``).
+* Ranges: ``pitch_roll_from_up`` inverts ``up_from_pitch_roll`` for every up vector, with pitch
+  in [-90°, 90°] and roll in (-180°, 180°] (at pitch ±90° the roll is undefined and returned as 0).
+  A VP or a line has no sign, so what is recovered from a zenith VP or a horizon alone
+  (``up_from_zenith_vp``, ``up_from_horizon``, ``orient_up``) assumes an upright camera, |roll| < 90°.
 
 Angles are radians unless a name ends in ``_deg``. Homogeneous points and lines are
 ``(..., 3)`` arrays. Functions broadcast over leading dimensions. A few functions also
@@ -128,6 +138,17 @@ def vfov_from_focal_normalized(focal_n: np.ndarray, width: float, height: float)
     return vfov_from_focal_px(focal_px_from_normalized(focal_n, width, height), height)
 
 
+def hfov_from_vfov(vfov: np.ndarray, width: float, height: float) -> np.ndarray:
+    """Vertical FoV (rad) -> horizontal FoV (rad) of a W x H image (square pixels, centred
+    principal point): ``tan(hfov / 2) = (W / H) tan(vfov / 2)``."""
+    return 2.0 * np.arctan(float(width) / float(height) * np.tan(np.asarray(vfov, dtype=np.float64) / 2.0))
+
+
+def vfov_from_hfov(hfov: np.ndarray, width: float, height: float) -> np.ndarray:
+    """Horizontal FoV (rad) -> vertical FoV (rad); inverse of ``hfov_from_vfov``."""
+    return 2.0 * np.arctan(float(height) / float(width) * np.tan(np.asarray(hfov, dtype=np.float64) / 2.0))
+
+
 def intrinsics_normalized(focal_n: float) -> np.ndarray:
     """(3, 3) ``K = diag(f, f, 1)`` in normalized coordinates (principal point at the origin)."""
     return np.diag([float(focal_n), float(focal_n), 1.0])
@@ -177,6 +198,43 @@ def rotation_world_to_camera(pitch: float, roll: float, yaw: float = 0.0) -> np.
     return _rz(-roll) @ _rx(-pitch) @ _ry(yaw)
 
 
+Y_DOWN_TO_Y_UP = np.diag([1.0, -1.0, -1.0])  # the y-down world -> the y-up world (180° about x)
+WORLD_UP = np.array([0.0, 1.0, 0.0])  # up in the y-up world
+
+
+def rotation_camera_to_world(pitch: float, roll: float, yaw: float = 0.0) -> np.ndarray:
+    """(3, 3) proper rotation from the camera frame (x right, y down, z forward) to the
+    gravity-aligned y-UP world (x right, y up; at zero pose the camera looks down -z).
+
+    ``diag(1, -1, -1) @ rotation_world_to_camera(pitch, roll, yaw).T``; it maps the camera's up
+    vector (``up_from_pitch_roll``) to (0, 1, 0) and the optical axis to
+    ``(-sin(yaw) cos(pitch), sin(pitch), -cos(yaw) cos(pitch))``: positive pitch looks up,
+    positive yaw turns left (counter-clockwise seen from above, right-handed about +y).
+    """
+    return Y_DOWN_TO_Y_UP @ rotation_world_to_camera(pitch, roll, yaw).T
+
+
+def quaternion_wxyz_from_matrix(rotation: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices -> (..., 4) unit quaternions (w, x, y, z) with w >= 0 (the
+    form viser takes as ``wxyz``). Through scipy's ``Rotation``."""
+    from scipy.spatial.transform import Rotation
+
+    r = np.asarray(rotation, dtype=np.float64)
+    xyzw = Rotation.from_matrix(r.reshape(-1, 3, 3)).as_quat()
+    wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+    wxyz *= np.where(wxyz[:, :1] < 0.0, -1.0, 1.0)
+    return wxyz.reshape(r.shape[:-2] + (4,))
+
+
+def matrix_from_quaternion_wxyz(wxyz: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z), any norm -> (..., 3, 3) rotation matrices."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(wxyz, dtype=np.float64)
+    flat = q.reshape(-1, 4)
+    return Rotation.from_quat(np.concatenate([flat[:, 1:], flat[:, :1]], axis=1)).as_matrix().reshape(q.shape[:-1] + (3, 3))
+
+
 # ---------------------------------------------------------------------------------------------
 # Up vector, zenith VP, horizon
 # ---------------------------------------------------------------------------------------------
@@ -191,11 +249,17 @@ def up_from_pitch_roll(pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
 
 
 def pitch_roll_from_up(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(..., 3) up vector (any norm, y pointing up in the image: up_y < 0 when upright)
-    -> (pitch, roll) in radians. Inverse of ``up_from_pitch_roll`` for |roll| < 90°."""
+    """(..., 3) up vector in the camera frame (any norm; up_y < 0 when the camera is upright)
+    -> (pitch, roll) in radians, pitch in [-pi/2, pi/2] and roll in (-pi, pi].
+
+    The exact inverse of ``up_from_pitch_roll`` for every up vector, upside-down cameras
+    (|roll| > 90°) included: ``cos(pitch) >= 0`` fixes the sign of the roll. At pitch ±90° (up
+    along the optical axis) the roll is undefined and returned as 0.
+    """
     up = unit(up)
-    pitch = np.arcsin(np.clip(up[..., 2], -1.0, 1.0))
-    roll = np.arctan2(-up[..., 0], -up[..., 1])
+    horizontal = np.hypot(up[..., 0], up[..., 1])
+    pitch = np.arctan2(up[..., 2], horizontal)
+    roll = np.where(horizontal > 1e-12, np.arctan2(-up[..., 0], -up[..., 1]), 0.0)[()]  # [()]: a 0-d input gives scalars
     return pitch, roll
 
 
@@ -296,6 +360,51 @@ def horizon_from_border_points_px(points_px: np.ndarray, width: float, height: f
     return unit(np.cross(ph[..., 0, :], ph[..., 1, :]))
 
 
+def horizon_segment_in_image_px(horizon: np.ndarray, width: float, height: float) -> np.ndarray | None:
+    """(3,) normalized horizon -> (2, 2) pixel end points of the part of it that lies inside
+    the image rectangle [0, W] x [0, H] (left to right, or top to bottom for a vertical line),
+    or None when the horizon misses the image. What a 2-D overlay shows of the horizon."""
+    n = normalization_matrix(width, height)
+    a, b, c = np.asarray(horizon, dtype=np.float64).reshape(3) @ n  # the line in pixels: l_px = N^T l_n
+    corners = np.array([[0.0, 0.0], [width, 0.0], [width, height], [0.0, height]])
+    side = corners @ np.array([a, b]) + c
+    points = []
+    for i in range(4):  # where the line crosses each edge of the rectangle
+        p, q, sp, sq = corners[i], corners[(i + 1) % 4], side[i], side[(i + 1) % 4]
+        if sp == 0.0:
+            points.append(p)
+        elif sp * sq < 0.0:
+            points.append(p + (q - p) * (sp / (sp - sq)))
+    if len(points) < 2:
+        return None
+    points = np.unique(np.round(np.array(points), 9), axis=0)
+    if len(points) < 2:
+        return None
+    d = np.array([b, -a])  # along the line, then pointing right (or down when vertical)
+    d = d if (d[0] > 0 or (d[0] == 0 and d[1] > 0)) else -d
+    t = points @ d
+    return np.stack([points[np.argmin(t)], points[np.argmax(t)]])
+
+
+def image_plane_points(points_px: np.ndarray, width: float, height: float, focal_px: float, depth: float = 1.0) -> np.ndarray:
+    """(..., 2) pixels -> (..., 3) camera-frame points on the image plane z = ``depth``:
+    ``depth * K^-1 (x, y, 1)`` with the principal point at the image centre."""
+    p = np.asarray(points_px, dtype=np.float64)
+    xy = (p - np.array([width / 2.0, height / 2.0])) * (depth / float(focal_px))
+    return np.concatenate([xy, np.full(p.shape[:-1] + (1,), float(depth))], axis=-1)
+
+
+def image_plane_crossing(direction: np.ndarray, depth: float = 1.0, eps: float = 1e-9) -> np.ndarray | None:
+    """(3,) camera-frame direction -> (3,) the point where the line through the camera centre
+    along it meets the image plane z = ``depth`` (the direction's VP on that plane), or None when
+    the line is parallel to the plane (a VP at infinity). Either sign of ``direction`` gives the
+    same point: for the up vector this is the zenith VP, in front of the camera or behind it."""
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    if abs(d[2]) < eps:
+        return None
+    return d * (depth / d[2])
+
+
 def _is_torch(x) -> bool:
     return type(x).__module__.startswith("torch")
 
@@ -308,13 +417,17 @@ def _is_torch(x) -> bool:
 @dataclass(frozen=True)
 class CameraGeometry:
     """Everything the project derives from (pitch, roll, vfov, image size). Radians, normalized
-    coordinates; ``*_px`` fields are pixels with the origin at the top-left corner."""
+    coordinates; ``*_px`` fields are pixels with the origin at the top-left corner.
+
+    ``yaw`` (default 0) changes only the world pose (``rotation``, ``camera_to_world``,
+    ``wxyz``): a single image does not determine it, and nothing image-side depends on it."""
 
     width: int
     height: int
     pitch: float
     roll: float
     vfov: float
+    yaw: float = 0.0
 
     @property
     def scale(self) -> float:
@@ -353,16 +466,42 @@ class CameraGeometry:
         return normalized_to_pixels(v[:2] / v[2], self.width, self.height)
 
     @property
+    def hfov(self) -> float:
+        """Horizontal field of view (rad)."""
+        return float(hfov_from_vfov(self.vfov, self.width, self.height))
+
+    @property
+    def horizon_segment_px(self) -> np.ndarray | None:
+        """(2, 2) end points of the horizon inside the image, or None (``horizon_segment_in_image_px``)."""
+        return horizon_segment_in_image_px(self.horizon, self.width, self.height)
+
+    @property
     def rotation(self) -> np.ndarray:
-        return rotation_world_to_camera(self.pitch, self.roll)
+        """World (y down) -> camera: ``rotation_world_to_camera(pitch, roll, yaw)``."""
+        return rotation_world_to_camera(self.pitch, self.roll, self.yaw)
+
+    @property
+    def camera_to_world(self) -> np.ndarray:
+        """Camera -> gravity-aligned y-UP world (``rotation_camera_to_world``)."""
+        return rotation_camera_to_world(self.pitch, self.roll, self.yaw)
+
+    @property
+    def wxyz(self) -> np.ndarray:
+        """``camera_to_world`` as a unit quaternion (w, x, y, z), w >= 0 (viser's ``wxyz``)."""
+        return quaternion_wxyz_from_matrix(self.camera_to_world)
+
+    def image_plane_points(self, points_px: np.ndarray, depth: float = 1.0) -> np.ndarray:
+        """(..., 2) pixels -> (..., 3) camera-frame points on the image plane z = depth."""
+        return image_plane_points(points_px, self.width, self.height, self.focal_px, depth)
 
     @classmethod
-    def from_degrees(cls, width: int, height: int, pitch_deg: float, roll_deg: float, vfov_deg: float) -> "CameraGeometry":
-        return cls(width, height, np.radians(pitch_deg), np.radians(roll_deg), np.radians(vfov_deg))
+    def from_degrees(cls, width: int, height: int, pitch_deg: float, roll_deg: float, vfov_deg: float,
+                     yaw_deg: float = 0.0) -> "CameraGeometry":
+        return cls(width, height, np.radians(pitch_deg), np.radians(roll_deg), np.radians(vfov_deg), np.radians(yaw_deg))
 
     @classmethod
-    def from_focal_px(cls, width: int, height: int, pitch: float, roll: float, focal_px: float) -> "CameraGeometry":
-        return cls(width, height, pitch, roll, float(vfov_from_focal_px(focal_px, height)))
+    def from_focal_px(cls, width: int, height: int, pitch: float, roll: float, focal_px: float, yaw: float = 0.0) -> "CameraGeometry":
+        return cls(width, height, pitch, roll, float(vfov_from_focal_px(focal_px, height)), yaw)
 
 
 def vp_to_pixels(vp: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:

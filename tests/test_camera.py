@@ -122,3 +122,141 @@ def test_york_urban_horizon_from_zenith_matches_horizontal_vps(yud_dir):
         # and the zenith direction is recovered from its VP
         assert abs(abs(rec.direction_from_point(rec.zenith_vp) @ rec.zenith_dir) - 1.0) < 1e-12
     assert worst_px < 0.05
+
+
+# ---------------------------------------------------------------------------------------------
+# The y-up world pose, quaternions, horizontal FoV, the image plane (the viewers' geometry)
+# ---------------------------------------------------------------------------------------------
+
+
+def _qmul(a, b):
+    """Hamilton product of (w, x, y, z) quaternions, written out (independent of scipy)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def _axis_quat(axis, angle):
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * np.asarray(axis, float)])
+
+
+@settings(max_examples=200, deadline=None)
+@given(pitch=angles, roll=st.floats(-179.0, 179.0), yaw=st.floats(-180.0, 180.0))
+def test_camera_to_world_in_the_y_up_world(pitch, roll, yaw):
+    p, r, y = np.radians([pitch, roll, yaw])
+    rot = camera.rotation_camera_to_world(p, r, y)
+    assert np.isclose(np.linalg.det(rot), 1.0) and np.allclose(rot @ rot.T, np.eye(3))
+    # world up seen from the camera is the up vector: written out, not from up_from_pitch_roll
+    up_cam = [-np.sin(r) * np.cos(p), -np.cos(r) * np.cos(p), np.sin(p)]
+    assert np.allclose(rot @ up_cam, [0.0, 1.0, 0.0], atol=1e-12)
+    # the optical axis: elevation = pitch; positive yaw turns it towards -x (left); zero pose looks down -z
+    assert np.allclose(rot @ [0, 0, 1], [-np.sin(y) * np.cos(p), np.sin(p), -np.cos(y) * np.cos(p)], atol=1e-12)
+    # positive roll tips the camera's x axis (image right) below the horizon: the horizon rises on the right
+    assert np.isclose((rot @ [1, 0, 0])[1], -np.sin(r) * np.cos(p), atol=1e-12)
+    # quaternion: scipy's matrix -> (w, x, y, z) against the product of axis-angle quaternions
+    # Ry(yaw) Rx(pitch) Rz(-roll) Rx(pi)
+    q = _qmul(_qmul(_qmul(_axis_quat([0, 1, 0], y), _axis_quat([1, 0, 0], p)), _axis_quat([0, 0, 1], -r)), _axis_quat([1, 0, 0], np.pi))
+    wxyz = camera.quaternion_wxyz_from_matrix(rot)
+    assert wxyz[0] >= 0 and np.isclose(np.linalg.norm(wxyz), 1.0)
+    assert np.isclose(abs(wxyz @ q), 1.0, atol=1e-9)
+    assert np.allclose(camera.matrix_from_quaternion_wxyz(wxyz), rot, atol=1e-9)
+    geo = camera.CameraGeometry(640, 480, p, r, 1.0, y)
+    assert np.allclose(geo.wxyz, wxyz) and np.allclose(geo.camera_to_world, rot)
+    # yaw moves the world pose only
+    assert np.allclose(geo.horizon, camera.CameraGeometry(640, 480, p, r, 1.0).horizon)
+
+
+def test_quaternions_batch_and_canonical_sign():
+    rots = np.stack([camera.rotation_camera_to_world(*a) for a in np.radians([[0, 0, 0], [10, -20, 30], [-50, 170, -90]])])
+    q = camera.quaternion_wxyz_from_matrix(rots)
+    assert q.shape == (3, 4) and np.all(q[:, 0] >= 0)
+    assert np.allclose(q[0], [0.0, 1.0, 0.0, 0.0])  # zero pose: 180° about x
+    assert np.allclose(camera.matrix_from_quaternion_wxyz(-2.0 * q), rots)  # any norm, either sign
+
+
+@settings(max_examples=200, deadline=None)
+@given(pitch=st.floats(-89.9, 89.9), roll=st.floats(-179.9, 179.9))
+def test_pitch_roll_from_up_beyond_90_degrees_of_roll(pitch, roll):
+    p, r = np.radians([pitch, roll])
+    up = [-np.sin(r) * np.cos(p), -np.cos(r) * np.cos(p), np.sin(p)]
+    got_p, got_r = camera.pitch_roll_from_up(3.0 * np.array(up))
+    assert np.isclose(got_p, p, atol=1e-9)
+    assert np.isclose(np.angle(np.exp(1j * (got_r - r))), 0.0, atol=1e-9)
+
+
+def test_pitch_roll_from_up_at_the_poles_and_batched():
+    assert np.allclose(camera.pitch_roll_from_up(np.array([0.0, 0.0, 2.0])), (np.pi / 2, 0.0))
+    assert np.allclose(camera.pitch_roll_from_up(np.array([0.0, 0.0, -1.0])), (-np.pi / 2, 0.0))
+    ups = camera.up_from_pitch_roll(np.radians([10.0, -20.0, 30.0]), np.radians([0.0, 135.0, -100.0]))
+    p, r = camera.pitch_roll_from_up(ups)
+    assert np.allclose(np.degrees(p), [10, -20, 30]) and np.allclose(np.degrees(r), [0, 135, -100])
+
+
+@settings(max_examples=100, deadline=None)
+@given(vfov=fovs, aspect=aspects)
+def test_horizontal_fov(vfov, aspect):
+    width, height = _size(aspect)
+    f_px = height / (2 * np.tan(np.radians(vfov) / 2))
+    hfov = camera.hfov_from_vfov(np.radians(vfov), width, height)
+    assert np.isclose(hfov, 2 * np.arctan(width / (2 * f_px)))  # the definition, through the focal length
+    assert np.isclose(camera.vfov_from_hfov(hfov, width, height), np.radians(vfov))
+    assert np.isclose(camera.CameraGeometry.from_degrees(width, height, 0, 0, vfov).hfov, hfov)
+
+
+@settings(max_examples=200, deadline=None)
+@given(pitch=st.floats(-60.0, 60.0), roll=st.floats(-45.0, 45.0), vfov=st.floats(20.0, 120.0), depth=st.floats(0.1, 3.0))
+def test_image_plane_points_and_the_zenith_crossing(pitch, roll, vfov, depth):
+    geo = camera.CameraGeometry.from_degrees(640, 480, pitch, roll, vfov)
+    f = 480 / (2 * np.tan(np.radians(vfov) / 2))
+    pts = np.array([[0.0, 0.0], [640.0, 480.0], [123.4, 56.7]])
+    plane = geo.image_plane_points(pts, depth)
+    assert np.allclose(plane[:, 2], depth)
+    assert np.allclose(f * plane[:, :2] / plane[:, 2:] + [320, 240], pts)  # the pinhole projection
+    # the horizon's border points lie on the plane through the camera centre perpendicular to up
+    assert np.allclose(geo.image_plane_points(geo.horizon_px, depth) @ geo.up, 0.0, atol=1e-9)
+    crossing = camera.image_plane_crossing(geo.up, depth)
+    if abs(pitch) < 1e-6:
+        assert crossing is None
+        return
+    assert np.allclose(camera.image_plane_crossing(-geo.up, depth), crossing)
+    assert np.isclose(crossing[2], depth) and np.isclose(abs(camera.unit(crossing) @ geo.up), 1.0)
+    # projected, it is the zenith VP, written out: (W/2 - f sin r / tan p, H/2 - f cos r / tan p)
+    p, r = np.radians([pitch, roll])
+    expected = [320 - f * np.sin(r) / np.tan(p), 240 - f * np.cos(r) / np.tan(p)]
+    assert np.allclose(f * crossing[:2] / crossing[2] + [320, 240], expected, rtol=1e-7, atol=1e-6)
+    assert np.allclose(geo.zenith_vp_px, expected, rtol=1e-7, atol=1e-6)
+
+
+@settings(max_examples=300, deadline=None)
+@given(pitch=st.floats(-60.0, 60.0), roll=st.floats(-100.0, 100.0), vfov=st.floats(20.0, 120.0), aspect=aspects)
+def test_horizon_segment_in_image(pitch, roll, vfov, aspect):
+    width, height = _size(aspect)
+    geo = camera.CameraGeometry.from_degrees(width, height, pitch, roll, vfov)
+    seg = geo.horizon_segment_px
+    # brute force: points of the horizon (through its border points, or vertical) that fall inside
+    a, b, c = geo.horizon @ camera.normalization_matrix(width, height)
+    if abs(b) > abs(a):
+        xs = np.linspace(-width, 2 * width, 300001)
+        pts = np.stack([xs, -(a * xs + c) / b], axis=1)
+    else:
+        ys = np.linspace(-height, 2 * height, 300001)
+        pts = np.stack([-(b * ys + c) / a, ys], axis=1)
+    inside = pts[(pts[:, 0] >= 0) & (pts[:, 0] <= width) & (pts[:, 1] >= 0) & (pts[:, 1] <= height)]
+    if len(inside) < 2:
+        assert seg is None or np.linalg.norm(seg[1] - seg[0]) < 0.05 * width
+        return
+    assert seg is not None
+    tol = 3 * 3 * max(width, height) / 300000 + 1e-6
+    assert np.allclose(np.sort(seg, axis=0), np.sort(inside[[0, -1]], axis=0), atol=tol)
+    assert np.allclose(seg @ [a, b] + c, 0.0, atol=1e-9 * max(width, height))
+    if abs(b) > abs(a):
+        assert seg[0, 0] <= seg[1, 0]  # left to right
+    # where the horizon crosses both side borders inside the image it is the border points
+    if np.all((geo.horizon_px[:, 1] >= 0) & (geo.horizon_px[:, 1] <= height)):
+        assert np.allclose(seg, geo.horizon_px, atol=1e-6)
+
+
+def test_horizon_segment_misses_the_image():
+    geo = camera.CameraGeometry.from_degrees(640, 480, 60.0, 0.0, 20.0)  # the horizon far below the image
+    assert geo.horizon_px[0, 1] > 480 and geo.horizon_segment_px is None
