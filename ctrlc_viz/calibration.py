@@ -1,14 +1,12 @@
 """PNG overlay of one :class:`ctrlc_core.calibrate.Calibration`: the classified segments, the
 horizon, the zenith VP (or an arrow along the up direction when the VP is off the image) and a
 legend with pitch, roll and FoV. Drawing only; the geometry comes from the Calibration and
-``camera.vp_to_pixels``."""
+``camera.vp_to_pixels`` (through ``overlay.draw_zenith``)."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
-
-from ctrlc_core import camera
 
 from . import colors, overlay
 
@@ -38,12 +36,7 @@ def calibration_overlay(image_rgb: np.ndarray, cal, max_side: int = DEFAULT_MAX_
     horizon = np.asarray(cal.horizon_px, dtype=np.float64) * np.array([sx, sy])
     out = overlay.draw_polyline(out, horizon, colors.HORIZON, thickness=thickness + 1)
 
-    point_px, _ = camera.vp_to_pixels(cal.zenith_vp, cal.width, cal.height)
-    point = None if not np.all(np.isfinite(point_px)) else point_px * np.array([sx, sy])
-    up_dir = np.asarray(cal.up, dtype=np.float64)[:2]  # image direction of "up" (y down)
-    inside = point is not None and 0 <= point[0] < w and 0 <= point[1] < h
-    label = ("zenith VP" if cal.pitch_deg >= 0 else "nadir VP") if inside else "up"
-    out = overlay.draw_point_or_direction(out, point, up_dir, colors.ZENITH_DIRECTION, label)
+    out = overlay.draw_zenith(out, cal.zenith_vp, cal.up, cal.width, cal.height, colors.ZENITH_DIRECTION)
 
     text = f"pitch {cal.pitch_deg:+.2f}  roll {cal.roll_deg:+.2f}  vfov {cal.vfov_deg:.1f} deg  ({cal.method})"
     out = overlay.draw_legend(out, [

@@ -5,6 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ctrlc_core import camera
+
 from . import colors
 
 
@@ -69,6 +71,19 @@ def draw_point_or_direction(image_rgb: np.ndarray, point_px, direction_px, rgb, 
     if label:
         cv2.putText(out, label, (anchor[0] + 6, anchor[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
     return out
+
+
+def draw_zenith(image_rgb: np.ndarray, zenith_vp: np.ndarray, up: np.ndarray, width: float, height: float, rgb,
+                name: str = "") -> np.ndarray:
+    """The zenith VP of a ``width`` x ``height`` camera drawn on ``image_rgb`` (the image or a
+    scaled copy): a marker labelled "zenith VP" (or "nadir VP" when the camera looks down) where
+    it falls inside, else an arrow from the centre along the image direction of ``up``, "up"."""
+    h, w = image_rgb.shape[:2]
+    point_px, _ = camera.vp_to_pixels(zenith_vp, width, height)
+    point = point_px * np.array([w / width, h / height]) if np.all(np.isfinite(point_px)) else None
+    inside = point is not None and 0 <= point[0] < w and 0 <= point[1] < h
+    label = ("zenith VP" if up[2] >= 0 else "nadir VP") if inside else "up"
+    return draw_point_or_direction(image_rgb, point, np.asarray(up, dtype=np.float64)[:2], rgb, f"{name} {label}".strip())
 
 
 def draw_legend(image_rgb: np.ndarray, entries: list[tuple[str, tuple]]) -> np.ndarray:

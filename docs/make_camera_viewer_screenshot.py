@@ -1,0 +1,52 @@
+"""Write docs/images/camera_viewer.png: the camera viewer's default page (the synthetic scene of
+seed 0), as headless Chromium shows it (the tests' harness, tests/browser.py).
+
+    .venv/bin/python docs/make_camera_viewer_screenshot.py [--out docs/images/camera_viewer.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(REPO), str(REPO / "tests")]
+
+from browser import non_blank_fraction, open_page  # noqa: E402
+
+from ctrlc_viz.camera_viewer import CameraViewer  # noqa: E402
+
+SETTLE_S = 5.0  # after the client connected and the canvas exists: textures arrive, SwiftShader draws
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=REPO / "docs" / "images" / "camera_viewer.png")
+    args = p.parse_args()
+    viewer = CameraViewer(port=0)
+    try:
+        viewer.wait_idle()
+        since = []
+
+        def ready(page) -> bool:
+            if viewer.num_clients() < 1 or page.query_selector("canvas") is None:
+                return False
+            since.append(time.monotonic())
+            if time.monotonic() - since[0] < SETTLE_S:
+                return False
+            for button in page.query_selector_all(".mantine-Notification-closeButton"):  # "software WebGL" notice
+                button.click()
+            page.wait_for_timeout(1000)
+            return True
+
+        visit = open_page(viewer.url, screenshot=args.out, until=ready, timeout_s=180, viewport=(1400, 1050))
+    finally:
+        viewer.stop()
+    print(f"wrote {args.out}: {non_blank_fraction(visit.screenshot):.2f} non-blank, page errors {visit.page_errors}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
