@@ -5,27 +5,23 @@ lies outside, in the camera's colour. Drawing only: every position comes from ``
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from ctrlc_core import camera
+from ctrlc_core.imageio import downscale
 
 from . import colors, overlay
 
-DEFAULT_MAX_SIDE = 480  # the GUI panel is narrow: draw on a copy at most this large
+DEFAULT_MAX_SIDE = 640  # larger images are drawn on a copy at most this large (the panel is narrow)
 
 
 def camera_pair_overlay(image_rgb: np.ndarray, prediction: camera.CameraGeometry | None = None,
                         gt: camera.CameraGeometry | None = None, max_side: int = DEFAULT_MAX_SIDE) -> np.ndarray:
     """(h, w, 3) uint8 RGB image (any scaled copy of the cameras' ``width`` x ``height`` image)
-    -> (h', w', 3) uint8 RGB overlay at most ``max_side`` px on the long side. The ground truth
-    is drawn first, the prediction over it."""
-    img = np.ascontiguousarray(np.asarray(image_rgb)[..., :3])
+    -> (h', w', 3) uint8 RGB overlay at most ``max_side`` px on the long side (None: as given).
+    The ground truth is drawn first, the prediction over it."""
+    img = downscale(np.asarray(image_rgb)[..., :3], max_side)
     h, w = img.shape[:2]
-    if max_side and max(h, w) > max_side:
-        s = max_side / max(h, w)
-        img = cv2.resize(img, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
-        h, w = img.shape[:2]
     thickness = max(1, round(min(h, w) / 200))
     out = img
     for geo, rgb, name in ((gt, colors.GROUND_TRUTH, "GT"), (prediction, colors.PREDICTION, "pred")):

@@ -24,8 +24,9 @@ import numpy as np
 
 from ctrlc_core import camera
 from ctrlc_core.data import view_sources
-from ctrlc_core.imageio import LoadedImage
+from ctrlc_core.imageio import LoadedImage, downscale
 
+from .camera_overlay import DEFAULT_MAX_SIDE as OVERLAY_MAX_SIDE
 from .camera_overlay import camera_pair_overlay
 from .viser_gui import CameraSliders, ImagePanel, Legend, Readout, SourcePanel, SourceRequest
 from .viser_scene import CameraScene, as_camera, setup_world
@@ -132,6 +133,7 @@ class CameraViewer:
         self._frame_cond = threading.Condition()
         self._worker = _Worker()
         self.last_readout = ""
+        self._display = (None, None)  # (image, its copy for the 2-D panel)
 
         setup_world(self.server)
         self.scene = CameraScene(self.server, "/pair")
@@ -256,11 +258,17 @@ class CameraViewer:
         return (f"{method} estimate: pitch {np.degrees(estimate.pitch):+.2f}°, roll "
                 f"{np.degrees(estimate.roll):+.2f}°, vertical FoV {np.degrees(estimate.vfov):.2f}°")
 
+    def _display_copy(self, image):
+        """The image at most ``OVERLAY_MAX_SIDE`` px for the 2-D panel, downscaled once per image."""
+        if self._display[0] is not image:
+            self._display = (image, downscale(image, OVERLAY_MAX_SIDE))
+        return self._display[1]
+
     def _show(self, view, prediction, gt, lines=(), pending: bool = False) -> None:
         """Redraw the 3-D pair, the 2-D overlay and the readout together."""
         with self.server.atomic():
             prediction, gt = self.scene.update(prediction, gt, view.image)
-            self.image_panel.set(camera_pair_overlay(view.image, prediction, gt))
+            self.image_panel.set(camera_pair_overlay(self._display_copy(view.image), prediction, gt, max_side=None))
             text = self.readout.set(prediction, gt, [line for line in lines if line], pending=pending)
         with self._lock:
             self._prediction = prediction

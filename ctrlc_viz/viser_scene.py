@@ -28,10 +28,10 @@ import dataclasses
 import threading
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from ctrlc_core import camera
+from ctrlc_core.imageio import downscale
 
 from . import colors
 
@@ -39,11 +39,11 @@ IMAGE_PLANE_HALF_SIDE = 0.35  # half the short side of every image plane (m)
 CAMERA_HEIGHT = 1.6  # the cameras' height above the ground grid (m)
 PAIR_SPACING = 1.6  # between the GT camera (left) and the prediction (right), along world x (m)
 UP_ARROW_LENGTH = 0.5
-ZENITH_RAY_LENGTH = 2.5  # the zenith ray ends here when its VP is farther away (or at infinity)
+ZENITH_RAY_LENGTH = 1.8  # the zenith ray ends here when its VP is farther away (or at infinity)
 ZENITH_RAY_BEYOND = 1.4  # otherwise it goes on to this multiple of its distance to the VP
 HORIZON_DISC_RADIUS = 2.6
 GROUND_SIZE = (6.0, 5.0)
-TEXTURE_MAX_SIDE = 512  # frustum textures are sent at most this large
+TEXTURE_MAX_SIDE = 640  # frustum textures are sent at most this large (640x480 views as they are)
 ROLES = ("gt", "prediction")
 
 
@@ -74,15 +74,6 @@ def _disc(radius: float, n: int = 96) -> tuple[np.ndarray, np.ndarray, np.ndarra
     vertices = np.concatenate([np.zeros((1, 3)), rim]).astype(np.float32)
     faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)], dtype=np.uint32)
     return vertices, faces, np.stack([rim, np.roll(rim, -1, axis=0)], axis=1)
-
-
-def _texture(image: np.ndarray) -> np.ndarray:
-    img = np.ascontiguousarray(np.asarray(image)[..., :3])
-    h, w = img.shape[:2]
-    if max(h, w) > TEXTURE_MAX_SIDE:
-        s = TEXTURE_MAX_SIDE / max(h, w)
-        img = cv2.resize(img, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
-    return img
 
 
 @dataclass
@@ -143,9 +134,9 @@ class CameraScene:
         scene, base = self.server.scene, f"{self.name}/{role}"
         nodes = CameraNodes(
             frame=scene.add_frame(base, axes_length=0.18, axes_radius=0.006, origin_radius=0.02, position=self.positions[role]),
-            frustum=scene.add_camera_frustum(f"{base}/frustum", fov=1.0, aspect=4 / 3, color=rgb, thickness=0.008,
+            frustum=scene.add_camera_frustum(f"{base}/frustum", fov=1.0, aspect=4 / 3, color=rgb, thickness=0.005,
                                              format="jpeg", jpeg_quality=85, cast_shadow=False, receive_shadow=False),
-            horizon=scene.add_line_segments(f"{base}/horizon", np.zeros((1, 2, 3)), rgb, thickness=4.0, thickness_units="screen"),
+            horizon=scene.add_line_segments(f"{base}/horizon", np.zeros((1, 2, 3)), rgb, thickness=6.0, thickness_units="screen"),
             zenith_ray=scene.add_line_segments(f"{base}/zenith_ray", np.zeros((1, 2, 3)), rgb, thickness=2.0,
                                                thickness_units="screen"),
             zenith_vp=scene.add_icosphere(f"{base}/zenith_vp", radius=0.025, color=rgb, cast_shadow=False, receive_shadow=False),
@@ -167,7 +158,7 @@ class CameraScene:
         with self._lock, self.server.atomic():
             new_texture = image is not None and image is not self._image
             if new_texture:
-                self._image, self._texture = image, _texture(image)
+                self._image, self._texture = image, downscale(np.asarray(image)[..., :3], TEXTURE_MAX_SIDE)
             for role, geo in (("gt", true), ("prediction", pred)):
                 if geo is None:
                     self.nodes[role].set_visible(False)

@@ -302,7 +302,7 @@ def test_camera_scene_at_an_offset_from_other_threads(calibrator, demo):
 
 
 def test_the_server_listens_on_loopback_only(fixed_viewer):
-    import psutil
+    psutil = pytest.importorskip("psutil")  # comes with rerun-sdk
 
     from apps.camera_viewer import parse_args
 
