@@ -32,6 +32,9 @@ from .viser_gui import CameraSliders, ImagePanel, Legend, Readout, SourcePanel, 
 from .viser_scene import CameraScene, as_camera, setup_world
 
 
+REST_CAMERA = camera.CameraGeometry.from_degrees(640, 480, 0.0, 0.0, 60.0)  # where the sliders start without a camera
+
+
 def open_source(request: SourceRequest):
     """A ``SourceRequest`` -> a ``view_sources`` source; one-line ``ValueError`` for bad input."""
     if request.kind == "synthetic":
@@ -211,9 +214,12 @@ class CameraViewer:
         self._worker.submit(job)
 
     def _use_source(self, source) -> None:
-        estimate = None
+        estimate, problem = None, ""
         if not source.regenerates:
-            estimate = as_camera(self.calibrator.calibrate(LoadedImage(source.image, source.width, source.height)))
+            try:
+                estimate = as_camera(self.calibrator.calibrate(LoadedImage(source.image, source.width, source.height)))
+            except Exception as err:  # noqa: BLE001 - shown in the GUI; the sliders start at the GT or at rest
+                problem = f"the calibrator failed on this image: {' '.join(str(err).split())}"
         with self._lock:
             self._source, self._estimate, self._prediction = source, estimate, None
         self.sliders.set_mode(source.regenerates, source.initial is not None, estimate is not None or source.regenerates)
@@ -223,9 +229,9 @@ class CameraViewer:
         else:
             self.legend.set("ground truth" if source.initial is not None else "ground truth (none for this image)",
                             f"prediction: the sliders (start: the {method} estimate)")
-        start = source.initial if source.regenerates else estimate
+        start = source.initial if source.regenerates else (estimate or source.initial or REST_CAMERA)
         inside = self.sliders.set(start)  # queues the first redraw
-        lines = [f"**{source.name}**"] + ([source.note] if source.note else []) + self.notes
+        lines = [f"**{source.name}**"] + [line for line in (source.note, problem) if line] + self.notes
         if not inside:
             lines.append("the starting camera lies outside the sliders' ranges: shown clamped")
         self.source_panel.set_status("\n\n".join(lines))

@@ -202,6 +202,45 @@ def test_bad_source_from_the_gui_shows_one_line(fixed_viewer, tmp_path):
     assert v.frames == before  # the previous source stays
 
 
+def test_the_network_route_gives_the_prediction(demo, tmp_path):
+    import torch
+
+    from ctrlc_core.calibrate import Calibrator
+    from ctrlc_core.model import build_model
+    from ctrlc_core.model.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    path = tmp_path / "tiny.pt"
+    save_checkpoint(build_model("official-tiny").eval(), path)
+    calibrator, notes = build_calibrator(path)  # the route `ctrlc calibrate --checkpoint` takes
+    assert isinstance(calibrator, Calibrator) and notes == []
+    viewer = CameraViewer(FixedImageSource("demo", demo.image, W, H, demo.camera), calibrator, port=0)
+    try:
+        assert viewer.wait_idle()
+        est = Calibrator.from_checkpoint(path).calibrate(demo.image)
+        assert f"network estimate: pitch {est.pitch_deg:+.2f}°" in viewer.last_readout
+        check_camera(viewer.scene, viewer.scene.nodes["prediction"], *np.clip(
+            [est.pitch_deg, est.roll_deg, est.vfov_deg], [-60, -45, 20], [60, 45, 120]))
+    finally:
+        viewer.stop()
+
+
+def test_a_calibrator_failure_is_shown_and_the_sliders_start_at_the_gt(demo):
+    class Broken:
+        method = "broken"
+
+        def calibrate(self, image):
+            raise RuntimeError("no lines\nat all")
+
+    viewer = CameraViewer(FixedImageSource("demo", demo.image, W, H, demo.camera), Broken(), port=0)
+    try:
+        assert viewer.wait_idle()
+        assert "the calibrator failed on this image: no lines at all" in viewer.source_panel.status.content
+        check_camera(viewer.scene, viewer.scene.nodes["prediction"], *np.degrees([demo.camera.pitch, demo.camera.roll, demo.camera.vfov]))
+    finally:
+        viewer.stop()
+
+
 # ---------------------------------------------------------------------------------------------
 # Re-rendered sources: the sliders set the true camera
 # ---------------------------------------------------------------------------------------------
@@ -337,6 +376,7 @@ def test_strict_port_on_a_taken_port_exits_2_with_one_line():
     (["--seed", "-1"], "must be >= 0"),
     (["--index", "2"], "--index needs --yud"),
     (["--yud", "/no/gt.csv"], "/no/gt.csv"),
+    (["--checkpoint", str(REPO / "README.md"), "--port", "0"], "README.md"),
     (["--image", "a.jpg", "--seed", "3"], "not allowed with"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, fragment, capsys):
