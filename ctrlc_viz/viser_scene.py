@@ -111,6 +111,7 @@ class CameraScene:
         self._lock = threading.Lock()
         self._image = None  # the last image given (identity decides whether textures are re-sent)
         self._texture = None
+        self._textured = {role: None for role in ROLES}  # the image each frustum shows
         scene = server.scene
         with server.atomic():
             self.root = scene.add_frame(self.name, show_axes=False, position=self.offset)
@@ -156,29 +157,28 @@ class CameraScene:
         elif pred is not None and true is not None:
             pred = dataclasses.replace(pred, yaw=true.yaw)
         with self._lock, self.server.atomic():
-            new_texture = image is not None and image is not self._image
-            if new_texture:
+            if image is not None and image is not self._image:
                 self._image, self._texture = image, downscale(np.asarray(image)[..., :3], TEXTURE_MAX_SIDE)
             for role, geo in (("gt", true), ("prediction", pred)):
                 if geo is None:
                     self.nodes[role].set_visible(False)
                 else:
-                    self._draw(self.nodes[role], role, geo, new_texture)
+                    self._draw(self.nodes[role], role, geo)
             both = pred is not None and true is not None
             if both:
                 self.prediction_up_at_gt.points = np.array([[[0.0, 0.0, 0.0], UP_ARROW_LENGTH * pred.up]])
             self.prediction_up_at_gt.visible = both
         return pred, true
 
-    def _draw(self, nodes: CameraNodes, role: str, geo: camera.CameraGeometry, new_texture: bool) -> None:
+    def _draw(self, nodes: CameraNodes, role: str, geo: camera.CameraGeometry) -> None:
         depth = IMAGE_PLANE_HALF_SIDE * geo.focal_n
         nodes.frame.position = self.positions[role]
         nodes.frame.wxyz = geo.wxyz
         f = nodes.frustum
         f.fov, f.aspect = geo.vfov, geo.width / geo.height
         f.scale = depth / f.compute_canonical_frustum_size()[2]  # viser sizes frustums by volume: pin the depth
-        if new_texture or (f.image is None and self._texture is not None):
-            f.image = self._texture
+        if self._textured[role] is not self._image:  # a hidden camera catches up when it shows again
+            f.image, self._textured[role] = self._texture, self._image
         segment = geo.horizon_segment_px
         if segment is not None:
             nodes.horizon.points = geo.image_plane_points(segment, depth)[None]

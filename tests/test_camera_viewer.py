@@ -260,6 +260,8 @@ def test_synthetic_sliders_rerender_the_view_and_its_gt(calibrator):
             image = render_scene(seed=5, width=W, height=H, pitch=np.radians(pitch), roll=np.radians(roll),
                                  vfov=np.radians(vfov), yaw=np.radians(yaw)).image
             assert np.array_equal(scene._image, image)
+            for role in ("gt", "prediction"):  # both frustums show it (the prediction was hidden while it was computed)
+                assert np.array_equal(scene.nodes[role].frustum.image, image)
             # the prediction is the calibrator's on that image
             est = calibrator.calibrate(image)
             check_camera(scene, scene.nodes["prediction"], est.pitch_deg, est.roll_deg, est.vfov_deg)
