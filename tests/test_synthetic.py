@@ -192,3 +192,10 @@ def test_the_city_does_not_depend_on_the_image_size():
     other = cv2.resize(render_scene(13, 512, 384, noise=False).image, (256, 192), interpolation=cv2.INTER_AREA).astype(float)
     same = np.abs(shrunk - small.image).mean()
     assert same < 6.0 and same < 0.4 * np.abs(other - small.image).mean(), same
+
+
+def test_render_without_edges_gives_the_same_image_and_camera():
+    full = render_scene(seed=6, width=160, height=120, pitch=0.1, roll=-0.1, vfov=1.0)
+    bare = render_scene(seed=6, width=160, height=120, pitch=0.1, roll=-0.1, vfov=1.0, edges=False)
+    assert np.array_equal(full.image, bare.image) and full.camera == bare.camera and len(full.edges_px) > 0
+    assert bare.edges_px.shape == (0, 4) and bare.edge_vp_index.shape == (0,)

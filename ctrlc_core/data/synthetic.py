@@ -665,6 +665,7 @@ def render_scene(
     noise: bool = True,
     min_edge_px: float = 10.0,
     extent_m: float = 240.0,
+    edges: bool = True,
 ) -> SyntheticScene:
     """Render one scene; the same seed always gives the same image and ground truth.
 
@@ -672,6 +673,8 @@ def render_scene(
     uniform). The camera values are drawn first whether given or not, so changing one of them
     keeps the same city. ``clutter`` adds non-Manhattan objects; ``noise`` adds blur and sensor
     noise; edges shorter than ``min_edge_px`` are dropped; ``extent_m`` is the city radius.
+    ``edges=False`` skips the visibility test of the ground-truth edges (viewers that only show
+    the image): the image and the camera are the same, ``edges_px`` is empty.
     """
     if width < 8 or height < 8:
         raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
@@ -713,7 +716,10 @@ def render_scene(
         img = cv2.addWeighted(img, 1.0, tile[oy:oy + height, ox:ox + width], amp, -128.0 * amp)
 
     p0, p1, vp, owners, scale = builder.edges.arrays()
-    segs, src = visible_edges(canvas, p0, p1, owners, scale, min_length_px=min_edge_px, present=builder.present)
+    if edges:
+        segs, src = visible_edges(canvas, p0, p1, owners, scale, min_length_px=min_edge_px, present=builder.present)
+    else:
+        segs, src = np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
     geo = camera.CameraGeometry(width, height, pitch, roll, vfov)
     k_n = camera.intrinsics_normalized(geo.focal_n)
     hvps = camera.unit(np.stack([k_n @ R @ EX, k_n @ R @ EZ]))

@@ -82,7 +82,7 @@ class SyntheticSource:
     def view(self, pitch: float, roll: float, vfov: float, yaw: float = 0.0) -> View:
         geo = camera.CameraGeometry(self.width, self.height, float(pitch), float(roll), float(vfov), float(yaw))
         scene = render_scene(seed=self.seed, width=self.width, height=self.height, pitch=geo.pitch, roll=geo.roll,
-                             vfov=geo.vfov, yaw=geo.yaw)
+                             vfov=geo.vfov, yaw=geo.yaw, edges=False)
         return View(scene.image, self.width, self.height, geo)
 
 
