@@ -67,7 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--port", type=_port, default=8080, metavar="P",
                    help="port to serve on (default 8080; viser takes the next free one if it is taken, see --strict-port)")
     p.add_argument("--host", default="127.0.0.1", metavar="H",
-                   help="address to listen on (default 127.0.0.1, this machine only; 0.0.0.0 for every interface)")
+                   help="address to listen on (default 127.0.0.1, this machine only; 0.0.0.0 for every interface: "
+                        "whoever reaches the page can load any image file this machine can read)")
     p.add_argument("--strict-port", action="store_true", help="fail (exit 2) instead of moving to another port")
     p.add_argument("--exit-after", type=_seconds, metavar="SECONDS", help="stop after this many seconds (scripted use)")
     src = p.add_mutually_exclusive_group()
