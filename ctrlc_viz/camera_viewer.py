@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
@@ -70,7 +71,8 @@ class _Worker:
     redraw that is dropped when a newer redraw was asked for before it started; ``fn(token)``
     can ask ``superseded(token)`` between its stages. ``wait_idle`` waits until nothing is queued."""
 
-    def __init__(self):
+    def __init__(self, on_error=None):
+        self._on_error = on_error
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="camera-viewer")
         self._cond = threading.Condition()
         self._pending = 0
@@ -80,8 +82,10 @@ class _Worker:
     def _run(self, fn, *args) -> None:
         try:
             fn(*args)
-        except BaseException as err:  # noqa: BLE001 - kept for tests and shown, never raised in the pool
+        except BaseException as err:  # noqa: BLE001 - kept for wait_idle and reported, never raised in the pool
             self.errors.append(err)
+            if self._on_error is not None:
+                self._on_error(err)
         finally:
             with self._cond:
                 self._pending -= 1
@@ -134,7 +138,7 @@ class CameraViewer:
         self._prediction: camera.CameraGeometry | None = None  # the last drawn prediction
         self._frames = 0
         self._frame_cond = threading.Condition()
-        self._worker = _Worker()
+        self._worker = _Worker(self._report)
         self.last_readout = ""
         self._display = (None, None)  # (image, its copy for the 2-D panel)
 
@@ -180,6 +184,12 @@ class CameraViewer:
         stop_server(self.server)
 
     # -- work --------------------------------------------------------------------------------
+
+    def _report(self, err: BaseException) -> None:
+        """An unexpected error in the worker: one line on stderr and in the source panel."""
+        line = f"{type(err).__name__}: {' '.join(str(err).split())}"
+        print(f"camera viewer: error: {line}", file=sys.stderr, flush=True)
+        self.source_panel.set_status(f"**error:** {line}")
 
     def wait_idle(self, timeout: float = 60.0) -> bool:
         """Wait until every queued load and redraw has run (tests, scripts). Raises the first

@@ -241,6 +241,21 @@ def test_a_calibrator_failure_is_shown_and_the_sliders_start_at_the_gt(demo):
         viewer.stop()
 
 
+def test_an_unexpected_worker_error_is_one_line_and_raised_by_wait_idle(demo, calibrator, capsys):
+    class Exploding(FixedImageSource):
+        def view(self, *args):
+            raise ZeroDivisionError("boom\nagain")
+
+    viewer = CameraViewer(Exploding("demo", demo.image, W, H, demo.camera), calibrator, port=0)
+    try:
+        with pytest.raises(ZeroDivisionError):
+            viewer.wait_idle()
+        assert viewer.source_panel.status.content == "**error:** ZeroDivisionError: boom again"
+        assert capsys.readouterr().err == "camera viewer: error: ZeroDivisionError: boom again\n"
+    finally:
+        viewer.stop()
+
+
 # ---------------------------------------------------------------------------------------------
 # Re-rendered sources: the sliders set the true camera
 # ---------------------------------------------------------------------------------------------
