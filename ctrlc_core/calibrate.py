@@ -27,6 +27,12 @@ keeps its residual stream, layer norms and attention projections in float32 and 
 feed-forward blocks and attention products in bfloat16; line embedding and heads in float32).
 Everything runs under ``torch.inference_mode()``.
 
+Refinement: ``Calibrator(..., refine=True)`` refits the zenith VP and the horizon to the network's
+own line scores (``refine.py``: weighted robust least squares over the lines it scores vertical,
+the classical horizontal-VP search over the lines it scores horizontal) and keeps the network's
+answer where that support is weak; ``Calibration.refined`` says which. :meth:`Calibrator.calibrate_layers`
+gives every decoder layer's :class:`Calibration` from one forward without attention.
+
 :meth:`Calibrator.inspect` returns what the attention inspector shows: every decoder layer's
 outputs, per-head attention, the line-slot -> segment mapping and the feature grid's place in
 the image (:class:`Inspection`).
@@ -54,6 +60,7 @@ from .model import CTRLC, ModelConfig
 from .model.checkpoint import CheckpointLoadError, load_model
 from .model.ctrlc import NUM_QUERY_TOKENS, QUERY_NAMES
 from .preprocess import PreprocessOptions, Prepared, detect_segments, preprocess
+from .refine import DEFAULT_REFINE, RefineParams, refine_calibration
 
 METHODS = ("network", "classical")
 
@@ -191,6 +198,17 @@ def _numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().float().cpu().numpy().astype(np.float64)
 
 
+_HEADS = ("zvp", "fovy", "hl", "vline", "hline")
+
+
+def _layer_arrays(layers: dict) -> dict[str, np.ndarray]:
+    """The model's per-layer outputs -> float64 numpy, layer first: zvp (L,B,3), fovy (L,B)
+    radians, hl (L,B,3), vline / hline (L,B,N) sigmoid probabilities."""
+    return {"zvp": _numpy(layers["zvp"]), "fovy": _numpy(layers["fovy"])[..., 0], "hl": _numpy(layers["hl"]),
+            "vline": _numpy(layers["vline_logits"].float().sigmoid())[..., 0],
+            "hline": _numpy(layers["hline_logits"].float().sigmoid())[..., 0]}
+
+
 class Calibrator:
     """CTRL-C inference: image(s) -> :class:`Calibration`.
 
@@ -205,13 +223,17 @@ class Calibrator:
         fold_bn: fold the frozen batch norms into the convolutions (default True; exact in fp32).
         copy_model: rewrite a copy of ``model`` (default); False rewrites ``model`` itself and
             saves one copy of the weights in memory (``from_checkpoint`` does this).
+        refine: refit the zenith VP and the horizon to the network's own line scores
+            (``refine.refine_calibration``; True for the default :class:`RefineParams`, or the
+            parameters). Every result, per-layer ones included, says whether it is ``refined``.
     """
 
     method = "network"
 
     def __init__(self, model: CTRLC, device: str | torch.device = "cpu", precision: str = "fp32",
                  checkpoint: str | PathLike | None = None, options: PreprocessOptions | None = None,
-                 channels_last: bool = True, fold_bn: bool = True, copy_model: bool = True):
+                 channels_last: bool = True, fold_bn: bool = True, copy_model: bool = True,
+                 refine: bool | RefineParams = False):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         if not isinstance(model, CTRLC):
@@ -223,6 +245,7 @@ class Calibrator:
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.config = model.config
         self.options = options or PreprocessOptions(num_lines=model.config.max_lines)
+        self.refine = (DEFAULT_REFINE if refine is True else refine) or None
         self.net = prepare_for_inference(model, precision, channels_last=channels_last, fold_bn=fold_bn,
                                          copy=copy_model).to(self.device)
 
@@ -245,7 +268,7 @@ class Calibrator:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _run(self, prepared: Sequence[Prepared], attention: bool):
+    def _run(self, prepared: Sequence[Prepared], attention: bool, layers: bool = False):
         pix = torch.from_numpy(np.stack([p.pixels for p in prepared])).to(self.device)
         lines = torch.from_numpy(np.stack([p.lines for p in prepared])).to(self.device)
         mask = torch.from_numpy(np.stack([p.mask for p in prepared])).to(self.device)
@@ -253,12 +276,17 @@ class Calibrator:
         if any(p.image_mask.any() for p in prepared):
             image_mask = torch.from_numpy(np.stack([p.image_mask for p in prepared])).to(self.device)
         with torch.inference_mode(), self._autocast():
-            return self.net(pix, lines, mask, image_mask=image_mask, return_layers=attention, return_attention=attention)
+            return self.net(pix, lines, mask, image_mask=image_mask, return_layers=attention or layers,
+                            return_attention=attention)
 
-    def forward(self, prepared: Sequence[Prepared]) -> dict[str, np.ndarray]:
+    def forward(self, prepared: Sequence[Prepared], layers: bool = False) -> dict[str, np.ndarray]:
         """Batched forward of preprocessed images -> float64 numpy ``zvp`` (B,3), ``fovy`` (B,),
-        ``hl`` (B,3), ``vline`` and ``hline`` probabilities (B,N)."""
-        out = self._run(prepared, attention=False)
+        ``hl`` (B,3), ``vline`` and ``hline`` probabilities (B,N). With ``layers``, every decoder
+        layer's instead, layer first: (L,B,3), (L,B), (L,B,3), (L,B,N), (L,B,N) (no attention is
+        computed; the last layer is the output)."""
+        out = self._run(prepared, attention=False, layers=layers)
+        if layers:
+            return _layer_arrays(out.layers)
         return {"zvp": _numpy(out.zvp), "fovy": _numpy(out.fovy)[:, 0], "hl": _numpy(out.hl),
                 "vline": _numpy(out.vline_logits.float().sigmoid())[..., 0],
                 "hline": _numpy(out.hline_logits.float().sigmoid())[..., 0]}
@@ -267,11 +295,12 @@ class Calibrator:
         slots = _unique_slots(p.index, p.mask)
         v, h = vline[slots], hline[slots]
         extras = {"num_segments_detected": int(len(p.segments_px)), "num_line_slots": int(p.mask.sum())}
-        return calibration_from_geometry(
+        cal = calibration_from_geometry(
             zvp, hl, fovy, p.width, p.height,
             segments_px=p.segments_px[p.index[slots]], vline_scores=v, hline_scores=h,
             vline_labels=(v > 0.5).astype(np.int8), hline_labels=(h > 0.5).astype(np.int8),
             method="network", checkpoint=self.checkpoint, precision=self.precision, image=p.path, extras=extras)
+        return refine_calibration(cal, self.refine) if self.refine is not None else cal
 
     def prepare(self, image) -> Prepared:
         """Preprocess one image (path, array or LoadedImage) with this calibrator's options.
@@ -283,8 +312,22 @@ class Calibrator:
         if not prepared:
             return []
         out = self.forward(prepared)
-        return [self._result(p, *(out[k][i] for k in ("zvp", "fovy", "hl", "vline", "hline")))
-                for i, p in enumerate(prepared)]
+        return [self._result(p, *(out[k][i] for k in _HEADS)) for i, p in enumerate(prepared)]
+
+    def calibrate_layers(self, prepared: Sequence[Prepared]) -> list[list[Calibration]]:
+        """Preprocessed images -> one batched forward -> per image, one :class:`Calibration` per
+        decoder layer (``extras["decoder_layer"]``; the last is what ``calibrate_prepared``
+        returns). The cheap path to the per-layer table: no attention is computed."""
+        if not prepared:
+            return []
+        out = self.forward(prepared, layers=True)
+        return [self._layer_results(p, {k: v[:, i] for k, v in out.items()}) for i, p in enumerate(prepared)]
+
+    def _layer_results(self, p: Prepared, lay: dict) -> list[Calibration]:
+        cals = [self._result(p, *(lay[k][i] for k in _HEADS)) for i in range(len(lay["zvp"]))]
+        for i, c in enumerate(cals):
+            c.extras["decoder_layer"] = i
+        return cals
 
     def calibrate(self, image) -> Calibration:
         """One image (path, (H, W[, C]) array or LoadedImage) -> :class:`Calibration`.
@@ -303,14 +346,8 @@ class Calibrator:
         float32 for every precision). Raises :class:`ImageError` for unusable images."""
         p = image if isinstance(image, Prepared) else self.prepare(image)
         out = self._run([p], attention=True)
-        lay = {"zvp": _numpy(out.layers["zvp"][:, 0]), "fovy": _numpy(out.layers["fovy"][:, 0, 0]),
-               "hl": _numpy(out.layers["hl"][:, 0]),
-               "vline": _numpy(out.layers["vline_logits"][:, 0, :, 0].float().sigmoid()),
-               "hline": _numpy(out.layers["hline_logits"][:, 0, :, 0].float().sigmoid())}
-        per_layer = [self._result(p, *(lay[k][i] for k in ("zvp", "fovy", "hl", "vline", "hline")))
-                     for i in range(len(lay["zvp"]))]
-        for i, c in enumerate(per_layer):
-            c.extras["decoder_layer"] = i
+        lay = {k: v[:, 0] for k, v in _layer_arrays(out.layers).items()}
+        per_layer = self._layer_results(p, lay)
         keys = ("dec_self", "dec_cross") + (("enc_self",) if encoder_attention else ())
         attention = {k: out.attention[k][:, 0].float().cpu().numpy() for k in keys}
         h, w = attention["dec_cross"].shape[-2:]
@@ -320,7 +357,7 @@ class Calibrator:
         else:
             content = (int(wi), int(hi))
         grid = FeatureGrid((int(h), int(w)), (int(wi), int(hi)), content, (p.width, p.height))
-        final = self._result(p, *(lay[k][-1] for k in ("zvp", "fovy", "hl", "vline", "hline")))
+        final = self._result(p, *(lay[k][-1] for k in _HEADS))
         return Inspection(final, per_layer, lay, attention, p, grid)
 
 
@@ -377,11 +414,13 @@ class ClassicalCalibrator:
 
 def build_calibrator(checkpoint: str | PathLike | None = None, method: str | None = None,
                      config: str | ModelConfig | None = None, device: str = "cpu", precision: str = "fp32",
-                     options: PreprocessOptions | None = None) -> tuple["Calibrator | ClassicalCalibrator", list[str]]:
+                     options: PreprocessOptions | None = None,
+                     refine: bool | RefineParams = False) -> tuple["Calibrator | ClassicalCalibrator", list[str]]:
     """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``, else the
     classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
     (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()`` with the
-    model's number of line slots.
+    model's number of line slots. ``refine``: the network's line-score refinement
+    (:class:`Calibrator`); the classical estimator has its own and ignores it (with a note).
 
     Raises ValueError (one line) for an impossible request (``method="network"`` without weights,
     CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
@@ -401,6 +440,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
         if checkpoint:
             notes.append(f"--method classical: ignoring --checkpoint {checkpoint}")
         ignored = [f"--{k} {v}" for k, v, default in (("device", device, "cpu"), ("precision", precision, "fp32")) if v != default]
+        ignored += ["--refine"] if refine else []
         if ignored:
             notes.append(f"{' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
         return ClassicalCalibrator(options), notes
@@ -410,7 +450,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     if options.num_lines != model.config.max_lines:
         options = PreprocessOptions(**{**options.__dict__, "num_lines": model.config.max_lines})
     return Calibrator(model, device=device, precision=precision, checkpoint=checkpoint, options=options,
-                      copy_model=False), notes
+                      copy_model=False, refine=refine), notes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -484,5 +524,5 @@ def calibrate_paths(inputs: Iterable, calibrator: "Calibrator | ClassicalCalibra
 
 __all__ = [
     "Calibration", "Calibrator", "CheckpointLoadError", "ClassicalCalibrator", "FeatureGrid", "ImageError",
-    "Inspection", "METHODS", "PathResult", "build_calibrator", "calibrate_paths", "classical_calibrate",
+    "Inspection", "METHODS", "PathResult", "RefineParams", "build_calibrator", "calibrate_paths", "classical_calibrate",
 ]

@@ -36,6 +36,9 @@ class Calibration:
     method: "network" or "classical"; checkpoint: path of the weights or None.
     precision: "fp32" / "bf16" / "mixed" for the network, None for the classical method.
     extras: method-specific details (JSON-ready), e.g. ``num_segments_detected``.
+    refined: whether the geometry comes (in part) from the line-score refinement
+        (``refine.refine_calibration``; details in ``extras["refinement"]``); False for the
+        network alone and the classical method.
     """
 
     pitch_deg: float
@@ -59,6 +62,7 @@ class Calibration:
     precision: str | None = None
     image: str | None = None
     extras: dict = field(default_factory=dict)
+    refined: bool = False
 
     @property
     def pitch(self) -> float:
@@ -85,7 +89,7 @@ class Calibration:
         """A JSON-ready dict (finite floats or None, no numpy types).
 
         Always: image, width, height, pitch_deg, roll_deg, vfov_deg, focal_px, horizon_px,
-        zenith_vp_px, up, zenith_vp, horizon, method, checkpoint, precision, num_lines,
+        zenith_vp_px, up, zenith_vp, horizon, method, checkpoint, precision, refined, num_lines,
         num_vertical_lines, num_horizontal_lines and the extras. With ``include_lines`` also
         segments_px, vline_scores, hline_scores, vline_labels, hline_labels.
         """
@@ -105,6 +109,7 @@ class Calibration:
             "method": self.method,
             "checkpoint": self.checkpoint,
             "precision": self.precision,
+            "refined": bool(self.refined),
             "num_lines": int(len(self.segments_px)),
             "num_vertical_lines": int(np.sum(self.vline_labels == 1)),
             "num_horizontal_lines": int(np.sum(self.hline_labels == 1)),
