@@ -1,8 +1,10 @@
 """The ``ctrlc`` command.
 
-    ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method network|classical]
+    ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method network|classical] [--refine]
                              [--json PATH|-] [--overlay DIR] [--device cpu|cuda] [--precision fp32|bf16]
-    ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--json PATH]
+    ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--refine]
+                        [--compare classical|network:CKPT[+refine]]... [--layers] [--json PATH] [--csv PATH]
+                        [--curve PNG]
     ctrlc build-benchmark PANO_DIR OUT_DIR [options of apps.build_benchmark]
 
 IMAGE may be a file, a folder (its images, not recursive) or a quoted glob. Results go to stdout
@@ -62,6 +64,8 @@ def _overlay_path(folder: Path, image: str, used: set[str]) -> Path:
 def _human(cal) -> str:
     status = cal.extras.get("classical_status")
     note = f", {status}: see the JSON's classical_* fields" if status not in (None, "ok") else ""
+    if "refinement" in cal.extras:
+        note += ", refined" if cal.refined else ", network's answer kept: see the JSON's refinement messages"
     return (f"{cal.image}: pitch {cal.pitch_deg:+.2f} deg, roll {cal.roll_deg:+.2f} deg, "
             f"vfov {cal.vfov_deg:.2f} deg, focal {cal.focal_px:.1f} px ({cal.method}{note})")
 
@@ -85,6 +89,9 @@ def add_calibrate(sub) -> None:
     p.add_argument("--precision", choices=("fp32", "bf16", "mixed"), default="fp32",
                    help="network only. bf16: the fast path (bf16 backbone, feed-forward and attention "
                         "products); mixed: bf16 backbone, float32 transformer (closer to fp32, slower)")
+    p.add_argument("--refine", action="store_true",
+                   help="network: refit the zenith VP and horizon to the network's line scores (JSON: refined "
+                        "true/false; see docs/CALIBRATE.md)")
     p.add_argument("--batch-size", type=int, default=1, metavar="N", help="images per network forward (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the line sampling / classical estimator")
     p.add_argument("--max-side", type=int, default=None, metavar="PX",
@@ -93,9 +100,10 @@ def add_calibrate(sub) -> None:
     p.set_defaults(func=run_calibrate)
 
 
-def _setup_calibrator(args):
+def _setup_calibrator(args, refine: bool | None = None):
     """-> the calibrator of ``calibrate.build_calibrator`` for the parsed options (its notes on
-    stderr), or None after a one-line error."""
+    stderr), or None after a one-line error. ``refine``: the line-score refinement (default:
+    ``args.refine``)."""
     from ctrlc_core import calibrate as C
     from ctrlc_core.imageio import MAX_SIDE_PX, MIN_SIDE_PX
     from ctrlc_core.preprocess import PreprocessOptions
@@ -105,7 +113,9 @@ def _setup_calibrator(args):
         return None
     options = PreprocessOptions(seed=args.seed, max_side=args.max_side or MAX_SIDE_PX)
     try:
-        calibrator, notes = C.build_calibrator(args.checkpoint, args.method, args.config, args.device, args.precision, options)
+        refine = getattr(args, "refine", False) if refine is None else refine
+        calibrator, notes = C.build_calibrator(args.checkpoint, args.method, args.config, args.device, args.precision,
+                                               options, refine=refine)
     except (ValueError, C.CheckpointLoadError) as err:
         error(f"ctrlc {args.command}: {err}")
         return None
@@ -198,36 +208,110 @@ def add_evaluate(sub) -> None:
     from ctrlc_core.data.formats import DATA_FORMATS
     from ctrlc_core.model import config_names
 
-    p = sub.add_parser("evaluate", help="score a method on a dataset with ground truth",
-                       description="Run the network or the classical estimator over a dataset and report the "
-                                   "paper's metrics (horizon AUC, up/pitch/roll/FoV errors, AUC@1/5/10 deg), "
-                                   "using only the ground truth the dataset has.")
-    p.add_argument("data", metavar="DATA", help="York Urban gt.csv or .mat root, an official GSV/SUN360 list, "
-                                              "an HLW csv, or an ECD folder")
+    p = sub.add_parser("evaluate", help="score methods on a dataset with ground truth",
+                       description="Run the network, the network with the line-score refinement, the classical "
+                                   "estimator or several of them over a dataset and report the paper's metrics "
+                                   "(up/pitch/roll/FoV errors, horizon AUC, line-classification accuracy, "
+                                   "AUC@1/5/10 deg, per decoder layer), using only the ground truth the dataset has.")
+    p.add_argument("data", metavar="DATA", help="York Urban gt.csv or .mat root, an official GSV/SUN360 list (or a "
+                                              "build-benchmark folder's CSV), an HLW csv, or an ECD folder")
     p.add_argument("--format", choices=DATA_FORMATS, default="auto")
     p.add_argument("--root", metavar="DIR", help="folder the paths of an official list or HLW csv are relative to")
     p.add_argument("--method", choices=("network", "classical"), default=None,
                    help="default: network with --checkpoint, classical without")
     p.add_argument("--checkpoint", metavar="PATH")
     p.add_argument("--config", choices=config_names(), default=None)
+    p.add_argument("--refine", action="store_true",
+                   help="network: score network alone AND network + line-score refinement (same forward)")
+    p.add_argument("--compare", action="append", default=[], metavar="METHOD",
+                   help="also score METHOD on the same images: classical, network:CKPT or network:CKPT+refine "
+                        "(repeatable)")
+    p.add_argument("--layers", action="store_true", help="network: the per-decoder-layer table (the paper's Table 5)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--precision", choices=("fp32", "bf16", "mixed"), default="fp32")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-side", type=int, default=None, metavar="PX")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N images")
-    p.add_argument("--json", metavar="PATH", help="per-image errors as JSON Lines, then a summary line")
+    p.add_argument("--json", metavar="PATH", help="per-image errors of every method as JSON Lines, then a summary line")
+    p.add_argument("--csv", metavar="PATH", help="per-image errors of every method as CSV")
+    p.add_argument("--curve", metavar="PNG", help="cumulative horizon-error curves of every method on one plot "
+                                                 "(the paper's Fig. 4)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run_evaluate)
 
 
+def _compare_spec(spec: str):
+    """``classical`` | ``network:CKPT`` | ``network:CKPT+refine`` -> (method, checkpoint, refine), or None."""
+    if spec == "classical":
+        return "classical", None, False
+    if spec.startswith("network:"):
+        ckpt, refine = spec[len("network:"):], spec.endswith("+refine")
+        ckpt = ckpt[: -len("+refine")] if refine else ckpt
+        if ckpt:
+            return "network", ckpt, refine
+    return None
+
+
+def _evaluation_methods(args, primary):
+    """The methods of ``ctrlc evaluate`` (``evaluate.EvalMethod``): the primary calibrator, then
+    each ``--compare``; network variants of one checkpoint share one forward. -> (methods, the
+    label of the primary result), or None after a one-line error."""
+    from ctrlc_core import calibrate as C
+    from ctrlc_core.evaluate import EvalMethod
+    from ctrlc_core.refine import DEFAULT_REFINE
+
+    network = primary.method == "network"
+    if args.refine and not network:
+        error("ctrlc evaluate: --refine applies to the network only; ignored by the classical estimator")
+    if args.layers and not network and not any(c.startswith("network:") for c in args.compare):
+        error("ctrlc evaluate: --layers applies to the network only; ignored")
+    base = primary.method
+    variants = {base: None}
+    if args.refine and network:
+        variants[f"{base}+refine"] = DEFAULT_REFINE
+    methods = [EvalMethod(primary, variants, layers=args.layers and network)]
+    by_checkpoint = {args.checkpoint: methods[0]} if network else {}
+    for spec in args.compare:
+        parsed = _compare_spec(spec)
+        if parsed is None:
+            error(f"ctrlc evaluate: --compare {spec}: expected classical, network:CKPT or network:CKPT+refine")
+            return None
+        kind, ckpt, refine = parsed
+        if kind == "classical":
+            if not any(m.calibrator.method == "classical" for m in methods):
+                methods.append(EvalMethod(C.ClassicalCalibrator(primary.options), {"classical": None}))
+            continue
+        m = by_checkpoint.get(ckpt)
+        if m is None:
+            try:
+                calibrator, _ = C.build_calibrator(ckpt, "network", args.config, args.device, args.precision, primary.options)
+            except (ValueError, C.CheckpointLoadError) as err:
+                error(f"ctrlc evaluate: --compare {spec}: {err}")
+                return None
+            m = by_checkpoint[ckpt] = EvalMethod(calibrator, {}, layers=args.layers)
+            methods.append(m)
+        label = next(k for k in m.variants) if m.variants else f"network:{ckpt}"
+        label = label.removesuffix("+refine")
+        m.variants.setdefault(f"{label}+refine" if refine else label, DEFAULT_REFINE if refine else None)
+    primary_label = f"{base}+refine" if args.refine and network else base
+    return methods, primary_label
+
+
+def _writable(path: str | None, what: str) -> bool:
+    """False (after a one-line error) when ``path``'s folder does not exist."""
+    if path and path != "-" and not Path(path).resolve().parent.is_dir():
+        error(f"ctrlc evaluate: cannot write {what} {path}: no folder {Path(path).parent}")
+        return False
+    return True
+
+
 def run_evaluate(args) -> int:
-    import time
+    import csv
 
     from tqdm import tqdm
 
+    from ctrlc_core import evaluate as E
     from ctrlc_core.data.formats import DatasetFormatError, load_records
-    from ctrlc_core.evaluate import evaluate_predictions, record_from_image_record
-    from ctrlc_core.imageio import ImageError, load_image
     from ctrlc_core.jsonable import json_ready
 
     try:
@@ -240,44 +324,65 @@ def run_evaluate(args) -> int:
     if not records:
         error(f"ctrlc evaluate: no images in {args.data}")
         return EXIT_BAD_INPUT
-    calibrator = _setup_calibrator(args)
+    if not (_writable(args.csv, "--csv") and _writable(args.curve, "--curve")):
+        return EXIT_BAD_INPUT
+    calibrator = _setup_calibrator(args, refine=False)
     if calibrator is None:
         return EXIT_BAD_INPUT
-    method = calibrator.method
+    setup = _evaluation_methods(args, calibrator)
+    if setup is None:
+        return EXIT_BAD_INPUT
+    methods, primary = setup
 
     out = _open_output(args.json, "evaluate")
     if out is False:
         return EXIT_BAD_INPUT
-    preds, scored, times, failed = [], [], [], 0
-    result = None
+    labels = [label for m in methods for label in m.variants]
+    bar = tqdm(total=len(records), desc=f"evaluate {', '.join(labels)}", unit="img", disable=args.no_progress, file=sys.stderr)
     try:
-        for rec in tqdm(records, desc=f"evaluate {method}", unit="img", disable=args.no_progress, file=sys.stderr):
-            try:
-                loaded = load_image(rec.image_path, calibrator.options.max_side)
-                rec = record_from_image_record(rec.with_size(loaded.width, loaded.height))
-                t = time.perf_counter()
-                cal = calibrator.calibrate(loaded)
-                times.append(time.perf_counter() - t)
-            except (ImageError, ValueError, OSError) as err:
-                failed += 1
-                error(f"ctrlc evaluate: {err}")
-                continue
-            preds.append(cal)
-            scored.append(rec)
-        result = evaluate_predictions(preds, scored, times) if preds else None
-        if out is not None and result is not None:
-            for row in result.rows:
-                out.write(json.dumps(json_ready(row), allow_nan=False) + "\n")
-            out.write(json.dumps(json_ready({"summary": result.summary, "method": method, "format": fmt,
-                                             "checkpoint": args.checkpoint, "failed": failed}), allow_nan=False) + "\n")
+        run = E.run_methods(records, methods, progress=lambda: bar.update(1))
+    finally:
+        bar.close()
+    for problem in run.errors:
+        error(f"ctrlc evaluate: {problem}")
+    failed = len(run.errors)
+    try:
+        if out is not None and run.results:
+            for label, res in run.results.items():
+                for row in res.rows:
+                    out.write(json.dumps(json_ready({"method": label, **row}), allow_nan=False) + "\n")
+            summary = {"summary": run.results[primary].summary, "method": calibrator.method, "label": primary,
+                       "format": fmt, "checkpoint": args.checkpoint, "failed": failed,
+                       "methods": {k: r.summary for k, r in run.results.items()},
+                       "layers": {k: [r.summary for r in rs] for k, rs in run.layer_results.items()}}
+            out.write(json.dumps(json_ready(summary), allow_nan=False) + "\n")
             out.flush()
     finally:
         if out is not None and out is not sys.stdout:
             out.close()
-    if result is None:
+    if not run.results:
         error("ctrlc evaluate: no image could be evaluated")
         return EXIT_BAD_INPUT
-    _print_summary(result.summary, method, fmt, len(records), failed)
+    _print_summary(run.results[primary].summary, primary, fmt, len(records), failed)
+    print()
+    print(E.format_tables({k: r.summary for k, r in run.results.items()},
+                          {k: [r.summary for r in rs] for k, rs in run.layer_results.items()}))
+    try:
+        if args.csv:
+            with open(args.csv, "w", newline="", encoding="utf-8") as fh:
+                writer = csv.DictWriter(fh, fieldnames=E.CSV_COLUMNS)
+                writer.writeheader()
+                writer.writerows(E.csv_rows(run.results))
+        if args.curve:
+            from ctrlc_viz.curves import save_horizon_curves
+
+            save_horizon_curves(args.curve, run.curves(), title=f"cumulative horizon error: {Path(args.data).name} ({fmt})")
+    except OSError as err:
+        error(f"ctrlc evaluate: cannot write {err.filename}: {err.strerror or err}")
+        return EXIT_BAD_INPUT
+    except ValueError as err:  # no finite horizon error to draw
+        error(f"ctrlc evaluate: --curve: {err}")
+        return EXIT_BAD_INPUT
     return EXIT_BAD_INPUT if failed else EXIT_OK
 
 

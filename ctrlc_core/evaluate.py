@@ -18,23 +18,42 @@ true up), ``zenith_error_deg`` (the predicted zenith VP back-projected with the 
 against the true zenith direction: the VP position alone, free of the focal estimate),
 ``pitch_error_deg``, ``roll_error_deg``, ``fov_error_deg``, ``time_s`` (the method call only), and
 ``status``. ``EvalResult.summary`` has mean / median of each, the horizon AUC on [0, 0.25] and its
-95% bootstrap interval over the images, AUC@1/5/10° of pitch, roll and FoV, and the status counts.
+95% bootstrap interval over the images, AUC@1/5/10° of up, pitch, roll and FoV, and the status counts.
+
+Line classification (the paper's Table 3), where the prediction has segments and scores (a
+``Calibration``) and the ground truth implies labels: the vertical class against labels of the
+segments by the TRUE zenith VP (``labels.convergence_labels``: d(l, v) <= sin 2° positive, >= sin 5°
+negative, ignored between), for every record with a zenith; the horizontal class against the
+record's horizontal VPs (York Urban's true ones, the official lists' pseudo VPs), where it has
+them. Rows hold the confusion counts (``vline_tp`` ...) and the per-image accuracy; the summary
+pools the counts over the images (``vline_classification``, ``hline_classification``).
+``refined`` counts the images whose answer the line-score refinement changed (None where it did
+not run).
+
+Several methods at once (``run_methods``): each :class:`EvalMethod` is a calibrator run once per
+image, scored as it is and/or after ``refine.refine_calibration`` (network alone against network
++ refinement from the same forward), optionally at every decoder layer (the paper's Table 5).
+``format_tables`` prints the paper-style tables, ``csv_rows`` the per-image errors.
 """
 
 from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 import numpy as np
 
 from . import camera
+from . import labels as LB
+from . import lines as L
 from . import metrics as M
 from .data.formats import ImageRecord, records_from_york_urban  # noqa: F401 (part of this module's API)
 
 ERROR_KEYS = ("horizon_error", "up_error_deg", "zenith_error_deg", "pitch_error_deg", "roll_error_deg", "fov_error_deg")
+LINE_CLASSES = ("vline", "hline")  # vertical (zenith) and horizontal line classes
+CONFUSION = ("tp", "fp", "tn", "fn")
 
 
 EvalRecord = ImageRecord  # the ground truth of one image; one record type for loading and evaluation
@@ -92,6 +111,30 @@ def image_errors(pred, rec: EvalRecord) -> dict:
         out["roll_error_deg"] = float(M.angle_errors_deg(roll, rec.roll))
     if vfov is not None and rec.vfov is not None:
         out["fov_error_deg"] = float(M.angle_errors_deg(vfov, rec.vfov))
+    out.update(line_label_counts(pred, rec))
+    return out
+
+
+def line_label_counts(pred, rec: EvalRecord) -> dict:
+    """The prediction's line classes against labels from the record's ground truth (module
+    docstring) -> {"vline_tp", ..., "vline_accuracy", "hline_tp", ...}; a class without labels
+    (no GT, or no segments and scores in the prediction) is left out."""
+    segs_px, out = _get(pred, "segments_px"), {}
+    if segs_px is None or rec.width is None:
+        return out
+    lines = L.segments_to_lines(L.normalize_segments(segs_px, rec.width, rec.height))
+    truth = {}
+    if rec.zenith_vp is not None:
+        truth["vline"] = LB.convergence_labels(lines, rec.zenith_vp)[:, 0]
+    if rec.horizontal_vps is not None and len(rec.horizontal_vps):
+        truth["hline"] = LB.label_against_any(lines, rec.horizontal_vps)
+    for cls, lab in truth.items():
+        scores = _get(pred, f"{cls}_scores")
+        if scores is None:
+            continue
+        counts = M.line_confusion(scores, lab)
+        out.update({f"{cls}_{k}": v for k, v in counts.items()})
+        out[f"{cls}_accuracy"] = M.classification_from_confusion(counts)["accuracy"]
     return out
 
 
@@ -116,10 +159,15 @@ def summarize(rows: list) -> dict:
     hor = hor[np.isfinite(hor)]
     out["horizon_auc"] = M.horizon_auc(hor) if len(hor) else float("nan")
     out["horizon_auc_interval"] = M.horizon_auc_interval(hor)
-    for k in ("pitch_error_deg", "roll_error_deg", "fov_error_deg"):
+    for k in ("up_error_deg", "pitch_error_deg", "roll_error_deg", "fov_error_deg"):
         e = col(k)
         e = e[np.isfinite(e)]
         out[k.replace("_error_deg", "_auc")] = M.auc_at_deg(e) if len(e) else {}
+    for cls in LINE_CLASSES:
+        pooled = {k: int(sum(r.get(f"{cls}_{k}", 0) for r in rows)) for k in CONFUSION}
+        out[f"{cls}_classification"] = M.classification_from_confusion(pooled)
+    ran = [r for r in rows if r.get("refined") is not None]
+    out["refined"] = int(sum(bool(r["refined"]) for r in ran)) if ran else None
     out["status"] = dict(Counter(str(r.get("status")) for r in rows))
     return out
 
@@ -133,6 +181,8 @@ def evaluate_predictions(predictions: list, records: list, times: list | None = 
         row = {"name": rec.name, **image_errors(pred, rec)}
         row["time_s"] = float(times[i]) if times is not None else float("nan")
         row["status"] = _get(pred, "status")
+        if "refinement" in (_get(pred, "extras") or {}):  # the refinement ran: did it change the answer?
+            row["refined"] = bool(_get(pred, "refined"))
         rows.append(row)
     return EvalResult(rows, summarize(rows))
 
@@ -163,3 +213,167 @@ def format_summary(name: str, s: dict) -> str:
 
 TABLE_HEADER = ("| method | n | horizon AUC % | up ° mean / median | zenith ° mean / median | pitch ° | roll ° | FoV ° | ms / image (median) |\n"
                 "|---|---|---|---|---|---|---|---|---|")
+
+
+# ---------------------------------------------------------------------------------------------
+# Several methods over one set of records: network alone, + refinement, per layer, classical
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class EvalMethod:
+    """A calibrator to run on every image (``calibrate.Calibrator`` or ``ClassicalCalibrator``:
+    ``options``, ``prepare``, ``calibrate_prepared`` and, for ``layers``, ``calibrate_layers``)
+    and what to score from its one answer per image: ``variants`` maps a label to None (the
+    answer as it is) or to ``refine.RefineParams`` (the answer after ``refine_calibration``).
+    ``layers``: also score every decoder layer (network only)."""
+
+    calibrator: object
+    variants: dict
+    layers: bool = False
+
+
+@dataclass
+class EvaluationRun:
+    """What :func:`run_methods` returns: per label an :class:`EvalResult` (``results``, in the
+    order of the methods and their variants) and, for methods run with ``layers``, one
+    :class:`EvalResult` per decoder layer (``layer_results``); ``records`` the scored records
+    (the same images for every label); ``errors`` one line per image left out."""
+
+    results: dict = field(default_factory=dict)
+    layer_results: dict = field(default_factory=dict)
+    records: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+
+    def curves(self) -> dict:
+        """label -> (N,) horizon errors, for the cumulative curves."""
+        return {label: r.column("horizon_error") for label, r in self.results.items()}
+
+
+def run_methods(records: Iterable, methods: list, progress: Callable | None = None) -> EvaluationRun:
+    """Run every method on every record's image and score each variant (:class:`EvalMethod`).
+
+    Each image is read once (``imageio.as_loaded_image`` with the first method's ``max_side``; the
+    record learns its size there) and calibrated once per method; a refined variant reuses that
+    answer, so "network" and "network+refine" see the same forward and the same segments. Times
+    cover the method's preprocessing (LSD included) and its forward, plus the refinement for a
+    refined variant. An image that cannot be read or that one method cannot calibrate is left
+    out for all (its one-line reason in ``errors``), so every label is scored on the same
+    images. ``progress``, when given, is called once per record."""
+    from .imageio import ImageError, as_loaded_image
+    from .refine import refine_calibration
+
+    if not methods:
+        raise ValueError("no method to evaluate")
+    max_side = methods[0].calibrator.options.max_side
+    preds = {label: [] for m in methods for label in m.variants}
+    times = {label: [] for label in preds}
+    layer_preds = {label: [] for m in methods if m.layers for label in m.variants}
+    run = EvaluationRun()
+    for rec in records:
+        try:
+            loaded = as_loaded_image(rec.image_path if rec.image is None else rec.image, max_side)
+            rec = record_from_image_record(rec.with_size(loaded.width, loaded.height))
+            got = {}
+            for m in methods:
+                t = time.perf_counter()
+                prepared = m.calibrator.prepare(loaded)
+                if m.layers:
+                    layers = m.calibrator.calibrate_layers([prepared])[0]
+                    cal = layers[-1]
+                else:
+                    layers, cal = None, m.calibrator.calibrate_prepared([prepared])[0]
+                base = time.perf_counter() - t
+                for label, params in m.variants.items():
+                    t = time.perf_counter()
+                    out = cal if params is None else refine_calibration(cal, params)
+                    lay = None
+                    if layers is not None:
+                        lay = layers if params is None else [refine_calibration(c, params) for c in layers]
+                    got[label] = (out, base + (time.perf_counter() - t if params is not None else 0.0), lay)
+        except (ImageError, ValueError, OSError) as err:
+            run.errors.append(str(err))
+            if progress:
+                progress()
+            continue
+        run.records.append(rec)
+        for label, (out, dt, lay) in got.items():
+            out.image = str(rec.image_path) if rec.image_path is not None else rec.name
+            preds[label].append(out)
+            times[label].append(dt)
+            if lay is not None:
+                layer_preds[label].append(lay)
+        if progress:
+            progress()
+    if not run.records:
+        return run
+    for label in preds:
+        run.results[label] = evaluate_predictions(preds[label], run.records, times[label])
+    for label, per_image in layer_preds.items():
+        n_layers = min(len(x) for x in per_image)
+        run.layer_results[label] = [evaluate_predictions([x[k] for x in per_image], run.records) for k in range(n_layers)]
+    return run
+
+
+def _mm(s: dict, key: str, scale: float = 1.0) -> str:
+    v = s[key]
+    if not np.isfinite(v["median"]):
+        return "–"
+    return f"{v['mean'] * scale:.2f} / {v['median'] * scale:.2f}"
+
+
+def _pct(x: float) -> str:
+    return f"{x * 100:.2f}" if np.isfinite(x) else "–"
+
+
+def _aucs(s: dict, key: str) -> str:
+    a = s.get(key) or {}
+    return " / ".join(f"{v * 100:.1f}" for v in a.values()) if a else "–"
+
+
+ACCURACY_HEADER = ("| method | n | up ° mean / median | pitch ° | roll ° | FoV ° | horizon AUC % | "
+                   "vertical lines acc % | horizontal lines acc % | refined |\n|---|---|---|---|---|---|---|---|---|---|")
+AUC_HEADER = ("| method | up AUC@1/5/10° % | pitch AUC@1/5/10° % | roll AUC@1/5/10° % | FoV AUC@1/5/10° % |\n"
+              "|---|---|---|---|---|")
+
+
+def accuracy_row(label: str, s: dict) -> str:
+    """One row of the paper-style accuracy table (``ACCURACY_HEADER``) from a summary."""
+    refined = "–" if s.get("refined") is None else f"{s['refined']} of {s['n']}"
+    return (f"| {label} | {s['n']} | {_mm(s, 'up_error_deg')} | {_mm(s, 'pitch_error_deg')} | {_mm(s, 'roll_error_deg')} | "
+            f"{_mm(s, 'fov_error_deg')} | {_pct(s['horizon_auc'])} | {_pct(s['vline_classification']['accuracy'])} | "
+            f"{_pct(s['hline_classification']['accuracy'])} | {refined} |")
+
+
+def auc_row(label: str, s: dict) -> str:
+    """One row of the GeoCalib-style AUC table (``AUC_HEADER``) from a summary."""
+    return f"| {label} | {_aucs(s, 'up_auc')} | {_aucs(s, 'pitch_auc')} | {_aucs(s, 'roll_auc')} | {_aucs(s, 'fov_auc')} |"
+
+
+def format_tables(summaries: dict, layer_summaries: dict | None = None) -> str:
+    """Markdown tables for label -> summary: the paper-style accuracy table (up, pitch, roll, FoV
+    mean / median in degrees, horizon AUC, line-classification accuracy, images refined), the
+    AUC@1/5/10° table and, for label -> [summary per decoder layer], the per-layer table (the
+    paper's Table 5: layer 1 is the first decoder layer)."""
+    parts = [ACCURACY_HEADER] + [accuracy_row(k, s) for k, s in summaries.items()]
+    parts += ["", AUC_HEADER] + [auc_row(k, s) for k, s in summaries.items()]
+    for label, layers in (layer_summaries or {}).items():
+        parts += ["", f"per decoder layer, {label}:", ACCURACY_HEADER.replace("| method |", "| layer |")]
+        parts += [accuracy_row(str(k + 1), s) for k, s in enumerate(layers)]
+    return "\n".join(parts)
+
+
+CSV_COLUMNS = ("method", "name") + ERROR_KEYS + ("time_s", "status", "refined") + tuple(
+    f"{c}_{k}" for c in LINE_CLASSES for k in CONFUSION + ("accuracy",))
+
+
+def csv_rows(results: dict) -> list[dict]:
+    """label -> EvalResult -> flat rows with ``CSV_COLUMNS`` (one per method and image; empty
+    strings where a value does not exist)."""
+    out = []
+    for label, res in results.items():
+        for r in res.rows:
+            row = {"method": label, **r}
+            out.append({k: ("" if row.get(k) is None or (isinstance(row.get(k), float) and not np.isfinite(row[k]))
+                            else row[k]) for k in CSV_COLUMNS})
+    return out

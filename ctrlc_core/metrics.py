@@ -3,8 +3,9 @@ inputs (pitch, roll, FoV) are radians, as everywhere in the core.
 
 VP directions (one-to-one matching), up direction, pitch, roll and FoV errors, the horizon error
 (max over the two image borders, over the image height), its AUC on [0, 0.25] and a bootstrap
-interval of that AUC over the images, AUC@1/5/10°
-(GeoCalib), mean/median summaries and line-classification accuracy (the paper's Table 3).
+interval of that AUC over the images, the cumulative curve behind it (the paper's Fig. 4),
+AUC@1/5/10° (GeoCalib), mean/median summaries and line-classification accuracy and confusion
+counts (the paper's Table 3).
 """
 
 from __future__ import annotations
@@ -84,19 +85,27 @@ def horizon_errors(pred_horizon: np.ndarray, true_horizon: np.ndarray, width: fl
     return np.abs(p[..., 1] - t[..., 1]).max(axis=-1) / float(height)
 
 
-def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
-    """Area under the cumulative horizon-error curve on [0, max_error], normalized to [0, 1].
-
-    As the horizon benchmarks compute it: sort the errors and clip them at ``max_error``,
-    x = [e_1 … e_n, max_error], y = [1/n … 1, 1], AUC = trapezoid(y, x) / max_error. (The curve
-    starts at the smallest error, not at 0; this is the published protocol.) Empty input -> NaN.
-    """
+def horizon_curve(errors: np.ndarray, max_error: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """The cumulative horizon-error curve of the horizon benchmarks (the paper's Fig. 4): the
+    errors sorted and clipped at ``max_error``, x = [e_1 … e_n, max_error], y = [1/n … 1, 1]
+    (the fraction of images with an error up to x). (N,) -> two (N + 1,) arrays; empty -> empty."""
     e = np.sort(np.minimum(np.asarray(errors, dtype=np.float64).reshape(-1), max_error))
     n = len(e)
     if n == 0:
+        return np.zeros(0), np.zeros(0)
+    return np.append(e, max_error), np.append(np.arange(1, n + 1) / n, 1.0)
+
+
+def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
+    """Area under the cumulative horizon-error curve on [0, max_error], normalized to [0, 1].
+
+    As the horizon benchmarks compute it: AUC = trapezoid(y, x) / max_error over
+    ``horizon_curve``. (The curve starts at the smallest error, not at 0; this is the published
+    protocol.) Empty input -> NaN.
+    """
+    x, y = horizon_curve(errors, max_error)
+    if len(x) == 0:
         return float("nan")
-    x = np.append(e, max_error)
-    y = np.append(np.arange(1, n + 1) / n, 1.0)
     return float(np.trapezoid(y, x) / max_error)
 
 
@@ -157,6 +166,29 @@ def mean_median(errors: np.ndarray) -> dict:
     return {"mean": float(e.mean()), "median": float(np.median(e)), "n": int(len(e))}
 
 
+def line_confusion(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5, ignore: int = -1) -> dict:
+    """Confusion counts of a binary line classifier: scores (N,) probabilities or 0/1
+    predictions (positive when >= ``threshold``), labels (N,) in {1, 0, ``ignore``}; lines
+    labelled ``ignore`` or with NaN scores are left out. -> {"tp", "fp", "tn", "fn"} ints (they
+    add over images, so pooled accuracies are exact)."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels).reshape(-1)
+    keep = (y != ignore) & np.isfinite(s)
+    pred = s[keep] >= threshold
+    truth = y[keep] == 1
+    return {"tp": int((pred & truth).sum()), "fp": int((pred & ~truth).sum()),
+            "tn": int((~pred & ~truth).sum()), "fn": int((~pred & truth).sum())}
+
+
+def classification_from_confusion(c: dict) -> dict:
+    """{"tp", "fp", "tn", "fn"} -> {"accuracy", "precision", "recall", "n"} (NaN where undefined)."""
+    tp, fp, tn, fn = (int(c[k]) for k in ("tp", "fp", "tn", "fn"))
+    n = tp + fp + tn + fn
+    nan = float("nan")
+    return {"accuracy": (tp + tn) / n if n else nan, "precision": tp / (tp + fp) if tp + fp else nan,
+            "recall": tp / (tp + fn) if tp + fn else nan, "n": n}
+
+
 def line_classification_accuracy(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5, ignore: int = -1) -> dict:
     """Accuracy of a binary line classifier (the paper's Table 3: vertical or horizontal lines).
 
@@ -164,17 +196,4 @@ def line_classification_accuracy(scores: np.ndarray, labels: np.ndarray, thresho
     predicted positive when its score is >= ``threshold``. Lines labelled ``ignore`` (or NaN
     scores) are left out. -> {"accuracy", "precision", "recall", "n"} (NaN where undefined).
     """
-    s = np.asarray(scores, dtype=np.float64).reshape(-1)
-    y = np.asarray(labels).reshape(-1)
-    keep = (y != ignore) & np.isfinite(s)
-    pred = s[keep] >= threshold
-    truth = y[keep] == 1
-    n = int(keep.sum())
-    tp = int((pred & truth).sum())
-    nan = float("nan")
-    return {
-        "accuracy": float((pred == truth).mean()) if n else nan,
-        "precision": tp / int(pred.sum()) if pred.any() else nan,
-        "recall": tp / int(truth.sum()) if truth.any() else nan,
-        "n": n,
-    }
+    return classification_from_confusion(line_confusion(scores, labels, threshold, ignore))

@@ -67,3 +67,73 @@ def test_evaluate_checks_max_side(tmp_path, capsys):
     assert main(["evaluate", str(lst), "--max-side", "4", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--max-side" in err[0]
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    import torch
+
+    from ctrlc_core.model import CTRLC, get_config
+    from ctrlc_core.model import checkpoint as CK
+
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    torch.manual_seed(0)
+    CK.save_checkpoint(CTRLC(get_config("official-tiny")).eval(), path)
+    return path
+
+
+def test_evaluate_refine_compare_layers_csv_curve_json(tmp_path, capsys, tiny_checkpoint):
+    import csv
+
+    import cv2
+
+    lst = _official_folder(tmp_path, n=2, size=(320, 240))
+    out = tmp_path / "o"
+    out.mkdir()
+    rc = main(["evaluate", str(lst), "--checkpoint", str(tiny_checkpoint), "--refine", "--compare", "classical",
+               "--layers", "--csv", str(out / "e.csv"), "--curve", str(out / "c.png"), "--json", str(out / "e.jsonl"),
+               "--no-progress"])
+    text = capsys.readouterr()
+    assert rc == 0, text.err
+    assert "method: network+refine, data: official, images: 2 scored, 0 failed" in text.out
+    for label in ("| network | 2 |", "| network+refine | 2 |", "| classical | 2 |", "per decoder layer, network:",
+                  "per decoder layer, network+refine:"):
+        assert label in text.out, label
+    rows = list(csv.DictReader((out / "e.csv").open()))
+    assert [r["method"] for r in rows] == ["network"] * 2 + ["network+refine"] * 2 + ["classical"] * 2
+    assert rows[2]["refined"] in ("True", "False") and rows[0]["refined"] == "" and float(rows[4]["horizon_error"]) >= 0
+    assert rows[4]["vline_accuracy"] != "" and rows[4]["hline_accuracy"] != ""  # official lists give both kinds of labels
+    lines = [json.loads(l) for l in (out / "e.jsonl").read_text().splitlines()]
+    summary = lines[-1]
+    assert len(lines) == 7 and summary["label"] == "network+refine" and summary["method"] == "network"
+    assert set(summary["methods"]) == {"network", "network+refine", "classical"}
+    assert [len(v) for v in summary["layers"].values()] == [2, 2]  # official-tiny: 2 decoder layers
+    assert summary["layers"]["network"][-1]["horizon_auc"] == pytest.approx(summary["methods"]["network"]["horizon_auc"])
+    png = cv2.imread(str(out / "c.png"))
+    assert png is not None and png.shape == (480, 640, 3) and png.std() > 10  # drawn, not blank
+
+
+def test_calibrate_refine_says_whether_it_refined(tmp_path, capsys, tiny_checkpoint):
+    lst = _official_folder(tmp_path, n=1, size=(320, 240))
+    rc = main(["calibrate", str(tmp_path / "im0.jpg"), "--checkpoint", str(tiny_checkpoint), "--refine", "--json", "-",
+               "--no-progress"])
+    out = capsys.readouterr().out
+    rec = json.loads(out.splitlines()[0])
+    assert rc == 0 and isinstance(rec["refined"], bool) and set(rec["refinement"]) >= {"zenith_refined", "horizon_refined", "messages"}
+    assert rec["refined"] == (rec["refinement"]["zenith_refined"] or rec["refinement"]["horizon_refined"])
+    rc = main(["calibrate", str(tmp_path / "im0.jpg"), "--checkpoint", str(tiny_checkpoint), "--json", "-", "--no-progress"])
+    plain = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert rc == 0 and plain["refined"] is False and "refinement" not in plain
+    assert lst.exists()
+
+
+@pytest.mark.parametrize("extra,msg", [(["--compare", "netwrk:x"], "--compare netwrk:x: expected"),
+                                       (["--compare", "network:"], "expected classical"),
+                                       (["--compare", "network:/no/such.pt"], "--compare network:/no/such.pt"),
+                                       (["--curve", "/no/such/dir/c.png"], "cannot write --curve"),
+                                       (["--csv", "/no/such/dir/e.csv"], "cannot write --csv")])
+def test_evaluate_bad_options_are_one_line_exit_2(tmp_path, capsys, extra, msg):
+    lst = _official_folder(tmp_path, n=1, size=(320, 240))
+    rc = main(["evaluate", str(lst), "--no-progress"] + extra)
+    err = [l for l in capsys.readouterr().err.strip().splitlines() if "no trained weights given" not in l]
+    assert rc == 2 and len(err) == 1 and msg in err[0], err
