@@ -34,6 +34,16 @@ vertical FoV lies within ``fov_tolerance_deg`` of the network's. Up to ``max_hor
 VPs, each with at least ``min_horizontal_lines`` inliers and ``min_horizontal_support`` of
 score-weighted length.
 
+**FoV** (``fov_mode="orthogonality"``, the default; ``"network"`` keeps the network's). Every
+horizontal direction is orthogonal to the vertical, so the zenith z and a horizontal VP h fix the
+focal: zᵀ K⁻ᵀK⁻¹ h = 0 gives f² = -(z_xy · h_xy) / (z_w h_w) (no Manhattan assumption: the
+horizontal VPs need not be orthogonal to each other). The classical estimator's focal resolution
+(``classical.focal.focal_from_profile``) reads it off the profile max_k |cos ∠(K⁻¹z, K⁻¹h_k)| over
+focals whose FoV lies within ``fov_tolerance_deg`` of the network's: the focal is taken when the
+profile's minimum is within ``horizon_tol_deg`` of orthogonal and the focals within 1° of that
+minimum span a ratio of at most ``fov_ratio_max``, inside the range; otherwise (a zenith near
+infinity, i.e. pitch near 0, or VPs far away leave the profile flat) the network's FoV stays.
+
 **Horizon** (``horizon_mode``). Every horizontal VP lies on the horizon, which is also the polar of
 the zenith VP for the true focal, ``l ∝ K⁻ᵀK⁻¹ z``. ``"polar"``: the polar of the (refined) zenith
 with the network's FoV: it inherits the FoV error (the horizon's height grows with f² at a
@@ -50,8 +60,8 @@ the zenith when fewer than ``min_zenith_lines`` lines are labelled vertical or s
 refit, when their support is below ``min_zenith_support``, or when the refit moved the up
 direction more than ``max_zenith_change_deg`` from the network's (at the network's FoV); the
 horizon when no horizontal VP is found (modes ``"fused"`` / ``"vps"``; ``"polar"`` follows the
-zenith) or when the new horizon is more than ``max_horizon_change`` (fraction of the image
-height, at the image borders) from the network's. The FoV is always the network's.
+zenith and the FoV) or when the new horizon is more than ``max_horizon_change`` (fraction of the
+image height, at the image borders) from the network's; the FoV as above.
 """
 
 from __future__ import annotations
@@ -66,11 +76,13 @@ from . import metrics as M
 from .calibration import Calibration, calibration_from_geometry
 from .classical import ClassicalParams, SegmentForms, consistency_sin2, refine_vp, segment_forms
 from .classical.consistency import refine_with_inliers
+from .classical.focal import calibrated_cos, focal_from_profile
 from .classical.horizon import horizon_through
 from .classical.hypotheses import horizontal_vps
 from .lines import normalize_segments
 
 HORIZON_MODES = ("fused", "vps", "polar", "network")
+FOV_MODES = ("orthogonality", "network")
 
 
 @dataclass(frozen=True)
@@ -92,12 +104,16 @@ class RefineParams:
     min_horizontal_support: float = 0.2  # Σ score * length of a horizontal VP's inliers
     max_horizontal_vps: int = 4
     horizon_mode: str = "fused"  # one of HORIZON_MODES
+    fov_mode: str = "orthogonality"  # one of FOV_MODES
+    fov_ratio_max: float = 1.25  # the focal is resolved when the near-best focals span at most this ratio
     max_horizon_change: float = 0.25  # largest border distance to the network's horizon, / image height
     seed: int = 0  # random pairs of the horizontal VP search
 
     def __post_init__(self) -> None:
         if self.horizon_mode not in HORIZON_MODES:
             raise ValueError(f"horizon_mode must be one of {HORIZON_MODES}, got {self.horizon_mode!r}")
+        if self.fov_mode not in FOV_MODES:
+            raise ValueError(f"fov_mode must be one of {FOV_MODES}, got {self.fov_mode!r}")
 
     def replace(self, **kw) -> "RefineParams":
         return RefineParams(**{**self.__dict__, **kw})
@@ -107,7 +123,8 @@ class RefineParams:
         return ClassicalParams(inlier_deg=self.inlier_deg, refine_power=2.0, refine_iters=3,
                                horizon_tol_deg=self.horizon_tol_deg, min_horizontal_lines=self.min_horizontal_lines,
                                min_horizontal_support=self.min_horizontal_support,
-                               max_horizontal_vps=self.max_horizontal_vps, horizon_mode="fused")
+                               max_horizontal_vps=self.max_horizontal_vps, horizon_mode="fused",
+                               orthogonality_tol_deg=self.horizon_tol_deg, focal_ratio_max=self.fov_ratio_max)
 
 
 DEFAULT_REFINE = RefineParams()
@@ -117,9 +134,10 @@ DEFAULT_REFINE = RefineParams()
 class Refinement:
     """The refined geometry of one image (normalized homogeneous, unit).
 
-    zenith_vp (3,), horizon (3,): the refined ones, or the network's where a part fell back;
+    zenith_vp (3,), horizon (3,), vfov (rad): the refined ones, or the network's where a part fell
+    back (``zenith_refined``, ``horizon_refined``, ``fov_refined`` say which);
     horizontal_vps (k, 3), k <= max_horizontal_vps, strongest first (empty if none was found);
-    zenith_refined, horizon_refined: which parts are refined; zenith_inliers (N,) bool over the
+    zenith_inliers (N,) bool over the
     input segments; horizontal_assignment (N,) int8, the row of horizontal_vps a segment supports
     or -1; zenith_support (Σ score · length of the inliers), horizontal_support (k,);
     zenith_change_deg: angle between the refined and the network's up direction (NaN when not
@@ -129,9 +147,11 @@ class Refinement:
 
     zenith_vp: np.ndarray
     horizon: np.ndarray
+    vfov: float
     horizontal_vps: np.ndarray
     zenith_refined: bool
     horizon_refined: bool
+    fov_refined: bool
     zenith_inliers: np.ndarray
     horizontal_assignment: np.ndarray
     zenith_support: float = 0.0
@@ -143,11 +163,12 @@ class Refinement:
     @property
     def refined(self) -> bool:
         """True when any part of the answer comes from the refinement."""
-        return bool(self.zenith_refined or self.horizon_refined)
+        return bool(self.zenith_refined or self.horizon_refined or self.fov_refined)
 
     def as_dict(self) -> dict:
         """JSON-ready summary (no per-line arrays)."""
         return {"zenith_refined": bool(self.zenith_refined), "horizon_refined": bool(self.horizon_refined),
+                "fov_refined": bool(self.fov_refined), "vfov_deg": math.degrees(self.vfov),
                 "zenith_lines": int(self.zenith_inliers.sum()), "zenith_support": float(self.zenith_support),
                 "zenith_change_deg": float(self.zenith_change_deg), "horizon_change": float(self.horizon_change),
                 "horizontal_vps": self.horizontal_vps.tolist(),
@@ -235,6 +256,21 @@ def refine_horizontal(forms: SegmentForms, scores: np.ndarray, zenith_vp: np.nda
     return horizontal_vps(segs, lines, zenith_vp, usable, grid, params.classical(), rng)
 
 
+def refine_fov(zenith_vp: np.ndarray, hvps: np.ndarray, vfov: float, width: int, height: int,
+               params: RefineParams = DEFAULT_REFINE):
+    """The FoV step (module docstring): zenith VP (3,), horizontal VPs (k, 3), the network's
+    vertical FoV (rad) -> (vfov (rad), message or None when refined)."""
+    if len(hvps) == 0:
+        return vfov, "no horizontal VP"
+    grid = _focal_grid(vfov, width, height, params.fov_tolerance_deg, n=96)
+    profile = calibrated_cos(np.asarray(hvps, np.float64), np.asarray(zenith_vp, np.float64)[None], grid).max(axis=0)
+    f_net = float(camera.focal_normalized_from_vfov(vfov, width, height))
+    f, source, _ = focal_from_profile(profile, grid, f_net, params.classical())
+    if source != "manhattan":
+        return vfov, "the zenith and the horizontal VPs leave the focal unresolved"
+    return float(camera.vfov_from_focal_normalized(f, width, height)), None
+
+
 def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: np.ndarray, zenith_vp: np.ndarray,
                  horizon: np.ndarray, vfov: float, width: int, height: int,
                  params: RefineParams = DEFAULT_REFINE) -> Refinement:
@@ -265,11 +301,18 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
     for k in range(len(found) - 1, -1, -1):  # the stronger VP wins a line both claim
         assignment[forms.index[found[k][1]]] = k
 
+    fov, f_why = vfov, "fov_mode network"
+    if params.fov_mode == "orthogonality":
+        fov, f_why = refine_fov(z, hvps, vfov, width, height, params)
+    if f_why:
+        messages.append(f"FoV: network's kept: {f_why}")
+    focal_n = float(camera.focal_normalized_from_vfov(fov, width, height))
+
     mode = params.horizon_mode
     h, h_why = h_net, None
     if mode == "polar":
-        if why:
-            h_why = "follows the zenith"
+        if why and f_why:
+            h_why = "follows the zenith and the FoV"
         else:
             h = camera.horizon_from_zenith_vp(z, camera.intrinsics_normalized(focal_n))
     elif mode in ("fused", "vps"):
@@ -287,7 +330,8 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
             h, h_change = h_net, float("nan")
     if h_why:
         messages.append(f"horizon: network's kept: {h_why}")
-    return Refinement(zenith_vp=z, horizon=h, horizontal_vps=hvps, zenith_refined=why is None, horizon_refined=h_why is None,
+    return Refinement(zenith_vp=z, horizon=h, vfov=fov, horizontal_vps=hvps, zenith_refined=why is None,
+                      horizon_refined=h_why is None, fov_refined=f_why is None,
                       zenith_inliers=zenith_inliers, horizontal_assignment=assignment, zenith_support=float(z_support),
                       horizontal_support=[float(f[2]) for f in found], zenith_change_deg=float(z_change),
                       horizon_change=h_change, messages=messages)
@@ -298,8 +342,8 @@ _DERIVED_EXTRAS = ("horizon_pitch_deg", "horizon_roll_deg", "zenith_horizon_angl
 
 def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) -> Calibration:
     """A network :class:`Calibration` -> the refined one (a new object; ``cal`` is unchanged):
-    zenith VP, pitch, roll and horizon from :func:`refine_lines` on its segments and scores, the
-    same FoV, segments and scores; ``refined`` says whether any part is refined and
+    zenith VP, pitch, roll, horizon and FoV from :func:`refine_lines` on its segments and scores,
+    the same segments and scores; ``refined`` says whether any part is refined and
     ``extras["refinement"]`` holds :meth:`Refinement.as_dict` (with the horizontal VPs)."""
     segs = normalize_segments(cal.segments_px, cal.width, cal.height)
     r = refine_lines(segs, cal.vline_scores, cal.hline_scores, cal.zenith_vp, cal.horizon, cal.vfov,
@@ -307,11 +351,12 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
     extras = {k: v for k, v in cal.extras.items() if k not in _DERIVED_EXTRAS}
     extras["refinement"] = r.as_dict()
     return calibration_from_geometry(
-        r.zenith_vp, r.horizon, cal.vfov, cal.width, cal.height, segments_px=cal.segments_px,
+        r.zenith_vp, r.horizon, r.vfov, cal.width, cal.height, segments_px=cal.segments_px,
         vline_scores=cal.vline_scores, hline_scores=cal.hline_scores, vline_labels=cal.vline_labels,
         hline_labels=cal.hline_labels, method=cal.method, checkpoint=cal.checkpoint, precision=cal.precision,
         image=cal.image, extras=extras, refined=r.refined)
 
 
-__all__ = ["DEFAULT_REFINE", "HORIZON_MODES", "RefineParams", "Refinement", "refine_calibration", "refine_horizontal",
+__all__ = ["DEFAULT_REFINE", "FOV_MODES", "HORIZON_MODES", "RefineParams", "Refinement", "refine_calibration", "refine_fov",
+           "refine_horizontal",
            "refine_lines", "refine_zenith", "robust_vp", "weighted_lsq_vp"]

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from os import PathLike
 
 import numpy as np
@@ -36,7 +37,7 @@ def save_horizon_curves(path: str | PathLike, errors: dict, max_error: float = 0
     ax.set_ylim(0.0, 1.0)
     ax.set_xlabel("horizon error (fraction of the image height)")
     ax.set_ylabel("fraction of images")
-    ax.set_title(title or "cumulative horizon error")
+    ax.set_title(textwrap.fill(title or "cumulative horizon error", 64), fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()

@@ -123,7 +123,7 @@ def test_every_horizon_mode_is_close_with_the_true_fov(scene, mode):
 def test_polar_horizon_inherits_the_fov_error_and_the_vps_do_not(scene):
     wrong_fov = math.radians(70.0)
     runs = {m: R.refine_lines(scene.segments, scene.pv, scene.ph, scene.net.zenith_vp, scene.net.horizon, wrong_fov,
-                              W, H, R.RefineParams(horizon_mode=m)) for m in ("polar", "fused")}
+                              W, H, R.RefineParams(horizon_mode=m, fov_mode="network")) for m in ("polar", "fused")}
     err = {m: M.horizon_errors(r.horizon, scene.geo.horizon, W, H)[0] for m, r in runs.items()}
     # the polar's height is f² z_w / |z_xy| (normalized): by hand, 60° -> 70° moves it by
     f60, f70 = 1 / math.tan(math.radians(30)), 1 / math.tan(math.radians(35))
@@ -131,6 +131,30 @@ def test_polar_horizon_inherits_the_fov_error_and_the_vps_do_not(scene):
     by_hand = abs(f60**2 - f70**2) * z[2] / np.hypot(z[0], z[1]) / 2  # / 2: normalized units per image height
     assert err["polar"] == pytest.approx(by_hand, rel=0.1)
     assert err["fused"] < 0.004 < 0.02 < err["polar"]
+
+
+def test_fov_from_the_zenith_and_the_horizontal_vps(scene):
+    r = R.refine_lines(scene.segments, scene.pv, scene.ph, scene.net.zenith_vp, scene.net.horizon, math.radians(70.0),
+                       W, H, R.RefineParams(horizon_mode="polar"))
+    assert r.fov_refined and math.degrees(r.vfov) == pytest.approx(60.0, abs=0.5)
+    # with the FoV refined, the polar of the zenith is the horizon again
+    assert M.horizon_errors(r.horizon, scene.geo.horizon, W, H)[0] < 0.004
+
+
+def test_fov_stays_the_networks_when_the_zenith_is_at_infinity():
+    # pitch 0: the zenith VP is at infinity, orthogonal to every horizontal VP at any focal
+    geo = camera.CameraGeometry.from_degrees(W, H, 0.0, 3.0, 60.0)
+    k, r = camera.intrinsics_normalized(geo.focal_n), geo.rotation
+    hvps = camera.unit(np.stack([k @ r @ np.array([1.0, 0, 1.0]), k @ r @ np.array([-1.0, 0, 1.0])]))
+    vfov, why = R.refine_fov(geo.zenith_vp, hvps, math.radians(68.0), W, H)
+    assert vfov == math.radians(68.0) and "unresolved" in why
+    assert R.refine_fov(geo.zenith_vp, np.zeros((0, 3)), 1.0, W, H) == (1.0, "no horizontal VP")
+    # pitch 15°: resolved, to the true FoV
+    geo = camera.CameraGeometry.from_degrees(W, H, 15.0, 3.0, 60.0)
+    k, r = camera.intrinsics_normalized(geo.focal_n), geo.rotation
+    hvps = camera.unit(np.stack([k @ r @ np.array([1.0, 0, 1.0]), k @ r @ np.array([-1.0, 0, 1.0])]))
+    vfov, why = R.refine_fov(geo.zenith_vp, hvps, math.radians(68.0), W, H)
+    assert why is None and math.degrees(vfov) == pytest.approx(60.0, abs=0.2)
 
 
 def test_too_few_vertical_lines_keep_the_networks_zenith(scene):
@@ -166,6 +190,8 @@ def test_no_segments_at_all_is_a_clean_fallback():
         R.refine_lines(np.zeros((3, 4)), np.zeros(2), np.zeros(3), geo.zenith_vp, geo.horizon, geo.vfov, W, H)
     with pytest.raises(ValueError):
         R.RefineParams(horizon_mode="magic")
+    with pytest.raises(ValueError):
+        R.RefineParams(fov_mode="magic")
 
 
 def _network_calibration(scene):
@@ -183,7 +209,7 @@ def test_refine_calibration_reports_the_refined_camera(scene):
     assert ref.refined and not cal.refined and ref.method == "network" and ref.extras["num_line_slots"] == 115
     assert ref.pitch_deg == pytest.approx(12.0, abs=0.3) and ref.roll_deg == pytest.approx(-6.0, abs=0.3)
     assert cal.pitch_deg == pytest.approx(16.0, abs=1e-6)
-    assert ref.vfov_deg == pytest.approx(cal.vfov_deg)
+    assert ref.vfov_deg == pytest.approx(60.0, abs=0.5) and ref.extras["refinement"]["fov_refined"]
     # the refined zenith and horizon are fitted to the same lines: they agree
     assert ref.extras["zenith_horizon_angle_deg"] < 0.5
     d = ref.to_json_dict()
@@ -197,4 +223,4 @@ def test_refine_calibration_fallback_is_the_network_answer(scene):
     ref = R.refine_calibration(cal, R.RefineParams(min_score=0.99))  # no line is scored that high
     assert not ref.refined and ref.to_json_dict()["refined"] is False
     assert ref.pitch_deg == pytest.approx(cal.pitch_deg, abs=1e-9) and np.allclose(ref.horizon_px, cal.horizon_px)
-    assert len(ref.extras["refinement"]["messages"]) == 2
+    assert len(ref.extras["refinement"]["messages"]) == 3  # zenith, FoV and horizon: each says why
