@@ -120,7 +120,7 @@ def main() -> None:
     if args.curve:
         from ctrlc_viz.curves import save_horizon_curves
 
-        save_horizon_curves(args.curve, run.curves(), title=f"{Path(args.data).name}: {what}"[:80])
+        save_horizon_curves(args.curve, run.curves(), title=f"{Path(args.data).name}: {what}")
 
 
 if __name__ == "__main__":

@@ -102,7 +102,7 @@ class RefineParams:
     horizon_tol_deg: float = 4.0  # ... within this angle
     min_horizontal_lines: int = 3
     min_horizontal_support: float = 0.2  # Σ score * length of a horizontal VP's inliers
-    max_horizontal_vps: int = 4
+    max_horizontal_vps: int = 2  # the paper's two; 4 measured worse (docs/CALIBRATE.md)
     horizon_mode: str = "fused"  # one of HORIZON_MODES
     fov_mode: str = "orthogonality"  # one of FOV_MODES
     fov_ratio_max: float = 1.25  # the focal is resolved when the near-best focals span at most this ratio
