@@ -256,8 +256,8 @@ def run_methods(records: Iterable, methods: list, progress: Callable | None = No
     Each image is read once (``imageio.as_loaded_image`` with the first method's ``max_side``; the
     record learns its size there) and calibrated once per method; a refined variant reuses that
     answer, so "network" and "network+refine" see the same forward and the same segments. Times
-    cover the method's preprocessing (LSD included) and its forward, plus the refinement for a
-    refined variant. An image that cannot be read or that one method cannot calibrate is left
+    cover the method's preprocessing (LSD included) and its forward (with ``layers``, the
+    per-layer results too), plus the refinement for a refined variant. An image that cannot be read or that one method cannot calibrate is left
     out for all (its one-line reason in ``errors``), so every label is scored on the same
     images. ``progress``, when given, is called once per record."""
     from .imageio import ImageError, as_loaded_image

@@ -46,8 +46,8 @@ infinity, i.e. pitch near 0, or VPs far away leave the profile flat) the network
 
 **Horizon** (``horizon_mode``). Every horizontal VP lies on the horizon, which is also the polar of
 the zenith VP for the true focal, ``l ∝ K⁻ᵀK⁻¹ z``. ``"polar"``: the polar of the (refined) zenith
-with the network's FoV: it inherits the FoV error (the horizon's height grows with f² at a
-given zenith). ``"vps"``: the line through the two strongest horizontal VPs (one VP: through it,
+at the (refined) FoV: it inherits any FoV error (the horizon's height grows with f² at a given
+zenith). ``"vps"``: the line through the two strongest horizontal VPs (one VP: through it,
 perpendicular to the zenith's image direction): no FoV needed, but two VPs close together or far
 away pin it poorly. ``"fused"`` (default): ``classical.horizon.horizon_through``'s weighted least
 squares: the orientation from the zenith (its image direction, σ 0.5°) and from the VPs, the
