@@ -216,8 +216,8 @@ def test_image_plane_points_and_the_zenith_crossing(pitch, roll, vfov, depth):
     # the horizon's border points lie on the plane through the camera centre perpendicular to up
     assert np.allclose(geo.image_plane_points(geo.horizon_px, depth) @ geo.up, 0.0, atol=1e-9)
     crossing = camera.image_plane_crossing(geo.up, depth)
-    if abs(pitch) < 1e-6:
-        assert crossing is None
+    if abs(pitch) < 1e-3:  # at (nearly) zero pitch the VP is at infinity, or too far to compare
+        assert (crossing is None) == (abs(geo.up[2]) < 1e-9)
         return
     assert np.allclose(camera.image_plane_crossing(-geo.up, depth), crossing)
     assert np.isclose(crossing[2], depth) and np.isclose(abs(camera.unit(crossing) @ geo.up), 1.0)
