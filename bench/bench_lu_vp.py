@@ -56,17 +56,24 @@ for job in jobs:
     for r in range(job["repeats"]):
         det = VPDetection(length_thresh=job["length_thresh"], principal_point=job["pp"], focal_length=job["focal"], seed=job["seed"])
         t = time.perf_counter()
-        v = det.find_vps(img)
+        try:
+            v = np.asarray(det.find_vps(img), dtype=float).tolist()
+        except Exception as err:  # e.g. too few segments; scored as an upright camera
+            v = None
         times.append(time.perf_counter() - t)
         if r == 0:
             vps = v
-    out.append({"vps": np.asarray(vps, dtype=float).tolist(), "time_s": float(np.median(times))})
+    out.append({"vps": vps, "time_s": float(np.median(times))})
 json.dump({"opencv": cv2.__version__, "results": out}, open(sys.argv[2], "w"))
 """
 
 
 def lu_prediction(vps_dirs: np.ndarray, focal_px: float, pp_px, width: int, height: int, vfov: float):
-    """lu's (3, 3) unit directions (camera frame, x right, y down) -> our prediction fields."""
+    """lu's (3, 3) unit directions (camera frame, x right, y down) -> our prediction fields; None
+    (lu raised, e.g. with too few segments) -> an upright camera, as our estimator's fallback."""
+    status = "lu"
+    if vps_dirs is None or not np.isfinite(vps_dirs).all():
+        vps_dirs, status = np.eye(3), "lu_failed"
     d = np.asarray(vps_dirs, dtype=np.float64).reshape(3, 3)
     k_px = camera.intrinsics_px(focal_px, width, height, pp_px[0], pp_px[1])
     k_n = camera.normalization_matrix(width, height) @ k_px
@@ -75,7 +82,7 @@ def lu_prediction(vps_dirs: np.ndarray, focal_px: float, pp_px, width: int, heig
     horizon = camera.horizon_from_zenith_vp(zenith, k_n)
     up = camera.orient_up(z)
     pitch, roll = camera.pitch_roll_from_up(up)
-    return SimpleNamespace(zenith_vp=zenith, horizon=horizon, vfov=vfov, pitch=float(pitch), roll=float(roll), status="lu")
+    return SimpleNamespace(zenith_vp=zenith, horizon=horizon, vfov=vfov, pitch=float(pitch), roll=float(roll), status=status)
 
 
 def run_lu(lu_python: str, jobs: list) -> dict:

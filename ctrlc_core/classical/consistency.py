@@ -160,3 +160,42 @@ def log10_nfa(k: int, n: int, p: float, n_tests: int) -> float:
     m = max(terms)
     log_tail = m + math.log(sum(math.exp(t - m) for t in terms))
     return (math.log(max(n_tests, 1)) + log_tail) / math.log(10)
+
+
+def tangent_basis(v: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal basis of the plane orthogonal to the unit vector v (3,)."""
+    u, _, _ = np.linalg.svd(np.asarray(v, dtype=np.float64).reshape(3, 1))
+    return u[:, 1:]
+
+
+def vp_covariance(segs: SegmentForms, inliers: np.ndarray, v: np.ndarray, sigma_n: float) -> np.ndarray:
+    """Covariance (3, 3) of a unit homogeneous VP v fitted to its inlier segments, in the plane
+    tangent to v (rank 2; its square root is an angle on the sphere of homogeneous points).
+
+    Each segment's angle θ_i to v has the noise σ_i = sqrt(2) σ / L_i of two endpoints displaced
+    by σ (``sigma_n``, normalized units) across a segment of length L_i; with ∂ sin θ_i / ∂v =
+    a_i / |v_xy - v_w m_i| the Fisher information is J = Σ a_i a_iᵀ / (|v_xy - v_w m_i|² σ_i²),
+    and the covariance is (Tᵀ J T)⁻¹ in the tangent basis T, scaled up by the residual χ² per
+    degree of freedom when the residuals are larger than that noise. Segments on one line (or on
+    nearly parallel, nearly coincident lines) leave J almost singular along that line: the VP's
+    position along it is undetermined, and the covariance says so (an inverse with an eigenvalue
+    floor of 1e-12 of the trace keeps it finite). Fewer than two inliers: an isotropic covariance of 1.
+    """
+    v = camera.unit(np.asarray(v, dtype=np.float64))
+    t = tangent_basis(v)
+    sel = np.flatnonzero(inliers)
+    if len(sel) < 2:
+        return t @ t.T
+    a, b, w = segs.a[sel], segs.b[sel], segs.w[sel]
+    s, c = a @ v, b @ v
+    den = np.maximum(s * s + c * c, 1e-300)  # = |v_xy - v_w m|² for the unit-normal forms a, b
+    prec = w * w / (2.0 * sigma_n * sigma_n)  # 1 / σ_i²
+    at = a @ t
+    info = (at * (prec / den)[:, None]).T @ at
+    if len(sel) > 2:
+        chi2 = float((prec * s * s / den).sum()) / (len(sel) - 2)
+        info /= max(1.0, chi2)
+    vals, vecs = np.linalg.eigh(info)
+    vals = np.maximum(vals, 1e-12 * max(vals.sum(), 1e-300))
+    cov_t = (vecs / vals) @ vecs.T
+    return t @ cov_t @ t.T

@@ -15,31 +15,31 @@ from .result import Estimate
 
 
 def upright_estimate(lineset: L.LineSet, f_prior: float, params: ClassicalParams, status: str, messages: list,
-                     why: str = "") -> Estimate:
+                     why: str = "", given: bool = False) -> Estimate:
     """An upright camera (pitch = roll = 0) with the normalized focal ``f_prior`` (the FoV prior
-    of ``params``), no VP support, every segment unassigned. Appends to ``messages`` that this
-    was assumed, after ``why``."""
+    of ``params``, or the known focal when ``given``), no VP support, every segment unassigned.
+    Appends to ``messages`` that this was assumed, after ``why``."""
     width, height = lineset.width, lineset.height
-    messages.append(f"{why}upright camera and FoV prior {params.fov_prior_deg:g}° assumed")
+    messages.append(f"{why}upright camera" + (" with the given focal" if given else f" and FoV prior {params.fov_prior_deg:g}°") + " assumed")
     assignment = np.full(len(lineset), NONE, dtype=np.int8)
     f = f_prior
     zenith = camera.zenith_vp_from_up(camera.up_from_pitch_roll(0.0, 0.0), f)
     horizon = camera.horizon_from_zenith_vp(zenith, camera.intrinsics_normalized(f))
     vfov = float(camera.vfov_from_focal_normalized(f, width, height))
     conf = dict(zenith_support=0.0, horizontal_support=0.0, zenith_lines=0, horizontal_lines=[],
-                focal_source="prior", fov_interval_deg=None, orthogonality_deg=None)
+                focal_source="given" if given else "prior", fov_interval_deg=None, orthogonality_deg=None)
     return Estimate(zenith, np.zeros((0, 3)), horizon, float(camera.focal_px_from_normalized(f, width, height)),
                     vfov, 0.0, 0.0, conf, status, assignment, lineset, messages)
 
 
 def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams,
-                 rng: np.random.Generator, lineset: L.LineSet, messages: list):
+                 rng: np.random.Generator, lineset: L.LineSet, messages: list, given: bool = False):
     """Fallback without vertical support: the strongest pair of VPs that can be two orthogonal
     horizontal directions (their line within ``max_roll_deg`` of the image horizontal, orthogonal
     within the tolerance at some focal in range, the zenith they imply within the roll / pitch
     prior). Its line is the horizon and the zenith is implied. segs and lines (N, 3) the valid
-    segments, grid (G,) the normalized focals, f_prior the normalized prior focal; appends to
-    ``messages``. -> Estimate or None."""
+    segments, grid (G,) the normalized focals, f_prior the normalized prior focal (``given``: the
+    known focal, ``grid`` its single value); appends to ``messages``. -> Estimate or None."""
     width, height = lineset.width, lineset.height
     found = horizontal_vps(segs, lines, None, np.ones(len(segs.w), bool), grid, params, rng)
     sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))
@@ -59,14 +59,14 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
     if best is None:
         return None
     _, i, j, prof = best
-    f, source, iv = focal_from_profile(prof, grid, f_prior, params)
+    f, source, iv = focal_from_profile(prof, grid, f_prior, params, given)
     vi, vj = found[i][0], found[j][0]
     horizon = camera.unit(np.cross(vi, vj))
     up = camera.up_from_horizon(horizon, f)
     zenith = camera.zenith_vp_from_up(up, f)
     if not zenith_prior_ok(zenith[None], params, f)[0]:
         return None
-    messages.append("horizon through two orthogonal horizontal VPs, zenith implied" + ("" if source == "manhattan" else f"; focal unresolved: FoV prior {params.fov_prior_deg:g}°"))
+    messages.append("horizon through two orthogonal horizontal VPs, zenith implied" + ("" if source != "prior" else f"; focal unresolved: FoV prior {params.fov_prior_deg:g}°"))
     vfov = float(camera.vfov_from_focal_normalized(f, width, height))
     pitch, roll = camera.pitch_roll_from_up(up)
     assignment = np.full(len(lineset), NONE, dtype=np.int8)
@@ -81,9 +81,9 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
 
 
 def no_vertical_support(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams,
-                        rng: np.random.Generator, lineset: L.LineSet, messages: list) -> Estimate:
+                        rng: np.random.Generator, lineset: L.LineSet, messages: list, given: bool = False) -> Estimate:
     """Status ``no_vertical_support``: ``horizon_only`` when it finds a pair, else ``upright_estimate``."""
-    est = horizon_only(segs, lines, grid, f_prior, params, rng, lineset, messages)
+    est = horizon_only(segs, lines, grid, f_prior, params, rng, lineset, messages, given)
     if est is not None:
         return est
-    return upright_estimate(lineset, f_prior, params, NO_VERTICAL_SUPPORT, messages)
+    return upright_estimate(lineset, f_prior, params, NO_VERTICAL_SUPPORT, messages, given=given)

@@ -52,7 +52,7 @@ def zenith_role(zenith: np.ndarray, hvps: list, z_support: float, h_sup: list, f
     "vertical" in the image than the true zenith when the camera pitches up), among those that
     satisfy the roll / pitch prior at ``focal_n`` and have at least ``swap_support_ratio`` of the
     zenith hypothesis' support; a horizontal VP takes the role only when the focal is resolved
-    (``focal_source == "manhattan"``) or when the hypothesis fails the prior. zenith (3,) the
+    (``focal_source`` "manhattan" or "given") or when the hypothesis fails the prior. zenith (3,) the
     hypothesis, hvps the chosen horizontal VPs (3,), z_support and h_sup their supports.
     -> (k, prior_ok): k = 0 keeps the hypothesis, k >= 1 makes hvps[k - 1] the zenith; prior_ok
     whether the hypothesis satisfies the prior (when k = 0 and it does not, it is rejected).
@@ -63,5 +63,5 @@ def zenith_role(zenith: np.ndarray, hvps: list, z_support: float, h_sup: list, f
     sup = np.array([z_support] + h_sup)
     eligible = [k for k in range(1, len(cands)) if ok[k] and sup[k] >= params.swap_support_ratio * z_support]
     k = max(eligible, key=lambda k: vert[k]) if eligible else 0
-    swap = k > 0 and ((focal_source == "manhattan" and vert[k] > vert[0]) or not ok[0])
+    swap = k > 0 and ((focal_source in ("manhattan", "given") and vert[k] > vert[0]) or not ok[0])
     return (k if swap else 0), bool(ok[0])

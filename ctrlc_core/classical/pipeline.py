@@ -8,9 +8,9 @@ import numpy as np
 
 from .. import camera
 from .. import lines as L
-from .consistency import SegmentForms, assign, consistency_sin2, segment_forms
+from .consistency import SegmentForms, assign, consistency_sin2, segment_forms, vp_covariance
 from .fallbacks import no_vertical_support, upright_estimate
-from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg
+from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg, orthogonality_sigma_deg
 from .horizon import horizon_through
 from .hypotheses import horizontal_vps, zenith_candidates
 from .manhattan import manhattan_choice, zenith_role
@@ -34,7 +34,8 @@ def _solve_given_zenith(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarra
     return found, chosen, profile
 
 
-def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | None = 0, params: ClassicalParams = DEFAULT_PARAMS) -> Estimate:
+def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | None = 0, params: ClassicalParams = DEFAULT_PARAMS,
+                        focal_px: float | None = None) -> Estimate:
     """Calibrate from the segments of one image (``lines.LineSet``). Deterministic per seed.
 
     Steps (``docs/CLASSICAL.md``): zenith hypotheses from pairs of long near-vertical segments
@@ -47,46 +48,63 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     focal, the horizontal VPs and the horizon (the polar of the refined zenith), while the reported
     zenith stays the one fitted to its own segments (``manhattan_refine="horizon"``); otherwise the
     horizon is fused from the VPs and the zenith.
+
+    ``focal_px``: the known focal length in pixels of ``lineset``'s image (principal point at the
+    centre). The focal is then fixed everywhere (hypothesis priors, orthogonality, refinement) and
+    only the rotation is estimated; ``evidence["focal_source"]`` is ``"given"``.
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     width, height = lineset.width, lineset.height
     segs, _ = segment_forms(lineset.segments)
     lines = segs.a / np.linalg.norm(segs.a, axis=1, keepdims=True) if len(segs.a) else np.zeros((0, 3))
     total = float(segs.w.sum())
-    grid = focal_grid(params, width, height, 256)
-    f_prior = float(camera.focal_normalized_from_vfov(np.radians(params.fov_prior_deg), width, height))
+    given = focal_px is not None
+    if given:
+        if not (np.isfinite(focal_px) and focal_px > 0):
+            raise ValueError(f"focal_px must be a positive number of pixels, got {focal_px}")
+        f_prior = float(camera.focal_normalized_from_px(float(focal_px), width, height))
+        grid = np.array([f_prior])
+    else:
+        grid = focal_grid(params, width, height, 256)
+        f_prior = float(camera.focal_normalized_from_vfov(np.radians(params.fov_prior_deg), width, height))
     messages: list[str] = []
 
     if len(segs.w) < params.min_lines:
-        return upright_estimate(lineset, f_prior, params, TOO_FEW_LINES, messages, why=f"{len(segs.w)} valid segments (< {params.min_lines}): ")
+        return upright_estimate(lineset, f_prior, params, TOO_FEW_LINES, messages, why=f"{len(segs.w)} valid segments (< {params.min_lines}): ", given=given)
 
-    candidates = [(c[0], c[2]) for c in zenith_candidates(segs, lines, params, grid[0])
+    candidates = [(c[0], c[2], c[1]) for c in zenith_candidates(segs, lines, params, grid[0])
                   if c[1].sum() >= params.min_zenith_lines and c[2] >= params.min_zenith_support and c[3] < params.max_zenith_log10_nfa]
     if not candidates:
         messages.append(f"no zenith VP with at least {params.min_zenith_lines} segments, support {params.min_zenith_support:g} "
                         f"and an inlier count unlikely by chance (log10 NFA < {params.max_zenith_log10_nfa:g})")
-        return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages)
+        return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages, given)
 
     best = None
-    for zenith, z_support in candidates:
+    for zenith, z_support, z_inl in candidates:
         zenith = _orient_zenith(zenith)
         found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng)
         score = z_support + sum(found[c][2] for c in chosen)
         if best is None or score > best[0] * (1.0 + 1e-9):
-            best = (score, zenith, z_support, found, chosen, profile)
-    _, zenith, z_support, found, chosen, profile = best
+            best = (score, zenith, z_support, z_inl, found, chosen, profile)
+    _, zenith, z_support, z_inl, found, chosen, profile = best
     hvps = [found[c][0] for c in chosen]
     h_sup = [found[c][2] for c in chosen]
+    sigma_n = params.segment_sigma_px * 2.0 / min(width, height)
+    covs = [vp_covariance(segs, m, v, sigma_n) for v, m in [(zenith, z_inl)] + [(found[c][0], found[c][1]) for c in chosen]]
 
-    f, focal_source, iv = focal_from_profile(profile, grid, f_prior, params)
+    sigma_deg = 0.0
+    if profile is not None and not given:  # how well the chosen VPs fix their orthogonality at the best focal
+        sigma_deg = orthogonality_sigma_deg(np.stack([zenith] + hvps), covs, float(grid[int(np.argmin(profile))]))
+    f, focal_source, iv = focal_from_profile(profile, grid, f_prior, params, given, sigma_deg)
     k, zenith_ok = zenith_role(zenith, hvps, z_support, h_sup, f, focal_source, params)
     if k > 0:
         messages.append("a horizontal VP is closer to the camera's vertical than the zenith hypothesis: roles swapped")
         zenith, hvps[k - 1] = hvps[k - 1], zenith
+        covs[0], covs[k] = covs[k], covs[0]
         zenith = _orient_zenith(zenith)
     elif not zenith_ok:
         messages.append(f"the zenith hypothesis breaks the roll / pitch prior at the estimated FoV {np.degrees(camera.vfov_from_focal_normalized(f, width, height)):.0f}°: rejected")
-        return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages)
+        return no_vertical_support(segs, lines, grid, f_prior, params, rng, lineset, messages, given)
     if profile is None:
         messages.append("no horizontal VP with enough support")
     elif iv is None:
@@ -100,8 +118,8 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
         ortho = orthogonality_deg(np.vstack([zenith[None], hvps_arr]), f)
     codes = assign(segs, np.vstack([zenith[None], hvps_arr]), params)  # 0 zenith, k the row k - 1 of hvps
     refined = None
-    if params.manhattan_refine != "off" and len(hvps_arr) and focal_source == "manhattan":
-        tri, f_new = manhattan_refine(segs, codes, np.vstack([zenith[None], hvps_arr]), f, True, params)
+    if params.manhattan_refine != "off" and len(hvps_arr) and (focal_source == "manhattan" or (given and iv is not None)):
+        tri, f_new = manhattan_refine(segs, codes, np.vstack([zenith[None], hvps_arr]), f, not given, params)
         if grid[0] <= f_new <= grid[-1]:
             f, refined = float(f_new), tri
             hvps_arr = tri[1 : 1 + len(hvps_arr)]
@@ -115,19 +133,20 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
         horizon = camera.horizon_from_zenith_vp(refined[0], camera.intrinsics_normalized(f))
         ortho = orthogonality_deg(np.vstack([zenith[None], hvps_arr]), f)
     else:
-        horizon = horizon_through(hvps_arr, counts, zenith, f, params)
+        horizon = horizon_through(hvps_arr, counts, zenith, f, params, covs[1:],
+                                  params.fov_prior_sigma_log if focal_source == "prior" else None)
     vfov = float(camera.vfov_from_focal_normalized(f, width, height))
     pitch, roll = camera.pitch_roll_from_zenith_vp(zenith, vfov, width, height)
     conf = dict(zenith_support=float(segs.w[codes == 0].sum() / total), horizontal_support=float(segs.w[codes > 0].sum() / total),
                 zenith_lines=int((codes == 0).sum()), horizontal_lines=counts,
                 focal_source=focal_source, fov_interval_deg=fov_interval_deg(iv, grid, width, height), orthogonality_deg=ortho)
-    status = OK if focal_source == "manhattan" else FOCAL_UNRESOLVED
+    status = OK if focal_source in ("manhattan", "given") else FOCAL_UNRESOLVED
     return Estimate(zenith, hvps_arr, horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov, float(pitch), float(roll),
                     conf, status, assignment, lineset, messages)
 
 
 def estimate(image: np.ndarray, seed: int | np.random.Generator | None = 0, params: ClassicalParams = DEFAULT_PARAMS,
-             lsd_scale: float = 1.0, min_length_px: float = L.DEFAULT_MIN_LENGTH_PX) -> Estimate:
+             lsd_scale: float = 1.0, min_length_px: float = L.DEFAULT_MIN_LENGTH_PX, focal_px: float | None = None) -> Estimate:
     """LSD on ``image`` ((H, W) or (H, W, C), any dtype ``lines.to_gray_u8`` takes), then
-    ``estimate_from_lines``."""
-    return estimate_from_lines(L.extract_lines(image, lsd_scale, min_length_px), seed=seed, params=params)
+    ``estimate_from_lines`` (``focal_px``: the known focal in pixels of ``image``, or None)."""
+    return estimate_from_lines(L.extract_lines(image, lsd_scale, min_length_px), seed=seed, params=params, focal_px=focal_px)
