@@ -2,6 +2,7 @@
 
     ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method network|classical]
                              [--json PATH|-] [--overlay DIR] [--device cpu|cuda] [--precision fp32|bf16]
+                             [--focal-px F | --vfov-deg V | --exif]
     ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--json PATH]
     ctrlc build-benchmark PANO_DIR OUT_DIR [options of apps.build_benchmark]
 
@@ -62,8 +63,10 @@ def _overlay_path(folder: Path, image: str, used: set[str]) -> Path:
 def _human(cal) -> str:
     status = cal.extras.get("classical_status")
     note = f", {status}: see the JSON's classical_* fields" if status not in (None, "ok") else ""
+    conf = f", confidence {cal.confidence:.2f}" if cal.confidence is not None else ""
+    source = f" {cal.focal_source}" if cal.focal_source != "estimated" else ""
     return (f"{cal.image}: pitch {cal.pitch_deg:+.2f} deg, roll {cal.roll_deg:+.2f} deg, "
-            f"vfov {cal.vfov_deg:.2f} deg, focal {cal.focal_px:.1f} px ({cal.method}{note})")
+            f"vfov {cal.vfov_deg:.2f} deg, focal {cal.focal_px:.1f} px{source} ({cal.method}{conf}{note})")
 
 
 @command
@@ -90,6 +93,13 @@ def add_calibrate(sub) -> None:
     p.add_argument("--max-side", type=int, default=None, metavar="PX",
                    help="process images larger than this on a downscaled copy (default 2048)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    known = p.add_mutually_exclusive_group()
+    known.add_argument("--focal-px", type=float, default=None, metavar="F",
+                       help="known focal length in pixels of the original image: only the rotation is estimated")
+    known.add_argument("--vfov-deg", type=float, default=None, metavar="V", help="known vertical field of view in degrees (as --focal-px)")
+    known.add_argument("--exif", action="store_true",
+                       help="read the focal from each file's EXIF (35 mm equivalent, or focal length with the focal-plane "
+                            "resolution); estimated where it has none (the JSON's focal_source says which)")
     p.set_defaults(func=run_calibrate)
 
 
@@ -104,8 +114,16 @@ def _setup_calibrator(args):
         error(f"ctrlc {args.command}: --max-side must be at least {MIN_SIDE_PX}")
         return None
     options = PreprocessOptions(seed=args.seed, max_side=args.max_side or MAX_SIDE_PX)
+    focal = None
+    if getattr(args, "focal_px", None) is not None or getattr(args, "vfov_deg", None) is not None or getattr(args, "exif", False):
+        try:
+            focal = C.KnownFocal(focal_px=args.focal_px, vfov_deg=args.vfov_deg, exif=args.exif)
+        except ValueError as err:
+            error(f"ctrlc {args.command}: {err}")
+            return None
     try:
-        calibrator, notes = C.build_calibrator(args.checkpoint, args.method, args.config, args.device, args.precision, options)
+        calibrator, notes = C.build_calibrator(args.checkpoint, args.method, args.config, args.device, args.precision, options,
+                                               focal=focal)
     except (ValueError, C.CheckpointLoadError) as err:
         error(f"ctrlc {args.command}: {err}")
         return None
@@ -292,7 +310,13 @@ def _print_summary(s: dict, method: str, fmt: str, n_items: int, failed: int) ->
     if np.isfinite(s["horizon_auc"]):
         lo, hi = s["horizon_auc_interval"]
         interval = f" (95% bootstrap over the images: {lo * 100:.1f} to {hi * 100:.1f}%)" if np.isfinite(lo) else ""
-        print(f"horizon AUC: {s['horizon_auc'] * 100:.2f}%{interval}   horizon error (/H): {mm('horizon_error')}")
+        which = " (a) plane orthogonal to the gt.csv zenith" if "horizon_auc_nonorthogonal" in s else ""
+        print(f"horizon AUC{which}: {s['horizon_auc'] * 100:.2f}%{interval}   horizon error (/H): {mm('horizon_error')}")
+    if np.isfinite(s.get("horizon_auc_nonorthogonal", np.nan)):  # York Urban's second ground-truth horizon
+        lo, hi = s["horizon_auc_nonorthogonal_interval"]
+        interval = f" (95% bootstrap over the images: {lo * 100:.1f} to {hi * 100:.1f}%)" if np.isfinite(lo) else ""
+        print(f"horizon AUC (b) line through the gt_nonorthogonal.csv horizontal VPs: {s['horizon_auc_nonorthogonal'] * 100:.2f}%{interval}   "
+              f"horizon error (/H): {mm('horizon_error_nonorthogonal')}")
     for key, name in (("up_error_deg", "up"), ("zenith_error_deg", "zenith"), ("pitch_error_deg", "pitch"),
                       ("roll_error_deg", "roll"), ("fov_error_deg", "FoV")):
         if np.isfinite(s[key]["median"]):

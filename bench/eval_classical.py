@@ -3,7 +3,9 @@
     .venv/bin/python bench/eval_classical.py [--views 3] [--seed 0] [--no-panoramas] [--json out.json]
 
 1. York Urban, training half (51 real 640x480 photos, true K with its off-centre principal point;
-   the estimator assumes the centre). Horizon compared in pixels at the true image borders.
+   the estimator assumes the centre). Horizon compared in pixels at the true image borders, against
+   both ground-truth definitions: (a) the image of the plane orthogonal to the ``gt.csv`` zenith
+   (the table's column) and (b) the line through the two horizontal VPs of ``gt_nonorthogonal.csv``.
 2. Perspective crops of the shared panoramas (``ctrlc_core.data.panorama.perspective_from_equirect``,
    640x480, GSV protocol: FoV 40-80°, pitch -30..40°, roll -20..20°, yaw uniform; ``--views`` per
    panorama, seeded), scored per MANIFEST.tsv ``scene`` (indoor, outdoor, outdoor-natural).
@@ -96,7 +98,7 @@ def main() -> None:
     print(f"classical estimator (ctrlc_core.classical, defaults, seed {args.seed}); {datetime.datetime.now():%Y-%m-%d %H:%M}")
     print(f"machine: {machine()}")
     print()
-    print(E.TABLE_HEADER.replace("| method |", "| data |"))
+    print(E.TABLE_HEADER.replace("| method |", "| data |").replace("horizon AUC %", "horizon AUC % (a)"))
     for name, res in results.items():
         print(E.format_summary(name, res.summary))
     print()
@@ -106,6 +108,11 @@ def main() -> None:
         lo, hi = M.horizon_auc_interval(hor)
         print(f"{name}: horizon AUC 95% bootstrap interval over the images {lo * 100:.1f}–{hi * 100:.1f}%; "
               f"AUC@1/5/10° {auc_text(s)}; status {s['status']}")
+        if "horizon_auc_nonorthogonal" in s:
+            lo, hi = s["horizon_auc_nonorthogonal_interval"]
+            print(f"{name}: horizon AUC (a) plane orthogonal to the gt.csv zenith {s['horizon_auc'] * 100:.2f}%; "
+                  f"(b) line through the gt_nonorthogonal.csv horizontal VPs {s['horizon_auc_nonorthogonal'] * 100:.2f}% "
+                  f"(95% interval {lo * 100:.1f}–{hi * 100:.1f}%)")
     if args.json:
         args.json.write_text(json.dumps({k: {"summary": v.summary, "rows": v.rows} for k, v in results.items()}, indent=1, default=float))
 

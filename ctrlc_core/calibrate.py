@@ -46,7 +46,7 @@ import torch
 
 from . import classical
 from . import lines as L
-from .calibration import Calibration, calibration_from_geometry
+from .calibration import Calibration, KnownFocal, calibration_from_geometry, with_known_focal
 from .fastpath import PRECISIONS, prepare_for_inference
 from .imageio import ImageError, LoadedImage, as_loaded_image, load_image
 from .jsonable import json_ready
@@ -205,13 +205,17 @@ class Calibrator:
         fold_bn: fold the frozen batch norms into the convolutions (default True; exact in fp32).
         copy_model: rewrite a copy of ``model`` (default); False rewrites ``model`` itself and
             saves one copy of the weights in memory (``from_checkpoint`` does this).
+        focal: a :class:`KnownFocal`: the FoV head's output is replaced by it, and pitch, roll
+            and up follow from the predicted zenith VP with that focal (``focal_source`` "given"
+            or "exif"); the horizon head is kept.
     """
 
     method = "network"
 
     def __init__(self, model: CTRLC, device: str | torch.device = "cpu", precision: str = "fp32",
                  checkpoint: str | PathLike | None = None, options: PreprocessOptions | None = None,
-                 channels_last: bool = True, fold_bn: bool = True, copy_model: bool = True):
+                 channels_last: bool = True, fold_bn: bool = True, copy_model: bool = True,
+                 focal: KnownFocal | None = None):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         if not isinstance(model, CTRLC):
@@ -223,6 +227,7 @@ class Calibrator:
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.config = model.config
         self.options = options or PreprocessOptions(num_lines=model.config.max_lines)
+        self.focal = focal
         self.net = prepare_for_inference(model, precision, channels_last=channels_last, fold_bn=fold_bn,
                                          copy=copy_model).to(self.device)
 
@@ -283,8 +288,9 @@ class Calibrator:
         if not prepared:
             return []
         out = self.forward(prepared)
-        return [self._result(p, *(out[k][i] for k in ("zvp", "fovy", "hl", "vline", "hline")))
+        cals = [self._result(p, *(out[k][i] for k in ("zvp", "fovy", "hl", "vline", "hline")))
                 for i, p in enumerate(prepared)]
+        return [_apply_focal(c, self.focal) for c in cals]
 
     def calibrate(self, image) -> Calibration:
         """One image (path, (H, W[, C]) array or LoadedImage) -> :class:`Calibration`.
@@ -329,27 +335,49 @@ class Calibrator:
 # ---------------------------------------------------------------------------------------------
 
 
-def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None = None) -> Calibration:
+def _apply_focal(cal: Calibration, focal: KnownFocal | None) -> Calibration:
+    """A network calibration with the known focal (``with_known_focal``), or as it is."""
+    if focal is None:
+        return cal
+    f, source, note = focal.resolve(cal.width, cal.height, cal.image)
+    if f is None:
+        cal.extras["focal_note"] = note
+        return cal
+    out = with_known_focal(cal, f, source)
+    if note:
+        out.extras["focal_note"] = note
+    return out
+
+
+def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None = None,
+                        focal: KnownFocal | None = None) -> Calibration:
     """The weight-free estimator of ``ctrlc_core.classical`` on the same segments as the network
     route (LSD on the working copy, original pixel coordinates) -> :class:`Calibration` with
     ``method="classical"``. Every detected segment is reported; its labels are the estimator's
     assignments (vertical: the zenith VP; horizontal: one of the horizontal VPs). The estimator's
-    own pitch, roll and focal (same convention) are reported; ``extras`` hold its status,
-    messages and confidence (``classical_*``)."""
+    own pitch, roll and focal (same convention) are reported, with its ``confidence``; ``extras``
+    hold its status, messages and evidence (``classical_*``). ``focal`` (:class:`KnownFocal`):
+    the estimator is given the focal and solves only for the rotation (``focal_source`` "given" /
+    "exif"; an EXIF without a usable focal falls back to estimation, ``extras["focal_note"]``)."""
     options = options or PreprocessOptions()
     loaded = as_loaded_image(image, options.max_side)
     segs_px = detect_segments(loaded, options)
-    est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed)
+    focal_px, source, note = focal.resolve(loaded.width, loaded.height, loaded.path) if focal is not None else (None, "estimated", "")
+    est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed,
+                                        focal_px=focal_px)
     v = (est.assignment == classical.ZENITH).astype(np.int8)
     h = (est.assignment > 0).astype(np.int8)
     extras = {"num_segments_detected": int(len(segs_px)), "classical_status": est.status,
-              "classical_messages": list(est.messages), "classical_confidence": json_ready(est.confidence)}
+              "classical_messages": list(est.messages), "classical_evidence": json_ready(est.evidence)}
+    if note:
+        extras["focal_note"] = note
     cal = calibration_from_geometry(est.zenith_vp, est.horizon, est.vfov, loaded.width, loaded.height,
                                     segments_px=segs_px, vline_scores=v.astype(np.float64), hline_scores=h.astype(np.float64),
                                     vline_labels=v, hline_labels=h, method="classical", checkpoint=None,
                                     precision=None, image=loaded.path, extras=extras)
     cal.pitch_deg, cal.roll_deg = math.degrees(float(est.pitch)), math.degrees(float(est.roll))
     cal.focal_px = float(est.focal_px)
+    cal.confidence, cal.focal_source = float(est.confidence), source
     return cal
 
 
@@ -361,15 +389,16 @@ class ClassicalCalibrator:
     checkpoint = None
     precision = None
 
-    def __init__(self, options: PreprocessOptions | None = None, seed: int | None = None):
+    def __init__(self, options: PreprocessOptions | None = None, seed: int | None = None, focal: KnownFocal | None = None):
         self.options = options or PreprocessOptions()
         self.seed = self.options.seed if seed is None else seed
+        self.focal = focal  # a KnownFocal: the estimator solves only for the rotation
 
     def prepare(self, image) -> LoadedImage:
         return as_loaded_image(image, self.options.max_side)
 
     def calibrate_prepared(self, prepared: Sequence[LoadedImage]) -> list[Calibration]:
-        return [classical_calibrate(p, seed=self.seed, options=self.options) for p in prepared]
+        return [classical_calibrate(p, seed=self.seed, options=self.options, focal=self.focal) for p in prepared]
 
     def calibrate(self, image) -> Calibration:
         return self.calibrate_prepared([self.prepare(image)])[0]
@@ -377,11 +406,12 @@ class ClassicalCalibrator:
 
 def build_calibrator(checkpoint: str | PathLike | None = None, method: str | None = None,
                      config: str | ModelConfig | None = None, device: str = "cpu", precision: str = "fp32",
-                     options: PreprocessOptions | None = None) -> tuple["Calibrator | ClassicalCalibrator", list[str]]:
+                     options: PreprocessOptions | None = None,
+                     focal: KnownFocal | None = None) -> tuple["Calibrator | ClassicalCalibrator", list[str]]:
     """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``, else the
     classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
     (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()`` with the
-    model's number of line slots.
+    model's number of line slots. ``focal``: a :class:`KnownFocal` for either route.
 
     Raises ValueError (one line) for an impossible request (``method="network"`` without weights,
     CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
@@ -403,14 +433,14 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
         ignored = [f"--{k} {v}" for k, v, default in (("device", device, "cpu"), ("precision", precision, "fp32")) if v != default]
         if ignored:
             notes.append(f"{' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
-        return ClassicalCalibrator(options), notes
+        return ClassicalCalibrator(options, focal=focal), notes
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda requested but CUDA is not available")
     model, _ = load_model(checkpoint, config)
     if options.num_lines != model.config.max_lines:
         options = PreprocessOptions(**{**options.__dict__, "num_lines": model.config.max_lines})
     return Calibrator(model, device=device, precision=precision, checkpoint=checkpoint, options=options,
-                      copy_model=False), notes
+                      copy_model=False, focal=focal), notes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -484,5 +514,5 @@ def calibrate_paths(inputs: Iterable, calibrator: "Calibrator | ClassicalCalibra
 
 __all__ = [
     "Calibration", "Calibrator", "CheckpointLoadError", "ClassicalCalibrator", "FeatureGrid", "ImageError",
-    "Inspection", "METHODS", "PathResult", "build_calibrator", "calibrate_paths", "classical_calibrate",
+    "Inspection", "KnownFocal", "METHODS", "PathResult", "build_calibrator", "calibrate_paths", "classical_calibrate",
 ]

@@ -36,6 +36,11 @@ class Calibration:
     method: "network" or "classical"; checkpoint: path of the weights or None.
     precision: "fp32" / "bf16" / "mixed" for the network, None for the classical method.
     extras: method-specific details (JSON-ready), e.g. ``num_segments_detected``.
+    confidence: in [0, 1], how well the image's evidence determines the answer (classical: from
+        its status and segment support, ``classical.result.confidence_from_evidence``; a ranking
+        score, not a probability), or None where the method has no such measure (the network).
+    focal_source: where the focal came from: ``"estimated"`` (by the method), ``"given"``
+        (``--focal-px`` / ``--vfov-deg``, :class:`KnownFocal`) or ``"exif"`` (the file's EXIF).
     """
 
     pitch_deg: float
@@ -59,6 +64,8 @@ class Calibration:
     precision: str | None = None
     image: str | None = None
     extras: dict = field(default_factory=dict)
+    confidence: float | None = None
+    focal_source: str = "estimated"
 
     @property
     def pitch(self) -> float:
@@ -84,8 +91,8 @@ class Calibration:
     def to_json_dict(self, include_lines: bool = False) -> dict:
         """A JSON-ready dict (finite floats or None, no numpy types).
 
-        Always: image, width, height, pitch_deg, roll_deg, vfov_deg, focal_px, horizon_px,
-        zenith_vp_px, up, zenith_vp, horizon, method, checkpoint, precision, num_lines,
+        Always: image, width, height, pitch_deg, roll_deg, vfov_deg, focal_px, focal_source,
+        confidence, status, horizon_px, zenith_vp_px, up, zenith_vp, horizon, method, checkpoint, precision, num_lines,
         num_vertical_lines, num_horizontal_lines and the extras. With ``include_lines`` also
         segments_px, vline_scores, hline_scores, vline_labels, hline_labels.
         """
@@ -97,6 +104,9 @@ class Calibration:
             "roll_deg": self.roll_deg,
             "vfov_deg": self.vfov_deg,
             "focal_px": self.focal_px,
+            "focal_source": self.focal_source,
+            "confidence": self.confidence,
+            "status": self.status,
             "horizon_px": self.horizon_px,
             "zenith_vp_px": self.zenith_vp_px,
             "up": self.up,
@@ -158,4 +168,54 @@ def calibration_from_geometry(zenith_vp: np.ndarray, horizon: np.ndarray, vfov: 
         width=int(width), height=int(height), extras=extras, **fields)
 
 
-__all__ = ["Calibration", "calibration_from_geometry"]
+FOCAL_SOURCES = ("estimated", "given", "exif")
+
+
+@dataclass(frozen=True)
+class KnownFocal:
+    """A focal length the caller knows: ``focal_px`` (pixels of the ORIGINAL image), or
+    ``vfov_deg`` (vertical field of view), or ``exif=True`` (read from each file's EXIF,
+    ``imageio.exif_focal_px``). Exactly one of the three. With it, a calibrator solves only for
+    the rotation."""
+
+    focal_px: float | None = None
+    vfov_deg: float | None = None
+    exif: bool = False
+
+    def __post_init__(self):
+        given = [self.focal_px is not None, self.vfov_deg is not None, bool(self.exif)]
+        if sum(given) != 1:
+            raise ValueError("give exactly one of focal_px, vfov_deg and exif")
+        if self.focal_px is not None and not (math.isfinite(self.focal_px) and self.focal_px > 0):
+            raise ValueError(f"the focal length must be a positive number of pixels, got {self.focal_px}")
+        if self.vfov_deg is not None and not (math.isfinite(self.vfov_deg) and 0 < self.vfov_deg < 180):
+            raise ValueError(f"the vertical FoV must lie strictly between 0 and 180 degrees, got {self.vfov_deg}")
+
+    def resolve(self, width: int, height: int, path: str | None = None) -> tuple[float | None, str, str]:
+        """-> (focal in pixels of a width x height image or None, focal_source, note): None with
+        source ``"estimated"`` when ``exif`` finds no usable focal (the note says why)."""
+        if self.focal_px is not None:
+            return float(self.focal_px), "given", ""
+        if self.vfov_deg is not None:
+            return float(camera.focal_px_from_vfov(math.radians(self.vfov_deg), height)), "given", ""
+        from .imageio import exif_focal_px
+
+        if path is None:
+            return None, "estimated", "no file to read EXIF from: focal estimated"
+        f, how = exif_focal_px(path, width, height)
+        return (f, "exif", how) if f is not None else (None, "estimated", f"{how}: focal estimated")
+
+
+def with_known_focal(cal: Calibration, focal_px: float, source: str) -> Calibration:
+    """The same zenith VP and horizon with the known focal: FoV, pitch, roll and up follow from
+    it (``calibration_from_geometry``); the extras (and the per-line fields) are kept."""
+    vfov = float(camera.vfov_from_focal_px(focal_px, cal.height))
+    keep = {k: getattr(cal, k) for k in ("segments_px", "vline_scores", "hline_scores", "vline_labels", "hline_labels",
+                                         "method", "checkpoint", "precision", "image", "confidence")}
+    extras = {k: v for k, v in cal.extras.items() if k not in ("horizon_pitch_deg", "horizon_roll_deg", "zenith_horizon_angle_deg")}
+    out = calibration_from_geometry(cal.zenith_vp, cal.horizon, vfov, cal.width, cal.height, extras=extras, **keep)
+    out.focal_source = source
+    return out
+
+
+__all__ = ["Calibration", "FOCAL_SOURCES", "KnownFocal", "calibration_from_geometry", "with_known_focal"]

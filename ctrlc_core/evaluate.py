@@ -12,7 +12,11 @@ principal point, so their ``zenith_vp`` / ``horizon`` are the true ones in the p
 normalized coordinates, and the horizon is compared in pixels at the true image borders
 (``metrics.horizon_errors``) whatever principal point the method assumed.
 
-Per-image errors (``EvalResult.rows``): ``horizon_error`` (max over the two borders / height),
+Per-image errors (``EvalResult.rows``): ``horizon_error`` (max over the two borders / height,
+against the record's ``horizon``; for York Urban that is definition (a), the image of the plane
+orthogonal to the zenith of ``gt.csv``), ``horizon_error_nonorthogonal`` (the same against the
+record's second horizon where it has one: York Urban's definition (b), the line through the two
+horizontal VPs of ``gt_nonorthogonal.csv``; the summary then adds ``horizon_auc_nonorthogonal``),
 ``up_error_deg`` (predicted up = ``camera.up_from_zenith_vp(zenith_vp, predicted focal)`` against the
 true up), ``zenith_error_deg`` (the predicted zenith VP back-projected with the TRUE intrinsics
 against the true zenith direction: the VP position alone, free of the focal estimate),
@@ -74,6 +78,9 @@ def image_errors(pred, rec: EvalRecord) -> dict:
     w, h = rec.width, rec.height
     if hor is not None and rec.horizon is not None:
         out["horizon_error"] = float(M.horizon_errors(np.asarray(hor), rec.horizon, w, h)[0])
+    if rec.horizon_nonorthogonal is not None:  # York Urban's second definition: only where the record has it
+        out["horizon_error_nonorthogonal"] = (float(M.horizon_errors(np.asarray(hor), rec.horizon_nonorthogonal, w, h)[0])
+                                              if hor is not None else nan)
     true_up = rec.up
     if true_up is None and rec.pitch is not None and rec.roll is not None:
         true_up = camera.up_from_pitch_roll(rec.pitch, rec.roll)
@@ -116,6 +123,12 @@ def summarize(rows: list) -> dict:
     hor = hor[np.isfinite(hor)]
     out["horizon_auc"] = M.horizon_auc(hor) if len(hor) else float("nan")
     out["horizon_auc_interval"] = M.horizon_auc_interval(hor)
+    alt = col("horizon_error_nonorthogonal")
+    alt = alt[np.isfinite(alt)]
+    if len(alt):  # the second ground-truth horizon (York Urban, definition (b)), beside the first
+        out["horizon_error_nonorthogonal"] = M.mean_median(alt)
+        out["horizon_auc_nonorthogonal"] = M.horizon_auc(alt)
+        out["horizon_auc_nonorthogonal_interval"] = M.horizon_auc_interval(alt)
     for k in ("pitch_error_deg", "roll_error_deg", "fov_error_deg"):
         e = col(k)
         e = e[np.isfinite(e)]

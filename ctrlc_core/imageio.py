@@ -305,3 +305,63 @@ __all__ = [
     "ImageError", "LoadedImage", "MAX_PIXELS", "MAX_SIDE_PX", "MIN_SIDE_PX", "as_loaded_image", "check_size",
     "downscale", "image_size", "load_image", "pillow_loads", "read_rgb", "to_rgb_u8", "truncation_problem",
 ]
+
+
+# ---------------------------------------------------------------------------------------------
+# EXIF focal length
+# ---------------------------------------------------------------------------------------------
+
+_EXIF_IFD = 0x8769
+_FOCAL_LENGTH, _FOCAL_35MM = 0x920A, 0xA405
+_PLANE_X_RES, _PLANE_Y_RES, _PLANE_UNIT = 0xA20E, 0xA20F, 0xA210
+_PIXEL_X, _PIXEL_Y = 0xA002, 0xA003
+_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}  # FocalPlaneResolutionUnit: inch, cm, mm, µm
+FILM_DIAGONAL_MM = float(np.hypot(36.0, 24.0))  # the 35 mm frame the equivalent focal length refers to
+
+
+def focal_px_from_exif_tags(tags: dict, width: int, height: int) -> tuple[float | None, str]:
+    """The focal length in pixels of a ``width`` x ``height`` image (as displayed: after the
+    EXIF orientation) from its EXIF tags (tag number -> value) -> (focal_px or None, how).
+
+    1. ``FocalLengthIn35mmFilm``: the focal of a 36x24 mm frame with the same field of view,
+       matched along the DIAGONAL (the usual crop-factor convention): f_px = f35 · hypot(W, H) /
+       hypot(36, 24).
+    2. Else ``FocalLength`` (mm) with ``FocalPlaneXResolution`` / ``FocalPlaneYResolution`` (pixels
+       per ``FocalPlaneResolutionUnit`` on the sensor, at ``PixelXDimension`` x ``PixelYDimension``
+       when given): f_px = f_mm · pixels per mm, scaled by the image's long side over the recorded
+       one (a resized copy). Rotation-safe: both use the long side or the diagonal.
+    """
+    def num(key):
+        v = tags.get(key)
+        try:
+            v = float(v)
+        except (TypeError, ValueError, ZeroDivisionError):
+            return None
+        return v if np.isfinite(v) and v > 0 else None
+
+    f35 = num(_FOCAL_35MM)
+    if f35 is not None:
+        return f35 * float(np.hypot(width, height)) / FILM_DIAGONAL_MM, f"EXIF FocalLengthIn35mmFilm {f35:g} mm (diagonal)"
+    f_mm, unit = num(_FOCAL_LENGTH), _UNIT_MM.get(int(num(_PLANE_UNIT) or 2))
+    res = [r for r in (num(_PLANE_X_RES), num(_PLANE_Y_RES)) if r is not None]
+    if f_mm is not None and res and unit is not None:
+        px_per_mm = res[0] / unit
+        recorded = max(num(_PIXEL_X) or 0.0, num(_PIXEL_Y) or 0.0)
+        scale = max(width, height) / recorded if recorded > 0 else 1.0
+        return f_mm * px_per_mm * scale, f"EXIF FocalLength {f_mm:g} mm at {px_per_mm:g} px/mm on the focal plane"
+    if f_mm is not None:
+        return None, f"EXIF FocalLength {f_mm:g} mm but neither a 35 mm equivalent nor the focal-plane resolution"
+    return None, "no focal length in EXIF"
+
+
+def exif_focal_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
+    """``focal_px_from_exif_tags`` on the EXIF of an image file (Pillow); (None, why) when the file
+    has none or cannot be read."""
+    try:
+        with _pillow_open(Path(path)) as im:
+            exif = im.getexif()
+            tags = dict(exif)
+            tags.update(exif.get_ifd(_EXIF_IFD))
+    except Exception as err:  # any unreadable container: no EXIF focal
+        return None, f"EXIF not readable ({type(err).__name__})"
+    return focal_px_from_exif_tags(tags, width, height)

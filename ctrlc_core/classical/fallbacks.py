@@ -26,7 +26,7 @@ def upright_estimate(lineset: L.LineSet, f_prior: float, params: ClassicalParams
     zenith = camera.zenith_vp_from_up(camera.up_from_pitch_roll(0.0, 0.0), f)
     horizon = camera.horizon_from_zenith_vp(zenith, camera.intrinsics_normalized(f))
     vfov = float(camera.vfov_from_focal_normalized(f, width, height))
-    conf = dict(zenith_support=0.0, horizontal_support=0.0, zenith_lines=0, horizontal_lines=[],
+    conf = dict(zenith_support=0.0, horizontal_support=0.0, zenith_lines=0, horizontal_lines=[], zenith_length=0.0, horizontal_length=[],
                 focal_source="given" if given else "prior", fov_interval_deg=None, orthogonality_deg=None)
     return Estimate(zenith, np.zeros((0, 3)), horizon, float(camera.focal_px_from_normalized(f, width, height)),
                     vfov, 0.0, 0.0, conf, status, assignment, lineset, messages)
@@ -74,7 +74,8 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
     assignment[segs.index] = np.where(codes >= 0, codes + 1, NONE)
     total = float(segs.w.sum())
     conf = dict(zenith_support=0.0, horizontal_support=float(segs.w[codes >= 0].sum() / total), zenith_lines=0,
-                horizontal_lines=[int((codes == 0).sum()), int((codes == 1).sum())], focal_source=source,
+                horizontal_lines=[int((codes == 0).sum()), int((codes == 1).sum())], zenith_length=0.0,
+                horizontal_length=[float(segs.w[codes == 0].sum()), float(segs.w[codes == 1].sum())], focal_source=source,
                 fov_interval_deg=fov_interval_deg(iv, grid, width, height), orthogonality_deg=orthogonality_deg(np.stack([vi, vj]), f))
     return Estimate(zenith, np.stack([vi, vj]), horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov,
                     float(pitch), float(roll), conf, NO_VERTICAL_SUPPORT, assignment, lineset, messages)

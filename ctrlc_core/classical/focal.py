@@ -12,17 +12,16 @@ from .. import camera
 from .params import ClassicalParams
 
 
-def calibrated_cos(p: np.ndarray, q: np.ndarray, focal_n: np.ndarray, signed: bool = False) -> np.ndarray:
-    """|cos| (or, ``signed``, cos) of the 3-D angle between the directions K⁻¹p and K⁻¹q,
-    K = diag(f, f, 1) (principal point at the centre). p (..., 3), q (..., 3) broadcastable,
-    focal_n (G,) -> (..., G)."""
+def calibrated_cos(p: np.ndarray, q: np.ndarray, focal_n: np.ndarray) -> np.ndarray:
+    """|cos| of the 3-D angle between the directions K⁻¹p and K⁻¹q, K = diag(f, f, 1) (principal
+    point at the centre). p (..., 3), q (..., 3) broadcastable, focal_n (G,) -> (..., G)."""
     p = np.asarray(p, dtype=np.float64)[..., None, :]
     q = np.asarray(q, dtype=np.float64)[..., None, :]
     g = 1.0 / np.asarray(focal_n, dtype=np.float64) ** 2
     pq = (p[..., 0] * q[..., 0] + p[..., 1] * q[..., 1]) * g + p[..., 2] * q[..., 2]
     pp = (p[..., 0] ** 2 + p[..., 1] ** 2) * g + p[..., 2] ** 2
     qq = (q[..., 0] ** 2 + q[..., 1] ** 2) * g + q[..., 2] ** 2
-    return (pq if signed else np.abs(pq)) / np.sqrt(np.maximum(pp * qq, 1e-300))
+    return np.abs(pq) / np.sqrt(np.maximum(pp * qq, 1e-300))
 
 
 def focal_from_orthogonal_vps(v1: np.ndarray, v2: np.ndarray) -> float:
@@ -67,15 +66,12 @@ def consistent_interval(profile: np.ndarray, sin_tol: float):
     return lo, hi
 
 
-def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: ClassicalParams, given: bool = False,
-                       sigma_deg: float = 0.0):
+def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: ClassicalParams, given: bool = False):
     """-> (focal_n, source "manhattan" | "prior" | "given", (lo, hi) grid interval of the consistent focals or None).
 
     Consistent: the best orthogonality is within ``orthogonality_tol_deg``. Resolved: the focals
-    whose orthogonality is within max(``focal_resolve_deg``, ``focal_resolve_sigmas`` · ``sigma_deg``)
-    of the best (``sigma_deg``: the standard deviation of the orthogonality that the VPs' own
-    uncertainty allows, ``orthogonality_sigma_deg``) form a bounded interval no wider than the
-    ratio ``focal_ratio_max``; otherwise the prior, clipped to the consistent interval.
+    whose orthogonality is within ``focal_resolve_deg`` of the best form a bounded interval no
+    wider than the ratio ``focal_ratio_max``; otherwise the prior, clipped to the consistent interval.
     ``given``: the focal is known (``f_prior`` is it, ``grid`` its single value): returned as it
     is, with the interval (0, 0) when the VPs are orthogonal at it, else None.
     """
@@ -85,8 +81,7 @@ def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: Classi
     if iv is None:
         return f_prior, "prior", None
     best_deg = float(np.degrees(np.arcsin(min(1.0, profile.min()))))
-    resolve = max(params.focal_resolve_deg, params.focal_resolve_sigmas * float(sigma_deg))
-    lo, hi = consistent_interval(profile, np.sin(np.radians(min(89.0, best_deg + resolve))))
+    lo, hi = consistent_interval(profile, np.sin(np.radians(min(89.0, best_deg + params.focal_resolve_deg))))
     if lo > 0 and hi < len(grid) - 1 and grid[hi] / grid[lo] <= params.focal_ratio_max:
         k = int(np.argmin(profile))
         f = float(grid[k])
@@ -114,25 +109,3 @@ def orthogonality_deg(points: np.ndarray, focal_n: float) -> float:
     P >= 2, at the normalized focal ``focal_n``."""
     return float(np.degrees(np.arcsin(min(1.0, focal_profile(points, np.array([focal_n]))[0]))))
 
-
-def orthogonality_sigma_deg(points: np.ndarray, covs: list, focal_n: float) -> float:
-    """Standard deviation in degrees of the worst pairwise deviation from 90° among the VPs
-    (P, 3) at the normalized focal ``focal_n``, propagated from their covariances (``covs``: P
-    tangent covariances of ``consistency.vp_covariance``) to first order: for each pair the
-    gradient of the calibrated cos with respect to each VP (forward differences along the two
-    tangent eigen-directions of its covariance). The largest over the pairs."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    f = np.array([focal_n])
-    h = 1e-6
-    out = 0.0
-    for i in range(len(points)):
-        for j in range(i + 1, len(points)):
-            c0 = calibrated_cos(points[i], points[j], f, signed=True)[0]
-            var = 0.0
-            for k, other in ((i, j), (j, i)):
-                vals, vecs = np.linalg.eigh(covs[k])
-                for lam, e in zip(vals[1:], vecs[:, 1:].T):  # the two tangent directions (the third eigenvalue is 0)
-                    g = (calibrated_cos(camera.unit(points[k] + h * e), points[other], f, signed=True)[0] - c0) / h
-                    var += g * g * max(lam, 0.0)
-            out = max(out, float(np.sqrt(var)))
-    return float(np.degrees(min(out, 1.0)))

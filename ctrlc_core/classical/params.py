@@ -40,8 +40,7 @@ class ClassicalParams:
     fov_prior_sigma_log: float = 0.25  # ... with this standard deviation of log f (a FoV uniform over 40-80° has 0.24): the fused horizon's offset prior
     focal_resolve_deg: float = 1.0  # focals within this of the best orthogonality count as equally good ...
     focal_ratio_max: float = 2.0  # ... and the focal is unresolved when they span a wider ratio than this
-    focal_resolve_sigmas: float = 2.0  # ... "equally good": also within this many standard deviations of the orthogonality the VPs' uncertainty allows
-    segment_sigma_px: float = 1.0  # endpoint noise of a segment across its direction (pixels): the VPs' uncertainty
+    segment_sigma_px: float = 1.0  # endpoint noise of a segment across its direction (pixels): the VPs' covariances (fused horizon)
     min_lines: int = 8  # fewer valid segments: status too_few_lines
     min_zenith_lines: int = 3  # fewer zenith inliers: status no_vertical_support
     min_zenith_support: float = 1.0  # ... or less total inlier length than this

@@ -10,7 +10,7 @@ from .. import camera
 from .. import lines as L
 from .consistency import SegmentForms, assign, consistency_sin2, segment_forms, vp_covariance
 from .fallbacks import no_vertical_support, upright_estimate
-from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg, orthogonality_sigma_deg
+from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg
 from .horizon import horizon_through
 from .hypotheses import horizontal_vps, zenith_candidates
 from .manhattan import manhattan_choice, zenith_role
@@ -92,10 +92,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     sigma_n = params.segment_sigma_px * 2.0 / min(width, height)
     covs = [vp_covariance(segs, m, v, sigma_n) for v, m in [(zenith, z_inl)] + [(found[c][0], found[c][1]) for c in chosen]]
 
-    sigma_deg = 0.0
-    if profile is not None and not given:  # how well the chosen VPs fix their orthogonality at the best focal
-        sigma_deg = orthogonality_sigma_deg(np.stack([zenith] + hvps), covs, float(grid[int(np.argmin(profile))]))
-    f, focal_source, iv = focal_from_profile(profile, grid, f_prior, params, given, sigma_deg)
+    f, focal_source, iv = focal_from_profile(profile, grid, f_prior, params, given)
     k, zenith_ok = zenith_role(zenith, hvps, z_support, h_sup, f, focal_source, params)
     if k > 0:
         messages.append("a horizontal VP is closer to the camera's vertical than the zenith hypothesis: roles swapped")
@@ -139,6 +136,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     pitch, roll = camera.pitch_roll_from_zenith_vp(zenith, vfov, width, height)
     conf = dict(zenith_support=float(segs.w[codes == 0].sum() / total), horizontal_support=float(segs.w[codes > 0].sum() / total),
                 zenith_lines=int((codes == 0).sum()), horizontal_lines=counts,
+                zenith_length=float(segs.w[codes == 0].sum()), horizontal_length=[float(segs.w[codes == k + 1].sum()) for k in range(len(hvps_arr))],
                 focal_source=focal_source, fov_interval_deg=fov_interval_deg(iv, grid, width, height), orthogonality_deg=ortho)
     status = OK if focal_source in ("manhattan", "given") else FOCAL_UNRESOLVED
     return Estimate(zenith, hvps_arr, horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov, float(pitch), float(roll),

@@ -34,7 +34,9 @@ _YUD_TO_CAMERA = np.array([1.0, -1.0, 1.0])
 class YorkUrbanRecord:
     """One York Urban image: pixel intrinsics ``K`` (3, 3) with the true principal point, and unit
     3-D directions in OUR camera frame (x right, y down, z forward): ``zenith_dir`` (3,) and
-    ``horizontal_dirs`` (2, 3), an exactly orthogonal Manhattan triple."""
+    ``horizontal_dirs`` (2, 3), an exactly orthogonal Manhattan triple; and, where the database's
+    non-orthogonal fit is available (``gt_nonorthogonal.csv``, ``*GroundTruthVP_CamParams.mat``),
+    ``horizontal_dirs_nonorthogonal`` (2, 3), its two horizontal directions (signs as stored)."""
 
     name: str
     image_path: Path
@@ -43,6 +45,7 @@ class YorkUrbanRecord:
     K: np.ndarray
     zenith_dir: np.ndarray
     horizontal_dirs: np.ndarray
+    horizontal_dirs_nonorthogonal: np.ndarray | None = None
 
     @property
     def focal_px(self) -> float:
@@ -76,6 +79,15 @@ class YorkUrbanRecord:
         return camera.horizon_from_zenith_vp(self.zenith_vp, k_n)
 
     @property
+    def horizon_nonorthogonal(self) -> np.ndarray | None:
+        """The second ground-truth horizon, (b) in the README: the line through the two horizontal
+        VPs of the non-orthogonal fit (normalized homogeneous), or None without that fit."""
+        if self.horizontal_dirs_nonorthogonal is None:
+            return None
+        v = self.point_from_direction(self.horizontal_dirs_nonorthogonal)
+        return camera.unit(np.cross(v[0], v[1]))
+
+    @property
     def up(self) -> np.ndarray:
         return camera.orient_up(self.zenith_dir)
 
@@ -84,18 +96,27 @@ class YorkUrbanRecord:
         return float(camera.vfov_from_focal_px(self.focal_px, self.height))
 
 
-def read_york_urban_csv(gt_csv: str | Path, image_dir: str | Path | None = None) -> list[YorkUrbanRecord]:
+def read_york_urban_csv(gt_csv: str | Path, image_dir: str | Path | None = None,
+                        nonorthogonal_csv: str | Path | None = None) -> list[YorkUrbanRecord]:
     """Read ``gt.csv`` of the York Urban subset (columns documented in its README).
 
     Images are looked up as ``<image_dir>/<name>.jpg`` (default: ``images/`` beside the CSV).
+    ``nonorthogonal_csv`` (default: ``gt_nonorthogonal.csv`` beside it, when it exists; same
+    columns) gives each image's ``horizontal_dirs_nonorthogonal``.
     """
     gt_csv = Path(gt_csv)
     image_dir = Path(image_dir) if image_dir is not None else gt_csv.parent / "images"
+    if nonorthogonal_csv is None and (gt_csv.parent / "gt_nonorthogonal.csv").exists():
+        nonorthogonal_csv = gt_csv.parent / "gt_nonorthogonal.csv"
+    vec = lambda row, key: np.array([float(row[f"{key}_{a}"]) for a in "xyz"]) * _YUD_TO_CAMERA  # noqa: E731
+    nonorth = {}
+    if nonorthogonal_csv is not None:
+        with open(nonorthogonal_csv, newline="") as fh:
+            nonorth = {row["name"]: camera.unit(np.stack([vec(row, "hvp1"), vec(row, "hvp2")])) for row in csv.DictReader(fh)}
     records = []
     with open(gt_csv, newline="") as fh:
         for row in csv.DictReader(fh):
             f, cx, cy = float(row["focal_px"]), float(row["cx"]), float(row["cy"])
-            vec = lambda key: np.array([float(row[f"{key}_{a}"]) for a in "xyz"]) * _YUD_TO_CAMERA
             records.append(
                 YorkUrbanRecord(
                     name=row["name"],
@@ -103,8 +124,9 @@ def read_york_urban_csv(gt_csv: str | Path, image_dir: str | Path | None = None)
                     width=int(row["width"]),
                     height=int(row["height"]),
                     K=camera.intrinsics_px(f, int(row["width"]), int(row["height"]), cx, cy),
-                    zenith_dir=camera.unit(vec("zenith")),
-                    horizontal_dirs=camera.unit(np.stack([vec("hvp1"), vec("hvp2")])),
+                    zenith_dir=camera.unit(vec(row, "zenith")),
+                    horizontal_dirs=camera.unit(np.stack([vec(row, "hvp1"), vec(row, "hvp2")])),
+                    horizontal_dirs_nonorthogonal=nonorth.get(row["name"]),
                 )
             )
     return records
@@ -163,6 +185,9 @@ class ImageRecord:
     zenith_vp (3,), horizon (3,) and horizontal_vps (k, 3) are unit homogeneous in normalized
     coordinates of the ORIGINAL image; vfov in radians; focal_px in pixels; pitch and roll in
     radians. ``line_file`` is an official-format segment CSV (x0, y0, x1, y1 per row, pixels).
+    ``horizon_nonorthogonal`` (3,): a second ground-truth horizon where a dataset has two
+    definitions (York Urban: the line through the non-orthogonal fit's horizontal VPs, while
+    ``horizon`` is the image of the plane orthogonal to the zenith).
 
     Some formats give pixel ground truth without the image size, which normalization needs.
     ``pixel_gt`` holds it until ``with_size`` converts it: ``horizon_line_px`` (3,) a homogeneous
@@ -191,6 +216,7 @@ class ImageRecord:
     K_n: np.ndarray | None = None
     image: np.ndarray | None = field(default=None, repr=False)
     meta: dict = field(default_factory=dict, repr=False)
+    horizon_nonorthogonal: np.ndarray | None = None
 
     def load_image(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB: ``image`` if set, else read from ``image_path`` at full size
@@ -299,14 +325,15 @@ def load_york_urban(path: str | Path) -> list[ImageRecord]:
 
 def records_from_york_urban(yud_records) -> list[ImageRecord]:
     """``YorkUrbanRecord`` -> ``ImageRecord`` with the true K (principal point included) as
-    ``K_n``, the true up vector and the exact zenith VP, horizon and horizontal VPs."""
+    ``K_n``, the true up vector and the exact zenith VP, horizon and horizontal VPs, and the
+    second horizon definition (``horizon_nonorthogonal``) where the non-orthogonal fit exists."""
     out = []
     for r in yud_records:
         pitch, roll = camera.pitch_roll_from_up(r.up)
         out.append(ImageRecord(
             image_path=r.image_path, name=r.name, width=r.width, height=r.height, pitch=float(pitch), roll=float(roll),
             vfov=r.vfov, focal_px=r.focal_px, zenith_vp=r.zenith_vp, horizon=r.horizon, horizontal_vps=r.horizontal_vps,
-            up=r.up, K_n=camera.normalization_matrix(r.width, r.height) @ r.K))
+            up=r.up, K_n=camera.normalization_matrix(r.width, r.height) @ r.K, horizon_nonorthogonal=r.horizon_nonorthogonal))
     return out
 
 
@@ -329,7 +356,12 @@ def read_york_urban_mat(root: str | Path) -> list[YorkUrbanRecord]:
         dirs = camera.unit(vps.T * _YUD_TO_CAMERA)
         zi = int(np.argmax(np.abs(dirs[:, 1])))  # the zenith is the most vertical direction
         horiz = np.delete(dirs, zi, axis=0)
-        records.append(YorkUrbanRecord(name, image_path, 640, 480, camera.intrinsics_px(focal_px, 640, 480, pp[0], pp[1]), dirs[zi], horiz))
+        fit = mat.parent / f"{name}GroundTruthVP_CamParams.mat"  # the non-orthogonal fit, same column order
+        horiz_b = None
+        if fit.exists():
+            horiz_b = np.delete(camera.unit(np.asarray(loadmat(str(fit))["vp"], dtype=float).T * _YUD_TO_CAMERA), zi, axis=0)
+        records.append(YorkUrbanRecord(name, image_path, 640, 480, camera.intrinsics_px(focal_px, 640, 480, pp[0], pp[1]), dirs[zi], horiz,
+                                       horiz_b))
     if not records:
         raise DatasetFormatError(f"{root}: no */*GroundTruthVP_Orthogonal_CamParams.mat found")
     return records
