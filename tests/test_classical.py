@@ -103,7 +103,7 @@ def test_focal_from_two_orthogonal_vps_matches_the_camera():
 def test_recovers_camera_from_a_manhattan_line_scene(pitch, roll, vfov, yaw):
     cam, z, hvps, ls, truth = scene(pitch, roll, vfov, yaw)
     est = C.estimate_from_lines(ls, seed=0)
-    assert est.status == C.OK and est.confidence["focal_source"] == "manhattan"
+    assert est.status == C.OK and est.evidence["focal_source"] == "manhattan"
     assert angle_deg(est.zenith_vp, z, cam.focal_n) < 0.3
     assert np.degrees(abs(est.vfov - cam.vfov)) < 1.0
     assert np.degrees(abs(est.pitch - cam.pitch)) < 0.3 and np.degrees(abs(est.roll - cam.roll)) < 0.3
@@ -119,7 +119,7 @@ def test_recovers_camera_from_a_manhattan_line_scene(pitch, roll, vfov, yaw):
         major = np.bincount(lab[lab > 0], minlength=3).argmax()
         assert major in (1, 2) and np.mean(lab == major) > 0.9
     assert np.mean(est.assignment[truth == -1] == C.NONE) > 0.8
-    conf = est.confidence
+    conf = est.evidence
     assert 0 < conf["zenith_support"] < 1 and 0 < conf["horizontal_support"] < 1
     assert conf["zenith_lines"] >= 50 and len(conf["horizontal_lines"]) == 2
     lo, hi = conf["fov_interval_deg"]
@@ -153,7 +153,7 @@ def test_frontal_level_view_leaves_the_focal_unresolved_and_uses_the_prior():
     # no orthogonality constrains the focal
     cam, z, hvps, ls, _ = scene(0.0, 0.0, 45.0, 0.0, n=(60, 50, 50), clutter=10)
     est = C.estimate_from_lines(ls)
-    assert est.status == C.FOCAL_UNRESOLVED and est.confidence["focal_source"] == "prior"
+    assert est.status == C.FOCAL_UNRESOLVED and est.evidence["focal_source"] == "prior"
     assert np.degrees(est.vfov) == pytest.approx(C.DEFAULT_PARAMS.fov_prior_deg, abs=0.5)
     assert any("focal unresolved" in m for m in est.messages)
     # the horizon does not depend on the focal here, and it is still right
@@ -167,7 +167,7 @@ def test_too_few_lines_and_no_vertical_support_fall_back_and_say_why():
         est = C.estimate_from_lines(ls)
         assert est.status == C.TOO_FEW_LINES and est.assignment.shape == (len(ls),)
         assert est.pitch == 0.0 and est.roll == 0.0 and np.degrees(est.vfov) == pytest.approx(C.DEFAULT_PARAMS.fov_prior_deg)
-        assert est.confidence["zenith_support"] == 0.0 and est.messages
+        assert est.evidence["zenith_support"] == 0.0 and est.messages
     # clutter only: nothing supports a zenith
     rng = np.random.default_rng(0)
     c0 = rng.uniform(-1, 1, (60, 2))
@@ -182,7 +182,7 @@ def test_no_vertical_support_still_gives_the_horizon_from_two_horizontal_vps():
     cam, z, hvps, ls, _ = scene(-12.0, 6.0, 60.0, 40.0, n=(0, 60, 50), clutter=10)
     est = C.estimate_from_lines(ls)
     assert est.status == C.NO_VERTICAL_SUPPORT
-    assert len(est.horizontal_vps) == 2 and est.confidence["focal_source"] == "manhattan"
+    assert len(est.horizontal_vps) == 2 and est.evidence["focal_source"] == "manhattan"
     assert M.horizon_errors(est.horizon, cam.horizon, W, H)[0] < 0.003
     assert np.degrees(abs(est.roll - cam.roll)) < 0.5 and np.degrees(abs(est.vfov - cam.vfov)) < 2.0
 
