@@ -1,4 +1,4 @@
-"""The answers without a supported zenith: the horizon through two orthogonal horizontal VPs (the
+"""The answers without a supported zenith: the horizon through two horizontal VPs (the
 zenith implied), else an upright camera with the prior FoV."""
 
 from __future__ import annotations
@@ -34,15 +34,17 @@ def upright_estimate(lineset: L.LineSet, f_prior: float, params: ClassicalParams
 
 def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams,
                  rng: np.random.Generator, lineset: L.LineSet, messages: list, given: bool = False):
-    """Fallback without vertical support: the strongest pair of VPs that can be two orthogonal
-    horizontal directions (their line within ``max_roll_deg`` of the image horizontal, orthogonal
-    within the tolerance at some focal in range, the zenith they imply within the roll / pitch
-    prior). Its line is the horizon and the zenith is implied. segs and lines (N, 3) the valid
+    """Fallback without vertical support: the strongest pair of VPs that can be two horizontal
+    directions (their line within ``max_roll_deg`` of the image horizontal, the zenith they imply
+    within the roll / pitch prior). Its line is the horizon and the zenith is implied. The two
+    need not be orthogonal: horizontal lines of any two azimuths (ridges, shores, walls that are
+    not at right angles) have their VPs on the horizon, and orthogonality only serves to fix the
+    focal (``focal_from_profile``: resolved when they are orthogonal at one focal, else the prior
+    or the given focal). segs and lines (N, 3) the valid
     segments, grid (G,) the normalized focals, f_prior the normalized prior focal (``given``: the
     known focal, ``grid`` its single value); appends to ``messages``. -> Estimate or None."""
     width, height = lineset.width, lineset.height
     found = horizontal_vps(segs, lines, None, np.ones(len(segs.w), bool), grid, params, rng)
-    sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))
     best = None
     for i in range(len(found)):
         for j in range(i + 1, len(found)):
@@ -52,10 +54,7 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
             h = camera.unit(np.cross(vi, vj))
             if np.degrees(np.arctan2(abs(h[0]), abs(h[1]))) > params.max_roll_deg:
                 continue
-            prof = calibrated_cos(vi, vj, grid)
-            if prof.min() > sin_tol:
-                continue
-            best = (si + sj, i, j, prof)
+            best = (si + sj, i, j, calibrated_cos(vi, vj, grid))
     if best is None:
         return None
     _, i, j, prof = best
@@ -66,7 +65,7 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
     zenith = camera.zenith_vp_from_up(up, f)
     if not zenith_prior_ok(zenith[None], params, f)[0]:
         return None
-    messages.append("horizon through two orthogonal horizontal VPs, zenith implied" + ("" if source != "prior" else f"; focal unresolved: FoV prior {params.fov_prior_deg:g}°"))
+    messages.append("horizon through two horizontal VPs, zenith implied" + ("" if source != "prior" else f"; focal unresolved: FoV prior {params.fov_prior_deg:g}°"))
     vfov = float(camera.vfov_from_focal_normalized(f, width, height))
     pitch, roll = camera.pitch_roll_from_up(up)
     assignment = np.full(len(lineset), NONE, dtype=np.int8)

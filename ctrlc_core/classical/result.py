@@ -54,7 +54,7 @@ class Estimate:
     ``orthogonality_deg`` (largest deviation from 90° among the VPs at the chosen focal, or None).
     confidence (property): one number in [0, 1] from the status and the evidence
     (:func:`confidence_from_evidence`), for ranking answers. status: ``ok``, ``focal_unresolved`` (FoV from the prior), ``no_vertical_support`` (horizon
-    through two orthogonal horizontal VPs and the zenith they imply when such a pair exists, else
+    through two horizontal VPs and the zenith they imply when such a pair exists, else
     an upright camera with the prior FoV), ``too_few_lines`` (upright camera, prior FoV);
     ``messages`` say why in words.
     assignment (N,) int8 per segment of ``lineset``: 0 zenith, 1 or 2 the row + 1 of
