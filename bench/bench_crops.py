@@ -79,9 +79,21 @@ def evaluate_method(fn, records) -> E.EvalResult:
     res = E.evaluate_predictions(preds, records, times)
     for row, pred, rec in zip(res.rows, preds, records):
         row.update(scene=rec.meta["scene"], size=rec.meta["size"], image=str(rec.image_path))
-        conf = getattr(pred, "confidence_score", None)
+        conf = getattr(pred, "confidence", None)
         row["confidence"] = float(conf) if conf is not None else None
     return res
+
+
+def confidence_ranking(name: str, res: E.EvalResult) -> str:
+    """Horizon AUC of all crops, of the half with the highest ``confidence`` and of the other half
+    (ties broken by the crops' order, stably), and the median up error of each half."""
+    conf = np.array([r["confidence"] for r in res.rows], dtype=float)
+    err, up = res.column("horizon_error"), res.column("up_error_deg")
+    order = np.argsort(-conf, kind="stable")
+    top, rest = order[: len(order) // 2], order[len(order) // 2:]
+    return (f"confidence ranking ({name}): horizon AUC all {M.horizon_auc(err) * 100:.1f}%, the 50% most confident "
+            f"{M.horizon_auc(err[top]) * 100:.1f}% (median up error {np.median(up[top]):.2f}°), the other 50% "
+            f"{M.horizon_auc(err[rest]) * 100:.1f}% ({np.median(up[rest]):.2f}°); confidence median {np.median(conf):.2f}")
 
 
 def table(results: dict, groups: dict) -> list[str]:
@@ -140,12 +152,10 @@ def main() -> None:
     print("\n".join(table(results, groups)))
     for name, res in results.items():
         print(f"{name}: status {res.summary['status']}")
-    conf = np.array([r["confidence"] if r["confidence"] is not None else np.nan for r in results["ours"].rows])
-    if np.isfinite(conf).all():
-        err = results["ours"].column("horizon_error")
-        top = conf >= np.median(conf)
-        print(f"\nconfidence ranking (ours): horizon AUC all {M.horizon_auc(err) * 100:.1f}%, 50% most confident "
-              f"{M.horizon_auc(err[top]) * 100:.1f}% ({top.sum()} crops), 50% least {M.horizon_auc(err[~top]) * 100:.1f}%")
+    print()
+    for name in ("ours", "ours, true focal"):
+        if name in results:
+            print(confidence_ranking(name, results[name]))
     if args.json:
         args.json.write_text(json.dumps({k: v.rows for k, v in results.items()}, default=float))
 

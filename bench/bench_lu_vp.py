@@ -14,7 +14,8 @@ then run
 
 lu-vp-detect requires the focal length: it gets the GT focal (674.9 px), and either the image
 centre (what our estimator assumes) or the GT principal point as its principal point; both are
-reported. Our estimator gets neither. From lu's three orthogonal 3-D VP directions: the zenith is
+reported. Our estimator gets neither (and, in a second row, the GT focal alone:
+``classical.estimate(..., focal_px=f)``, rotation only, not timed). From lu's three orthogonal 3-D VP directions: the zenith is
 the one closest to the camera's vertical (largest |d_y|); the horizon is its polar under lu's
 intrinsics (the same line as the one through its two horizontal VPs, since its triple is exactly
 orthogonal); FoV is the GT one it was given (so its FoV error is 0 by construction and not shown).
@@ -111,6 +112,8 @@ def main() -> None:
 
     ours = E.evaluate(lambda img: C.estimate(img, seed=args.seed), records, repeats=args.repeats)
     results = {"ours (classical, no K given)": ours}
+    results["ours (classical, GT focal given)"] = E.evaluate_predictions(
+        [C.estimate(rec.load_image(), seed=args.seed, focal_px=r.focal_px) for rec, r in zip(records, yud)], records)
     for label, pp_of in (("centre pp", lambda r: [r.width / 2.0, r.height / 2.0]), ("GT pp", lambda r: [float(r.K[0, 2]), float(r.K[1, 2])])):
         jobs = [{"path": str(r.image_path), "focal": r.focal_px, "pp": pp_of(r), "seed": args.seed, "length_thresh": args.length_thresh, "repeats": args.repeats} for r in yud]
         lu = run_lu(args.lu_python, jobs)
@@ -121,13 +124,15 @@ def main() -> None:
     print(f"York Urban train (51 images, 640x480); seed {args.seed}; {datetime.datetime.now():%Y-%m-%d %H:%M}")
     print(f"machine: {machine()}; lu-vp-detect venv OpenCV {lu_cv}")
     print()
-    print("| method | horizon AUC % | zenith ° mean / median | up ° mean / median | pitch ° mean / median | roll ° mean / median | ms / image (median) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| method | horizon AUC % (a) plane orthogonal to the gt.csv zenith | (b) line through the gt_nonorthogonal.csv horizontal VPs | "
+          "zenith ° mean / median | up ° mean / median | pitch ° mean / median | roll ° mean / median | ms / image (median) |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, res in results.items():
         s = res.summary
         mm = lambda k: f"{s[k]['mean']:.2f} / {s[k]['median']:.2f}"  # noqa: E731
-        print(f"| {name} | {s['horizon_auc'] * 100:.2f} | {mm('zenith_error_deg')} | {mm('up_error_deg')} | {mm('pitch_error_deg')} | "
-              f"{mm('roll_error_deg')} | {s['time_s']['median'] * 1000:.1f} |")
+        t = s["time_s"]["median"] * 1000
+        print(f"| {name} | {s['horizon_auc'] * 100:.2f} | {s.get('horizon_auc_nonorthogonal', float('nan')) * 100:.2f} | {mm('zenith_error_deg')} | "
+              f"{mm('up_error_deg')} | {mm('pitch_error_deg')} | {mm('roll_error_deg')} | {'not timed' if t != t else f'{t:.1f}'} |")
     s = ours.summary
     print(f"\nours: FoV error mean {s['fov_error_deg']['mean']:.2f}°, median {s['fov_error_deg']['median']:.2f}° (lu was given the GT focal); status {s['status']}")
 

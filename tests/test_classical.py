@@ -229,4 +229,5 @@ def test_york_urban_targets(yud_dir):
     assert s["n"] == 51
     assert s["zenith_error_deg"]["median"] <= 1.0
     assert s["fov_error_deg"]["median"] <= 4.0
-    assert s["horizon_auc"] >= 0.91  # measured 0.9128; the 0.93 target is not met
+    assert s["horizon_auc"] >= 0.91  # definition (a): measured 0.9128; the 0.93 (now 0.92) target is not met
+    assert s["horizon_auc_nonorthogonal"] >= 0.955  # definition (b): measured 0.9601 (target 0.96)

@@ -8,6 +8,7 @@ from ctrlc_core import camera
 from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
 from ctrlc_core.data import formats as F
+from ctrlc_core.metrics import horizon_errors
 from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions, SampleError, collate
 from ctrlc_core.preprocess import network_input
 from ctrlc_core.losses import CTRLCCriterion
@@ -95,7 +96,7 @@ def test_pseudo_vps_computed_when_the_record_has_none(tmp_path):
     s = CalibrationDataset([rec], DatasetOptions(input_size=(64, 64), num_lines=128))[0]
     assert s["num_hvps"] == 2
     k_inv = np.linalg.inv(camera.intrinsics_normalized(cam.focal_n))
-    from ctrlc_core.metrics import matched_direction_errors_deg
+    from ctrlc_core.metrics import horizon_errors, matched_direction_errors_deg
 
     assert matched_direction_errors_deg(s["hvps"].numpy() @ k_inv.T, true_hvps @ k_inv.T).max() < 3.0
 
@@ -130,6 +131,35 @@ def test_york_urban_loaders(tmp_path, yud_dir):
     savemat(tmp_path / rec.name / f"{rec.name}GroundTruthVP_Orthogonal_CamParams.mat", {"vp_orthogonal": dirs.T})
     (back,) = F.load_york_urban(tmp_path)
     assert np.allclose(back.zenith_vp, from_csv[0].zenith_vp, atol=1e-6) and np.allclose(back.horizon, from_csv[0].horizon, atol=1e-6)
+    assert back.horizon_nonorthogonal is None  # no non-orthogonal fit in this folder
+    b_dirs = np.stack([rec.horizontal_dirs_nonorthogonal[0], rec.zenith_dir, rec.horizontal_dirs_nonorthogonal[1]]) * np.array([1, -1, 1])
+    savemat(tmp_path / rec.name / f"{rec.name}GroundTruthVP_CamParams.mat", {"vp": b_dirs.T})
+    (back,) = F.load_york_urban(tmp_path)
+    assert abs(abs(back.horizon_nonorthogonal @ from_csv[0].horizon_nonorthogonal) - 1) < 1e-9
+
+
+def test_york_urban_second_horizon_goes_through_the_nonorthogonal_vps(yud_dir):
+    """Definition (b): the line through the two horizontal VPs of gt_nonorthogonal.csv, projected
+    here with the README's formula (y-up frame) straight from the CSV columns."""
+    import csv
+
+    records = {r.name: r for r in F.load_york_urban(yud_dir / "gt.csv")}
+    with open(yud_dir / "gt_nonorthogonal.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(records) == 51
+    gaps = []
+    for row in rows:
+        rec = records[row["name"]]
+        f, cx, cy = float(row["focal_px"]), float(row["cx"]), float(row["cy"])
+        line_px = rec.horizon_nonorthogonal @ camera.normalization_matrix(rec.width, rec.height)  # l_px = Nᵀ l_n
+        line_px = line_px / np.linalg.norm(line_px[:2])
+        for key in ("hvp1", "hvp2"):
+            dx, dy, dz = (float(row[f"{key}_{a}"]) for a in "xyz")
+            u, v = cx + f * dx / dz, cy - f * dy / dz
+            assert abs(line_px @ np.array([u, v, 1.0])) < 1e-6 * max(1.0, abs(u), abs(v))
+        gaps.append(horizon_errors(rec.horizon_nonorthogonal, rec.horizon, rec.width, rec.height)[0])
+    # the two definitions differ, by up to a few percent of the height (measured: 35 px at most)
+    assert 0 < np.median(gaps) and np.max(gaps) < 0.1
 
 
 def test_ecd_hlw_and_folder_loaders(tmp_path):

@@ -73,3 +73,21 @@ def test_york_urban_records_use_the_true_principal_point(yud_dir):
         assert errs["horizon_error"] == pytest.approx(0.0, abs=1e-9) and errs["zenith_error_deg"] == pytest.approx(0.0, abs=1e-6)
         assert errs["pitch_error_deg"] == pytest.approx(0.0, abs=1e-9)
         assert not np.allclose(rec.K_n[:2, 2], 0.0)
+
+
+def test_second_ground_truth_horizon_is_scored_only_where_a_record_has_one():
+    geo = camera.CameraGeometry.from_degrees(640, 480, 5.0, 2.0, 50.0)
+    shifted = camera.CameraGeometry.from_degrees(640, 480, 6.0, 2.0, 50.0)
+    with_b = E.record_from_camera("a", geo)
+    with_b.horizon_nonorthogonal = shifted.horizon
+    plain = E.record_from_camera("b", geo)
+    res = E.evaluate_predictions([prediction(geo), prediction(geo)], [with_b, plain])
+    # by hand: the vertical gap between the two horizons at the borders, over the height
+    gap = np.abs(camera.horizon_border_points_px(shifted.horizon, 640, 480)[:, 1]
+                 - camera.horizon_border_points_px(geo.horizon, 640, 480)[:, 1]).max() / 480
+    assert res.rows[0]["horizon_error_nonorthogonal"] == pytest.approx(gap) and gap > 0.01
+    assert res.rows[0]["horizon_error"] == pytest.approx(0.0, abs=1e-9)
+    assert "horizon_error_nonorthogonal" not in res.rows[1]
+    s = res.summary
+    assert s["horizon_auc_nonorthogonal"] == pytest.approx(1.0 - gap / 0.25, abs=1e-9)
+    assert "horizon_auc_nonorthogonal" not in E.evaluate_predictions([prediction(geo)], [plain]).summary

@@ -1,0 +1,131 @@
+"""Speed of the classical estimator beside lu-vp-detect on the 51 York Urban 640x480 photos.
+
+    PYTHONPATH=. .venv/bin/python bench/speed_vs_lu.py [--repeats 5] [--lu-python /tmp/luvenv/bin/python]
+        [--baseline-src DIR]
+
+Order A-B-A in one run: ours, lu-vp-detect (GT focal, its own LSD; in its venv, see
+``bench/bench_lu_vp.py``), ours again, so that a change of the machine's load shows as a difference
+between the two passes of ours. Per image the median of ``--repeats`` calls, then the median and
+90th percentile over the images, of the wall time and of the process CPU time (``time.process_time``,
+all threads of the process: on a shared machine it is the less load-dependent of the two). Ours
+is the whole ``classical.estimate`` on the decoded image (grayscale conversion and LSD included);
+lu's is its ``find_vps`` (LSD included). Decoding is not timed for either. With ``--baseline-src DIR`` (a folder holding another version's
+``ctrlc_core``, e.g. ``git archive <commit> ctrlc_core | tar -x -C DIR``) that version's
+``classical.estimate`` is timed too, in a subprocess of this Python, between lu and the second pass.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine, shared_data_dir  # noqa: E402
+
+from ctrlc_core import classical as C  # noqa: E402
+from ctrlc_core.data.formats import read_york_urban_csv  # noqa: E402
+from ctrlc_core.imageio import read_rgb  # noqa: E402
+
+LU_TIMER = r"""
+import json, sys, time
+import cv2, numpy as np
+from lu_vp_detect import VPDetection
+jobs = json.load(open(sys.argv[1]))
+out = []
+for job in jobs:
+    img = cv2.imread(job["path"], cv2.IMREAD_COLOR)
+    wall, cpu = [], []
+    for r in range(job["repeats"]):
+        det = VPDetection(length_thresh=30.0, principal_point=job["pp"], focal_length=job["focal"], seed=0)
+        t, c = time.perf_counter(), time.process_time()
+        det.find_vps(img)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    out.append([float(np.median(wall)), float(np.median(cpu))])
+json.dump(out, open(sys.argv[2], "w"))
+"""
+
+
+def time_ours(images: list, repeats: int) -> np.ndarray:
+    out = []
+    for img in images:
+        wall, cpu = [], []
+        for _ in range(repeats):
+            t, c = time.perf_counter(), time.process_time()
+            C.estimate(img, seed=0)
+            wall.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
+        out.append([np.median(wall), np.median(cpu)])
+    return np.array(out)
+
+
+OURS_TIMER = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[3])
+import numpy as np
+from ctrlc_core import classical as C
+from ctrlc_core.imageio import read_rgb
+jobs = json.load(open(sys.argv[1]))
+images = [read_rgb(j["path"]) for j in jobs]
+for img in images[:3]:
+    C.estimate(img, seed=0)
+out = []
+for img, job in zip(images, jobs):
+    wall, cpu = [], []
+    for r in range(job["repeats"]):
+        t, c = time.perf_counter(), time.process_time()
+        C.estimate(img, seed=0)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    out.append([float(np.median(wall)), float(np.median(cpu))])
+json.dump(out, open(sys.argv[2], "w"))
+"""
+
+
+def time_subprocess(python: str, script_text: str, jobs: list, *extra: str) -> np.ndarray:
+    with tempfile.TemporaryDirectory() as tmp:
+        script, inp, outp = Path(tmp) / "timer.py", Path(tmp) / "in.json", Path(tmp) / "out.json"
+        script.write_text(script_text)
+        inp.write_text(json.dumps(jobs))
+        subprocess.run([python, str(script), str(inp), str(outp), *extra], check=True)
+        return np.array(json.loads(outp.read_text()))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--lu-python", default="/tmp/luvenv/bin/python")
+    parser.add_argument("--baseline-src", type=Path, help="folder with another version's ctrlc_core to time beside")
+    args = parser.parse_args()
+    yud = read_york_urban_csv(shared_data_dir() / "yud_train" / "gt.csv")
+    if not Path(args.lu_python).exists():
+        raise SystemExit(f"{args.lu_python} not found: set up the lu-vp-detect venv (bench/bench_lu_vp.py)")
+    images = [read_rgb(r.image_path) for r in yud]
+    for img in images[:3]:  # warm-up (imports, first LSD)
+        C.estimate(img, seed=0)
+    jobs = [{"path": str(r.image_path), "focal": r.focal_px, "pp": [r.width / 2.0, r.height / 2.0], "repeats": args.repeats} for r in yud]
+    runs = [("ours (classical, nothing given), pass 1", time_ours(images, args.repeats)),
+            ("lu-vp-detect (GT focal)", time_subprocess(args.lu_python, LU_TIMER, jobs))]
+    if args.baseline_src:
+        runs.append((f"baseline estimator from {args.baseline_src}", time_subprocess(sys.executable, OURS_TIMER, jobs, str(args.baseline_src))))
+    runs.append(("ours (classical, nothing given), pass 2", time_ours(images, args.repeats)))
+    print(f"York Urban train (51 images, 640x480), {args.repeats} calls per image; {datetime.datetime.now():%Y-%m-%d %H:%M}")
+    print(f"machine: {machine()}")
+    print()
+    print("| method | wall ms median | wall ms p90 | CPU ms median | CPU ms p90 |")
+    print("|---|---|---|---|---|")
+    for name, t in runs:
+        ms = t * 1000
+        print(f"| {name} | {np.median(ms[:, 0]):.1f} | {np.percentile(ms[:, 0], 90):.1f} | {np.median(ms[:, 1]):.1f} | {np.percentile(ms[:, 1], 90):.1f} |")
+
+
+if __name__ == "__main__":
+    main()
