@@ -35,3 +35,42 @@ def median_time(fn, repeats: int, warmup: int = 2) -> float:
         fn()
         times.append(time.perf_counter() - t)
     return float(np.median(times))
+
+
+BASELINE_SCRIPT = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[3])
+import numpy as np
+from ctrlc_core import classical as C
+from ctrlc_core.imageio import read_rgb
+out = []
+for path in json.load(open(sys.argv[1])):
+    img = read_rgb(path)
+    t = time.perf_counter()
+    e = C.estimate(img, seed=int(sys.argv[4]))
+    dt = time.perf_counter() - t
+    out.append({"zenith_vp": e.zenith_vp.tolist(), "horizon": e.horizon.tolist(), "vfov": e.vfov, "pitch": e.pitch,
+                "roll": e.roll, "status": e.status, "time_s": dt})
+json.dump(out, open(sys.argv[2], "w"))
+"""
+
+
+def baseline_predictions(src: Path, paths: list, seed: int = 0) -> list:
+    """Run ANOTHER version's ``classical.estimate`` (a folder holding its ``ctrlc_core``, e.g.
+    ``git archive <commit> ctrlc_core | tar -x -C DIR``) on image files, in a subprocess of this
+    Python -> one dict per image (zenith_vp, horizon, vfov, pitch, roll, status, time_s), the
+    fields ``evaluate.image_errors`` reads, for a baseline scored in the same run."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        script, inp, outp = Path(tmp) / "baseline.py", Path(tmp) / "in.json", Path(tmp) / "out.json"
+        script.write_text(BASELINE_SCRIPT)
+        inp.write_text(json.dumps([str(p) for p in paths]))
+        subprocess.run([sys.executable, str(script), str(inp), str(outp), str(src), str(seed)], check=True)
+        out = json.loads(outp.read_text())
+    for d in out:
+        d["zenith_vp"], d["horizon"] = np.array(d["zenith_vp"]), np.array(d["horizon"])
+    return out

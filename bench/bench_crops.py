@@ -16,6 +16,7 @@ Methods, one run, the same records and scoring (``ctrlc_core.evaluate``), per MA
 
 * ours: ``classical.estimate`` with nothing given (LSD included in the time);
 * ours, true focal: ``classical.estimate(..., focal_px=f)`` (rotation only);
+* with ``--baseline-src DIR``: another version's estimator (``_common.baseline_predictions``);
 * lu-vp-detect given the true focal and the image centre (the crops' true principal point), in
   its own venv (set-up in ``bench/bench_lu_vp.py``); its FoV is the given one (error 0, not shown).
 
@@ -36,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, shared_data_dir  # noqa: E402
+from _common import baseline_predictions, machine, shared_data_dir  # noqa: E402
 from bench_lu_vp import lu_prediction, run_lu  # noqa: E402
 
 from ctrlc_core import classical as C  # noqa: E402
@@ -119,6 +120,7 @@ def main() -> None:
     parser.add_argument("--lu-python", default="/tmp/luvenv/bin/python")
     parser.add_argument("--no-lu", action="store_true")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--baseline-src", type=Path, help="folder with another version's ctrlc_core: its estimator beside ours")
     args = parser.parse_args()
     pano_dir = shared_data_dir() / "panoramas"
     if not (pano_dir / "MANIFEST.tsv").exists():
@@ -128,6 +130,12 @@ def main() -> None:
     results = {"ours": evaluate_method(lambda img, rec: C.estimate(img, seed=args.seed), records)}
     if hasattr(C, "estimate") and "focal_px" in C.estimate.__code__.co_varnames:
         results["ours, true focal"] = evaluate_method(lambda img, rec: C.estimate(img, seed=args.seed, focal_px=rec.focal_px), records)
+    if args.baseline_src:
+        preds = baseline_predictions(args.baseline_src, [r.image_path for r in records], args.seed)
+        res = E.evaluate_predictions(preds, records, [p["time_s"] for p in preds])
+        for row, rec in zip(res.rows, records):
+            row.update(scene=rec.meta["scene"], size=rec.meta["size"], image=str(rec.image_path), confidence=None)
+        results[f"baseline ({args.baseline_src.name})"] = res
     lu_cv = None
     if not args.no_lu:
         if not Path(args.lu_python).exists():

@@ -38,7 +38,7 @@ from types import SimpleNamespace
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, shared_data_dir  # noqa: E402
+from _common import baseline_predictions, machine, shared_data_dir  # noqa: E402
 
 from ctrlc_core import camera  # noqa: E402
 from ctrlc_core import classical as C  # noqa: E402
@@ -101,6 +101,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3, help="calls per image for each method; the median time is kept")
     parser.add_argument("--length-thresh", type=float, default=30.0, help="lu-vp-detect's minimum segment length (its default)")
+    parser.add_argument("--baseline-src", type=Path, help="folder with another version's ctrlc_core: its estimator beside ours (one call per image)")
     args = parser.parse_args()
     gt = shared_data_dir() / "yud_train" / "gt.csv"
     if not gt.exists():
@@ -114,6 +115,9 @@ def main() -> None:
     results = {"ours (classical, no K given)": ours}
     results["ours (classical, GT focal given)"] = E.evaluate_predictions(
         [C.estimate(rec.load_image(), seed=args.seed, focal_px=r.focal_px) for rec, r in zip(records, yud)], records)
+    if args.baseline_src:
+        preds = baseline_predictions(args.baseline_src, [r.image_path for r in yud], args.seed)
+        results[f"baseline ({args.baseline_src.name}, no K given)"] = E.evaluate_predictions(preds, records, [p["time_s"] for p in preds])
     for label, pp_of in (("centre pp", lambda r: [r.width / 2.0, r.height / 2.0]), ("GT pp", lambda r: [float(r.K[0, 2]), float(r.K[1, 2])])):
         jobs = [{"path": str(r.image_path), "focal": r.focal_px, "pp": pp_of(r), "seed": args.seed, "length_thresh": args.length_thresh, "repeats": args.repeats} for r in yud]
         lu = run_lu(args.lu_python, jobs)

@@ -15,7 +15,8 @@ Two questions, on the 51 training images:
    takes that label: the zenith, or one of the two horizontal VPs. Our zenith is compared with the
    label's zenith; our horizontal VPs are matched to the ground truth's two horizontal directions
    (``gt.csv``, our VPs back-projected with the TRUE intrinsics, the pairing with the larger summed
-   |cos|). Reported: the fraction of labelled LSD segments we give the same VP, another VP, or none.
+   |cos|). Reported: the fraction of labelled LSD segments we give the same VP, another VP, or none,
+   and how many of the segments we assign to a VP lie on a labelled segment at all.
 
 Labels: ``vp`` 1, 2, 3 = hvp1, zenith, hvp2 (the README); end points are MATLAB 1-based (minus 1).
 """
@@ -121,7 +122,7 @@ def main() -> None:
     len_all = defaultdict(float)
     len_cov = defaultdict(float)
     agree = defaultdict(lambda: defaultdict(int))
-    n_lsd = n_lsd_labelled = 0
+    n_lsd = n_lsd_labelled = n_assigned = n_assigned_labelled = 0
     for r in read_york_urban_csv(root / "gt.csv"):
         lab, role = labels.get(r.name, (np.zeros((0, 4)), np.zeros(0, int)))
         ls = L.extract_lines(read_rgb(r.image_path))
@@ -141,6 +142,8 @@ def main() -> None:
         n_lsd += len(ls)
         for j in range(len(ls)):
             hits = np.flatnonzero(on[:, j] & (own[:, j] >= 0.5))
+            n_assigned += int(est.assignment[j] >= 0)
+            n_assigned_labelled += int(est.assignment[j] >= 0 and len(hits) > 0)
             if len(hits) == 0:
                 continue
             n_lsd_labelled += 1
@@ -161,7 +164,8 @@ def main() -> None:
         lc, la = sum(len_cov[k] for k in keys), sum(len_all[k] for k in keys)
         print(f"| {key} | {n} | {a50} ({100 * a50 / n:.1f}%) | {a90} ({100 * a90 / n:.1f}%) | {100 * lc / la:.1f}% |")
     print()
-    print(f"LSD segments: {n_lsd}, of which {n_lsd_labelled} ({100 * n_lsd_labelled / n_lsd:.1f}%) lie on a labelled segment")
+    print(f"LSD segments: {n_lsd}, of which {n_lsd_labelled} ({100 * n_lsd_labelled / n_lsd:.1f}%) lie on a labelled segment; "
+          f"we assign {n_assigned} to a VP, of which {n_assigned_labelled} ({100 * n_assigned_labelled / max(n_assigned, 1):.1f}%) lie on a labelled segment")
     print()
     print("| label of the LSD segment | LSD segments | our assignment: same VP | another VP | none |")
     print("|---|---|---|---|---|")

@@ -34,27 +34,32 @@ def upright_estimate(lineset: L.LineSet, f_prior: float, params: ClassicalParams
 
 def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams,
                  rng: np.random.Generator, lineset: L.LineSet, messages: list, given: bool = False):
-    """Fallback without vertical support: the strongest pair of VPs that can be two horizontal
-    directions (their line within ``max_roll_deg`` of the image horizontal, the zenith they imply
-    within the roll / pitch prior). Its line is the horizon and the zenith is implied. The two
-    need not be orthogonal: horizontal lines of any two azimuths (ridges, shores, walls that are
-    not at right angles) have their VPs on the horizon, and orthogonality only serves to fix the
-    focal (``focal_from_profile``: resolved when they are orthogonal at one focal, else the prior
-    or the given focal). segs and lines (N, 3) the valid
+    """Fallback without vertical support: the pair of VPs that can be two horizontal directions
+    (their line within ``max_roll_deg`` of the image horizontal, the zenith they imply within the
+    roll / pitch prior): the strongest pair orthogonal (within the tolerance) at some focal of the
+    grid, else the strongest pair at all. Its line is the horizon and the zenith is implied. The
+    two need not be orthogonal: horizontal lines of any two azimuths (ridges, shores, walls that
+    are not at right angles) have their VPs on the horizon; orthogonality is preferred (Manhattan
+    evidence against clutter) and fixes the focal when it can (``focal_from_profile``, else the
+    prior or the given focal). segs and lines (N, 3) the valid
     segments, grid (G,) the normalized focals, f_prior the normalized prior focal (``given``: the
     known focal, ``grid`` its single value); appends to ``messages``. -> Estimate or None."""
     width, height = lineset.width, lineset.height
     found = horizontal_vps(segs, lines, None, np.ones(len(segs.w), bool), grid, params, rng)
+    sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))
     best = None
     for i in range(len(found)):
         for j in range(i + 1, len(found)):
             (vi, ii, si), (vj, ij, sj) = found[i], found[j]
-            if min(si, sj) < params.min_second_ratio * max(si, sj) or (best is not None and si + sj <= best[0]):
+            if min(si, sj) < params.min_second_ratio * max(si, sj):
                 continue
             h = camera.unit(np.cross(vi, vj))
             if np.degrees(np.arctan2(abs(h[0]), abs(h[1]))) > params.max_roll_deg:
                 continue
-            best = (si + sj, i, j, calibrated_cos(vi, vj, grid))
+            prof = calibrated_cos(vi, vj, grid)
+            key = (bool(prof.min() <= sin_tol), si + sj)  # an orthogonal pair first, then the strongest
+            if best is None or key > best[0]:
+                best = (key, i, j, prof)
     if best is None:
         return None
     _, i, j, prof = best
