@@ -53,18 +53,19 @@ jobs = json.load(open(sys.argv[1]))
 out = []
 for job in jobs:
     img = cv2.imread(job["path"], cv2.IMREAD_COLOR)
-    times = []
+    times, cpu = [], []
     for r in range(job["repeats"]):
         det = VPDetection(length_thresh=job["length_thresh"], principal_point=job["pp"], focal_length=job["focal"], seed=job["seed"])
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             v = np.asarray(det.find_vps(img), dtype=float).tolist()
         except Exception as err:  # e.g. too few segments; scored as an upright camera
             v = None
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         if r == 0:
             vps = v
-    out.append({"vps": vps, "time_s": float(np.median(times))})
+    out.append({"vps": vps, "time_s": float(np.median(times)), "cpu_s": float(np.median(cpu))})
 json.dump({"opencv": cv2.__version__, "results": out}, open(sys.argv[2], "w"))
 """
 

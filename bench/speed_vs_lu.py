@@ -29,29 +29,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, shared_data_dir  # noqa: E402
+from bench_lu_vp import run_lu  # noqa: E402
 
 from ctrlc_core import classical as C  # noqa: E402
 from ctrlc_core.data.formats import read_york_urban_csv  # noqa: E402
 from ctrlc_core.imageio import read_rgb  # noqa: E402
 
-LU_TIMER = r"""
-import json, sys, time
-import cv2, numpy as np
-from lu_vp_detect import VPDetection
-jobs = json.load(open(sys.argv[1]))
-out = []
-for job in jobs:
-    img = cv2.imread(job["path"], cv2.IMREAD_COLOR)
-    wall, cpu = [], []
-    for r in range(job["repeats"]):
-        det = VPDetection(length_thresh=30.0, principal_point=job["pp"], focal_length=job["focal"], seed=0)
-        t, c = time.perf_counter(), time.process_time()
-        det.find_vps(img)
-        wall.append(time.perf_counter() - t)
-        cpu.append(time.process_time() - c)
-    out.append([float(np.median(wall)), float(np.median(cpu))])
-json.dump(out, open(sys.argv[2], "w"))
-"""
 
 
 def time_ours(images: list, repeats: int) -> np.ndarray:
@@ -111,9 +94,11 @@ def main() -> None:
     images = [read_rgb(r.image_path) for r in yud]
     for img in images[:3]:  # warm-up (imports, first LSD)
         C.estimate(img, seed=0)
-    jobs = [{"path": str(r.image_path), "focal": r.focal_px, "pp": [r.width / 2.0, r.height / 2.0], "repeats": args.repeats} for r in yud]
-    runs = [("ours (classical, nothing given), pass 1", time_ours(images, args.repeats)),
-            ("lu-vp-detect (GT focal)", time_subprocess(args.lu_python, LU_TIMER, jobs))]
+    jobs = [{"path": str(r.image_path), "focal": r.focal_px, "pp": [r.width / 2.0, r.height / 2.0], "repeats": args.repeats,
+             "seed": 0, "length_thresh": 30.0} for r in yud]
+    runs = [("ours (classical, nothing given), pass 1", time_ours(images, args.repeats))]
+    lu = run_lu(args.lu_python, jobs)["results"]
+    runs.append(("lu-vp-detect (GT focal)", np.array([[x["time_s"], x["cpu_s"]] for x in lu])))
     if args.baseline_src:
         runs.append((f"baseline estimator from {args.baseline_src}", time_subprocess(sys.executable, OURS_TIMER, jobs, str(args.baseline_src))))
     runs.append(("ours (classical, nothing given), pass 2", time_ours(images, args.repeats)))
