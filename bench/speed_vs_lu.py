@@ -11,7 +11,9 @@ all threads of the process: on a shared machine it is the less load-dependent of
 is the whole ``classical.estimate`` on the decoded image (grayscale conversion and LSD included);
 lu's is its ``find_vps`` (LSD included). Decoding is not timed for either. With ``--baseline-src DIR`` (a folder holding another version's
 ``ctrlc_core``, e.g. ``git archive <commit> ctrlc_core | tar -x -C DIR``) that version's
-``classical.estimate`` is timed too, in a subprocess of this Python, between lu and the second pass.
+``classical.estimate`` is timed too, in a subprocess of this Python, between lu and the second pass,
+and then, in this process, the two versions' ``estimate_from_lines`` alone (same LSD segments),
+interleaved image by image, CPU time: the comparison least disturbed by the load.
 """
 
 from __future__ import annotations
@@ -82,6 +84,40 @@ def time_subprocess(python: str, script_text: str, jobs: list, *extra: str) -> n
         return np.array(json.loads(outp.read_text()))
 
 
+def load_as(name: str, src: Path):
+    """Import the package ``src/ctrlc_core`` under another top-level ``name`` (its imports are relative)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, src / "ctrlc_core" / "__init__.py",
+                                                  submodule_search_locations=[str(src / "ctrlc_core")])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def interleaved_estimator_cpu(src: Path, images: list, repeats: int) -> tuple[float, float]:
+    """Median CPU ms of this version's and ``src``'s ``estimate_from_lines`` on the same segments."""
+    import importlib
+
+    from ctrlc_core import lines as L
+
+    load_as("ctrlc_baseline", src)
+    base_c, base_l = importlib.import_module("ctrlc_baseline.classical"), importlib.import_module("ctrlc_baseline.lines")
+    ours, theirs = [], []
+    for img in images:
+        ls = L.extract_lines(img)
+        bls = base_l.LineSet.from_segments_px(ls.segments_px, ls.width, ls.height)
+        for _ in range(repeats):
+            c = time.process_time()
+            C.estimate_from_lines(ls, seed=0)
+            ours.append(time.process_time() - c)
+            c = time.process_time()
+            base_c.estimate_from_lines(bls, seed=0)
+            theirs.append(time.process_time() - c)
+    return float(np.median(ours) * 1000), float(np.median(theirs) * 1000)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -110,6 +146,9 @@ def main() -> None:
     for name, t in runs:
         ms = t * 1000
         print(f"| {name} | {np.median(ms[:, 0]):.1f} | {np.percentile(ms[:, 0], 90):.1f} | {np.median(ms[:, 1]):.1f} | {np.percentile(ms[:, 1], 90):.1f} |")
+    if args.baseline_src:
+        a, b = interleaved_estimator_cpu(args.baseline_src, images, args.repeats)
+        print(f"\nestimate_from_lines alone (LSD excluded), interleaved, CPU ms median: this version {a:.2f}, {args.baseline_src} {b:.2f}")
 
 
 if __name__ == "__main__":
