@@ -14,7 +14,8 @@ then run
 
 lu-vp-detect requires the focal length: it gets the GT focal (674.9 px), and either the image
 centre (what our estimator assumes) or the GT principal point as its principal point; both are
-reported. Our estimator gets neither. From lu's three orthogonal 3-D VP directions: the zenith is
+reported. Our estimator gets neither (and, in a second row, the GT focal alone:
+``classical.estimate(..., focal_px=f)``, rotation only, not timed). From lu's three orthogonal 3-D VP directions: the zenith is
 the one closest to the camera's vertical (largest |d_y|); the horizon is its polar under lu's
 intrinsics (the same line as the one through its two horizontal VPs, since its triple is exactly
 orthogonal); FoV is the GT one it was given (so its FoV error is 0 by construction and not shown).
@@ -37,7 +38,7 @@ from types import SimpleNamespace
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, shared_data_dir  # noqa: E402
+from _common import baseline_predictions, machine, shared_data_dir  # noqa: E402
 
 from ctrlc_core import camera  # noqa: E402
 from ctrlc_core import classical as C  # noqa: E402
@@ -52,21 +53,29 @@ jobs = json.load(open(sys.argv[1]))
 out = []
 for job in jobs:
     img = cv2.imread(job["path"], cv2.IMREAD_COLOR)
-    times = []
+    times, cpu = [], []
     for r in range(job["repeats"]):
         det = VPDetection(length_thresh=job["length_thresh"], principal_point=job["pp"], focal_length=job["focal"], seed=job["seed"])
-        t = time.perf_counter()
-        v = det.find_vps(img)
+        t, c = time.perf_counter(), time.process_time()
+        try:
+            v = np.asarray(det.find_vps(img), dtype=float).tolist()
+        except Exception as err:  # e.g. too few segments; scored as an upright camera
+            v = None
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         if r == 0:
             vps = v
-    out.append({"vps": np.asarray(vps, dtype=float).tolist(), "time_s": float(np.median(times))})
+    out.append({"vps": vps, "time_s": float(np.median(times)), "cpu_s": float(np.median(cpu))})
 json.dump({"opencv": cv2.__version__, "results": out}, open(sys.argv[2], "w"))
 """
 
 
 def lu_prediction(vps_dirs: np.ndarray, focal_px: float, pp_px, width: int, height: int, vfov: float):
-    """lu's (3, 3) unit directions (camera frame, x right, y down) -> our prediction fields."""
+    """lu's (3, 3) unit directions (camera frame, x right, y down) -> our prediction fields; None
+    (lu raised, e.g. with too few segments) -> an upright camera, as our estimator's fallback."""
+    status = "lu"
+    if vps_dirs is None or not np.isfinite(vps_dirs).all():
+        vps_dirs, status = np.eye(3), "lu_failed"
     d = np.asarray(vps_dirs, dtype=np.float64).reshape(3, 3)
     k_px = camera.intrinsics_px(focal_px, width, height, pp_px[0], pp_px[1])
     k_n = camera.normalization_matrix(width, height) @ k_px
@@ -75,7 +84,7 @@ def lu_prediction(vps_dirs: np.ndarray, focal_px: float, pp_px, width: int, heig
     horizon = camera.horizon_from_zenith_vp(zenith, k_n)
     up = camera.orient_up(z)
     pitch, roll = camera.pitch_roll_from_up(up)
-    return SimpleNamespace(zenith_vp=zenith, horizon=horizon, vfov=vfov, pitch=float(pitch), roll=float(roll), status="lu")
+    return SimpleNamespace(zenith_vp=zenith, horizon=horizon, vfov=vfov, pitch=float(pitch), roll=float(roll), status=status)
 
 
 def run_lu(lu_python: str, jobs: list) -> dict:
@@ -93,6 +102,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3, help="calls per image for each method; the median time is kept")
     parser.add_argument("--length-thresh", type=float, default=30.0, help="lu-vp-detect's minimum segment length (its default)")
+    parser.add_argument("--baseline-src", type=Path, help="folder with another version's ctrlc_core: its estimator beside ours (one call per image)")
     args = parser.parse_args()
     gt = shared_data_dir() / "yud_train" / "gt.csv"
     if not gt.exists():
@@ -104,6 +114,11 @@ def main() -> None:
 
     ours = E.evaluate(lambda img: C.estimate(img, seed=args.seed), records, repeats=args.repeats)
     results = {"ours (classical, no K given)": ours}
+    results["ours (classical, GT focal given)"] = E.evaluate_predictions(
+        [C.estimate(rec.load_image(), seed=args.seed, focal_px=r.focal_px) for rec, r in zip(records, yud)], records)
+    if args.baseline_src:
+        preds = baseline_predictions(args.baseline_src, [r.image_path for r in yud], args.seed)
+        results[f"baseline ({args.baseline_src.name}, no K given)"] = E.evaluate_predictions(preds, records, [p["time_s"] for p in preds])
     for label, pp_of in (("centre pp", lambda r: [r.width / 2.0, r.height / 2.0]), ("GT pp", lambda r: [float(r.K[0, 2]), float(r.K[1, 2])])):
         jobs = [{"path": str(r.image_path), "focal": r.focal_px, "pp": pp_of(r), "seed": args.seed, "length_thresh": args.length_thresh, "repeats": args.repeats} for r in yud]
         lu = run_lu(args.lu_python, jobs)
@@ -114,13 +129,15 @@ def main() -> None:
     print(f"York Urban train (51 images, 640x480); seed {args.seed}; {datetime.datetime.now():%Y-%m-%d %H:%M}")
     print(f"machine: {machine()}; lu-vp-detect venv OpenCV {lu_cv}")
     print()
-    print("| method | horizon AUC % | zenith ° mean / median | up ° mean / median | pitch ° mean / median | roll ° mean / median | ms / image (median) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| method | horizon AUC % (a) plane orthogonal to the gt.csv zenith | (b) line through the gt_nonorthogonal.csv horizontal VPs | "
+          "zenith ° mean / median | up ° mean / median | pitch ° mean / median | roll ° mean / median | ms / image (median) |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, res in results.items():
         s = res.summary
         mm = lambda k: f"{s[k]['mean']:.2f} / {s[k]['median']:.2f}"  # noqa: E731
-        print(f"| {name} | {s['horizon_auc'] * 100:.2f} | {mm('zenith_error_deg')} | {mm('up_error_deg')} | {mm('pitch_error_deg')} | "
-              f"{mm('roll_error_deg')} | {s['time_s']['median'] * 1000:.1f} |")
+        t = s["time_s"]["median"] * 1000
+        print(f"| {name} | {s['horizon_auc'] * 100:.2f} | {s.get('horizon_auc_nonorthogonal', float('nan')) * 100:.2f} | {mm('zenith_error_deg')} | "
+              f"{mm('up_error_deg')} | {mm('pitch_error_deg')} | {mm('roll_error_deg')} | {'not timed' if t != t else f'{t:.1f}'} |")
     s = ours.summary
     print(f"\nours: FoV error mean {s['fov_error_deg']['mean']:.2f}°, median {s['fov_error_deg']['median']:.2f}° (lu was given the GT focal); status {s['status']}")
 

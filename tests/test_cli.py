@@ -10,9 +10,6 @@ import pytest
 import torch
 
 from apps import cli
-from ctrlc_core import calibrate as C
-from ctrlc_core import imageio as IO
-from ctrlc_core import preprocess as P
 from ctrlc_core.model import checkpoint as CK
 from ctrlc_core.demo_scene import load_demo_scene
 from ctrlc_core.model import CTRLC, get_config

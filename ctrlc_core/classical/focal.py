@@ -66,16 +66,18 @@ def consistent_interval(profile: np.ndarray, sin_tol: float):
     return lo, hi
 
 
-def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: ClassicalParams):
-    """-> (focal_n, source "manhattan" | "prior", (lo, hi) grid interval of the consistent focals or None).
+def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: ClassicalParams, given: bool = False):
+    """-> (focal_n, source "manhattan" | "prior" | "given", (lo, hi) grid interval of the consistent focals or None).
 
     Consistent: the best orthogonality is within ``orthogonality_tol_deg``. Resolved: the focals
     whose orthogonality is within ``focal_resolve_deg`` of the best form a bounded interval no
     wider than the ratio ``focal_ratio_max``; otherwise the prior, clipped to the consistent interval.
+    ``given``: the focal is known (``f_prior`` is it, ``grid`` its single value): returned as it
+    is, with the interval (0, 0) when the VPs are orthogonal at it, else None.
     """
-    if profile is None:
-        return f_prior, "prior", None
-    iv = consistent_interval(profile, np.sin(np.radians(params.orthogonality_tol_deg)))
+    iv = None if profile is None else consistent_interval(profile, np.sin(np.radians(params.orthogonality_tol_deg)))
+    if given:
+        return f_prior, "given", iv
     if iv is None:
         return f_prior, "prior", None
     best_deg = float(np.degrees(np.arcsin(min(1.0, profile.min()))))
@@ -106,3 +108,4 @@ def orthogonality_deg(points: np.ndarray, focal_n: float) -> float:
     """Largest deviation from 90° in degrees among the pairwise 3-D angles of the VPs (P, 3),
     P >= 2, at the normalized focal ``focal_n``."""
     return float(np.degrees(np.arcsin(min(1.0, focal_profile(points, np.array([focal_n]))[0]))))
+
