@@ -86,13 +86,22 @@ class PseudoVPTrace:
        ``candidate_valid`` (K,) false where the two lines coincide; ``candidate_at_infinity`` (K,).
     2. ``horizon_distance`` (K,) d(horizon, candidate) and ``near_horizon`` (K,) <= δ.
     3. ``support`` (K,) m_i, the summed length of candidate i's inlier lines (0 if not near the
-       horizon) and ``inlier_count`` (K,). Inliers are lines with d(l, v_i) <= ``inlier_threshold``.
+       horizon) and ``inlier_count`` (K,). Inliers are valid lines with d(l, v_i) <=
+       ``inlier_threshold``. ``near_inliers`` (N, K_near) holds the inlier set of every candidate
+       near the horizon, one column per entry of ``near_index`` (K_near,) = the candidates with
+       ``near_horizon``, in order; :meth:`candidate_inliers` gives any candidate's set.
     4. ``first_index`` (-1 if none), ``first_vp`` (3,) (NaN if none) and ``first_inliers`` (N,).
-    5. ``removed`` (N,): the lines taken out before the second search (= first inliers).
-    6. ``second_support`` (K,) m_i over the remaining lines, with candidates built from a removed
-       line excluded; ``second_index``, ``second_vp``, ``second_inliers`` (N,).
+    5. ``removed`` (N,): the lines taken out before the second search (= first inliers);
+       ``second_excluded`` (K,): the candidates built from a removed line, which the second search
+       skips (it also skips every candidate not near the horizon).
+    6. ``second_support`` (K,) m_i and ``second_inlier_count`` (K,) over the remaining lines (0 for
+       excluded candidates and those not near the horizon); ``second_index``, ``second_vp``,
+       ``second_inliers`` (N,).
     7. ``zenith_distance`` (N,), ``zenith_labels`` (N,) c^z, ``horizontal_distance`` (N,) min over
        the found VPs, ``horizontal_labels`` (N,) c^h; ``zenith_ignore`` / ``horizontal_ignore``.
+
+    ``segments`` (N, 4) ``[x0, y0, x1, y1]`` normalized: the segments the lines came from, when the
+    caller gave them (else None), so that a viewer needs nothing beside the trace.
 
     ``status`` is ``"ok"`` (two VPs), ``"one_vp"``, ``"too_few_lines"``, ``"no_candidates"`` or
     ``"no_candidate_near_horizon"``; ``messages`` says in words what happened.
@@ -126,6 +135,11 @@ class PseudoVPTrace:
     horizontal_labels: np.ndarray
     status: str
     messages: list = field(default_factory=list)
+    near_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    near_inliers: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+    second_excluded: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    second_inlier_count: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    segments: np.ndarray | None = None
 
     STAGES = (
         ("candidates", "1. candidates", "intersections of random line pairs"),
@@ -142,6 +156,22 @@ class PseudoVPTrace:
         """(M, 3) the pseudo horizontal VPs found, M in {0, 1, 2}."""
         vps = [v for v, i in ((self.first_vp, self.first_index), (self.second_vp, self.second_index)) if i >= 0]
         return np.array(vps).reshape(-1, 3)
+
+    def candidate_inliers(self, index: int) -> np.ndarray:
+        """(N,) bool: the inlier lines of candidate ``index`` (d(l, v) <= the inlier threshold,
+        valid lines only), for any candidate: stored for those near the horizon, recomputed (one
+        (N,) product) for the others; none for a degenerate candidate."""
+        index = int(index)
+        if not 0 <= index < len(self.candidates):
+            raise IndexError(f"candidate {index} out of range (0..{len(self.candidates) - 1})")
+        col = np.searchsorted(self.near_index, index)
+        if col < len(self.near_index) and self.near_index[col] == index:
+            return self.near_inliers[:, col].copy()
+        if not self.candidate_valid[index]:
+            return np.zeros(len(self.lines), dtype=bool)
+        safe = np.where(self.valid[:, None], np.nan_to_num(self.lines), 0.0)
+        d = point_line_distance(safe, self.candidates[index])[:, 0]
+        return self.valid & (d <= self.params["inlier_threshold"])
 
     @property
     def zenith_ignore(self) -> np.ndarray:
@@ -216,6 +246,7 @@ def trace_labels(
     positive: float = POSITIVE_THRESHOLD,
     negative: float = NEGATIVE_THRESHOLD,
     focal_n: float | None = None,
+    segments: np.ndarray | None = None,
 ) -> PseudoVPTrace:
     """The label pipeline of §3.3 for one image with known zenith VP and horizon.
 
@@ -229,21 +260,30 @@ def trace_labels(
     2.5° of its horizon by this measure (max 2.499°), but only 84% by the uncalibrated d(h, v).
     Without it the test uses d(h, v) in normalized coordinates. Inliers and labels always use
     d(l, v) in normalized coordinates, as the official loss does.
+
+    ``segments`` (N, 4), optional: the normalized segments of the lines, kept in the trace.
+
+    Raises ValueError when ``lengths`` (or ``segments``) does not have one entry per line. Lines
+    with a NaN, infinite, zero or negative length are invalid, like NaN or zero lines.
     """
     lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
     n = len(lines)
-    lengths = np.nan_to_num(np.asarray(lengths, dtype=np.float64).reshape(-1)[:n])
-    if len(lengths) != n:
-        raise ValueError(f"lengths has {len(lengths)} entries for {n} lines")
+    lengths = np.asarray(lengths, dtype=np.float64)
+    if lengths.shape != (n,):
+        raise ValueError(f"lengths must have shape ({n},), one per line; got {lengths.shape}")
+    if segments is not None:
+        segments = np.asarray(segments, dtype=np.float64)
+        if segments.shape != (n, 4):
+            raise ValueError(f"segments must have shape ({n}, 4), one per line; got {segments.shape}")
     zenith_vp = np.asarray(zenith_vp, dtype=np.float64).reshape(3)
     horizon = np.asarray(horizon, dtype=np.float64).reshape(3)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     params = dict(num_pairs=num_pairs, focal_n=focal_n, horizon_threshold=horizon_threshold, inlier_threshold=inlier_threshold, positive=positive, negative=negative)
     messages: list[str] = []
 
-    valid = valid_lines_mask(lines) & (lengths > 0)
+    valid = valid_lines_mask(lines) & np.isfinite(lengths) & (lengths > 0)
     if (~valid).any():
-        messages.append(f"{int((~valid).sum())} NaN or zero-length lines ignored")
+        messages.append(f"{int((~valid).sum())} NaN, zero or non-finite-length lines ignored")
     safe_lines = np.where(valid[:, None], camera.unit(np.nan_to_num(lines)), 0.0)
     safe_lengths = np.where(valid, lengths, 0.0)
 
@@ -273,8 +313,7 @@ def trace_labels(
         dist_near[~valid] = np.inf  # zero rows would otherwise be at distance 0
     inliers_near = dist_near <= inlier_threshold
     inliers_f = inliers_near.astype(np.float64)  # once, so both supports are BLAS products
-    support[near_idx] = safe_lengths @ inliers_f
-    inlier_count[near_idx] = valid.astype(np.float64) @ inliers_f
+    support[near_idx], inlier_count[near_idx] = np.stack([safe_lengths, valid.astype(np.float64)]) @ inliers_f
 
     # 4. first VP
     first_index, first_vp, first_inliers = -1, np.full(3, np.nan), np.zeros(n, dtype=bool)
@@ -284,12 +323,15 @@ def trace_labels(
 
     # 5. remove its lines; 6. second VP over the remaining lines
     removed = first_inliers.copy()
+    second_excluded = (removed[pairs[:, 0]] | removed[pairs[:, 1]]) if len(pairs) else np.zeros(0, dtype=bool)
     second_support = np.zeros(k)
+    second_inlier_count = np.zeros(k, dtype=np.int64)
     second_index, second_vp, second_inliers = -1, np.full(3, np.nan), np.zeros(n, dtype=bool)
     if first_index >= 0:
         keep = valid & ~removed
-        usable = ~(removed[pairs[near_idx, 0]] | removed[pairs[near_idx, 1]])
-        second_support[near_idx] = np.where(usable, (safe_lengths * keep) @ inliers_f, 0.0)
+        usable = ~second_excluded[near_idx]
+        m2, c2 = np.where(usable, np.stack([safe_lengths * keep, keep.astype(np.float64)]) @ inliers_f, 0.0)
+        second_support[near_idx], second_inlier_count[near_idx] = m2, c2
         if second_support[near_idx].max() > 0:
             col = _best_column(second_support[near_idx], safe_lengths * keep, dist_near, inliers_near)
             second_index, second_vp = int(near_idx[col]), candidates[near_idx[col]]
@@ -334,7 +376,8 @@ def trace_labels(
         second_support=second_support, second_index=second_index, second_vp=second_vp, second_inliers=second_inliers,
         zenith_distance=zenith_distance, zenith_labels=zenith_labels,
         horizontal_distance=horizontal_distance, horizontal_labels=horizontal_labels,
-        status=status, messages=messages,
+        status=status, messages=messages, near_index=near_idx, near_inliers=inliers_near,
+        second_excluded=second_excluded, second_inlier_count=second_inlier_count, segments=segments,
     )
 
 

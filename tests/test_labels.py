@@ -216,3 +216,69 @@ def test_zenith_at_infinity_labels_vertical_lines():
     tr = LB.trace_labels(L.segments_to_lines(segs), L.segment_lengths(segs), cam.zenith_vp, cam.horizon)
     assert np.all(tr.zenith_labels[:30] == 1) and np.all(tr.zenith_labels[30:] != 1)
     assert np.all(np.isfinite(tr.zenith_distance))
+
+
+def test_lengths_of_the_wrong_shape_are_refused():
+    """A lengths array with more (or fewer) entries than lines used to be cut silently."""
+    cam, _, segs, _ = _scene(seed=6, n_each=20, n_clutter=5)
+    lines, lengths = L.segments_to_lines(segs), L.segment_lengths(segs)
+    for bad in (np.append(lengths, 1.0), lengths[:-1], lengths[:, None]):
+        with pytest.raises(ValueError, match="lengths must have shape"):
+            LB.trace_labels(lines, bad, cam.zenith_vp, cam.horizon)
+    with pytest.raises(ValueError, match="segments must have shape"):
+        LB.trace_labels(lines, lengths, cam.zenith_vp, cam.horizon, segments=segs[:-1])
+
+
+def test_infinite_lengths_are_invalid_like_nan_lines():
+    """An infinite length used to count as a weight (it won every support); now the line is
+    invalid: labelled -1, in no pair, in no inlier set, and the VPs are those without it."""
+    cam, hvps, segs, _ = _scene(seed=7, n_each=40, n_clutter=10)
+    lines, lengths = L.segments_to_lines(segs), L.segment_lengths(segs)
+    bad = lengths.copy()
+    bad[[3, 50]] = [np.inf, -np.inf]
+    tr = LB.trace_labels(lines, bad, cam.zenith_vp, cam.horizon, seed=1)
+    assert not tr.valid[3] and not tr.valid[50] and tr.valid.sum() == len(lines) - 2
+    assert tr.zenith_labels[3] == tr.horizontal_labels[3] == LB.IGNORE
+    assert not np.isin(tr.pair_index, [3, 50]).any()
+    assert not tr.near_inliers[[3, 50]].any() and not tr.first_inliers[[3, 50]].any()
+    assert np.isfinite(tr.support).all() and np.isfinite(tr.second_support).all()
+    # the same as dropping the two lines by hand (same valid-index order -> same pairs)
+    nan_lines = lines.copy()
+    nan_lines[[3, 50]] = np.nan
+    ref = LB.trace_labels(nan_lines, lengths, cam.zenith_vp, cam.horizon, seed=1)
+    np.testing.assert_array_equal(tr.pair_index, ref.pair_index)
+    assert (tr.first_index, tr.second_index) == (ref.first_index, ref.second_index)
+
+
+def test_trace_keeps_each_candidates_inliers_and_the_second_pass():
+    """The additions for the label stepper, against a direct computation from the definitions."""
+    cam, _, segs, _ = _scene(seed=8, n_each=40, n_clutter=20)
+    lines, lengths = L.segments_to_lines(segs), L.segment_lengths(segs)
+    lines[5] = np.nan  # an invalid line must be in no inlier set
+    tr = LB.trace_labels(lines, lengths, cam.zenith_vp, cam.horizon, num_pairs=400, seed=3, segments=segs)
+    assert tr.status == "ok"
+    np.testing.assert_array_equal(tr.segments, segs)
+    np.testing.assert_array_equal(tr.near_index, np.flatnonzero(tr.near_horizon))
+    thr = tr.params["inlier_threshold"]
+    unit_lines = lines / np.linalg.norm(lines, axis=1, keepdims=True)
+    for k in range(len(tr.candidates)):
+        v = tr.candidates[k]
+        expected = np.abs(unit_lines @ v) / np.linalg.norm(v) <= thr if tr.candidate_valid[k] else np.zeros(len(lines), bool)
+        expected &= tr.valid
+        inl = tr.candidate_inliers(k)
+        np.testing.assert_array_equal(inl, expected)
+        if tr.near_horizon[k]:
+            assert tr.inlier_count[k] == expected.sum()
+            assert tr.support[k] == pytest.approx(lengths[expected].sum())
+    i, j = tr.pair_index.T
+    np.testing.assert_array_equal(tr.second_excluded, tr.removed[i] | tr.removed[j])
+    keep = tr.valid & ~tr.removed
+    for k in np.flatnonzero(tr.near_horizon):
+        inl = tr.candidate_inliers(k) & keep
+        want = 0 if tr.second_excluded[k] else inl.sum()
+        assert tr.second_inlier_count[k] == want
+        assert tr.second_support[k] == pytest.approx(0.0 if tr.second_excluded[k] else lengths[inl].sum())
+    assert not tr.near_horizon[~tr.near_horizon].any() and (tr.second_inlier_count[~tr.near_horizon] == 0).all()
+    assert tr.second_inlier_count[tr.second_index] == tr.second_inliers.sum()
+    with pytest.raises(IndexError):
+        tr.candidate_inliers(len(tr.candidates))
