@@ -243,6 +243,14 @@ def horizon_from_zenith_vp(zenith_vp: np.ndarray, K: np.ndarray) -> np.ndarray:
     return unit(np.asarray(zenith_vp, dtype=np.float64) @ omega.T)
 
 
+def vp_directions(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(..., 3) homogeneous normalized points (VPs, may be at infinity) and (3, 3) normalized
+    intrinsics -> (..., 3) unit 3-D directions ``K^-1 v`` in the camera frame: the points on the
+    Gaussian sphere. A VP fixes its direction up to sign; the one returned looks forward (z >= 0)."""
+    d = unit(np.asarray(points, dtype=np.float64) @ np.linalg.inv(np.asarray(K, dtype=np.float64)).T)
+    return d * np.where(d[..., 2:3] < 0.0, -1.0, 1.0)
+
+
 def pitch_roll_from_zenith_vp(zenith_vp: np.ndarray, vfov: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
     """Predicted zenith VP (normalized, homogeneous) plus vertical FoV (rad) -> (pitch, roll)."""
     return pitch_roll_from_up(up_from_zenith_vp(zenith_vp, focal_normalized_from_vfov(vfov, width, height)))

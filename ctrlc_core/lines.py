@@ -114,6 +114,37 @@ def segments_to_lines(segs: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(lines), lines, 0.0)
 
 
+def line_image_crossings_px(lines: np.ndarray, width: float, height: float) -> np.ndarray:
+    """(N, 3) normalized lines -> (N, 2, 2) pixel end points of each line's chord through the image
+    rectangle [0, W] x [0, H] (the whole line drawn across the image). NaN rows for lines that
+    miss the image, and for zero or non-finite lines."""
+    lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
+    # l_n . p_n = 0 with p_n = N p_px  =>  (N^T l_n) . p_px = 0
+    a, b, c = (lines @ camera.normalization_matrix(width, height)).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # crossings with x = 0, x = W (solve for y) and y = 0, y = H (solve for x)
+        ys = np.stack([-c / b, -(c + a * width) / b], axis=1)
+        xs = np.stack([-c / a, -(c + b * height) / a], axis=1)
+    pts = np.concatenate([
+        np.stack([np.broadcast_to([0.0, width], ys.shape), ys], axis=-1),
+        np.stack([xs, np.broadcast_to([0.0, height], xs.shape)], axis=-1),
+    ], axis=1)  # (N, 4, 2)
+    tol = 1e-9 * max(width, height)
+    inside = np.all(np.isfinite(pts), axis=-1) & (pts[..., 0] >= -tol) & (pts[..., 0] <= width + tol) \
+        & (pts[..., 1] >= -tol) & (pts[..., 1] <= height + tol)
+    # the chord's ends: the two inside crossings farthest apart along the line direction (b, -a)
+    t = pts @ np.stack([b, -a], axis=1)[:, :, None]  # (N, 4, 1)
+    t = np.where(inside, t[..., 0], np.nan)
+    out = np.full((len(lines), 2, 2), np.nan)
+    ok = np.sum(inside, axis=1) >= 2
+    if ok.any():
+        rows = np.flatnonzero(ok)
+        lo, hi = np.nanargmin(t[rows], axis=1), np.nanargmax(t[rows], axis=1)
+        out[rows, 0], out[rows, 1] = pts[rows, lo], pts[rows, hi]
+        out[rows[lo == hi]] = np.nan  # touches a corner only
+    return out
+
+
 def structure_tensor(lines: np.ndarray, order: str = "paper") -> np.ndarray:
     """(..., 3) lines (a, b, c) -> (..., 6) entries of the symmetric tensor l lᵀ.
 

@@ -122,3 +122,18 @@ def test_york_urban_horizon_from_zenith_matches_horizontal_vps(yud_dir):
         # and the zenith direction is recovered from its VP
         assert abs(abs(rec.direction_from_point(rec.zenith_vp) @ rec.zenith_dir) - 1.0) < 1e-12
     assert worst_px < 0.05
+
+
+def test_vp_directions_are_the_world_axes_seen_from_the_camera():
+    """The true horizontal VPs of a rendered scene are K_n R e_x and K_n R e_z: their directions
+    must be ±R e_x, ±R e_z (the renderer's own rotation), pointing forward."""
+    from ctrlc_core.data.synthetic import render_scene
+
+    scene = render_scene(seed=3, width=96, height=64, pitch=0.2, roll=-0.1, vfov=1.0, yaw=0.7)
+    k_n = camera.intrinsics_normalized(scene.camera.focal_n)
+    dirs = camera.vp_directions(scene.horizontal_vps, k_n)
+    for d, axis in zip(dirs, (scene.R[:, 0], scene.R[:, 2])):
+        assert d[2] >= 0 and np.linalg.norm(d) == pytest.approx(1.0)
+        assert abs(d @ axis) == pytest.approx(1.0, abs=1e-9)
+    # a VP at infinity keeps its direction in the image plane
+    np.testing.assert_allclose(camera.vp_directions(np.array([0.6, 0.8, 0.0]), k_n), [0.6, 0.8, 0.0], atol=1e-12)

@@ -109,3 +109,25 @@ def test_lsd_scale_parameter_changes_detection():
     coarse = L.detect_segments_px(img, lsd_scale=0.5)
     assert len(fine) >= 4 and len(coarse) >= 4
     assert not (len(fine) == len(coarse) and np.allclose(fine, coarse))
+
+
+def test_line_image_crossings_are_the_chord_through_the_image():
+    """Against a brute force: walk along each line in fine steps and keep the points inside."""
+    w, h = 320, 200
+    rng = np.random.default_rng(0)
+    segs_px = np.concatenate([rng.uniform(-100, 400, (40, 4)), [[10, 0, 10, 50], [0, 20, 5, 20], [-50, -50, -60, -40]]])
+    ls = L.LineSet.from_segments_px(segs_px, w, h)
+    got = L.line_image_crossings_px(ls.lines, w, h)
+    for seg, chord in zip(segs_px, got):
+        p0, d = seg[:2], (seg[2:] - seg[:2]) / np.linalg.norm(seg[2:] - seg[:2])
+        t = np.linspace(-2000, 2000, 400001)
+        pts = p0 + t[:, None] * d
+        inside = pts[(pts[:, 0] >= 0) & (pts[:, 0] <= w) & (pts[:, 1] >= 0) & (pts[:, 1] <= h)]
+        if len(inside) < 2:
+            assert np.isnan(chord).all()
+            continue
+        ends = inside[[0, -1]]
+        if np.linalg.norm(chord[0] - ends[0]) > np.linalg.norm(chord[0] - ends[1]):
+            ends = ends[::-1]
+        np.testing.assert_allclose(chord, ends, atol=0.02)
+    assert np.isnan(got[-1]).all()  # y = -x - 100 misses the image
