@@ -374,13 +374,14 @@ class CameraGeometry:
 
 
 def vp_to_pixels(vp: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
-    """(3,) homogeneous normalized VP -> (point_px (2,), direction_px (2,)).
+    """(..., 3) homogeneous normalized VPs -> (point_px (..., 2), direction_px (..., 2)).
 
     ``point_px`` is NaN when the VP is at infinity; ``direction_px`` is the unit image direction
     from the principal point towards the VP (for a VP at infinity its sign is arbitrary).
     """
-    v = np.asarray(vp, dtype=np.float64).reshape(3)
+    v = np.asarray(vp, dtype=np.float64)
     point = dehomogenize(v)
-    point_px = normalized_to_pixels(point, width, height) if np.all(np.isfinite(point)) else np.full(2, np.nan)
-    direction = v[:2] * (np.sign(v[2]) if abs(v[2]) > 1e-9 else 1.0)
+    finite = np.all(np.isfinite(point), axis=-1, keepdims=True)
+    point_px = np.where(finite, normalized_to_pixels(np.where(finite, point, 0.0), width, height), np.nan)
+    direction = v[..., :2] * np.where(np.abs(v[..., 2:3]) > 1e-9, np.sign(v[..., 2:3]), 1.0)
     return point_px, unit(direction)

@@ -1,5 +1,9 @@
 """The one place where label classes and their colours are named (RGB, 0-255)."""
 
+from __future__ import annotations
+
+import numpy as np
+
 ZENITH = (66, 135, 245)  # lines converging to the zenith VP
 HORIZONTAL_1 = (245, 130, 48)  # lines of the first pseudo horizontal VP
 HORIZONTAL_2 = (60, 200, 90)  # lines of the second pseudo horizontal VP
@@ -8,3 +12,43 @@ NEGATIVE = (150, 150, 150)  # negative for both classifiers
 IGNORED = (230, 60, 200)  # inside the ignore band of a classifier
 HORIZON = (255, 40, 40)
 ZENITH_DIRECTION = (40, 220, 255)
+TRUTH = (255, 255, 255)  # ground-truth markers beside estimates (true VPs, GT horizon)
+PREDICTION = (255, 230, 0)  # a network prediction drawn against the ground truth
+REJECTED = (90, 90, 90)  # greyed-out items: rejected candidates, removed lines
+
+# Line classes (class ids of the Rerun AnnotationContext; 0 is left unused):
+# id -> (name, colour). ``line_classes`` assigns them with one priority order.
+VERTICAL_ID, HORIZONTAL_ID, HORIZONTAL_1_ID, HORIZONTAL_2_ID, NEITHER_ID, IGNORED_ID = 1, 2, 3, 4, 5, 6
+LINE_CLASSES = {
+    VERTICAL_ID: ("vertical (zenith VP)", ZENITH),
+    HORIZONTAL_ID: ("horizontal", HORIZONTAL),
+    HORIZONTAL_1_ID: ("horizontal, VP 1", HORIZONTAL_1),
+    HORIZONTAL_2_ID: ("horizontal, VP 2", HORIZONTAL_2),
+    NEITHER_ID: ("neither", NEGATIVE),
+    IGNORED_ID: ("ignored (between δ0 and δ1)", IGNORED),
+}
+_CLASS_RGB = np.zeros((max(LINE_CLASSES) + 1, 3), np.uint8)
+for _id, (_name, _rgb) in LINE_CLASSES.items():
+    _CLASS_RGB[_id] = _rgb
+
+
+def line_classes(zenith_labels: np.ndarray, horizontal_labels: np.ndarray, first_inliers=None, second_inliers=None) -> np.ndarray:
+    """(N,) labels in {1, 0, -1} -> (N,) uint16 class ids of ``LINE_CLASSES``. Positives win over
+    ignored, ignored over negative; a line positive for both classes is vertical; horizontal
+    positives among ``first_inliers`` / ``second_inliers`` get the VP 1 / VP 2 class."""
+    zenith_labels, horizontal_labels = np.asarray(zenith_labels), np.asarray(horizontal_labels)
+    out = np.full(len(zenith_labels), NEITHER_ID, np.uint16)
+    out[(zenith_labels == -1) | (horizontal_labels == -1)] = IGNORED_ID
+    h_pos = horizontal_labels == 1
+    out[h_pos] = HORIZONTAL_ID
+    if first_inliers is not None:
+        out[h_pos & np.asarray(first_inliers, bool)] = HORIZONTAL_1_ID
+    if second_inliers is not None:
+        out[h_pos & np.asarray(second_inliers, bool)] = HORIZONTAL_2_ID
+    out[zenith_labels == 1] = VERTICAL_ID
+    return out
+
+
+def class_colors(class_ids: np.ndarray) -> np.ndarray:
+    """(N,) class ids -> (N, 3) uint8 RGB."""
+    return _CLASS_RGB[np.asarray(class_ids, np.intp)]

@@ -13,19 +13,10 @@ def _bgr(rgb):
 
 
 def line_label_colors(zenith_labels: np.ndarray, horizontal_labels: np.ndarray, first_inliers=None, second_inliers=None) -> np.ndarray:
-    """(N,) labels in {1, 0, -1} -> (N, 3) uint8 RGB colours. Positives win over ignored,
-    ignored over negative; a line positive for both classes is drawn as zenith."""
-    n = len(zenith_labels)
-    out = np.tile(np.array(colors.NEGATIVE, np.uint8), (n, 1))
-    out[(zenith_labels == -1) | (horizontal_labels == -1)] = colors.IGNORED
-    h_pos = horizontal_labels == 1
-    out[h_pos] = colors.HORIZONTAL
-    if first_inliers is not None:
-        out[h_pos & first_inliers] = colors.HORIZONTAL_1
-    if second_inliers is not None:
-        out[h_pos & second_inliers] = colors.HORIZONTAL_2
-    out[zenith_labels == 1] = colors.ZENITH
-    return out
+    """(N,) labels in {1, 0, -1} -> (N, 3) uint8 RGB colours of their class
+    (:func:`colors.line_classes`: positives win over ignored, ignored over negative; a line
+    positive for both classes is drawn as zenith)."""
+    return colors.class_colors(colors.line_classes(zenith_labels, horizontal_labels, first_inliers, second_inliers))
 
 
 def draw_segments(image_rgb: np.ndarray, segments_px: np.ndarray, rgb: np.ndarray, thickness: int = 2) -> np.ndarray:

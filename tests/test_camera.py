@@ -137,3 +137,18 @@ def test_vp_directions_are_the_world_axes_seen_from_the_camera():
         assert abs(d @ axis) == pytest.approx(1.0, abs=1e-9)
     # a VP at infinity keeps its direction in the image plane
     np.testing.assert_allclose(camera.vp_directions(np.array([0.6, 0.8, 0.0]), k_n), [0.6, 0.8, 0.0], atol=1e-12)
+
+
+def test_vp_to_pixels_broadcasts_like_one_vp_at_a_time():
+    rng = np.random.default_rng(1)
+    vps = np.concatenate([rng.normal(size=(20, 3)), [[1.0, 2.0, 0.0], [0.0, 0.0, 1.0], [0.2, 0.1, -1e-12]]])
+    points, dirs = camera.vp_to_pixels(vps.reshape(23, 1, 3), 640, 480)
+    assert points.shape == dirs.shape == (23, 1, 2)
+    for v, p, d in zip(vps, points[:, 0], dirs[:, 0]):
+        # by hand: x_px = x_n / s + W/2 with s = 2 / min(W, H)
+        if abs(v[2]) > 1e-9:
+            np.testing.assert_allclose(p, v[:2] / v[2] * 240 + [320, 240], rtol=1e-12)
+            np.testing.assert_allclose(d, v[:2] * np.sign(v[2]) / max(np.linalg.norm(v[:2]), 1e-12), atol=1e-12)
+        else:
+            assert np.isnan(p).all()
+            np.testing.assert_allclose(d, v[:2] / max(np.linalg.norm(v[:2]), 1e-12), atol=1e-12)

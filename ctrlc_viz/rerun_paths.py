@@ -1,0 +1,75 @@
+"""Every Rerun entity path and timeline of the two apps, written down once, and the
+AnnotationContext of the line classes (colours from :mod:`ctrlc_viz.colors`).
+
+Everything drawn on the image is nested under ``image`` so that overlays share its pixel frame;
+the Gaussian sphere lives under ``sphere`` (camera frame: x right, y down, z forward).
+"""
+
+from __future__ import annotations
+
+import rerun as rr
+
+from . import colors
+
+# timelines
+STAGE = "stage"  # the label stepper's steps (1..9; in dataset mode 10 * frame + step)
+FRAME = "frame"  # the image index when an app runs over many images
+LAYER = "layer"  # the attention inspector's decoder layer (in multi-image runs 100 * frame + layer)
+
+# the image and its overlays (both apps)
+IMAGE = "image"
+SEGMENTS = "image/segments"  # one batched LineStrips2D of every segment, re-coloured per stage
+LINES = "image/lines"  # the line equations drawn across the image
+CANDIDATES = "image/candidates"  # pairwise intersections (clamped to the view, see VP_LABELS)
+HORIZON = "image/horizon"  # the horizon the labels are built against (GT or, marked, an estimate)
+HORIZON_PRED = "image/horizon/pred"  # a network layer's horizon (inspector)
+ZENITH = "image/zenith"  # the zenith VP (or the clamped marker towards it)
+ZENITH_PRED = "image/zenith/pred"
+VP1 = "image/vps/vp1"
+VP2 = "image/vps/vp2"
+TRUE_VPS = "image/vps/true"  # true horizontal VPs of synthetic scenes and York Urban
+
+# the Gaussian sphere (stepper): unit directions K^-1 v seen from the camera
+SPHERE = "sphere"
+SPHERE_GRID = "sphere/grid"
+SPHERE_CANDIDATES = "sphere/candidates"
+SPHERE_VPS = "sphere/vps"  # pseudo VPs
+SPHERE_TRUE_VPS = "sphere/true_vps"
+SPHERE_ZENITH = "sphere/zenith"
+SPHERE_HORIZON = "sphere/horizon"  # the great circle of directions perpendicular to up
+
+# attention inspector
+ATTENTION = "image/attention"  # image/attention/<query>/mean and image/attention/<query>/head_<k>
+LINE_ATTENTION = "image/attention/lines"  # image/attention/lines/rank_<r> heat maps; .../segments
+SELF_ATTENTION = "image/self_attention"  # image/self_attention/<query>: query -> line tokens
+SCORES = "image/scores"  # image/scores/vertical, image/scores/horizontal
+CROSS_TENSOR = "attention/cross"  # Tensor (head, query, y, x)
+
+TEXT = "text"  # the markdown panel
+METRICS = "metrics"  # scalars: metrics/<name>
+
+
+def attention_path(query: str, head: int | None = None) -> str:
+    """``image/attention/<query>/mean`` (head None) or ``.../head_<k>``."""
+    return f"{ATTENTION}/{query}/" + ("mean" if head is None else f"head_{head}")
+
+
+def line_attention_path(rank: int) -> str:
+    return f"{LINE_ATTENTION}/rank_{rank}"
+
+
+def self_attention_path(query: str) -> str:
+    return f"{SELF_ATTENTION}/{query}"
+
+
+def score_path(kind: str) -> str:
+    return f"{SCORES}/{kind}"
+
+
+def metric_path(name: str) -> str:
+    return f"{METRICS}/{name}"
+
+
+def annotation_context() -> rr.AnnotationContext:
+    """The line classes (vertical, horizontal, its VP 1 / VP 2 parts, neither, ignored)."""
+    return rr.AnnotationContext([rr.AnnotationInfo(id=i, label=name, color=rgb) for i, (name, rgb) in colors.LINE_CLASSES.items()])
