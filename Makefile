@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m apps.label_demo --out out/demo
+	$(PY) -m apps.label_stepper --headless --save out/demo/labels.rrd --png out/demo/labels_overlay.png
 
 test: $(STAMP)
 	$(PY) -m pytest

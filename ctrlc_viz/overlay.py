@@ -80,6 +80,32 @@ def draw_legend(image_rgb: np.ndarray, entries: list[tuple[str, tuple]]) -> np.n
     return out
 
 
+def label_overlay(image_rgb: np.ndarray, segments_px: np.ndarray, trace, horizon: np.ndarray, zenith_vp: np.ndarray,
+                  is_truth: bool = True) -> np.ndarray:
+    """The final labels of a :class:`~ctrlc_core.labels.PseudoVPTrace` on a dimmed grey copy of
+    the image: segments by class, the two pseudo VPs, the horizon and the zenith (GT, or an
+    estimate marked as NOT ground truth)."""
+    from ctrlc_core import camera
+    from ctrlc_core import lines as L
+
+    h, w = image_rgb.shape[:2]
+    base = cv2.cvtColor(L.to_gray_u8(image_rgb), cv2.COLOR_GRAY2RGB) // 2 + 64  # dimmed, so colours read
+    rgb = line_label_colors(trace.zenith_labels, trace.horizontal_labels, trace.first_inliers, trace.second_inliers)
+    out = draw_segments(base, segments_px, rgb)
+    out = draw_polyline(out, camera.horizon_border_points_px(horizon, w, h), colors.HORIZON, 2)
+    for vp, col, name in ((trace.first_vp, colors.HORIZONTAL_1, "VP1"), (trace.second_vp, colors.HORIZONTAL_2, "VP2")):
+        if np.all(np.isfinite(vp)):
+            point, direction = camera.vp_to_pixels(vp, w, h)
+            out = draw_point_or_direction(out, point, direction, col, name)
+    point, direction = camera.vp_to_pixels(zenith_vp, w, h)
+    out = draw_point_or_direction(out, point, -direction if direction[1] > 0 else direction, colors.ZENITH_DIRECTION, "zenith")
+    return draw_legend(out, [
+        ("zenith lines", colors.ZENITH), ("VP1 lines", colors.HORIZONTAL_1), ("VP2 lines", colors.HORIZONTAL_2),
+        ("negative", colors.NEGATIVE), ("ignored", colors.IGNORED),
+        ("GT horizon" if is_truth else "ESTIMATED horizon (NOT ground truth)", colors.HORIZON),
+    ])
+
+
 def save_png(path, image_rgb: np.ndarray) -> None:
     if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {path}")

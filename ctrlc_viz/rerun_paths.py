@@ -21,10 +21,10 @@ IMAGE = "image"
 SEGMENTS = "image/segments"  # one batched LineStrips2D of every segment, re-coloured per stage
 LINES = "image/lines"  # the line equations drawn across the image
 CANDIDATES = "image/candidates"  # pairwise intersections (clamped to the view, see VP_LABELS)
-HORIZON = "image/horizon"  # the horizon the labels are built against (GT or, marked, an estimate)
-HORIZON_PRED = "image/horizon/pred"  # a network layer's horizon (inspector)
-ZENITH = "image/zenith"  # the zenith VP (or the clamped marker towards it)
-ZENITH_PRED = "image/zenith/pred"
+# The horizon and zenith VP: ``gt`` when they are ground truth, ``estimate`` when they come from
+# ``ctrlc calibrate`` (a plain image: NOT ground truth), ``pred`` for a decoder layer's prediction.
+HORIZON = "image/horizon"  # image/horizon/{gt,estimate,pred}
+ZENITH = "image/zenith"  # image/zenith/{gt,estimate,pred}: the VP, or a clamped marker towards it
 VP1 = "image/vps/vp1"
 VP2 = "image/vps/vp2"
 TRUE_VPS = "image/vps/true"  # true horizontal VPs of synthetic scenes and York Urban
@@ -47,6 +47,16 @@ CROSS_TENSOR = "attention/cross"  # Tensor (head, query, y, x)
 
 TEXT = "text"  # the markdown panel
 METRICS = "metrics"  # scalars: metrics/<name>
+
+
+def horizon_path(kind: str) -> str:
+    """``image/horizon/<kind>``, kind in {"gt", "estimate", "pred"}."""
+    return f"{HORIZON}/{kind}"
+
+
+def zenith_path(kind: str) -> str:
+    """``image/zenith/<kind>``, kind in {"gt", "estimate", "pred"}."""
+    return f"{ZENITH}/{kind}"
 
 
 def attention_path(query: str, head: int | None = None) -> str:

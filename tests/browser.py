@@ -83,7 +83,7 @@ def open_page(url: str, screenshot: Path | None = None, wait_s: float = 10.0, un
                     if time.monotonic() - start > timeout_s:
                         raise TimeoutError(f"{url}: the page did not get ready within {timeout_s:g} s")
                     page.wait_for_timeout(500)
-            visit.screenshot = page.screenshot()
+            visit.screenshot = page.screenshot(timeout=timeout_s * 1000)  # a busy wasm page can take a while
             if screenshot is not None:
                 Path(screenshot).parent.mkdir(parents=True, exist_ok=True)
                 Path(screenshot).write_bytes(visit.screenshot)

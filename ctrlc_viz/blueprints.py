@@ -1,0 +1,86 @@
+"""The default layouts the two Rerun apps send, so that a user never drags panels around.
+
+Image views keep fixed ``VisualBounds2D``: the image plus a margin (``rerun_log.view_bounds``),
+so far vanishing points (clamped into the margin, labelled with their true coordinates) never
+shrink the image to a dot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from . import rerun_paths as P
+from .rerun_log import view_bounds
+
+
+def image_bounds(width: int, height: int) -> rrb.VisualBounds2D:
+    x0, y0, x1, y1 = view_bounds(width, height)
+    return rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])
+
+
+def image_view(name: str, width: int, height: int, *extra: str, everything: bool = False) -> rrb.Spatial2DView:
+    """A 2D view of ``image`` with fixed bounds, showing the image and the ``extra`` entities
+    (their subtrees), or all of ``image/**`` with ``everything``."""
+    contents = "$origin/**" if everything else ["+ $origin"] + [f"+ {e}/**" for e in extra]
+    return rrb.Spatial2DView(name=name, origin=P.IMAGE, contents=contents, visual_bounds=image_bounds(width, height))
+
+
+def label_stepper_blueprint(width: int, height: int, dataset: bool = False) -> rrb.Blueprint:
+    """The stage overlays on the image (left); the stage's text, the Gaussian sphere and, over a
+    dataset, the pseudo-VP errors (right); the ``stage`` timeline selected."""
+    right = [rrb.TextDocumentView(name="stage", origin=P.TEXT),
+             rrb.Spatial3DView(name="Gaussian sphere (camera frame)", origin=P.SPHERE)]
+    if dataset:
+        right.append(rrb.TimeSeriesView(name="pseudo VP vs true VP (deg)", origin=P.METRICS))
+    return rrb.Blueprint(
+        rrb.Horizontal(image_view("image: label generation (§3.3)", width, height, everything=True),
+                       rrb.Vertical(*right, row_shares=[3, 2] + ([2] if dataset else [])), column_shares=[3, 2]),
+        rrb.TimePanel(timeline=P.STAGE, expanded=True),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
+
+
+def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str], num_heads: int,
+                                  top_k: int) -> rrb.Blueprint:
+    """Tabs of image views (head-averaged cross-attention per query, each query's heads, the
+    top-k line tokens, query -> line self-attention, line scores, the attention tensor), with the
+    text panel and the per-layer errors beside them; the ``layer`` timeline selected."""
+    def geometry(*extra):
+        return (*extra, P.HORIZON, P.ZENITH)
+
+    tabs = [
+        rrb.Grid(*[image_view(f"{q}: cross-attention (head mean)", width, height, *geometry(P.attention_path(q)))
+                   for q in queries], name="cross-attention"),
+    ]
+    for q in queries:
+        tabs.append(rrb.Grid(*[image_view(f"{q}: head {h}", width, height, P.attention_path(q, h)) for h in range(num_heads)],
+                             name=f"{q} heads"))
+    tabs += [
+        rrb.Grid(*[image_view(f"line token rank {r + 1}", width, height, P.line_attention_path(r), f"{P.LINE_ATTENTION}/segments")
+                   for r in range(top_k)], name="top-k line tokens"),
+        rrb.Grid(*[image_view(f"{q} → line tokens (self-attention)", width, height, P.self_attention_path(q)) for q in queries],
+                 name="query → lines"),
+        rrb.Horizontal(image_view("vertical line score", width, height, P.score_path("vertical"), *geometry()),
+                       image_view("horizontal line score", width, height, P.score_path("horizontal"), *geometry()),
+                       name="line scores"),
+        rrb.TensorView(name="cross-attention tensor (head, query, y, x)", origin=P.CROSS_TENSOR,
+                       slice_selection=rrb.TensorSliceSelection(width=3, height=2, indices=[
+                           rr.TensorDimensionIndexSelection(dimension=0, index=0),
+                           rr.TensorDimensionIndexSelection(dimension=1, index=0)], slider=[0, 1]),
+                       scalar_mapping=rrb.TensorScalarMapping(colormap="inferno", mag_filter="nearest")),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Tabs(*tabs, active_tab=0),
+            rrb.Vertical(rrb.TextDocumentView(name="layer", origin=P.TEXT),
+                         rrb.TimeSeriesView(name="errors per decoder layer", origin=P.METRICS), row_shares=[3, 2]),
+            column_shares=[3, 1.3],
+        ),
+        rrb.TimePanel(timeline=P.LAYER, expanded=True),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )

@@ -1,0 +1,284 @@
+"""The label stepper's Rerun logging: one :class:`~ctrlc_core.labels.PseudoVPTrace` as nine
+stages on the ``stage`` timeline (paper §3.3, Fig. 3), with a markdown text per stage.
+
+1. the LSD segments; 2. their line equations across the image; 3. all pairwise candidates;
+4. the candidates near the horizon (rejected ones grey); 5. each candidate's support m_i (marker
+size and colour); 6. the first VP and its inliers; 7. the lines removed (and the candidates
+built from them, excluded); 8. the second VP and its inliers; 9. the final labels (classes of the
+AnnotationContext, the ignore band in its own colour).
+
+Segments are ONE batched LineStrips2D (``image/segments``) logged again, re-coloured, at every
+stage. VPs and
+candidates far outside the image are clamped into the fixed view bounds, labelled with their
+true coordinates, and also shown on the Gaussian sphere (``sphere/...``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import rerun as rr
+
+from ctrlc_core import camera
+from ctrlc_core import labels as LB
+from ctrlc_core.metrics import matched_direction_errors_deg
+
+from . import colors
+from . import rerun_log as RL
+from . import rerun_paths as P
+
+STAGE_TITLES = (
+    "LSD segments",
+    "line equations across the image",
+    "all pairwise candidates",
+    "candidates near the horizon",
+    "support m_i of each candidate",
+    "first VP and its inliers",
+    "lines removed",
+    "second VP and its inliers",
+    "final labels",
+)
+NUM_STAGES = len(STAGE_TITLES)
+NEUTRAL = (225, 225, 225)
+DIM = (110, 110, 110)  # segments behind the candidates, and lines not (yet) assigned
+CANDIDATE = (255, 210, 80)
+CANDIDATE_RADIUS = 2.5
+_MAX_CANDIDATE_RADIUS = 9.0
+
+
+@dataclass
+class LabelScene:
+    """What the stepper draws a trace against: the image; ``zenith_vp`` / ``horizon`` what the
+    labels were built from; ``K_n`` (3, 3)
+    normalized intrinsics (sphere directions); ``up`` (3,) camera-frame up; ``is_truth``: GT or
+    an estimate (marked NOT ground truth); ``true_vps`` (k, 3) true horizontal VPs or None;
+    ``header``: markdown lines that start every stage's text (source, truth)."""
+
+    image: np.ndarray
+    zenith_vp: np.ndarray
+    horizon: np.ndarray
+    K_n: np.ndarray
+    up: np.ndarray
+    focal_px: float
+    is_truth: bool
+    true_vps: np.ndarray | None = None
+    header: str = ""
+    lsd_count: int | None = None
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def reference(self) -> str:
+        """Entity name of the horizon / zenith: ``gt`` or ``estimate``."""
+        return "gt" if self.is_truth else "estimate"
+
+
+def segments_px(trace: LB.PseudoVPTrace, width: int, height: int) -> np.ndarray:
+    """(N, 4) the trace's segments in pixels (``trace_labels(..., segments=...)`` keeps them)."""
+    if trace.segments is None:
+        raise ValueError("the trace has no segments: pass segments= to trace_labels")
+    return camera.normalized_to_pixels(trace.segments.reshape(-1, 2, 2), width, height).reshape(-1, 4)
+
+
+def vp_errors_deg(trace: LB.PseudoVPTrace, scene: LabelScene) -> np.ndarray:
+    """(M,) angle of each pseudo VP (trace order) to its matched true VP, NaN without truth."""
+    vps = trace.horizontal_vps
+    if scene.true_vps is None or len(vps) == 0:
+        return np.full(len(vps), np.nan)
+    err = matched_direction_errors_deg(camera.vp_directions(vps, scene.K_n), camera.vp_directions(scene.true_vps, scene.K_n))
+    return np.concatenate([err, np.full(len(vps) - len(err), np.nan)])
+
+
+def _deg(sin_value: float) -> float:
+    return float(np.degrees(np.arcsin(sin_value)))
+
+
+def _segment_colors(n: int, base=NEUTRAL) -> np.ndarray:
+    return np.tile(np.asarray(base, np.uint8), (n, 1))
+
+
+class _Stepper:
+    def __init__(self, trace: LB.PseudoVPTrace, scene: LabelScene, tick: Callable[[int], int]):
+        self.t, self.s, self.tick = trace, scene, tick
+        self.bounds = RL.view_bounds(scene.width, scene.height)
+        self.cand_ok = trace.candidate_valid
+        self.n = len(trace.lines)
+        self.segments_px = segments_px(trace, scene.width, scene.height)
+
+    # -- pieces ---------------------------------------------------------------------------------
+
+    def text(self, stage: int, lines: list[str]) -> None:
+        body = "\n".join(f"- {x}" for x in lines)
+        RL.log_text(f"{self.s.header}\n\n## Stage {stage}/{NUM_STAGES}: {STAGE_TITLES[stage - 1]}\n\n{body}\n")
+
+    def candidates(self, mask: np.ndarray, colors_rgb, radii, sphere_radii=0.012) -> None:
+        t, s = self.t, self.s
+        cols = np.asarray(colors_rgb)
+        cols = cols[mask] if cols.ndim == 2 else cols
+        rad = np.asarray(radii, np.float64)
+        rad = rad[mask] if rad.ndim == 1 else rad
+        RL.log_far_points(P.CANDIDATES, t.candidates[mask], s.width, s.height, self.bounds, colors_rgb=cols, radii=rad)
+        srad = np.asarray(sphere_radii, np.float64)
+        srad = srad[mask] if srad.ndim == 1 else srad
+        RL.log_sphere_points(P.SPHERE_CANDIDATES, t.candidates[mask], s.K_n, colors_rgb=cols, radii=srad)
+
+    def vp(self, index: int, path: str, sphere_path: str, color, name: str) -> None:
+        t, s = self.t, self.s
+        v = t.candidates[index]
+        RL.log_far_points(path, v, s.width, s.height, self.bounds, colors_rgb=[color], radii=8.0, names=[name], show_labels=True)
+        RL.log_sphere_points(sphere_path, v, s.K_n, colors_rgb=[color], radii=0.045, labels=[name])
+
+    def support_style(self, support: np.ndarray, usable: np.ndarray):
+        top = float(support[usable].max()) if usable.any() else 0.0
+        u = support / top if top > 0 else np.zeros_like(support)
+        cols = np.where(usable[:, None], RL.colormap_rgb(u), colors.REJECTED).astype(np.uint8)
+        radii = np.where(usable, 1.5 + u * (_MAX_CANDIDATE_RADIUS - 1.5), 1.2)
+        return cols, radii, 0.008 + 0.03 * u
+
+    # -- the stages -------------------------------------------------------------------------------
+
+    def stage_1(self):
+        t, s = self.t, self.s
+        RL.log_image(s.image)
+        RL.log_horizon(P.horizon_path(s.reference), s.horizon, s.width, s.height,
+                       label="GT horizon" if s.is_truth else "estimated horizon (NOT ground truth)")
+        RL.log_far_points(P.zenith_path(s.reference), s.zenith_vp, s.width, s.height, self.bounds,
+                          colors_rgb=[colors.ZENITH_DIRECTION], radii=7.0,
+                          names=["zenith VP" if s.is_truth else "zenith VP (estimate)"], show_labels=True)
+        RL.log_sphere_frame(s.width, s.height, s.focal_px)
+        RL.log_sphere_horizon(s.up)
+        RL.log_sphere_points(P.SPHERE_ZENITH, s.zenith_vp, s.K_n, colors_rgb=[colors.ZENITH_DIRECTION], radii=0.04, labels=["zenith"])
+        for path in (P.LINES, P.CANDIDATES, P.VP1, P.VP2, P.TRUE_VPS, P.SPHERE_CANDIDATES, P.SPHERE_VPS, P.SPHERE_TRUE_VPS):
+            RL.clear(path)  # what a previous frame left
+        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n))
+        lsd = f"LSD found {s.lsd_count} segments; " if s.lsd_count is not None else ""
+        self.text(1, [f"{lsd}**{self.n}** segments go into the trace ({int(t.valid.sum())} valid lines)",
+                      f"horizon and zenith VP: {'ground truth' if s.is_truth else '**an estimate, NOT ground truth**'}"])
+
+    def stage_2(self):
+        t, s = self.t, self.s
+        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n))
+        drawn = RL.log_line_chords(np.where(t.valid[:, None], t.lines, np.nan), s.width, s.height, colors_rgb=[(140, 200, 255, 90)])
+        self.text(2, [f"every segment's line l = p0 × p1 (unit, normalized coordinates), drawn across the image: {drawn} lines",
+                      "candidates are where two of these lines meet"])
+
+    def stage_3(self):
+        t = self.t
+        RL.clear(P.LINES)
+        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n, DIM))
+        self.candidates(self.cand_ok, CANDIDATE, CANDIDATE_RADIUS)
+        k = len(t.candidates)
+        self.text(3, [f"{k} random pairs of distinct valid lines (num_pairs = {t.params['num_pairs']})",
+                      f"{int(self.cand_ok.sum())} intersections ({int((t.candidate_at_infinity & self.cand_ok).sum())} at infinity); "
+                      f"{k - int(self.cand_ok.sum())} pairs are the same line",
+                      "points far outside the image sit on the view's border, towards where they lie"])
+
+    def stage_4(self):
+        t = self.t
+        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n, DIM))
+        cols = np.where(t.near_horizon[:, None], np.asarray(CANDIDATE, np.uint8), np.asarray(colors.REJECTED, np.uint8))
+        self.candidates(self.cand_ok, cols, np.where(t.near_horizon, 3.5, 1.5))
+        test = "angle to the horizon plane (focal given)" if t.params["focal_n"] is not None else "d(h, v) = |vᵀh| / (‖v‖‖h‖)"
+        self.text(4, [f"kept: **{int(t.near_horizon.sum())}** candidates with {test} ≤ sin {_deg(t.params['horizon_threshold']):.1f}°",
+                      f"rejected (grey): {int((self.cand_ok & ~t.near_horizon).sum())}"])
+
+    def stage_5(self):
+        t = self.t
+        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n, DIM))
+        cols, radii, srad = self.support_style(t.support, t.near_horizon)
+        self.candidates(self.cand_ok, cols, radii, srad)
+        order = t.near_index[np.argsort(-t.support[t.near_index], kind="stable")][:5]
+        best = "; ".join(f"#{i}: m = {t.support[i]:.3f} ({t.inlier_count[i]} lines)" for i in order) or "none"
+        self.text(5, [f"m_i = summed length of the lines with d(l, v_i) ≤ sin {_deg(t.params['inlier_threshold']):.1f}° (colour and size)",
+                      f"largest: {best}"])
+
+    def stage_6(self):
+        t, s = self.t, self.s
+        cols = _segment_colors(self.n, DIM)
+        cols[t.first_inliers] = colors.HORIZONTAL_1
+        RL.log_segments(self.segments_px, colors_rgb=cols)
+        self.candidates(self.cand_ok, colors.REJECTED, 1.2, 0.006)
+        if s.true_vps is not None:
+            RL.log_far_points(P.TRUE_VPS, s.true_vps, s.width, s.height, self.bounds, colors_rgb=[colors.TRUTH], radii=6.0,
+                              names=[f"true VP {i + 1}" for i in range(len(s.true_vps))], show_labels=True)
+            RL.log_sphere_points(P.SPHERE_TRUE_VPS, s.true_vps, s.K_n, colors_rgb=[colors.TRUTH], radii=0.035,
+                                 labels=[f"true {i + 1}" for i in range(len(s.true_vps))])
+        if t.first_index >= 0:
+            self.vp(t.first_index, P.VP1, f"{P.SPHERE_VPS}/vp1", colors.HORIZONTAL_1, "VP1")
+            line = f"candidate #{t.first_index}: m = {t.support[t.first_index]:.3f}, **{int(t.first_inliers.sum())}** inlier lines (orange)"
+        else:
+            line = "no candidate near the horizon has support: no VP"
+        self.text(6, [line] + ([f"angle to the nearest true VP: {vp_errors_deg(t, s)[0]:.2f}°"] if s.true_vps is not None and t.first_index >= 0 else []))
+
+    def stage_7(self):
+        t, s = self.t, self.s
+        cols = _segment_colors(self.n)
+        cols[t.removed] = colors.REJECTED
+        RL.log_segments(self.segments_px, colors_rgb=cols)
+        if t.first_index >= 0:
+            usable = t.near_horizon & ~t.second_excluded
+            ccols, radii, srad = self.support_style(t.second_support, usable)
+            self.candidates(self.cand_ok, ccols, radii, srad)
+        excluded = int((t.near_horizon & t.second_excluded).sum())
+        self.text(7, [f"the first VP's **{int(t.removed.sum())}** inliers are taken out (grey)",
+                      f"{excluded} near-horizon candidates were built from a removed line: excluded (grey)",
+                      "the others' support is recomputed over the remaining lines (colour and size)"])
+
+    def stage_8(self):
+        t, s = self.t, self.s
+        cols = _segment_colors(self.n, DIM)
+        cols[t.removed] = colors.HORIZONTAL_1
+        cols[t.second_inliers] = colors.HORIZONTAL_2
+        RL.log_segments(self.segments_px, colors_rgb=cols)
+        if t.second_index >= 0:
+            self.vp(t.second_index, P.VP2, f"{P.SPHERE_VPS}/vp2", colors.HORIZONTAL_2, "VP2")
+            line = (f"candidate #{t.second_index}: m = {t.second_support[t.second_index]:.3f}, "
+                    f"**{int(t.second_inliers.sum())}** inlier lines (green)")
+        else:
+            line = "no second VP: " + ("; ".join(t.messages) or "no candidate keeps support")
+        err = vp_errors_deg(t, s)
+        extra = [f"angle to the nearest true VP: {err[1]:.2f}°"] if t.second_index >= 0 and len(err) > 1 and np.isfinite(err[1]) else []
+        self.text(8, [line] + extra)
+
+    def stage_9(self):
+        t, s = self.t, self.s
+        RL.clear(P.CANDIDATES)
+        RL.clear(P.SPHERE_CANDIDATES)
+        classes = colors.line_classes(t.zenith_labels, t.horizontal_labels, t.first_inliers, t.second_inliers)
+        RL.log_segments(self.segments_px, class_ids=classes)
+        c = t.label_counts()
+        pos, neg = _deg(t.params["positive"]), _deg(t.params["negative"])
+        self.text(9, [
+            f"vertical c^z: {c['zenith']['positive']} positive, {c['zenith']['negative']} negative, {c['zenith']['ignored']} ignored",
+            f"horizontal c^h: {c['horizontal']['positive']} positive, {c['horizontal']['negative']} negative, {c['horizontal']['ignored']} ignored",
+            f"positive: d ≤ sin {pos:.0f}°; negative: d ≥ sin {neg:.0f}°; in between: the ignore band (magenta)",
+            f"status: **{t.status}**" + (f" ({'; '.join(t.messages)})" if t.messages else ""),
+        ])
+
+    def run(self) -> None:
+        for stage in range(1, NUM_STAGES + 1):
+            rr.set_time(P.STAGE, sequence=self.tick(stage))
+            getattr(self, f"stage_{stage}")()
+
+
+def log_label_trace(trace: LB.PseudoVPTrace, scene: LabelScene, tick: Callable[[int], int] = lambda s: s) -> None:
+    """Log the nine stages of ``trace``; stage s goes to ``stage = tick(s)`` (other timelines, e.g.
+    ``frame``, stay as the caller set them)."""
+    _Stepper(trace, scene, tick).run()
+
+
+def log_vp_errors(trace: LB.PseudoVPTrace, scene: LabelScene) -> np.ndarray:
+    """Scalars ``metrics/vp1_error_deg`` and ``metrics/vp2_error_deg`` (pseudo vs true VP, at the
+    current time) when the truth is known. Returns the errors."""
+    err = vp_errors_deg(trace, scene)
+    for i, e in enumerate(err[:2]):
+        RL.log_scalar(f"vp{i + 1}_error_deg", e)
+    return err

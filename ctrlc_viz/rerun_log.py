@@ -1,0 +1,230 @@
+"""Small ``log_*`` functions that turn core results into Rerun entities, and the drawing helpers
+they need (colour maps, clamping far points into the view, circles on the Gaussian sphere).
+
+Each function logs to the active recording (``rr.log``), at the time the caller set. Geometry
+comes from ``ctrlc_core`` (``camera.vp_to_pixels``, ``camera.horizon_border_points_px``,
+``lines.line_image_crossings_px``, ``camera.vp_directions``); entity paths from
+:mod:`ctrlc_viz.rerun_paths`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+import rerun as rr
+
+from ctrlc_core import camera
+from ctrlc_core import lines as L
+
+from . import colors
+from . import rerun_paths as P
+
+JPEG_QUALITY = 85
+VIEW_MARGIN = 0.5  # the image view shows the image plus this fraction of its size on every side
+SEGMENT_RADIUS = 1.5  # px
+HEAT_ALPHA = 210  # alpha of the hottest cell of a heat map (cold cells are transparent)
+HEAT_COLORMAP = cv2.COLORMAP_INFERNO
+DRAW_ORDER_HEAT = 5.0  # above the image (images default to -10 in 2D views), below lines
+DRAW_ORDER_LINES = 20.0
+DRAW_ORDER_POINTS = 30.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Drawing helpers (colours, bounds, clamping, circles): no geometry of the camera here
+# ---------------------------------------------------------------------------------------------
+
+
+def rgb(c) -> np.ndarray:
+    return np.asarray(c, np.uint8)
+
+
+def colormap_rgb(values: np.ndarray, vmin: float = 0.0, vmax: float = 1.0, colormap: int = HEAT_COLORMAP) -> np.ndarray:
+    """(...,) values -> (..., 3) uint8 RGB through an OpenCV colour map over [vmin, vmax]."""
+    values = np.asarray(values, np.float64)
+    scale = max(vmax - vmin, 1e-12)
+    u8 = np.clip(np.nan_to_num((values - vmin) / scale) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    bgr = cv2.applyColorMap(u8.reshape(-1, 1), colormap).reshape(values.shape + (3,))
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+def heat_rgba(values: np.ndarray, vmax: float | None = None, alpha: int = HEAT_ALPHA, colormap: int = HEAT_COLORMAP) -> np.ndarray:
+    """(h, w) non-negative values -> (h, w, 4) uint8 RGBA: colour map over [0, vmax] (default:
+    the map's own maximum) and alpha rising with the value, so cold cells leave the image visible."""
+    values = np.nan_to_num(np.asarray(values, np.float64))
+    vmax = float(values.max()) if vmax is None else float(vmax)
+    u = np.clip(values / max(vmax, 1e-12), 0.0, 1.0)
+    out = np.empty(values.shape + (4,), np.uint8)
+    out[..., :3] = colormap_rgb(u, 0.0, 1.0, colormap)
+    out[..., 3] = np.round(u * alpha).astype(np.uint8)
+    return out
+
+
+def view_bounds(width: float, height: float, margin: float = VIEW_MARGIN) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) pixels: the image plus ``margin`` of its size on every side."""
+    return (-margin * width, -margin * height, (1 + margin) * width, (1 + margin) * height)
+
+
+def clamp_to_view(points_px: np.ndarray, directions_px: np.ndarray, width: float, height: float,
+                  bounds: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Where to draw points that may lie far outside the view: (M, 2) pixel points (NaN at
+    infinity) and (M, 2) unit directions from the image centre towards them -> ((M, 2) drawn
+    positions, (M,) bool clamped). Points inside ``bounds`` stay; the others move along the ray
+    from the image centre to just inside the bounds."""
+    p = np.asarray(points_px, np.float64).reshape(-1, 2)
+    d = np.asarray(directions_px, np.float64).reshape(-1, 2)
+    x0, y0, x1, y1 = bounds
+    inside = np.all(np.isfinite(p), axis=1) & (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    centre = np.array([width / 2.0, height / 2.0])
+    inset = 0.02 * min(x1 - x0, y1 - y0)
+    lo, hi = np.array([x0 + inset, y0 + inset]), np.array([x1 - inset, y1 - inset])
+    # the ray towards a finite point is the point's own direction from the centre
+    towards = np.where(np.all(np.isfinite(p), axis=1, keepdims=True), p - centre, d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(towards > 0, (hi - centre) / towards, np.where(towards < 0, (lo - centre) / towards, np.inf))
+    t = np.min(t, axis=1, keepdims=True)
+    t = np.where(np.isfinite(t), t, 0.0)
+    return np.where(inside[:, None], p, centre + t * towards), ~inside
+
+
+def vp_label(name: str, point_px: np.ndarray, direction_px: np.ndarray, clamped: bool) -> str:
+    """``VP1 (1234, -5678) px`` (with ``, off view`` when clamped) or ``VP1 at infinity (dx, dy)``."""
+    if not np.all(np.isfinite(point_px)):
+        return f"{name} at infinity, direction ({direction_px[0]:+.2f}, {direction_px[1]:+.2f})"
+    return f"{name} ({point_px[0]:.0f}, {point_px[1]:.0f}) px" + (", off view" if clamped else "")
+
+
+def circle_3d(normal: np.ndarray, num: int = 181, radius: float = 1.0) -> np.ndarray:
+    """(num, 3) points of the great circle perpendicular to ``normal`` (drawing only)."""
+    n = np.asarray(normal, np.float64)
+    n = n / max(np.linalg.norm(n), 1e-12)
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    t = np.linspace(0.0, 2.0 * np.pi, num)
+    return radius * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Logging
+# ---------------------------------------------------------------------------------------------
+
+
+def encode_jpeg(image_rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
+    """(H, W, 3) uint8 RGB -> JPEG bytes."""
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(np.asarray(image_rgb)[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def log_image(image_rgb: np.ndarray, path: str = P.IMAGE, quality: int = JPEG_QUALITY, static: bool = False) -> None:
+    """The image, JPEG-compressed, with the line classes' AnnotationContext on the same entity."""
+    rr.log(path, rr.EncodedImage(contents=encode_jpeg(image_rgb, quality), media_type="image/jpeg"), static=static)
+    rr.log(path, P.annotation_context(), static=True)
+
+
+def log_segments(segments_px: np.ndarray, path: str = P.SEGMENTS, class_ids=None, colors_rgb=None,
+                 radius: float = SEGMENT_RADIUS, labels=None) -> None:
+    """(N, 4) pixel segments as ONE batched LineStrips2D, coloured by class id (the annotation
+    context) or by explicit (N, 3) colours."""
+    strips = np.asarray(segments_px, np.float32).reshape(-1, 2, 2)
+    rr.log(path, rr.LineStrips2D(strips, class_ids=class_ids, colors=colors_rgb, radii=radius, labels=labels,
+                                 draw_order=DRAW_ORDER_LINES))
+
+
+def log_line_chords(lines: np.ndarray, width: int, height: int, path: str = P.LINES, colors_rgb=None,
+                    radius: float = 0.75) -> int:
+    """(N, 3) normalized lines drawn across the image (one LineStrips2D); lines that miss the
+    image are left out. Returns how many were drawn."""
+    chords = L.line_image_crossings_px(lines, width, height)
+    keep = np.all(np.isfinite(chords), axis=(1, 2))
+    cols = colors_rgb
+    if cols is not None and np.ndim(cols) == 2 and len(cols) == len(chords):
+        cols = np.asarray(cols)[keep]  # one colour per line
+    rr.log(path, rr.LineStrips2D(chords[keep].astype(np.float32), colors=cols, radii=radius, draw_order=DRAW_ORDER_LINES - 1))
+    return int(keep.sum())
+
+
+def log_far_points(path: str, points: np.ndarray, width: int, height: int, bounds: Sequence[float], colors_rgb=None,
+                   radii=3.0, names: Sequence[str] | None = None, show_labels: bool | None = None) -> np.ndarray:
+    """(M, 3) homogeneous normalized points (VPs, candidates; may be far away or at infinity) as
+    Points2D, clamped into the view; with ``names``, each label gives the true pixel position.
+    Returns the (M,) clamped mask."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    point_px, direction = camera.vp_to_pixels(points, width, height)
+    pos, clamped = clamp_to_view(point_px, direction, width, height, bounds)
+    labels = None if names is None else [vp_label(n, p, d, c) for n, p, d, c in zip(names, point_px, direction, clamped)]
+    rr.log(path, rr.Points2D(pos.astype(np.float32), colors=colors_rgb, radii=radii, labels=labels, show_labels=show_labels,
+                             draw_order=DRAW_ORDER_POINTS))
+    return clamped
+
+
+def log_horizon(path: str, horizon: np.ndarray, width: int, height: int, color=colors.HORIZON, label: str | None = None,
+                radius: float = 2.0) -> None:
+    """A horizon line (normalized) drawn between the image borders."""
+    ends = camera.horizon_border_points_px(np.asarray(horizon, np.float64), width, height)
+    rr.log(path, rr.LineStrips2D([ends.astype(np.float32)], colors=[color], radii=radius, labels=label,
+                                 draw_order=DRAW_ORDER_LINES + 1))
+
+
+def log_text(markdown: str, path: str = P.TEXT) -> None:
+    rr.log(path, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN))
+
+
+def log_scalar(name: str, value: float) -> None:
+    """``metrics/<name>``; NaN (unknown) is not logged."""
+    if np.isfinite(value):
+        rr.log(P.metric_path(name), rr.Scalars(float(value)))
+
+
+def clear(path: str) -> None:
+    """Hide what an earlier stage logged at ``path`` (and below)."""
+    rr.log(path, rr.Clear(recursive=True))
+
+
+# -- the Gaussian sphere ----------------------------------------------------------------------
+
+
+def log_sphere_frame(width: int, height: int, focal_px: float) -> None:
+    """Static: a wireframe unit sphere (the equator of the image plane and meridians) and the
+    camera's frustum (a Pinhole, camera frame x right, y down, z forward)."""
+    circles = [circle_3d(n) for n in np.eye(3)]
+    circles += [circle_3d(n) for n in ((1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1))]
+    rr.log(P.SPHERE_GRID, rr.LineStrips3D(np.array(circles, np.float32), colors=[(70, 70, 70)], radii=0.003), static=True)
+    rr.log(f"{P.SPHERE}/camera", rr.Pinhole(focal_length=float(focal_px), width=int(width), height=int(height),
+                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5), static=True)
+
+
+def log_sphere_points(path: str, points: np.ndarray, K_n: np.ndarray, colors_rgb=None, radii=0.02,
+                      labels: Sequence[str] | None = None) -> None:
+    """(M, 3) homogeneous normalized points (VPs, candidates) as their unit directions."""
+    dirs = camera.vp_directions(np.asarray(points, np.float64).reshape(-1, 3), K_n)
+    rr.log(path, rr.Points3D(dirs.astype(np.float32), colors=colors_rgb, radii=radii, labels=labels))
+
+
+def log_sphere_horizon(up: np.ndarray, color=colors.HORIZON) -> None:
+    """The horizon on the sphere: the great circle of directions perpendicular to ``up``."""
+    rr.log(P.SPHERE_HORIZON, rr.LineStrips3D([circle_3d(up).astype(np.float32)], colors=[color], radii=0.006))
+
+
+# -- heat maps over the feature grid ------------------------------------------------------------
+
+
+def log_grid_transform(path: str, cell_size_px: tuple[float, float]) -> None:
+    """Static: scale a (h, w) grid image so that cell (i, j) covers the pixels
+    ``[j cw, (j + 1) cw) x [i ch, (i + 1) ch)`` of the image (its parent entity)."""
+    cw, ch = cell_size_px
+    rr.log(path, rr.Transform3D(scale=[float(cw), float(ch), 1.0]), static=True)
+
+
+def log_heat_map(path: str, values: np.ndarray, vmax: float | None = None) -> None:
+    """(h, w) values as an RGBA heat map image (one pixel per grid cell; see
+    :func:`log_grid_transform` for its place on the image)."""
+    rr.log(path, rr.Image(heat_rgba(values, vmax), draw_order=DRAW_ORDER_HEAT))
+
+
+def log_tensor(path: str, values: np.ndarray, dim_names: Sequence[str]) -> None:
+    rr.log(path, rr.Tensor(np.asarray(values, np.float32), dim_names=list(dim_names)))

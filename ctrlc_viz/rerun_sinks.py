@@ -1,0 +1,281 @@
+"""Where the apps' recordings go: Rerun's standard sink flags, with loopback-only serving.
+
+``add_sink_args`` adds Rerun's own flags (``rr.script_add_args``: ``--headless``, ``--connect``,
+``--url``, ``--serve``, ``--save``, ``--stdout``) plus ``--spawn`` (the native viewer, when there
+is a display) and the two ports of ``--serve``. ``setup`` starts the recording:
+
+- ``--connect [--url URL]``: stream to a running viewer; ``--stdout``: to standard output;
+- ``--spawn`` with a display: a native viewer;
+- otherwise (``--save PATH``, ``--headless``, no flag, or ``--spawn`` without a display): an
+  ``.rrd`` file (``--save`` or the app's default path); ``finish`` prints how to open it;
+- ``--serve``: the same file, then served by :class:`LoopbackViewer` on 127.0.0.1 only.
+
+``rr.serve_grpc`` / ``rr.serve_web_viewer`` listen on every interface, so ``--serve`` runs the
+bundled CLI (``rerun --serve-web --bind 127.0.0.1 ...``) with a throwaway HOME whose analytics
+are disabled first, behind a small loopback proxy that adds a Content-Security-Policy: the web
+viewer's own requests to outside hosts (fonts, release checks, telemetry) are refused by the
+browser, so nothing leaves the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import http.client
+import http.server
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import quote
+
+import rerun as rr
+
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+LOOPBACK = "127.0.0.1"
+
+
+def add_sink_args(parser: argparse.ArgumentParser) -> None:
+    """Rerun's standard sink flags, ``--spawn`` and the ports of ``--serve``."""
+    rr.script_add_args(parser)
+    parser.add_argument("--spawn", action="store_true", help="open the native Rerun viewer (needs a display; else save)")
+    parser.add_argument("--port", type=int, default=DEFAULT_GRPC_PORT,
+                        help=f"--serve: gRPC port on 127.0.0.1 (default {DEFAULT_GRPC_PORT}; 0 = any free port)")
+    parser.add_argument("--web-viewer-port", type=int, default=DEFAULT_WEB_PORT,
+                        help=f"--serve: web viewer port on 127.0.0.1 (default {DEFAULT_WEB_PORT}; 0 = any free port)")
+
+
+def has_display() -> bool:
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+@dataclass
+class Sink:
+    """Where this run's recording goes: ``kind`` in {"save", "serve", "connect", "stdout",
+    "spawn"}; ``path`` of the .rrd for "save" and "serve"; ``notes`` to print."""
+
+    kind: str
+    path: Path | None = None
+    notes: list = field(default_factory=list)
+
+
+def sink_path(args: argparse.Namespace, default_save: str | Path) -> Path | None:
+    """The .rrd this run writes (None when it streams), before anything is opened."""
+    if args.stdout or args.connect or (args.spawn and has_display() and not args.serve):
+        return None
+    return Path(args.save or default_save)
+
+
+def setup(args: argparse.Namespace, application_id: str, blueprint, default_save: str | Path) -> Sink:
+    """``rr.init`` and the sink the flags ask for (see the module docstring). Raises OSError
+    (one line) when the .rrd cannot be created."""
+    rr.init(application_id, default_enabled=True, strict=True)
+    rec = rr.get_global_data_recording()
+    if args.stdout:
+        rec.stdout(default_blueprint=blueprint)
+        return Sink("stdout")
+    if args.connect:
+        rec.connect_grpc(args.url, default_blueprint=blueprint)
+        return Sink("connect")
+    path = sink_path(args, default_save)
+    if path is None:
+        rec.spawn(default_blueprint=blueprint)
+        return Sink("spawn")
+    notes = ["no display: saving instead of --spawn"] if args.spawn and not has_display() else []
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        raise OSError(f"cannot write {path}: {err.strerror or err}") from None
+    rec.save(str(path), default_blueprint=blueprint)
+    return Sink("serve" if args.serve else "save", path, notes)
+
+
+def rerun_cli() -> str:
+    """The ``rerun`` executable of this environment (the SDK's bundled CLI)."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
+
+
+def finish(sink: Sink, args: argparse.Namespace, out=sys.stdout) -> None:
+    """Close the recording; for a saved file print how to open it; for ``--serve`` serve it on
+    loopback, print the URL and block until Ctrl-C."""
+    rr.disconnect()  # flushes and finishes the file
+    for note in sink.notes:
+        print(f"note: {note}", file=out)
+    if sink.kind == "save":
+        print(f"wrote {sink.path}\nopen it with: rerun {sink.path}   (Rerun's native viewer; "
+              "`rerun analytics disable` once keeps its analytics off)", file=out)
+    elif sink.kind == "serve":
+        with LoopbackViewer(sink.path, grpc_port=args.port, web_port=args.web_viewer_port) as viewer:
+            print(f"wrote {sink.path}\nserving on 127.0.0.1 only: open {viewer.url}\n(Ctrl-C stops)", file=out, flush=True)
+            try:
+                while viewer.alive():
+                    time.sleep(0.5)
+                print("the rerun server stopped", file=out)
+            except KeyboardInterrupt:
+                print("stopped", file=out)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loopback-only web viewer
+# ---------------------------------------------------------------------------------------------
+
+
+def free_port(port: int = 0, host: str = LOOPBACK) -> int:
+    """``port`` if it can be bound on ``host`` (any free port for 0); OSError otherwise."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            raise OSError(f"port {port} on {host} is in use (pass 0 for any free port)") from None
+        return s.getsockname()[1]
+
+
+def _wait_for_port(port: int, proc: subprocess.Popen, timeout_s: float) -> None:
+    start = time.monotonic()
+    while time.monotonic() - start < timeout_s:
+        if proc.poll() is not None:
+            raise OSError(f"the rerun server exited with code {proc.returncode}")
+        try:
+            with socket.create_connection((LOOPBACK, port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise OSError(f"the rerun server did not listen on port {port} within {timeout_s:g} s")
+
+
+def content_security_policy(grpc_port: int) -> str:
+    """Same origin plus the loopback gRPC proxy; nothing else may be fetched."""
+    return ("default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:; "
+            "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; "
+            f"worker-src 'self' blob:; connect-src 'self' http://{LOOPBACK}:{grpc_port}")
+
+
+_HOP_BY_HOP = {"connection", "keep-alive", "transfer-encoding", "content-length", "content-security-policy", "server", "date"}
+
+
+def _proxy_handler(upstream_port: int, csp: str):
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 (http.server's naming)
+            self._forward(send_body=True)
+
+        def do_HEAD(self):  # noqa: N802
+            self._forward(send_body=False)
+
+        def _forward(self, send_body: bool) -> None:
+            conn = http.client.HTTPConnection(LOOPBACK, upstream_port, timeout=60)
+            try:
+                headers = {k: v for k, v in self.headers.items() if k.lower() in ("accept", "accept-encoding", "range")}
+                conn.request(self.command, self.path, headers=headers)
+                resp = conn.getresponse()
+                body = resp.read()
+                self.send_response(resp.status)
+                for k, v in resp.getheaders():
+                    if k.lower() not in _HOP_BY_HOP:
+                        self.send_header(k, v)
+                self.send_header("Content-Security-Policy", csp)
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                if send_body:
+                    self.wfile.write(body)
+            except (OSError, http.client.HTTPException):
+                self.send_error(502, "rerun web viewer unreachable")
+            finally:
+                conn.close()
+
+        def log_message(self, *args):  # quiet
+            pass
+
+    return Handler
+
+
+class LoopbackViewer:
+    """Serve an .rrd to the Rerun web viewer on 127.0.0.1 only (see the module docstring).
+
+    ``with LoopbackViewer(path) as v: print(v.url)``; ``grpc_port`` / ``web_port`` 0 pick free
+    ports. Raises OSError (one line) when a port is taken or the server does not start.
+    """
+
+    def __init__(self, rrd_path: str | Path, grpc_port: int = 0, web_port: int = 0, start_timeout_s: float = 30.0):
+        self.rrd_path = Path(rrd_path)
+        self.grpc_port = free_port(grpc_port)
+        self.web_port = free_port(web_port)
+        self.start_timeout_s = start_timeout_s
+        self._home = None
+        self._proc = None
+        self._proxy = None
+
+    @property
+    def url(self) -> str:
+        """The page to open: the web viewer, connected to the loopback gRPC proxy."""
+        return self.url_at()
+
+    def url_at(self, timeline: str | None = None, value: int | None = None) -> str:
+        """The page, opened at ``timeline`` = ``value`` (a sequence time) when given."""
+        source = f"rerun+http://{LOOPBACK}:{self.grpc_port}/proxy"
+        if timeline is not None:
+            source += f"#when={timeline}@{int(value)}"
+        return f"http://{LOOPBACK}:{self.web_port}/?url=" + quote(source, safe="")
+
+    def start(self) -> "LoopbackViewer":
+        if not self.rrd_path.is_file():
+            raise OSError(f"{self.rrd_path}: no such recording")
+        self._home = tempfile.mkdtemp(prefix="ctrlc-rerun-home-")
+        env = {**os.environ, "HOME": self._home, "XDG_CONFIG_HOME": f"{self._home}/.config",
+               "XDG_DATA_HOME": f"{self._home}/.local/share", "XDG_CACHE_HOME": f"{self._home}/.cache", "RERUN_ANALYTICS": "off"}
+        cli = rerun_cli()
+        subprocess.run([cli, "analytics", "disable"], env=env, capture_output=True, timeout=60, check=False)
+        internal = free_port(0)
+        self._log = open(Path(self._home) / "rerun.log", "wb")
+        self._proc = subprocess.Popen([cli, "--serve-web", "--bind", LOOPBACK, "--port", str(self.grpc_port),
+                                       "--web-viewer-port", str(internal), str(self.rrd_path)],
+                                      env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        try:
+            _wait_for_port(internal, self._proc, self.start_timeout_s)
+            _wait_for_port(self.grpc_port, self._proc, self.start_timeout_s)
+            self._proxy = http.server.ThreadingHTTPServer((LOOPBACK, self.web_port),
+                                                          _proxy_handler(internal, content_security_policy(self.grpc_port)))
+        except BaseException:
+            self.close()
+            raise
+        self._proxy.daemon_threads = True
+        threading.Thread(target=self._proxy.serve_forever, daemon=True).start()
+        return self
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def close(self) -> None:
+        if self._proxy is not None:
+            self._proxy.shutdown()
+            self._proxy.server_close()
+            self._proxy = None
+        if self._proc is not None:
+            if self._proc.poll() is None:
+                self._proc.terminate()
+                try:
+                    self._proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    self._proc.kill()
+                    self._proc.wait(10)
+            self._proc = None
+            self._log.close()
+        if self._home is not None:
+            shutil.rmtree(self._home, ignore_errors=True)
+            self._home = None
+
+    def __enter__(self) -> "LoopbackViewer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()

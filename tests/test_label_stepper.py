@@ -1,0 +1,187 @@
+"""The label stepper: its .rrd read back and compared with the core's trace, computed here."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from apps import label_stepper
+from ctrlc_core import labels as LB
+from ctrlc_core import lines as L
+from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_viz import colors
+from rrd import entities, logged_at, read_rows, rgba, static, times
+
+SEG = "/image/segments"
+
+
+def _trace_like_the_app(image, zenith_vp, horizon, seed=0):
+    ls = L.extract_lines(image)
+    _, mask, index = L.sample_segments(ls.segments, 512, seed=seed)
+    ls = ls.subset(index[mask])
+    return ls, LB.trace_labels(ls.lines, ls.lengths, zenith_vp, horizon, seed=seed)
+
+
+def _pixels(points_n, w, h):
+    """Normalized -> pixel coordinates by the convention written out: x_px = x_n min(W, H) / 2 + W / 2."""
+    return np.asarray(points_n) * (min(w, h) / 2.0) + np.array([w / 2.0, h / 2.0])
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("stepper")
+    rc = label_stepper.main(["--save", str(out / "demo.rrd"), "--png", str(out / "demo.png")])
+    assert rc == 0
+    return out, read_rows(out / "demo.rrd")
+
+
+def test_demo_recording_has_every_stage_and_entity(demo_run):
+    _, rows = demo_run
+    assert times(rows, "stage") == set(range(1, 10))
+    assert {"/image", SEG, "/image/lines", "/image/candidates", "/image/vps/vp1", "/image/vps/vp2", "/image/vps/true",
+            "/image/horizon/gt", "/image/zenith/gt", "/text", "/sphere/grid", "/sphere/candidates", "/sphere/vps/vp1",
+            "/sphere/horizon"} <= entities(rows)
+    assert "/image/horizon/estimate" not in entities(rows)
+    # the image is JPEG and decodes to the scene's size
+    blob = logged_at(rows, "/image", "EncodedImage:blob", "stage", 1)[0]
+    assert logged_at(rows, "/image", "EncodedImage:media_type", "stage", 1) == ["image/jpeg"]
+    decoded = cv2.imdecode(np.frombuffer(bytes(blob), np.uint8), cv2.IMREAD_COLOR)
+    assert decoded.shape == (480, 640, 3)
+    # the line classes are named in the annotation context
+    ctx = static(rows, "/image", "AnnotationContext:context")
+    names = {c["class_description"]["info"]["label"] for c in ctx[0]}
+    assert {"vertical (zenith VP)", "horizontal", "neither", "ignored (between δ0 and δ1)"} <= names
+
+
+def test_stages_show_the_cores_trace(demo_run):
+    out, rows = demo_run
+    scene = load_demo_scene()
+    w, h = scene.camera.width, scene.camera.height
+    ls, tr = _trace_like_the_app(scene.image, scene.camera.zenith_vp, scene.camera.horizon)
+    want = _pixels(ls.segments.reshape(-1, 2, 2), w, h)
+    for stage in range(1, 10):  # one batched LineStrips2D per stage, with the trace's segments
+        strips = logged_at(rows, SEG, "LineStrips2D:strips", "stage", stage)
+        assert strips is not None and len(strips) == len(tr.lines)
+        np.testing.assert_allclose(np.array(strips), want, atol=1e-2)
+    # stage 3: every valid candidate; stage 4: the near-horizon ones in their own colour
+    assert len(logged_at(rows, "/image/candidates", "Points2D:positions", "stage", 3)) == tr.candidate_valid.sum()
+    c4 = rgba(logged_at(rows, "/image/candidates", "Points2D:colors", "stage", 4))
+    assert (c4[:, :3] != colors.REJECTED).any(axis=1).sum() == tr.near_horizon.sum()
+    # stage 5: marker size grows with the support m_i
+    r5 = np.array(logged_at(rows, "/image/candidates", "Points2D:radii", "stage", 5))
+    sup = tr.support[tr.candidate_valid]
+    near = tr.near_horizon[tr.candidate_valid]
+    assert np.argmax(r5) in np.flatnonzero(sup == sup.max()) and r5[near].min() >= r5[~near].max()
+    # stage 6: the first VP's inliers; stage 8: the second's
+    c6 = rgba(logged_at(rows, SEG, "LineStrips2D:colors", "stage", 6))[:, :3]
+    assert (c6 == colors.HORIZONTAL_1).all(axis=1).sum() == tr.first_inliers.sum()
+    c8 = rgba(logged_at(rows, SEG, "LineStrips2D:colors", "stage", 8))[:, :3]
+    assert (c8 == colors.HORIZONTAL_2).all(axis=1).sum() == tr.second_inliers.sum()
+    c7 = rgba(logged_at(rows, SEG, "LineStrips2D:colors", "stage", 7))[:, :3]
+    assert (c7 == colors.REJECTED).all(axis=1).sum() == tr.removed.sum()
+    # the VPs where the trace put them (inside the view here), with their coordinates in the label
+    for path, vp, stage in (("/image/vps/vp1", tr.first_vp, 6), ("/image/vps/vp2", tr.second_vp, 8)):
+        pos = np.array(logged_at(rows, path, "Points2D:positions", "stage", stage))[0]
+        np.testing.assert_allclose(pos, _pixels(vp[:2] / vp[2], w, h), atol=1e-2)
+        assert f"({pos[0]:.0f}, {pos[1]:.0f}) px" in logged_at(rows, path, "Points2D:labels", "stage", stage)[0]
+    # stage 9: the labels as class ids
+    ids = np.array(logged_at(rows, SEG, "LineStrips2D:class_ids", "stage", 9))
+    assert (ids == colors.VERTICAL_ID).sum() == (tr.zenith_labels == 1).sum()
+    assert (ids == colors.HORIZONTAL_1_ID).sum() == ((tr.horizontal_labels == 1) & tr.first_inliers & (tr.zenith_labels != 1)).sum()
+    text = logged_at(rows, "/text", "TextDocument:text", "stage", 9)[0]
+    assert f"status: **{tr.status}**" in text and "ground truth" in text
+    assert f"**{int(tr.near_horizon.sum())}** candidates" in logged_at(rows, "/text", "TextDocument:text", "stage", 4)[0]
+    png = cv2.imread(str(out / "demo.png"))
+    assert png.shape == (h, w, 3)
+
+
+def test_far_vps_are_clamped_into_the_view_and_keep_their_coordinates(demo_run):
+    _, rows = demo_run
+    scene = load_demo_scene()
+    w, h = scene.camera.width, scene.camera.height
+    z = scene.camera.zenith_vp
+    true_px = _pixels(z[:2] / z[2], w, h)  # about 2800 px above the image: outside the fixed bounds
+    pos = np.array(logged_at(rows, "/image/zenith/gt", "Points2D:positions", "stage", 1))[0]
+    assert -0.5 * h <= pos[1] <= 1.5 * h and -0.5 * w <= pos[0] <= 1.5 * w
+    assert logged_at(rows, "/image/zenith/gt", "Points2D:labels", "stage", 1)[0] == \
+        f"zenith VP ({true_px[0]:.0f}, {true_px[1]:.0f}) px, off view"
+    # on the ray from the image centre towards the VP
+    d_true, d_pos = true_px - [w / 2, h / 2], pos - [w / 2, h / 2]
+    assert abs(d_true[0] * d_pos[1] - d_true[1] * d_pos[0]) < 1e-3 * np.linalg.norm(d_true) * np.linalg.norm(d_pos)
+
+
+def test_dataset_mode_logs_frames_and_vp_errors_against_the_truth(tmp_path):
+    from ctrlc_core.data.synthetic import render_scene
+
+    rc = label_stepper.main(["--dataset", "synthetic", "--frames", "2", "--start", "3", "--size", "320x240",
+                             "--save", str(tmp_path / "ds.rrd")])
+    assert rc == 0
+    rows = read_rows(tmp_path / "ds.rrd")
+    assert times(rows, "frame") == {0, 1}
+    assert times(rows, "stage") == set(range(1, 10)) | set(range(11, 20))
+    for f, seed in enumerate((3, 4)):
+        sc = render_scene(seed=seed, width=320, height=240)
+        _, tr = _trace_like_the_app(sc.image, sc.zenith_vp, sc.horizon)
+        k_inv = np.linalg.inv(np.diag([sc.camera.focal_n, sc.camera.focal_n, 1.0]))
+        got = [r.data["Scalars:scalars"][0] for r in rows if r.entity == "/metrics/vp1_error_deg" and r.times.get("frame") == f]
+        assert len(got) == 1
+        # VP1's angle to the nearer true VP, with directions K^-1 v computed here
+        d = k_inv @ tr.first_vp
+        errs = [np.degrees(np.arccos(min(1.0, abs(d @ (k_inv @ t)) / np.linalg.norm(d) / np.linalg.norm(k_inv @ t)))) for t in sc.horizontal_vps]
+        assert got[0] == pytest.approx(min(errs), abs=1e-6)
+        assert logged_at(rows, SEG, "LineStrips2D:class_ids", "stage", 10 * f + 9) is not None
+
+
+def test_plain_image_uses_an_estimate_marked_not_ground_truth(tmp_path):
+    from ctrlc_core.data.synthetic import render_scene
+
+    cv2.imwrite(str(tmp_path / "street.png"), render_scene(seed=5, width=320, height=240).image[:, :, ::-1])
+    rc = label_stepper.main([str(tmp_path / "street.png"), "--save", str(tmp_path / "plain.rrd")])
+    assert rc == 0
+    rows = read_rows(tmp_path / "plain.rrd")
+    assert "/image/horizon/estimate" in entities(rows) and "/image/horizon/gt" not in entities(rows)
+    assert "NOT ground truth" in logged_at(rows, "/text", "TextDocument:text", "stage", 1)[0]
+    assert "NOT ground truth" in logged_at(rows, "/image/horizon/estimate", "LineStrips2D:labels", "stage", 1)[0]
+
+
+def test_york_urban_image_with_its_gt(yud_dir, tmp_path):
+    from ctrlc_core.data.formats import load_york_urban
+
+    rec = load_york_urban(yud_dir / "gt.csv")[0]
+    rc = label_stepper.main([str(rec.image_path), "--gt", str(yud_dir / "gt.csv"), "--save", str(tmp_path / "y.rrd")])
+    assert rc == 0
+    rows = read_rows(tmp_path / "y.rrd")
+    assert "/image/horizon/gt" in entities(rows)
+    true = np.array(logged_at(rows, "/image/vps/true", "Points2D:labels", "stage", 6))
+    assert len(true) == 2
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["missing.jpg"], "image not found"),
+    (["BAD"], "not a readable image"),
+    (["GOOD", "--pitch-deg", "3"], "missing --roll-deg, --vfov-deg"),
+    (["GOOD", "--pitch-deg", "0", "--roll-deg", "0", "--vfov-deg", "500"], "--vfov-deg"),
+    (["GOOD", "--synthetic", "3"], "choose one input"),
+    (["--synthetic", "1", "--size", "big"], "--size"),
+    (["--dataset", "nowhere/"], "not found"),
+    (["--dataset", "synthetic", "--frames", "0"], "--frames"),
+    (["--checkpoint", "nothing.pth"], "checkpoint not found"),
+])
+def test_bad_input_is_one_line_exit_2_and_keeps_what_was_written(tmp_path, capsys, argv, message):
+    (tmp_path / "bad.jpg").write_bytes(b"not an image")
+    cv2.imwrite(str(tmp_path / "good.png"), np.full((64, 64, 3), 128, np.uint8))
+    old = tmp_path / "old.rrd"
+    old.write_bytes(b"an earlier recording")
+    argv = [a.replace("BAD", str(tmp_path / "bad.jpg")).replace("GOOD", str(tmp_path / "good.png")) for a in argv]
+    assert label_stepper.main(argv + ["--save", str(old)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert old.read_bytes() == b"an earlier recording"
+
+
+def test_unwritable_save_path_is_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert label_stepper.main(["--save", str(tmp_path / "file" / "x.rrd")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "error:" in err
