@@ -62,13 +62,14 @@ class Frame:
         return float(camera.focal_px_from_vfov(self.record.vfov, self.record.height))
 
 
-def parse_size(text: str) -> tuple[int, int]:
+def parse_size(text: str, option: str = "--size") -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480); ValueError naming ``option`` otherwise."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--size must look like 640x480, got {text!r}") from None
+        raise ValueError(f"{option} must look like 640x480, got {text!r}") from None
     if not (32 <= w <= 8192 and 32 <= h <= 8192):
-        raise ValueError(f"--size must be between 32 and 8192 pixels a side, got {text}")
+        raise ValueError(f"{option} must be between 32 and 8192 pixels a side, got {text}")
     return w, h
 
 

@@ -21,11 +21,13 @@ def image_bounds(width: int, height: int) -> rrb.VisualBounds2D:
     return rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])
 
 
-def image_view(name: str, width: int, height: int, *extra: str, everything: bool = False) -> rrb.Spatial2DView:
-    """A 2D view of ``image`` with fixed bounds, showing the image and the ``extra`` entities
-    (their subtrees), or all of ``image/**`` with ``everything``."""
+def image_view(name: str, width: int, height: int, *extra: str, everything: bool = False, far: bool = True) -> rrb.Spatial2DView:
+    """A 2D view of ``image`` showing the image and the ``extra`` entities (their subtrees), or
+    all of ``image/**`` with ``everything``; with fixed bounds (image plus margin) when it may
+    show far points (``far``), else fitted to the image."""
     contents = "$origin/**" if everything else ["+ $origin"] + [f"+ {e}/**" for e in extra]
-    return rrb.Spatial2DView(name=name, origin=P.IMAGE, contents=contents, visual_bounds=image_bounds(width, height))
+    return rrb.Spatial2DView(name=name, origin=P.IMAGE, contents=contents,
+                             visual_bounds=image_bounds(width, height) if far else None)
 
 
 def label_stepper_blueprint(width: int, height: int, dataset: bool = False) -> rrb.Blueprint:
@@ -57,12 +59,13 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
                    for q in queries], name="cross-attention"),
     ]
     for q in queries:
-        tabs.append(rrb.Grid(*[image_view(f"{q}: head {h}", width, height, P.attention_path(q, h)) for h in range(num_heads)],
+        tabs.append(rrb.Grid(*[image_view(f"{q}: head {h}", width, height, P.attention_path(q, h), far=False) for h in range(num_heads)],
                              name=f"{q} heads"))
     tabs += [
-        rrb.Grid(*[image_view(f"line token rank {r + 1}", width, height, P.line_attention_path(r), f"{P.LINE_ATTENTION}/segments")
+        rrb.Grid(*[image_view(f"line token rank {r + 1}", width, height, P.line_attention_path(r),
+                              f"{P.LINE_ATTENTION}/segments", far=False)
                    for r in range(top_k)], name="top-k line tokens"),
-        rrb.Grid(*[image_view(f"{q} → line tokens (self-attention)", width, height, P.self_attention_path(q)) for q in queries],
+        rrb.Grid(*[image_view(f"{q} → line tokens (self-attention)", width, height, P.self_attention_path(q), far=False) for q in queries],
                  name="query → lines"),
         rrb.Horizontal(image_view("vertical line score", width, height, P.score_path("vertical"), *geometry()),
                        image_view("horizontal line score", width, height, P.score_path("horizontal"), *geometry()),

@@ -10,6 +10,7 @@ comes from ``ctrlc_core`` (``camera.vp_to_pixels``, ``camera.horizon_border_poin
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -24,7 +25,7 @@ from . import rerun_paths as P
 JPEG_QUALITY = 85
 VIEW_MARGIN = 0.5  # the image view shows the image plus this fraction of its size on every side
 SEGMENT_RADIUS = 1.5  # px
-HEAT_ALPHA = 210  # alpha of the hottest cell of a heat map (cold cells are transparent)
+HEAT_ALPHA = 190  # alpha of the hottest cell of a heat map (cold cells are transparent)
 HEAT_COLORMAP = cv2.COLORMAP_INFERNO
 DRAW_ORDER_HEAT = 5.0  # above the image (images default to -10 in 2D views), below lines
 DRAW_ORDER_LINES = 20.0
@@ -49,12 +50,15 @@ def colormap_rgb(values: np.ndarray, vmin: float = 0.0, vmax: float = 1.0, color
     return np.ascontiguousarray(bgr[..., ::-1])
 
 
-def heat_rgba(values: np.ndarray, vmax: float | None = None, alpha: int = HEAT_ALPHA, colormap: int = HEAT_COLORMAP) -> np.ndarray:
-    """(h, w) non-negative values -> (h, w, 4) uint8 RGBA: colour map over [0, vmax] (default:
-    the map's own maximum) and alpha rising with the value, so cold cells leave the image visible."""
+def heat_rgba(values: np.ndarray, vmin: float | None = None, vmax: float | None = None, alpha: int = HEAT_ALPHA,
+              colormap: int = HEAT_COLORMAP) -> np.ndarray:
+    """(h, w) values -> (h, w, 4) uint8 RGBA: colour map over [vmin, vmax] (default: the map's own
+    minimum and maximum, so a nearly uniform map still shows where it peaks) and alpha rising
+    with the value, so cold cells leave the image visible."""
     values = np.nan_to_num(np.asarray(values, np.float64))
+    vmin = float(values.min()) if vmin is None else float(vmin)
     vmax = float(values.max()) if vmax is None else float(vmax)
-    u = np.clip(values / max(vmax, 1e-12), 0.0, 1.0)
+    u = np.clip((values - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
     out = np.empty(values.shape + (4,), np.uint8)
     out[..., :3] = colormap_rgb(u, 0.0, 1.0, colormap)
     out[..., 3] = np.round(u * alpha).astype(np.uint8)
@@ -133,6 +137,12 @@ def log_segments(segments_px: np.ndarray, path: str = P.SEGMENTS, class_ids=None
     strips = np.asarray(segments_px, np.float32).reshape(-1, 2, 2)
     rr.log(path, rr.LineStrips2D(strips, class_ids=class_ids, colors=colors_rgb, radii=radius, labels=labels,
                                  draw_order=DRAW_ORDER_LINES))
+
+
+def log_segment_colors(path: str, colors_rgb) -> None:
+    """New colours for segments logged earlier at ``path`` (a partial update: the strips are
+    not sent again)."""
+    rr.log(path, rr.LineStrips2D.from_fields(colors=colors_rgb))
 
 
 def log_line_chords(lines: np.ndarray, width: int, height: int, path: str = P.LINES, colors_rgb=None,
@@ -220,11 +230,65 @@ def log_grid_transform(path: str, cell_size_px: tuple[float, float]) -> None:
     rr.log(path, rr.Transform3D(scale=[float(cw), float(ch), 1.0]), static=True)
 
 
-def log_heat_map(path: str, values: np.ndarray, vmax: float | None = None) -> None:
+def log_heat_map(path: str, values: np.ndarray) -> None:
     """(h, w) values as an RGBA heat map image (one pixel per grid cell; see
     :func:`log_grid_transform` for its place on the image)."""
-    rr.log(path, rr.Image(heat_rgba(values, vmax), draw_order=DRAW_ORDER_HEAT))
+    rr.log(path, rr.Image(heat_rgba(values), draw_order=DRAW_ORDER_HEAT))
 
 
 def log_tensor(path: str, values: np.ndarray, dim_names: Sequence[str]) -> None:
     rr.log(path, rr.Tensor(np.asarray(values, np.float32), dim_names=list(dim_names)))
+
+
+# -- many time points in one call (rr.send_columns): one row per tick ---------------------------
+
+
+@dataclass(frozen=True)
+class Ticks:
+    """The time points of a send: ``timeline`` = ``values``, plus a constant ``frame`` when set."""
+
+    timeline: str
+    values: tuple
+    frame: int | None = None
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def columns(self, keep: np.ndarray | None = None) -> list:
+        v = np.asarray(self.values, np.int64)
+        v = v if keep is None else v[keep]
+        cols = [rr.TimeColumn(self.timeline, sequence=v)]
+        if self.frame is not None:
+            cols.append(rr.TimeColumn(P.FRAME, sequence=np.full(len(v), self.frame, np.int64)))
+        return cols
+
+
+def send_heat_maps(path: str, values: np.ndarray, ticks: Ticks) -> None:
+    """(T, h, w) values -> T RGBA heat maps (:func:`heat_rgba`, each scaled to its own range)."""
+    values = np.asarray(values, np.float64)
+    t, h, w = values.shape
+    rgba = np.stack([heat_rgba(v) for v in values])
+    fmt = rr.components.ImageFormat(width=w, height=h, color_model="RGBA", channel_datatype="U8")
+    rr.send_columns(path, indexes=ticks.columns(), columns=rr.Image.columns(
+        buffer=rgba.reshape(t, -1), format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32)))
+
+
+def send_segment_colors(path: str, colors_rgb: np.ndarray, ticks: Ticks) -> None:
+    """(T, N, 3) colours of the N segments logged earlier at ``path``, one row per tick."""
+    colors_rgb = np.asarray(colors_rgb, np.uint8)
+    t, n = colors_rgb.shape[:2]
+    cols = rr.LineStrips2D.columns(colors=colors_rgb.reshape(-1, colors_rgb.shape[-1])).partition([n] * t)
+    rr.send_columns(path, indexes=ticks.columns(), columns=cols)
+
+
+def send_scalars(name: str, values: Sequence[float], ticks: Ticks) -> None:
+    """``metrics/<name>`` over the ticks; NaN (unknown) rows are left out."""
+    values = np.asarray(values, np.float64)
+    keep = np.isfinite(values)
+    if keep.any():
+        rr.send_columns(P.metric_path(name), indexes=ticks.columns(keep), columns=rr.Scalars.columns(scalars=values[keep]))
+
+
+def send_texts(texts: Sequence[str], ticks: Ticks, path: str = P.TEXT) -> None:
+    rr.send_columns(path, indexes=ticks.columns(), columns=rr.TextDocument.columns(
+        text=list(texts), media_type=[rr.MediaType.MARKDOWN] * len(texts)))

@@ -31,6 +31,7 @@ import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
+from datetime import timedelta
 from pathlib import Path
 from urllib.parse import quote
 
@@ -67,6 +68,17 @@ class Sink:
     notes: list = field(default_factory=list)
 
 
+# One frame's rows of an entity go into one chunk even when logging it takes a while (the default
+# flushes every 200 ms; each chunk carries its own schema, so one-row chunks triple the file size).
+BATCHER = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=2), flush_num_bytes=8 << 20)
+
+
+def new_recording(application_id: str) -> rr.RecordingStream:
+    """The app's recording, global and thread default, in strict mode (logging errors raise)."""
+    rr.set_strict_mode(True)
+    return rr.RecordingStream(application_id, make_default=True, make_thread_default=True, batcher_config=BATCHER)
+
+
 def sink_path(args: argparse.Namespace, default_save: str | Path) -> Path | None:
     """The .rrd this run writes (None when it streams), before anything is opened."""
     if args.stdout or args.connect or (args.spawn and has_display() and not args.serve):
@@ -77,8 +89,7 @@ def sink_path(args: argparse.Namespace, default_save: str | Path) -> Path | None
 def setup(args: argparse.Namespace, application_id: str, blueprint, default_save: str | Path) -> Sink:
     """``rr.init`` and the sink the flags ask for (see the module docstring). Raises OSError
     (one line) when the .rrd cannot be created."""
-    rr.init(application_id, default_enabled=True, strict=True)
-    rec = rr.get_global_data_recording()
+    rec = new_recording(application_id)
     if args.stdout:
         rec.stdout(default_blueprint=blueprint)
         return Sink("stdout")

@@ -1,0 +1,151 @@
+"""Look inside every CTRL-C decoder layer in Rerun: one tick of the ``layer`` timeline per layer.
+
+    python -m apps.attention_inspector IMAGE... --checkpoint ctrl-c.pth            # ours or official
+    python -m apps.attention_inspector IMG.jpg --gt yud_train/gt.csv --checkpoint W # errors per layer
+    python -m apps.attention_inspector                 # the demo scene, UNTRAINED network (says so)
+    python -m apps.attention_inspector IMG.jpg --serve # web viewer on 127.0.0.1 only
+
+Per layer: each query's (zenith, FoV, horizon) cross-attention over the image grid, per head and
+head-averaged, as heat maps on the image and as a Tensor (head, query, y, x); the top-k line
+tokens' cross-attention (``--line-slots`` picks them by index); the self-attention from the
+queries to the line tokens and the vertical / horizontal line scores as segment colours; the
+layer's horizon and zenith against the ground truth, with the errors as scalars. Everything comes
+from ``Calibrator.inspect``. Sinks as in Rerun's examples (``--save``, ``--serve``, ``--connect``,
+``--stdout``, ``--spawn``); by default an .rrd is saved and the command that opens it printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ctrlc_core.calibrate import Calibrator, CheckpointLoadError
+from ctrlc_core.imageio import ImageError
+from ctrlc_core.model import CTRLC
+from ctrlc_core.model.checkpoint import load_model
+from ctrlc_core.model.configs import config_names
+from ctrlc_core.preprocess import PreprocessOptions
+from ctrlc_viz import blueprints, rerun_attention, rerun_sinks
+
+from . import inputs
+
+APP_ID = "ctrlc_attention_inspector"
+DEFAULT_SAVE = "out/attention_inspector.rrd"
+FRAME_STRIDE = 100  # many images: image f's layer l is at layer = 100 f + l
+UNTRAINED = "**UNTRAINED network: random weights, no --checkpoint given.** The maps show the plumbing, not what a trained model attends to."
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description="Per-layer decoder attention of CTRL-C in Rerun.",
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("images", nargs="*", type=Path, help="image files (default: the embedded demo scene)")
+    p.add_argument("--checkpoint", type=Path, help="our or an official checkpoint (default: an untrained network)")
+    p.add_argument("--config", choices=config_names(), help="architecture (default: the checkpoint's, else paper)")
+    p.add_argument("--gt", type=Path, metavar="FILE", help="ground truth of the images (York Urban gt.csv or any format `ctrlc evaluate` reads)")
+    p.add_argument("--top-k", type=int, default=rerun_attention.DEFAULT_TOP_K, help="line tokens shown by score (default 3)")
+    p.add_argument("--line-slots", help="comma-separated line slots to show instead of the top-k, e.g. 0,5,17")
+    p.add_argument("--input-size", default="512x512", help="network input W x H (default 512x512, as the official model)")
+    p.add_argument("--keep-aspect", action="store_true", help="pad the network input instead of squashing the image")
+    p.add_argument("--seed", type=int, default=0, help="line sampling (and the untrained network's weights)")
+    rerun_sinks.add_sink_args(p)
+    return p
+
+
+def build_network(args) -> tuple[Calibrator, str]:
+    """The calibrator and the first line of the text panel."""
+    options = dict(input_size=inputs.parse_size(args.input_size, "--input-size"), keep_aspect=args.keep_aspect, seed=args.seed)
+    if args.checkpoint is not None:
+        model, described = load_model(args.checkpoint, args.config)
+        first = f"checkpoint: `{args.checkpoint}` ({described}: {model.config.backbone}, {model.config.dec_layers} decoder layers)"
+    else:
+        torch.manual_seed(args.seed)
+        model = CTRLC(args.config or "paper").eval()
+        first = UNTRAINED
+    opts = PreprocessOptions(num_lines=model.config.max_lines, **options)
+    return Calibrator(model, options=opts, copy_model=False), first
+
+
+def parse_slots(text: str | None, num_slots: int) -> list[int] | None:
+    if not text:
+        return None
+    try:
+        slots = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--line-slots must be comma-separated integers, got {text!r}") from None
+    bad = [s for s in slots if not 0 <= s < num_slots]
+    if bad:
+        raise ValueError(f"--line-slots {bad} outside 0..{num_slots - 1}")
+    return slots
+
+
+def load_frames(args) -> list:
+    """Loaders of the inputs, checked before anything is written (ValueError / ImageError)."""
+    if args.gt is not None and not args.images:
+        raise ValueError("--gt needs IMAGE files")
+    if args.top_k < 1:
+        raise ValueError("--top-k must be at least 1")
+    if not args.images:
+        frame = inputs.demo_frame()
+        return [lambda: frame]
+    missing = [str(p) for p in args.images if not p.is_file()]
+    if missing:
+        raise ValueError(f"image not found: {', '.join(missing)}")
+    if args.gt is not None:
+        from ctrlc_core.data.formats import load_records
+
+        load_records(args.gt)  # a bad GT file fails here, once
+        return [lambda p=p: inputs.gt_frame(p, args.gt) for p in args.images]
+    return [lambda p=p: inputs.image_frame(p) for p in args.images]
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        loaders = load_frames(args)
+        calibrator, first_line = build_network(args)
+        slots = parse_slots(args.line_slots, calibrator.config.max_lines)
+        first = loaders[0]()  # a bad first image fails before anything is written
+    except (ValueError, ImageError, CheckpointLoadError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    cfg = calibrator.config
+    top_k = len(slots) if slots else args.top_k
+    blueprint = blueprints.attention_inspector_blueprint(first.record.width, first.record.height, ("zenith", "fov", "horizon"),
+                                                         cfg.nheads, top_k)
+    try:
+        sink = rerun_sinks.setup(args, APP_ID, blueprint, DEFAULT_SAVE)
+    except OSError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if first_line == UNTRAINED:
+        print("note: no --checkpoint: running the UNTRAINED network (random weights)")
+    many = len(loaders) > 1
+    for f, loader in enumerate(tqdm(loaders, desc="images", unit="image", disable=not many)):
+        try:
+            frame = first if f == 0 else loader()
+            ins = calibrator.inspect(frame.image)
+        except (ImageError, ValueError) as err:
+            print(f"skipped: {err}", file=sys.stderr)
+            continue
+        truth = frame.record if frame.is_truth else None
+        image = frame.image
+        if image.shape[1] != ins.grid.image_size[0] or image.shape[0] != ins.grid.image_size[1]:
+            image = cv2.resize(image, ins.grid.image_size, interpolation=cv2.INTER_LINEAR)
+        header = f"{first_line}\n\n# {frame.record.name}\n\n{frame.source}, {image.shape[1]}x{image.shape[0]}"
+        errors = rerun_attention.log_inspection(ins, image, header, truth, tick=(lambda l, f=f: FRAME_STRIDE * f + l) if many else (lambda l: l),
+                                                top_k=top_k, chosen_slots=slots, frame=f if many else None)
+        cal = ins.calibration
+        print(f"{frame.record.name}: {ins.num_layers} decoder layers, last: pitch {cal.pitch_deg:+.2f}, roll {cal.roll_deg:+.2f}, "
+              f"vfov {cal.vfov_deg:.1f} deg" + (f", horizon error {errors[-1]['horizon_error']:.4f}" if truth is not None else ""))
+    rerun_sinks.finish(sink, args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""The attention inspector: its .rrd read back against the model's shapes and ``Calibrator.inspect``,
+and heat maps of hand-made attention land on the right pixels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rerun as rr
+import torch
+
+from apps import attention_inspector
+from ctrlc_core.calibrate import Calibrator
+from ctrlc_core.data.synthetic import render_scene
+from ctrlc_core.model.ctrlc import CTRLC
+from ctrlc_core.preprocess import PreprocessOptions
+from ctrlc_viz import rerun_attention, rerun_sinks
+from rrd import entities, logged_at, read_rows, static, times
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(official_fixture_dir, tmp_path_factory):
+    """The official tiny fixture's weights as an official-format checkpoint file."""
+    with np.load(official_fixture_dir / "ctrlc_official_tiny.npz") as z:
+        state = {k[6:]: torch.from_numpy(z[k].astype(np.float32) if z[k].dtype == np.float16 else z[k])
+                 for k in z.files if k.startswith("state/")}
+    path = tmp_path_factory.mktemp("ckpt") / "official_tiny.pth"
+    torch.save({"model": state}, path)
+    return path
+
+
+def _tiny_model(seed=0):
+    torch.manual_seed(seed)
+    return CTRLC("official-tiny").eval()
+
+
+def test_inspector_with_an_official_checkpoint(tiny_checkpoint, tmp_path, capsys):
+    rc = attention_inspector.main(["--checkpoint", str(tiny_checkpoint), "--config", "official-tiny", "--save", str(tmp_path / "a.rrd")])
+    assert rc == 0
+    rows = read_rows(tmp_path / "a.rrd")
+    assert times(rows, "layer") == {0, 1}  # official-tiny: 2 decoder layers
+    assert {"/image", "/image/attention/zenith/mean", "/image/attention/fov/head_3", "/image/attention/horizon/head_0",
+            "/image/attention/lines/rank_0", "/image/self_attention/zenith", "/image/scores/vertical", "/image/horizon/pred",
+            "/image/horizon/gt", "/image/zenith/pred", "/attention/cross", "/metrics/horizon_error", "/text"} <= entities(rows)
+    # the attention tensor has the model's shape: (heads, queries, h, w) = (4, 3, 16, 16) for 512x512 inputs
+    model, _ = attention_inspector.load_model(tiny_checkpoint, "official-tiny")
+    for layer in (0, 1):
+        t = logged_at(rows, "/attention/cross", "Tensor:data", "layer", layer)[0]
+        assert list(t["shape"]) == [model.config.nheads, 3, 16, 16]
+        assert [n for n in t["names"]] == ["head", "query", "y", "x"]
+    text = logged_at(rows, "/text", "TextDocument:text", "layer", 0)[0]
+    assert text.startswith(f"checkpoint: `{tiny_checkpoint}`")
+    # the layer predictions are Calibrator.inspect's
+    from apps import inputs
+
+    frame = inputs.demo_frame()
+    ins = Calibrator(model, options=PreprocessOptions(num_lines=model.config.max_lines)).inspect(frame.image)
+    for layer in (0, 1):
+        strip = np.array(logged_at(rows, "/image/horizon/pred", "LineStrips2D:strips", "layer", layer)[0])
+        np.testing.assert_allclose(strip, ins.layer_calibrations[layer].horizon_px, atol=1e-2)
+    np.testing.assert_allclose(np.array(logged_at(rows, "/attention/cross", "Tensor:data", "layer", 1)[0]["buffer"]).reshape(4, 3, 16, 16),
+                               ins.attention["dec_cross"][1, :, :3], atol=1e-6)
+    assert "UNTRAINED" not in capsys.readouterr().out
+
+
+def test_without_a_checkpoint_the_text_says_untrained(tmp_path, capsys):
+    rc = attention_inspector.main(["--config", "official-tiny", "--save", str(tmp_path / "u.rrd")])
+    assert rc == 0
+    rows = read_rows(tmp_path / "u.rrd")
+    text = logged_at(rows, "/text", "TextDocument:text", "layer", 1)[0]
+    assert text.splitlines()[0].startswith("**UNTRAINED network")
+    assert "UNTRAINED" in capsys.readouterr().out
+
+
+def _log_and_read(ins, image, path):
+    rec = rerun_sinks.new_recording("test")
+    rec.save(str(path))
+    rerun_attention.log_inspection(ins, image, top_k=2)
+    rr.disconnect()
+    return read_rows(path)
+
+
+@pytest.mark.parametrize("size,keep_aspect,cell", [((640, 480), False, (40.0, 30.0)), ((640, 320), True, (40.0, 40.0))])
+def test_a_hand_made_hot_patch_lights_that_patch(tmp_path, size, keep_aspect, cell):
+    """One hot grid cell in the cross-attention: its heat map pixel is the only opaque one, and
+    the logged scale puts it on the image pixels the cell covers (computed here from the input
+    geometry: 512 px input, 16 cells, the image squashed or, with keep_aspect, scaled into the
+    top-left of the input)."""
+    w, h = size
+    image = render_scene(seed=1, width=w, height=h).image
+    cal = Calibrator(_tiny_model(), options=PreprocessOptions(num_lines=64, keep_aspect=keep_aspect))
+    ins = cal.inspect(image)
+    assert ins.grid.shape == (16, 16)
+    layer, head, query, (i, j) = 1, 2, 0, (5, 11)
+    hot = np.zeros_like(ins.attention["dec_cross"])
+    hot[layer, head, query, i, j] = 1.0
+    ins.attention["dec_cross"] = hot
+    rows = _log_and_read(ins, image, tmp_path / "hot.rrd")
+    path = "/image/attention/zenith/head_2"
+    scale = static(rows, path, "Transform3D:scale") or logged_at(rows, path, "Transform3D:scale", "layer", 0)
+    np.testing.assert_allclose(scale[0][:2], cell)
+    fmt = logged_at(rows, path, "Image:format", "layer", layer)[0]
+    buf = np.array(logged_at(rows, path, "Image:buffer", "layer", layer)[0], np.uint8).reshape(fmt["height"], fmt["width"], 4)
+    visible_rows = int(np.ceil(h / cell[1]))
+    assert buf.shape[:2] == (min(16, visible_rows), 16)
+    alpha = buf[..., 3]
+    assert alpha[i, j] == alpha.max() > 0 and (np.delete(alpha.ravel(), i * 16 + j) == 0).all()
+    # cell (i, j) covers these image pixels
+    x0, y0 = j * cell[0], i * cell[1]
+    assert (x0, y0) == (11 * cell[0], 5 * cell[1]) and x0 + cell[0] <= w and y0 + cell[1] <= h
+    # the head mean of the same query is lit there too; another head and query are not
+    mean = np.array(logged_at(rows, "/image/attention/zenith/mean", "Image:buffer", "layer", layer)[0], np.uint8).reshape(buf.shape)
+    assert mean[i, j, 3] == mean[..., 3].max() > 0
+    other = np.array(logged_at(rows, "/image/attention/fov/head_2", "Image:buffer", "layer", layer)[0], np.uint8).reshape(buf.shape)
+    assert other[..., 3].max() == 0
+
+
+def test_self_attention_colours_follow_the_query_to_line_weights(tmp_path):
+    image = render_scene(seed=2, width=320, height=240).image
+    ins = Calibrator(_tiny_model(), options=PreprocessOptions(num_lines=64)).inspect(image)
+    slots = rerun_attention.distinct_slots(ins)
+    target = slots[3]
+    att = np.zeros_like(ins.attention["dec_self"])
+    att[:, :, 0, 3 + target] = 1.0  # the zenith query listens to one line token only
+    ins.attention["dec_self"] = att
+    rows = _log_and_read(ins, image, tmp_path / "self.rrd")
+    colours = np.array(logged_at(rows, "/image/self_attention/zenith", "LineStrips2D:colors", "layer", 0))
+    assert len(colours) == len(slots)
+    values, counts = np.unique(colours, return_counts=True)
+    hot = np.flatnonzero(colours != values[np.argmax(counts)])
+    assert hot.tolist() == [3]
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["missing.jpg"], "image not found"),
+    (["--checkpoint", "nothing.pth"], "checkpoint not found"),
+    (["--config", "official-tiny", "--line-slots", "1,x"], "--line-slots"),
+    (["--config", "official-tiny", "--line-slots", "5000"], "outside"),
+    (["--config", "official-tiny", "--input-size", "huge"], "--input-size"),
+])
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
+    out = tmp_path / "keep.rrd"
+    out.write_bytes(b"earlier")
+    assert attention_inspector.main(argv + ["--save", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert out.read_bytes() == b"earlier"
