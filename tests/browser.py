@@ -52,12 +52,15 @@ def require_chromium() -> str:
 @dataclass
 class PageVisit:
     """What happened while a page was open: console messages of type error, uncaught page errors,
-    the final screenshot (PNG bytes) and anything ``inspect`` returned."""
+    the final screenshot (PNG bytes), anything ``inspect`` returned, and every request the page
+    made (``requests``: URLs) with those that failed (``failed_requests``: (URL, reason))."""
 
     console_errors: list = field(default_factory=list)
     page_errors: list = field(default_factory=list)
     screenshot: bytes = b""
     result: object = None
+    requests: list = field(default_factory=list)
+    failed_requests: list = field(default_factory=list)
 
 
 def open_page(url: str, screenshot: Path | None = None, wait_s: float = 10.0, until=None, timeout_s: float = 60.0,
@@ -74,6 +77,8 @@ def open_page(url: str, screenshot: Path | None = None, wait_s: float = 10.0, un
             page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
             page.on("console", lambda m: visit.console_errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: visit.page_errors.append(str(e)))
+            page.on("request", lambda r: visit.requests.append(r.url))
+            page.on("requestfailed", lambda r: visit.failed_requests.append((r.url, r.failure)))
             page.goto(url, wait_until="load", timeout=timeout_s * 1000)
             start = time.monotonic()
             if until is None:
