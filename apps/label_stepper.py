@@ -147,8 +147,7 @@ def main(argv=None) -> int:
     for f, frame in enumerate(tqdm(frames, total=count, desc="frames", unit="image", disable=not dataset)):
         trace, scene = label(frame, args)
         if dataset:
-            rr.set_time(P.FRAME, sequence=f)
-            rerun_labels.log_label_trace(trace, scene, tick=lambda s, f=f: FRAME_STRIDE * f + s)
+            rerun_labels.log_label_trace(trace, scene, tick=lambda s, f=f: FRAME_STRIDE * f + s, frame=f)
             rerun_labels.log_vp_errors(trace, scene)
         else:
             rerun_labels.log_label_trace(trace, scene)

@@ -63,7 +63,7 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
                              name=f"{q} heads"))
     tabs += [
         rrb.Grid(*[image_view(f"line token rank {r + 1}", width, height, P.line_attention_path(r),
-                              f"{P.LINE_ATTENTION}/segments", far=False)
+                              P.LINE_TOKENS, far=False)
                    for r in range(top_k)], name="top-k line tokens"),
         rrb.Grid(*[image_view(f"{q} → line tokens (self-attention)", width, height, P.self_attention_path(q), far=False) for q in queries],
                  name="query → lines"),

@@ -5,12 +5,12 @@ Per layer:
 
 - ``image/attention/<query>/mean`` and ``.../head_<k>``: the cross-attention of the zenith, FoV and
   horizon queries over the feature grid, as RGBA heat maps of one pixel per grid cell, placed on
-  the image by a static scale (``FeatureGrid.cell_size_px``: the grid of the resized network input
+  the image by the scale on ``image/attention`` (``FeatureGrid.cell_size_px``: the grid of the resized network input
   mapped back onto the ORIGINAL image, non-square and padded inputs included). Each map is scaled
   to its own range (min to max); the raw values are in ``attention/cross``, a Tensor (head, query, y, x).
 - ``image/attention/lines/rank_<r>``: the cross-attention of the top-k line tokens (by the
   layer's max(vertical, horizontal) score, or the slots asked for), their segments in
-  ``image/attention/lines/segments``.
+  ``image/line_tokens``.
 - ``image/self_attention/<query>``: decoder self-attention from each query to the line tokens,
   as segment colours (summed over the slots that hold the same segment).
 - ``image/scores/vertical`` / ``horizontal``: the layer's line scores as segment colours.
@@ -91,18 +91,13 @@ def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) 
     return "\n".join(lines) + "\n"
 
 
-def log_static_frame(ins, image: np.ndarray, truth=None, heads: int | None = None, top_k: int = DEFAULT_TOP_K) -> None:
+def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
     """What does not change over the layers (logged at the current time): the image, the grid
-    transforms of every heat map, the segments of the line tokens (each layer then sends their
+    transform above every heat map, the segments of the line tokens (each layer then sends their
     colours only) and the ground truth."""
-    RL.log_image(image)
-    cell = ins.grid.cell_size_px
-    heads = ins.attention["dec_cross"].shape[1] if heads is None else heads
-    for q in ins.query_names:
-        for head in [None] + list(range(heads)):
-            RL.log_grid_transform(P.attention_path(q, head), cell)
-    for r in range(top_k):
-        RL.log_grid_transform(P.line_attention_path(r), cell)
+    if image is not None:
+        RL.log_image(image)
+    RL.log_grid_transform(P.ATTENTION, ins.grid.cell_size_px)
     segs = ins.prepared.segments_px[ins.slot_segment[distinct_slots(ins)]]
     for path in [P.self_attention_path(q) for q in ins.query_names] + [P.score_path(k) for k in ("vertical", "horizontal")]:
         RL.log_segments(segs, path, colors_rgb=[colors.NEGATIVE], radius=2.0)
@@ -118,7 +113,8 @@ def log_static_frame(ins, image: np.ndarray, truth=None, heads: int | None = Non
 def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: Callable[[int], int] = lambda layer: layer,
                    top_k: int = DEFAULT_TOP_K, chosen_slots: Sequence[int] | None = None, frame: int | None = None) -> list[dict]:
     """Every decoder layer of ``ins``: layer l goes to ``layer = tick(l)`` (and ``frame`` when
-    given). ``image`` is the original image (RGB, the size the grid maps onto); ``truth`` an
+    given). ``image`` is the original image (RGB, the size the grid maps onto; None when the
+    caller logged it already); ``truth`` an
     ImageRecord of its ground truth or None. Per-layer data goes out in one ``send_columns`` per
     entity. Returns the per-layer errors."""
     n_layers, nq = ins.num_layers, ins.num_queries
@@ -126,22 +122,23 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
     rr.set_time(P.LAYER, sequence=ticks.values[0])
     if frame is not None:
         rr.set_time(P.FRAME, sequence=frame)
-    shown = len(chosen_slots) if chosen_slots else top_k
-    log_static_frame(ins, image, truth, top_k=shown)
+    log_static_frame(ins, image, truth)
 
     cross = ins.attention["dec_cross"]  # (L, heads, T, h, w)
     rows, cols = visible_grid(ins.grid)
     cross = cross[..., :rows, :cols]
-    for qi, q in enumerate(ins.query_names):
-        RL.send_heat_maps(P.attention_path(q), cross[:, :, qi].mean(1), ticks)
-        for head in range(cross.shape[1]):
-            RL.send_heat_maps(P.attention_path(q, head), cross[:, head, qi], ticks)
+    heads = cross.shape[1]
     slots = np.stack([top_line_slots(ins, layer, top_k, chosen_slots) for layer in range(n_layers)])  # (L, k)
-    for r in range(slots.shape[1]):
-        RL.send_heat_maps(P.line_attention_path(r), cross[np.arange(n_layers), :, nq + slots[:, r]].mean(1), ticks)
+    queries = np.moveaxis(cross[:, :, :nq], 2, 0)  # (Q, L, heads, h, w)
+    lines = cross[np.arange(n_layers)[:, None], :, nq + slots].mean(2)  # (L, k, h, w): head mean of each shown token
+    paths = [P.attention_path(q, head) for q in ins.query_names for head in [None] + list(range(heads))]
+    paths += [P.line_attention_path(r) for r in range(slots.shape[1])]
+    maps = np.concatenate([np.concatenate([queries.mean(2, keepdims=True), queries], axis=2).transpose(0, 2, 1, 3, 4).reshape(-1, n_layers, rows, cols),
+                           lines.transpose(1, 0, 2, 3)])  # (paths, L, h, w) in the order of ``paths``
+    RL.send_heat_maps(paths, maps, ticks)
 
     distinct = distinct_slots(ins)
-    self_att = ins.attention["dec_self"].mean(1)  # (L, T, T), target by source
+    self_att = ins.attention["dec_self"][:, :, :nq].mean(1)  # (L, queries, T): the query rows, target by source
     for qi, q in enumerate(ins.query_names):
         v = np.stack([per_segment(ins, self_att[layer, qi, nq:], distinct) for layer in range(n_layers)])
         RL.send_segment_colors(P.self_attention_path(q), np.stack([RL.colormap_rgb(x, 0.0, max(float(x.max()), 1e-12)) for x in v]), ticks)
@@ -149,19 +146,21 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
         RL.send_segment_colors(P.score_path(kind), RL.colormap_rgb(ins.layers[key][:, distinct]), ticks)
 
     w, h = ins.grid.image_size
-    bounds = RL.view_bounds(w, h)
     seg_px = ins.prepared.segments_px
-    errors = []
-    for layer in range(n_layers):  # what has one small row per layer
+    k = slots.shape[1]
+    rr.send_columns(P.LINE_TOKENS, indexes=ticks.columns(), columns=rr.LineStrips2D.columns(
+        strips=seg_px[ins.slot_segment[slots.ravel()]].reshape(-1, 2, 2).astype(np.float32),
+        labels=[f"rank {r + 1}: slot {s}" for row in slots for r, s in enumerate(row)],
+        colors=[colors.PREDICTION] * slots.size, radii=np.full(slots.size, 3.0, np.float32)).partition([k] * n_layers))
+    cals = ins.layer_calibrations
+    RL.send_horizons(P.horizon_path("pred"), np.array([c.horizon for c in cals]), w, h, ticks, color=colors.PREDICTION,
+                     labels=[f"layer {layer + 1} horizon" for layer in range(n_layers)])
+    RL.send_far_points(P.zenith_path("pred"), np.array([c.zenith_vp for c in cals]), w, h, RL.view_bounds(w, h), ticks,
+                       color=colors.PREDICTION, names=[f"layer {layer + 1} zenith" for layer in range(n_layers)])
+    for layer in range(n_layers):  # tensors do not batch over time
         rr.set_time(P.LAYER, sequence=ticks.values[layer])
         RL.log_tensor(P.CROSS_TENSOR, ins.attention["dec_cross"][layer, :, :nq], ("head", "query", "y", "x"))
-        RL.log_segments(seg_px[ins.slot_segment[slots[layer]]], f"{P.LINE_ATTENTION}/segments", colors_rgb=[colors.PREDICTION],
-                        radius=3.0, labels=[f"rank {r + 1}: slot {s}" for r, s in enumerate(slots[layer])])
-        cal = ins.layer_calibrations[layer]
-        RL.log_horizon(P.horizon_path("pred"), cal.horizon, w, h, color=colors.PREDICTION, label=f"layer {layer + 1} horizon")
-        RL.log_far_points(P.zenith_path("pred"), cal.zenith_vp, w, h, bounds, colors_rgb=[colors.PREDICTION], radii=7.0,
-                          names=[f"layer {layer + 1} zenith"], show_labels=True)
-        errors.append(image_errors(cal, truth) if truth is not None else {})
+    errors = [image_errors(c, truth) if truth is not None else {} for c in cals]
     for name in (errors[0] if errors else {}):
         RL.send_scalars(name, [e[name] for e in errors], ticks)
     RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer]) for layer in range(n_layers)], ticks)

@@ -106,29 +106,48 @@ def _segment_colors(n: int, base=NEUTRAL) -> np.ndarray:
 
 
 class _Stepper:
-    def __init__(self, trace: LB.PseudoVPTrace, scene: LabelScene, tick: Callable[[int], int]):
-        self.t, self.s, self.tick = trace, scene, tick
+    def __init__(self, trace: LB.PseudoVPTrace, scene: LabelScene, tick: Callable[[int], int], frame: int | None):
+        self.t, self.s, self.tick, self.frame = trace, scene, tick, frame
         self.bounds = RL.view_bounds(scene.width, scene.height)
         self.cand_ok = trace.candidate_valid
         self.n = len(trace.lines)
         self.segments_px = segments_px(trace, scene.width, scene.height)
+        self.texts, self.seg_colors, self.seg_classes, self.cand_style = {}, {}, {}, {}
 
     # -- pieces ---------------------------------------------------------------------------------
 
     def text(self, stage: int, lines: list[str]) -> None:
         body = "\n".join(f"- {x}" for x in lines)
-        RL.log_text(f"{self.s.header}\n\n## Stage {stage}/{NUM_STAGES}: {STAGE_TITLES[stage - 1]}\n\n{body}\n")
+        self.texts[stage] = f"{self.s.header}\n\n## Stage {stage}/{NUM_STAGES}: {STAGE_TITLES[stage - 1]}\n\n{body}\n"
 
-    def candidates(self, mask: np.ndarray, colors_rgb, radii, sphere_radii=0.012) -> None:
-        t, s = self.t, self.s
-        cols = np.asarray(colors_rgb)
-        cols = cols[mask] if cols.ndim == 2 else cols
-        rad = np.asarray(radii, np.float64)
-        rad = rad[mask] if rad.ndim == 1 else rad
-        RL.log_far_points(P.CANDIDATES, t.candidates[mask], s.width, s.height, self.bounds, colors_rgb=cols, radii=rad)
-        srad = np.asarray(sphere_radii, np.float64)
-        srad = srad[mask] if srad.ndim == 1 else srad
-        RL.log_sphere_points(P.SPHERE_CANDIDATES, t.candidates[mask], s.K_n, colors_rgb=cols, radii=srad)
+    def segments(self, stage: int, colors_rgb: np.ndarray, class_ids: np.ndarray | None = None) -> None:
+        self.seg_colors[stage] = colors_rgb
+        if class_ids is not None:
+            self.seg_classes[stage] = class_ids
+
+    def candidates(self, stage: int, colors_rgb, radii, sphere_radii=0.012) -> None:
+        """This stage's look of the valid candidates (colours, marker sizes); their positions go
+        out once, at the first stage that shows them, and every stage's look in one send."""
+        t, s, k = self.t, self.s, int(self.cand_ok.sum())
+
+        def per_candidate(v, shape):
+            v = np.asarray(v)
+            return np.broadcast_to(v[self.cand_ok] if v.ndim and len(v) == len(t.candidates) else v, shape)
+
+        if not self.cand_style:
+            RL.log_far_points(P.CANDIDATES, t.candidates[self.cand_ok], s.width, s.height, self.bounds, radii=None)
+            RL.log_sphere_points(P.SPHERE_CANDIDATES, t.candidates[self.cand_ok], s.K_n, radii=None)
+        self.cand_style[stage] = (per_candidate(colors_rgb, (k, 3)).astype(np.uint8), per_candidate(radii, (k,)).astype(np.float32),
+                                  per_candidate(sphere_radii, (k,)).astype(np.float32))
+
+    def send_candidate_styles(self) -> None:
+        if not self.cand_style:
+            return
+        stages = sorted(self.cand_style)
+        ticks = RL.Ticks(P.STAGE, tuple(self.tick(st) for st in stages), self.frame)
+        cols = [self.cand_style[st][0] for st in stages]
+        RL.send_points_style(P.CANDIDATES, cols, [self.cand_style[st][1] for st in stages], ticks, rr.Points2D)
+        RL.send_points_style(P.SPHERE_CANDIDATES, cols, [self.cand_style[st][2] for st in stages], ticks, rr.Points3D)
 
     def vp(self, index: int, path: str, sphere_path: str, color, name: str) -> None:
         t, s = self.t, self.s
@@ -156,16 +175,18 @@ class _Stepper:
         RL.log_sphere_frame(s.width, s.height, s.focal_px)
         RL.log_sphere_horizon(s.up)
         RL.log_sphere_points(P.SPHERE_ZENITH, s.zenith_vp, s.K_n, colors_rgb=[colors.ZENITH_DIRECTION], radii=0.04, labels=["zenith"])
-        for path in (P.LINES, P.CANDIDATES, P.VP1, P.VP2, P.TRUE_VPS, P.SPHERE_CANDIDATES, P.SPHERE_VPS, P.SPHERE_TRUE_VPS):
-            RL.clear(path)  # what a previous frame left
-        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n))
+        if self.frame:  # what the previous frame left
+            for path in (P.LINES, P.CANDIDATES, P.VP1, P.VP2, P.TRUE_VPS, P.SPHERE_CANDIDATES, P.SPHERE_VPS, P.SPHERE_TRUE_VPS):
+                RL.clear(path)
+        RL.log_segments(self.segments_px)  # the strips once; every stage sends its colours (send_segments_style)
+        self.segments(1, _segment_colors(self.n))
         lsd = f"LSD found {s.lsd_count} segments; " if s.lsd_count is not None else ""
         self.text(1, [f"{lsd}**{self.n}** segments go into the trace ({int(t.valid.sum())} valid lines)",
                       f"horizon and zenith VP: {'ground truth' if s.is_truth else '**an estimate, NOT ground truth**'}"])
 
     def stage_2(self):
         t, s = self.t, self.s
-        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n))
+        self.segments(2, _segment_colors(self.n))
         drawn = RL.log_line_chords(np.where(t.valid[:, None], t.lines, np.nan), s.width, s.height, colors_rgb=[(140, 200, 255, 90)])
         self.text(2, [f"every segment's line l = p0 × p1 (unit, normalized coordinates), drawn across the image: {drawn} lines",
                       "candidates are where two of these lines meet"])
@@ -173,8 +194,8 @@ class _Stepper:
     def stage_3(self):
         t = self.t
         RL.clear(P.LINES)
-        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n, DIM))
-        self.candidates(self.cand_ok, CANDIDATE, CANDIDATE_RADIUS)
+        self.segments(3, _segment_colors(self.n, DIM))
+        self.candidates(3, CANDIDATE, CANDIDATE_RADIUS)
         k = len(t.candidates)
         self.text(3, [f"{k} random pairs of distinct valid lines (num_pairs = {t.params['num_pairs']})",
                       f"{int(self.cand_ok.sum())} intersections ({int((t.candidate_at_infinity & self.cand_ok).sum())} at infinity); "
@@ -183,18 +204,18 @@ class _Stepper:
 
     def stage_4(self):
         t = self.t
-        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n, DIM))
+        self.segments(4, _segment_colors(self.n, DIM))
         cols = np.where(t.near_horizon[:, None], np.asarray(CANDIDATE, np.uint8), np.asarray(colors.REJECTED, np.uint8))
-        self.candidates(self.cand_ok, cols, np.where(t.near_horizon, 3.5, 1.5))
+        self.candidates(4, cols, np.where(t.near_horizon, 3.5, 1.5))
         test = "angle to the horizon plane (focal given)" if t.params["focal_n"] is not None else "d(h, v) = |vᵀh| / (‖v‖‖h‖)"
         self.text(4, [f"kept: **{int(t.near_horizon.sum())}** candidates with {test} ≤ sin {_deg(t.params['horizon_threshold']):.1f}°",
                       f"rejected (grey): {int((self.cand_ok & ~t.near_horizon).sum())}"])
 
     def stage_5(self):
         t = self.t
-        RL.log_segments(self.segments_px, colors_rgb=_segment_colors(self.n, DIM))
+        self.segments(5, _segment_colors(self.n, DIM))
         cols, radii, srad = self.support_style(t.support, t.near_horizon)
-        self.candidates(self.cand_ok, cols, radii, srad)
+        self.candidates(5, cols, radii, srad)
         order = t.near_index[np.argsort(-t.support[t.near_index], kind="stable")][:5]
         best = "; ".join(f"#{i}: m = {t.support[i]:.3f} ({t.inlier_count[i]} lines)" for i in order) or "none"
         self.text(5, [f"m_i = summed length of the lines with d(l, v_i) ≤ sin {_deg(t.params['inlier_threshold']):.1f}° (colour and size)",
@@ -204,8 +225,8 @@ class _Stepper:
         t, s = self.t, self.s
         cols = _segment_colors(self.n, DIM)
         cols[t.first_inliers] = colors.HORIZONTAL_1
-        RL.log_segments(self.segments_px, colors_rgb=cols)
-        self.candidates(self.cand_ok, colors.REJECTED, 1.2, 0.006)
+        self.segments(6, cols)
+        self.candidates(6, colors.REJECTED, 1.2, 0.006)
         if s.true_vps is not None:
             RL.log_far_points(P.TRUE_VPS, s.true_vps, s.width, s.height, self.bounds, colors_rgb=[colors.TRUTH], radii=6.0,
                               names=[f"true VP {i + 1}" for i in range(len(s.true_vps))], show_labels=True)
@@ -222,11 +243,11 @@ class _Stepper:
         t, s = self.t, self.s
         cols = _segment_colors(self.n)
         cols[t.removed] = colors.REJECTED
-        RL.log_segments(self.segments_px, colors_rgb=cols)
+        self.segments(7, cols)
         if t.first_index >= 0:
             usable = t.near_horizon & ~t.second_excluded
             ccols, radii, srad = self.support_style(t.second_support, usable)
-            self.candidates(self.cand_ok, ccols, radii, srad)
+            self.candidates(7, ccols, radii, srad)
         excluded = int((t.near_horizon & t.second_excluded).sum())
         self.text(7, [f"the first VP's **{int(t.removed.sum())}** inliers are taken out (grey)",
                       f"{excluded} near-horizon candidates were built from a removed line: excluded (grey)",
@@ -237,7 +258,7 @@ class _Stepper:
         cols = _segment_colors(self.n, DIM)
         cols[t.removed] = colors.HORIZONTAL_1
         cols[t.second_inliers] = colors.HORIZONTAL_2
-        RL.log_segments(self.segments_px, colors_rgb=cols)
+        self.segments(8, cols)
         if t.second_index >= 0:
             self.vp(t.second_index, P.VP2, f"{P.SPHERE_VPS}/vp2", colors.HORIZONTAL_2, "VP2")
             line = (f"candidate #{t.second_index}: m = {t.second_support[t.second_index]:.3f}, "
@@ -253,7 +274,7 @@ class _Stepper:
         RL.clear(P.CANDIDATES)
         RL.clear(P.SPHERE_CANDIDATES)
         classes = colors.line_classes(t.zenith_labels, t.horizontal_labels, t.first_inliers, t.second_inliers)
-        RL.log_segments(self.segments_px, class_ids=classes)
+        self.segments(9, colors.class_colors(classes), classes)
         c = t.label_counts()
         pos, neg = _deg(t.params["positive"]), _deg(t.params["negative"])
         self.text(9, [
@@ -267,12 +288,24 @@ class _Stepper:
         for stage in range(1, NUM_STAGES + 1):
             rr.set_time(P.STAGE, sequence=self.tick(stage))
             getattr(self, f"stage_{stage}")()
+        stages = range(1, NUM_STAGES + 1)
+        ticks = RL.Ticks(P.STAGE, tuple(self.tick(st) for st in stages), self.frame)
+        RL.send_texts([self.texts[st] for st in stages], ticks)
+        # every stage's colours; class ids at the stages that have them (empty elsewhere, so a
+        # later frame's stages do not inherit them)
+        classes = [self.seg_classes.get(st, np.zeros(0, np.uint16)) for st in stages]
+        RL.send_segments_style(P.SEGMENTS, [self.seg_colors[st] for st in stages], classes, ticks)
+        self.send_candidate_styles()
 
 
-def log_label_trace(trace: LB.PseudoVPTrace, scene: LabelScene, tick: Callable[[int], int] = lambda s: s) -> None:
-    """Log the nine stages of ``trace``; stage s goes to ``stage = tick(s)`` (other timelines, e.g.
-    ``frame``, stay as the caller set them)."""
-    _Stepper(trace, scene, tick).run()
+def log_label_trace(trace: LB.PseudoVPTrace, scene: LabelScene, tick: Callable[[int], int] = lambda s: s,
+                    frame: int | None = None) -> None:
+    """Log the nine stages of ``trace``: stage s goes to ``stage = tick(s)`` and, when given,
+    ``frame``. The segments' strips go out once; each stage's colours (and the final class ids)
+    and texts in one ``send_columns`` each."""
+    if frame is not None:
+        rr.set_time(P.FRAME, sequence=frame)
+    _Stepper(trace, scene, tick, frame).run()
 
 
 def log_vp_errors(trace: LB.PseudoVPTrace, scene: LabelScene) -> np.ndarray:

@@ -41,27 +41,38 @@ def rgb(c) -> np.ndarray:
     return np.asarray(c, np.uint8)
 
 
+_LUTS: dict = {}
+
+
+def colormap_lut(colormap: int = HEAT_COLORMAP) -> np.ndarray:
+    """(256, 3) uint8 RGB table of an OpenCV colour map (built once: ``cv2.applyColorMap``
+    rebuilds its table on every call)."""
+    if colormap not in _LUTS:
+        _LUTS[colormap] = np.ascontiguousarray(cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), colormap)[:, 0, ::-1])
+    return _LUTS[colormap]
+
+
+def _to_u8(u: np.ndarray) -> np.ndarray:
+    return (np.clip(np.nan_to_num(u, nan=0.0), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
 def colormap_rgb(values: np.ndarray, vmin: float = 0.0, vmax: float = 1.0, colormap: int = HEAT_COLORMAP) -> np.ndarray:
     """(...,) values -> (..., 3) uint8 RGB through an OpenCV colour map over [vmin, vmax]."""
     values = np.asarray(values, np.float64)
-    scale = max(vmax - vmin, 1e-12)
-    u8 = np.clip(np.nan_to_num((values - vmin) / scale) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    bgr = cv2.applyColorMap(u8.reshape(-1, 1), colormap).reshape(values.shape + (3,))
-    return np.ascontiguousarray(bgr[..., ::-1])
+    return colormap_lut(colormap)[_to_u8((values - vmin) / max(vmax - vmin, 1e-12))]
 
 
-def heat_rgba(values: np.ndarray, vmin: float | None = None, vmax: float | None = None, alpha: int = HEAT_ALPHA,
-              colormap: int = HEAT_COLORMAP) -> np.ndarray:
-    """(h, w) values -> (h, w, 4) uint8 RGBA: colour map over [vmin, vmax] (default: the map's own
-    minimum and maximum, so a nearly uniform map still shows where it peaks) and alpha rising
-    with the value, so cold cells leave the image visible."""
-    values = np.nan_to_num(np.asarray(values, np.float64))
-    vmin = float(values.min()) if vmin is None else float(vmin)
-    vmax = float(values.max()) if vmax is None else float(vmax)
-    u = np.clip((values - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
+def heat_rgba(values: np.ndarray, alpha: int = HEAT_ALPHA, colormap: int = HEAT_COLORMAP) -> np.ndarray:
+    """(..., h, w) values -> (..., h, w, 4) uint8 RGBA, each (h, w) map over its own range (min to
+    max, so a nearly uniform map still shows where it peaks): colour map, and alpha rising with the
+    value so that cold cells leave the image visible."""
+    values = np.asarray(values, np.float64)
+    lo = values.min(axis=(-2, -1), keepdims=True)
+    hi = values.max(axis=(-2, -1), keepdims=True)
+    u8 = _to_u8((values - lo) / np.maximum(hi - lo, 1e-12))
     out = np.empty(values.shape + (4,), np.uint8)
-    out[..., :3] = colormap_rgb(u, 0.0, 1.0, colormap)
-    out[..., 3] = np.round(u * alpha).astype(np.uint8)
+    out[..., :3] = colormap_lut(colormap)[u8]
+    out[..., 3] = (u8.astype(np.uint16) * alpha // 255).astype(np.uint8)
     return out
 
 
@@ -124,16 +135,27 @@ def encode_jpeg(image_rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     return buf.tobytes()
 
 
+_STATIC_SENT: set = set()
+
+
+def log_static_once(path: str, *archetypes) -> None:
+    """Log static data once per recording (it never changes: the annotation context, the sphere)."""
+    key = (rr.get_recording_id(), path)
+    if key not in _STATIC_SENT:
+        rr.log(path, *archetypes, static=True)
+        _STATIC_SENT.add(key)
+
+
 def log_image(image_rgb: np.ndarray, path: str = P.IMAGE, quality: int = JPEG_QUALITY, static: bool = False) -> None:
     """The image, JPEG-compressed, with the line classes' AnnotationContext on the same entity."""
     rr.log(path, rr.EncodedImage(contents=encode_jpeg(image_rgb, quality), media_type="image/jpeg"), static=static)
-    rr.log(path, P.annotation_context(), static=True)
+    log_static_once(path, P.annotation_context())
 
 
 def log_segments(segments_px: np.ndarray, path: str = P.SEGMENTS, class_ids=None, colors_rgb=None,
                  radius: float = SEGMENT_RADIUS, labels=None) -> None:
     """(N, 4) pixel segments as ONE batched LineStrips2D, coloured by class id (the annotation
-    context) or by explicit (N, 3) colours."""
+    context) or by explicit (N, 3) colours (or later: :func:`send_segments_style`)."""
     strips = np.asarray(segments_px, np.float32).reshape(-1, 2, 2)
     rr.log(path, rr.LineStrips2D(strips, class_ids=class_ids, colors=colors_rgb, radii=radius, labels=labels,
                                  draw_order=DRAW_ORDER_LINES))
@@ -199,13 +221,13 @@ def clear(path: str) -> None:
 
 
 def log_sphere_frame(width: int, height: int, focal_px: float) -> None:
-    """Static: a wireframe unit sphere (the equator of the image plane and meridians) and the
-    camera's frustum (a Pinhole, camera frame x right, y down, z forward)."""
+    """A wireframe unit sphere (static, once) and the camera's frustum (a Pinhole of this image;
+    camera frame x right, y down, z forward)."""
     circles = [circle_3d(n) for n in np.eye(3)]
     circles += [circle_3d(n) for n in ((1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1))]
-    rr.log(P.SPHERE_GRID, rr.LineStrips3D(np.array(circles, np.float32), colors=[(70, 70, 70)], radii=0.003), static=True)
+    log_static_once(P.SPHERE_GRID, rr.LineStrips3D(np.array(circles, np.float32), colors=[(70, 70, 70)], radii=0.003))
     rr.log(f"{P.SPHERE}/camera", rr.Pinhole(focal_length=float(focal_px), width=int(width), height=int(height),
-                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5), static=True)
+                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5))
 
 
 def log_sphere_points(path: str, points: np.ndarray, K_n: np.ndarray, colors_rgb=None, radii=0.02,
@@ -224,10 +246,10 @@ def log_sphere_horizon(up: np.ndarray, color=colors.HORIZON) -> None:
 
 
 def log_grid_transform(path: str, cell_size_px: tuple[float, float]) -> None:
-    """Static: scale a (h, w) grid image so that cell (i, j) covers the pixels
-    ``[j cw, (j + 1) cw) x [i ch, (i + 1) ch)`` of the image (its parent entity)."""
+    """Scale the (h, w) grid images below ``path`` so that cell (i, j) covers the pixels
+    ``[j cw, (j + 1) cw) x [i ch, (i + 1) ch)`` of the image (the parent entity)."""
     cw, ch = cell_size_px
-    rr.log(path, rr.Transform3D(scale=[float(cw), float(ch), 1.0]), static=True)
+    rr.log(path, rr.Transform3D(scale=[float(cw), float(ch), 1.0]))
 
 
 def log_heat_map(path: str, values: np.ndarray) -> None:
@@ -263,14 +285,16 @@ class Ticks:
         return cols
 
 
-def send_heat_maps(path: str, values: np.ndarray, ticks: Ticks) -> None:
-    """(T, h, w) values -> T RGBA heat maps (:func:`heat_rgba`, each scaled to its own range)."""
-    values = np.asarray(values, np.float64)
-    t, h, w = values.shape
-    rgba = np.stack([heat_rgba(v) for v in values])
+def send_heat_maps(paths: Sequence[str], values: np.ndarray, ticks: Ticks) -> None:
+    """(P, T, h, w) values -> at each of the P ``paths``, T RGBA heat maps over the ticks
+    (:func:`heat_rgba`: each map scaled to its own range). One colour-mapping pass for all."""
+    rgba = heat_rgba(np.asarray(values))
+    n, t, h, w = rgba.shape[:4]
     fmt = rr.components.ImageFormat(width=w, height=h, color_model="RGBA", channel_datatype="U8")
-    rr.send_columns(path, indexes=ticks.columns(), columns=rr.Image.columns(
-        buffer=rgba.reshape(t, -1), format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32)))
+    shared = rr.Image.columns(format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32))  # the same for every path
+    indexes = ticks.columns()
+    for path, maps in zip(paths, rgba.reshape(n, t, -1)):
+        rr.send_columns(path, indexes=indexes, columns=[*rr.Image.columns(buffer=maps), *shared])
 
 
 def send_segment_colors(path: str, colors_rgb: np.ndarray, ticks: Ticks) -> None:
@@ -292,3 +316,41 @@ def send_scalars(name: str, values: Sequence[float], ticks: Ticks) -> None:
 def send_texts(texts: Sequence[str], ticks: Ticks, path: str = P.TEXT) -> None:
     rr.send_columns(path, indexes=ticks.columns(), columns=rr.TextDocument.columns(
         text=list(texts), media_type=[rr.MediaType.MARKDOWN] * len(texts)))
+
+
+def send_horizons(path: str, horizons: np.ndarray, width: int, height: int, ticks: Ticks, color=colors.HORIZON,
+                  labels: Sequence[str] | None = None, radius: float = 2.0) -> None:
+    """(T, 3) normalized horizons, one per tick, drawn between the image borders."""
+    ends = camera.horizon_border_points_px(np.asarray(horizons, np.float64), width, height).astype(np.float32)  # (T, 2, 2)
+    t = len(ends)
+    rr.send_columns(path, indexes=ticks.columns(), columns=rr.LineStrips2D.columns(
+        strips=ends, colors=[color] * t, radii=np.full(t, radius, np.float32), labels=labels,
+        draw_order=np.full(t, DRAW_ORDER_LINES + 1, np.float32)))
+
+
+def send_far_points(path: str, points: np.ndarray, width: int, height: int, bounds: Sequence[float], ticks: Ticks,
+                    color, names: Sequence[str], radius: float = 7.0) -> None:
+    """(T, 3) homogeneous points, one per tick, clamped into the view like :func:`log_far_points`."""
+    point_px, direction = camera.vp_to_pixels(np.asarray(points, np.float64), width, height)
+    pos, clamped = clamp_to_view(point_px, direction, width, height, bounds)
+    t = len(pos)
+    rr.send_columns(path, indexes=ticks.columns(), columns=rr.Points2D.columns(
+        positions=pos.astype(np.float32), colors=[color] * t, radii=np.full(t, radius, np.float32),
+        labels=[vp_label(n, p, d, c) for n, p, d, c in zip(names, point_px, direction, clamped)],
+        show_labels=[True] * t, draw_order=np.full(t, DRAW_ORDER_POINTS, np.float32)))
+
+
+def send_segments_style(path: str, colors_rgb: Sequence[np.ndarray], class_ids: Sequence[np.ndarray], ticks: Ticks) -> None:
+    """Per tick: (N, 3) colours and (M,) class ids (M = 0 clears them) of segments logged earlier."""
+    cols = np.concatenate([np.asarray(c, np.uint8) for c in colors_rgb])
+    ids = np.concatenate([np.asarray(c, np.uint16) for c in class_ids])
+    rr.send_columns(path, indexes=ticks.columns(), columns=[
+        *rr.LineStrips2D.columns(colors=cols).partition([len(c) for c in colors_rgb]),
+        *rr.LineStrips2D.columns(class_ids=ids).partition([len(c) for c in class_ids])])
+
+
+def send_points_style(path: str, colors_rgb: Sequence[np.ndarray], radii: Sequence[np.ndarray], ticks: Ticks, archetype=rr.Points2D) -> None:
+    """Per tick: (N, 3) colours and (N,) radii of points logged earlier at ``path``."""
+    sizes = [len(c) for c in colors_rgb]
+    cols = archetype.columns(colors=np.concatenate(colors_rgb), radii=np.concatenate(radii)).partition(sizes)
+    rr.send_columns(path, indexes=ticks.columns(), columns=cols)

@@ -7,6 +7,8 @@ the Gaussian sphere lives under ``sphere`` (camera frame: x right, y down, z for
 
 from __future__ import annotations
 
+import functools
+
 import rerun as rr
 
 from . import colors
@@ -39,8 +41,11 @@ SPHERE_ZENITH = "sphere/zenith"
 SPHERE_HORIZON = "sphere/horizon"  # the great circle of directions perpendicular to up
 
 # attention inspector
-ATTENTION = "image/attention"  # image/attention/<query>/mean and image/attention/<query>/head_<k>
-LINE_ATTENTION = "image/attention/lines"  # image/attention/lines/rank_<r> heat maps; .../segments
+# image/attention carries the feature grid's scale (one grid cell -> its pixels of the image);
+# below it, heat maps of one pixel per cell: <query>/mean, <query>/head_<k>, lines/rank_<r>
+ATTENTION = "image/attention"
+LINE_ATTENTION = "image/attention/lines"
+LINE_TOKENS = "image/line_tokens"  # the segments of the line tokens whose heat maps are shown
 SELF_ATTENTION = "image/self_attention"  # image/self_attention/<query>: query -> line tokens
 SCORES = "image/scores"  # image/scores/vertical, image/scores/horizontal
 CROSS_TENSOR = "attention/cross"  # Tensor (head, query, y, x)
@@ -80,6 +85,7 @@ def metric_path(name: str) -> str:
     return f"{METRICS}/{name}"
 
 
+@functools.cache
 def annotation_context() -> rr.AnnotationContext:
     """The line classes (vertical, horizontal, its VP 1 / VP 2 parts, neither, ignored)."""
     return rr.AnnotationContext([rr.AnnotationInfo(id=i, label=name, color=rgb) for i, (name, rgb) in colors.LINE_CLASSES.items()])

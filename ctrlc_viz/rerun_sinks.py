@@ -24,6 +24,7 @@ import http.client
 import http.server
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -112,7 +113,16 @@ def setup(args: argparse.Namespace, application_id: str, blueprint, default_save
 
 
 def rerun_cli() -> str:
-    """The ``rerun`` executable of this environment (the SDK's bundled CLI)."""
+    """The ``rerun`` executable of this environment: the binary bundled with the SDK
+    (``rerun_cli/rerun``; the ``rerun`` script only starts it as a child), else ``rerun``."""
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).with_name("rerun" + (".exe" if sys.platform.startswith("win") else ""))
+        if binary.exists():
+            return str(binary)
+    except ImportError:
+        pass
     beside = Path(sys.executable).with_name("rerun")
     return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
 
@@ -210,6 +220,21 @@ def _proxy_handler(upstream_port: int, csp: str):
     return Handler
 
 
+def _stop_group(proc: subprocess.Popen) -> None:
+    """Terminate the process group ``proc`` leads (then kill it if it lingers)."""
+    for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 10)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(wait)
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    proc.poll()
+
+
 class LoopbackViewer:
     """Serve an .rrd to the Rerun web viewer on 127.0.0.1 only (see the module docstring).
 
@@ -250,7 +275,8 @@ class LoopbackViewer:
         self._log = open(Path(self._home) / "rerun.log", "wb")
         self._proc = subprocess.Popen([cli, "--serve-web", "--bind", LOOPBACK, "--port", str(self.grpc_port),
                                        "--web-viewer-port", str(internal), str(self.rrd_path)],
-                                      env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                                      env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                      start_new_session=True)  # its own process group: close() ends all of it
         try:
             _wait_for_port(internal, self._proc, self.start_timeout_s)
             _wait_for_port(self.grpc_port, self._proc, self.start_timeout_s)
@@ -272,13 +298,7 @@ class LoopbackViewer:
             self._proxy.server_close()
             self._proxy = None
         if self._proc is not None:
-            if self._proc.poll() is None:
-                self._proc.terminate()
-                try:
-                    self._proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    self._proc.kill()
-                    self._proc.wait(10)
+            _stop_group(self._proc)
             self._proc = None
             self._log.close()
         if self._home is not None:

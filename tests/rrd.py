@@ -60,3 +60,13 @@ def rgba(packed) -> np.ndarray:
     """(N,) packed 0xRRGGBBAA colours -> (N, 4) uint8."""
     p = np.asarray(packed, np.uint64).reshape(-1)
     return np.stack([(p >> 24) & 255, (p >> 16) & 255, (p >> 8) & 255, p & 255], axis=1).astype(np.uint8)
+
+
+def latest_at(rows: list[Row], entity: str, component: str, timeline: str, value: int):
+    """The component as the viewer sees it at ``timeline = value``: the latest row at or before
+    it (static rows count as earliest), or None."""
+    hits = [r for r in rows if r.entity == entity and component in r.data and r.data[component] is not None
+            and (r.static or r.times.get(timeline, value + 1) <= value)]
+    if not hits:
+        return None
+    return max(hits, key=lambda r: (0 if r.static else 1, r.times.get(timeline, -1), r.row_id)).data[component]

@@ -96,7 +96,7 @@ def test_a_hand_made_hot_patch_lights_that_patch(tmp_path, size, keep_aspect, ce
     ins.attention["dec_cross"] = hot
     rows = _log_and_read(ins, image, tmp_path / "hot.rrd")
     path = "/image/attention/zenith/head_2"
-    scale = static(rows, path, "Transform3D:scale") or logged_at(rows, path, "Transform3D:scale", "layer", 0)
+    scale = logged_at(rows, "/image/attention", "Transform3D:scale", "layer", 0)  # above every heat map
     np.testing.assert_allclose(scale[0][:2], cell)
     fmt = logged_at(rows, path, "Image:format", "layer", layer)[0]
     buf = np.array(logged_at(rows, path, "Image:buffer", "layer", layer)[0], np.uint8).reshape(fmt["height"], fmt["width"], 4)

@@ -11,7 +11,7 @@ from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
 from ctrlc_core.demo_scene import load_demo_scene
 from ctrlc_viz import colors
-from rrd import entities, logged_at, read_rows, rgba, static, times
+from rrd import entities, latest_at, logged_at, read_rows, rgba, static, times
 
 SEG = "/image/segments"
 
@@ -60,10 +60,11 @@ def test_stages_show_the_cores_trace(demo_run):
     w, h = scene.camera.width, scene.camera.height
     ls, tr = _trace_like_the_app(scene.image, scene.camera.zenith_vp, scene.camera.horizon)
     want = _pixels(ls.segments.reshape(-1, 2, 2), w, h)
-    for stage in range(1, 10):  # one batched LineStrips2D per stage, with the trace's segments
-        strips = logged_at(rows, SEG, "LineStrips2D:strips", "stage", stage)
+    for stage in range(1, 10):  # one batched LineStrips2D at every stage, with the trace's segments
+        strips = latest_at(rows, SEG, "LineStrips2D:strips", "stage", stage)
         assert strips is not None and len(strips) == len(tr.lines)
         np.testing.assert_allclose(np.array(strips), want, atol=1e-2)
+        assert len(logged_at(rows, SEG, "LineStrips2D:colors", "stage", stage)) == len(tr.lines)  # this stage's colours
     # stage 3: every valid candidate; stage 4: the near-horizon ones in their own colour
     assert len(logged_at(rows, "/image/candidates", "Points2D:positions", "stage", 3)) == tr.candidate_valid.sum()
     c4 = rgba(logged_at(rows, "/image/candidates", "Points2D:colors", "stage", 4))
