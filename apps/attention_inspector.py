@@ -143,8 +143,7 @@ def main(argv=None) -> int:
         cal = ins.calibration
         print(f"{frame.record.name}: {ins.num_layers} decoder layers, last: pitch {cal.pitch_deg:+.2f}, roll {cal.roll_deg:+.2f}, "
               f"vfov {cal.vfov_deg:.1f} deg" + (f", horizon error {errors[-1]['horizon_error']:.4f}" if truth is not None else ""))
-    rerun_sinks.finish(sink, args)
-    return 0
+    return rerun_sinks.finish(sink, args)
 
 
 if __name__ == "__main__":

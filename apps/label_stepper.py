@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--num-lines", type=int, default=L.DEFAULT_NUM_SAMPLES, help="length-weighted sample size (0: every LSD segment)")
     tr.add_argument("--num-pairs", type=int, default=LB.DEFAULT_NUM_PAIRS)
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--last-stage", type=int, default=rerun_labels.NUM_STAGES, choices=range(1, rerun_labels.NUM_STAGES + 1),
+                    metavar="1..9", help="stop after this stage (the viewer opens at the last logged one)")
     p.add_argument("--png", type=Path, help="also write the final labels of the (last) image as a PNG overlay")
     rerun_sinks.add_sink_args(p)
     return p
@@ -147,10 +149,10 @@ def main(argv=None) -> int:
     for f, frame in enumerate(tqdm(frames, total=count, desc="frames", unit="image", disable=not dataset)):
         trace, scene = label(frame, args)
         if dataset:
-            rerun_labels.log_label_trace(trace, scene, tick=lambda s, f=f: FRAME_STRIDE * f + s, frame=f)
+            rerun_labels.log_label_trace(trace, scene, tick=lambda s, f=f: FRAME_STRIDE * f + s, frame=f, last_stage=args.last_stage)
             rerun_labels.log_vp_errors(trace, scene)
         else:
-            rerun_labels.log_label_trace(trace, scene)
+            rerun_labels.log_label_trace(trace, scene, last_stage=args.last_stage)
             print(f"horizon and zenith: {frame.truth}")
             for line in trace.summary():
                 print(line)
@@ -161,8 +163,7 @@ def main(argv=None) -> int:
         overlay.save_png(args.png, overlay.label_overlay(frame.image, rerun_labels.segments_px(trace, frame.record.width, frame.record.height),
                                                          trace, frame.record.horizon, frame.record.zenith_vp, frame.is_truth))
         print(f"wrote {args.png}")
-    rerun_sinks.finish(sink, args)
-    return 0
+    return rerun_sinks.finish(sink, args)
 
 
 def _load(loader, calibrator, notes, dataset: bool):

@@ -1,6 +1,8 @@
 """Speed of the full label trace (512 lines, default candidate count) against a plain loop.
 
     .venv/bin/python bench/bench_labels.py [--repeats 300]
+    git show main:ctrlc_core/labels.py > /tmp/labels_main.py
+    .venv/bin/python bench/bench_labels.py --baseline /tmp/labels_main.py   # another labels.py, interleaved
 
 Lines come from LSD on a York Urban image (shared data) or, without it, the embedded demo scene,
 length-weighted sampled to 512 as in training.
@@ -36,6 +38,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--reference-repeats", type=int, default=3)
+    parser.add_argument("--baseline", help="a labels.py file (e.g. an older version) timed in the same run, interleaved")
     args = parser.parse_args()
 
     name, image, zenith_vp, horizon = load_inputs()
@@ -59,6 +62,27 @@ def main() -> None:
     same = np.isclose(tr.support[first], tr.support[tr.first_index]) and np.isclose(tr.second_support[second], tr.second_support[tr.second_index])
     print(f"plain per-pair Python loop (VP search only): median {t_ref * 1e3:.1f} ms over {args.reference_repeats} runs; same VPs: {bool(same)}")
     print(f"speed-up: {t_ref / t_vec:.0f}x")
+    if args.baseline:
+        compare(args.baseline, lines, lengths, zenith_vp, horizon, args.repeats)
+
+
+def compare(path: str, lines, lengths, zenith_vp, horizon, repeats: int, rounds: int = 5) -> None:
+    """This checkout's trace_labels against the one in ``path``, alternating rounds of ``repeats``."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("ctrlc_core._labels_baseline", path)
+    base = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = base  # dataclasses look their module up
+    spec.loader.exec_module(base)
+    times = {"this checkout": [], path: []}
+    for r in range(rounds):
+        for name, mod in (("this checkout", LB), (path, base)):
+            seeds = iter(range(r * 10**6, 10**9))
+            times[name].append(median_time(lambda: mod.trace_labels(lines, lengths, zenith_vp, horizon, seed=next(seeds)), repeats))
+    for name, t in times.items():
+        print(f"trace_labels, {name}: interleaved rounds {', '.join(f'{x * 1e3:.2f}' for x in t)} ms "
+              f"(median {np.median(t) * 1e3:.2f}, best {np.min(t) * 1e3:.2f})")
 
 
 if __name__ == "__main__":

@@ -48,15 +48,20 @@ def label_stepper_blueprint(width: int, height: int, dataset: bool = False) -> r
 
 def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str], num_heads: int,
                                   top_k: int) -> rrb.Blueprint:
-    """Tabs of image views (head-averaged cross-attention per query, each query's heads, the
-    top-k line tokens, query -> line self-attention, line scores, the attention tensor), with the
-    text panel and the per-layer errors beside them; the ``layer`` timeline selected."""
+    """Tabs of image views (head-averaged cross-attention per query beside the attention tensor,
+    each query's heads, the top-k line tokens, query -> line self-attention, line scores), with
+    the text panel and the per-layer errors beside them; the ``layer`` timeline selected."""
     def geometry(*extra):
         return (*extra, P.HORIZON, P.ZENITH)
 
+    tensor = rrb.TensorView(name="cross-attention tensor (head, query, y, x)", origin=P.CROSS_TENSOR,
+                            slice_selection=rrb.TensorSliceSelection(width=3, height=2, indices=[
+                                rr.TensorDimensionIndexSelection(dimension=0, index=0),
+                                rr.TensorDimensionIndexSelection(dimension=1, index=0)], slider=[0, 1]),
+                            scalar_mapping=rrb.TensorScalarMapping(colormap="inferno", mag_filter="nearest"))
     tabs = [
         rrb.Grid(*[image_view(f"{q}: cross-attention (head mean)", width, height, *geometry(P.attention_path(q)))
-                   for q in queries], name="cross-attention"),
+                   for q in queries], tensor, name="cross-attention"),
     ]
     for q in queries:
         tabs.append(rrb.Grid(*[image_view(f"{q}: head {h}", width, height, P.attention_path(q, h), far=False) for h in range(num_heads)],
@@ -70,11 +75,6 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
         rrb.Horizontal(image_view("vertical line score", width, height, P.score_path("vertical"), *geometry()),
                        image_view("horizontal line score", width, height, P.score_path("horizontal"), *geometry()),
                        name="line scores"),
-        rrb.TensorView(name="cross-attention tensor (head, query, y, x)", origin=P.CROSS_TENSOR,
-                       slice_selection=rrb.TensorSliceSelection(width=3, height=2, indices=[
-                           rr.TensorDimensionIndexSelection(dimension=0, index=0),
-                           rr.TensorDimensionIndexSelection(dimension=1, index=0)], slider=[0, 1]),
-                       scalar_mapping=rrb.TensorScalarMapping(colormap="inferno", mag_filter="nearest")),
     ]
     return rrb.Blueprint(
         rrb.Horizontal(

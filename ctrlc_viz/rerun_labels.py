@@ -284,11 +284,11 @@ class _Stepper:
             f"status: **{t.status}**" + (f" ({'; '.join(t.messages)})" if t.messages else ""),
         ])
 
-    def run(self) -> None:
-        for stage in range(1, NUM_STAGES + 1):
+    def run(self, last: int = NUM_STAGES) -> None:
+        for stage in range(1, last + 1):
             rr.set_time(P.STAGE, sequence=self.tick(stage))
             getattr(self, f"stage_{stage}")()
-        stages = range(1, NUM_STAGES + 1)
+        stages = range(1, last + 1)
         ticks = RL.Ticks(P.STAGE, tuple(self.tick(st) for st in stages), self.frame)
         RL.send_texts([self.texts[st] for st in stages], ticks)
         # every stage's colours; class ids at the stages that have them (empty elsewhere, so a
@@ -299,13 +299,15 @@ class _Stepper:
 
 
 def log_label_trace(trace: LB.PseudoVPTrace, scene: LabelScene, tick: Callable[[int], int] = lambda s: s,
-                    frame: int | None = None) -> None:
-    """Log the nine stages of ``trace``: stage s goes to ``stage = tick(s)`` and, when given,
-    ``frame``. The segments' strips go out once; each stage's colours (and the final class ids)
-    and texts in one ``send_columns`` each."""
+                    frame: int | None = None, last_stage: int = NUM_STAGES) -> None:
+    """Log the stages 1..``last_stage`` (default all nine) of ``trace``: stage s goes to
+    ``stage = tick(s)`` and, when given, ``frame``. The segments' strips go out once; each
+    stage's colours (and the final class ids) and texts in one ``send_columns`` each."""
+    if not 1 <= last_stage <= NUM_STAGES:
+        raise ValueError(f"last_stage must be in 1..{NUM_STAGES}, got {last_stage}")
     if frame is not None:
         rr.set_time(P.FRAME, sequence=frame)
-    _Stepper(trace, scene, tick, frame).run()
+    _Stepper(trace, scene, tick, frame).run(last_stage)
 
 
 def log_vp_errors(trace: LB.PseudoVPTrace, scene: LabelScene) -> np.ndarray:

@@ -28,6 +28,9 @@ SEGMENT_RADIUS = 1.5  # px
 HEAT_ALPHA = 190  # alpha of the hottest cell of a heat map (cold cells are transparent)
 HEAT_COLORMAP = cv2.COLORMAP_INFERNO
 DRAW_ORDER_HEAT = 5.0  # above the image (images default to -10 in 2D views), below lines
+# Rerun draws an image with opacity 1.0 as opaque (its alpha channel ignored: the image below
+# turns black); any opacity below 1 blends, per pixel alpha included (checked in the web viewer).
+HEAT_OPACITY = 0.99
 DRAW_ORDER_LINES = 20.0
 DRAW_ORDER_POINTS = 30.0
 
@@ -255,7 +258,7 @@ def log_grid_transform(path: str, cell_size_px: tuple[float, float]) -> None:
 def log_heat_map(path: str, values: np.ndarray) -> None:
     """(h, w) values as an RGBA heat map image (one pixel per grid cell; see
     :func:`log_grid_transform` for its place on the image)."""
-    rr.log(path, rr.Image(heat_rgba(values), draw_order=DRAW_ORDER_HEAT))
+    rr.log(path, rr.Image(heat_rgba(values), draw_order=DRAW_ORDER_HEAT, opacity=HEAT_OPACITY))
 
 
 def log_tensor(path: str, values: np.ndarray, dim_names: Sequence[str]) -> None:
@@ -291,7 +294,8 @@ def send_heat_maps(paths: Sequence[str], values: np.ndarray, ticks: Ticks) -> No
     rgba = heat_rgba(np.asarray(values))
     n, t, h, w = rgba.shape[:4]
     fmt = rr.components.ImageFormat(width=w, height=h, color_model="RGBA", channel_datatype="U8")
-    shared = rr.Image.columns(format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32))  # the same for every path
+    shared = rr.Image.columns(format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32),
+                              opacity=np.full(t, HEAT_OPACITY, np.float32))  # the same for every path
     indexes = ticks.columns()
     for path, maps in zip(paths, rgba.reshape(n, t, -1)):
         rr.send_columns(path, indexes=indexes, columns=[*rr.Image.columns(buffer=maps), *shared])

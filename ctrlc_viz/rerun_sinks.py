@@ -88,8 +88,11 @@ def sink_path(args: argparse.Namespace, default_save: str | Path) -> Path | None
 
 
 def setup(args: argparse.Namespace, application_id: str, blueprint, default_save: str | Path) -> Sink:
-    """``rr.init`` and the sink the flags ask for (see the module docstring). Raises OSError
-    (one line) when the .rrd cannot be created."""
+    """A new recording and the sink the flags ask for (see the module docstring). Raises OSError
+    (one line) when the .rrd cannot be created or a port of ``--serve`` is taken."""
+    if args.serve:  # fail before anything is written
+        free_port(args.port)
+        free_port(args.web_viewer_port)
     rec = new_recording(application_id)
     if args.stdout:
         rec.stdout(default_blueprint=blueprint)
@@ -127,9 +130,19 @@ def rerun_cli() -> str:
     return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
 
 
-def finish(sink: Sink, args: argparse.Namespace, out=sys.stdout) -> None:
+def finish(sink: Sink, args: argparse.Namespace, out=None) -> int:
     """Close the recording; for a saved file print how to open it; for ``--serve`` serve it on
-    loopback, print the URL and block until Ctrl-C."""
+    loopback, print the URL and block until Ctrl-C. -> the app's exit code: 0, or 2 with a
+    one-line error when the server cannot start (the recording stays saved)."""
+    try:
+        _finish(sink, args, out or sys.stdout)
+    except OSError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _finish(sink: Sink, args: argparse.Namespace, out) -> None:
     rr.disconnect()  # flushes and finishes the file
     for note in sink.notes:
         print(f"note: {note}", file=out)
