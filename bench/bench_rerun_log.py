@@ -87,7 +87,7 @@ def log_baseline(f, frame, trace, scene, ins):
         for kind, key in (("vertical", "vline"), ("horizontal", "hline")):
             RL.log_segments(segs, P.score_path(kind), colors_rgb=RL.colormap_rgb(ins.layers[key][layer, distinct]))
         cal = ins.layer_calibrations[layer]
-        RL.log_horizon(P.horizon_path("pred"), cal.horizon, w, h, color=colors.PREDICTION)
+        RL.log_horizon(P.horizon_path("pred"), cal.horizon, w, h, color=colors.LAYER_PREDICTION)
         for name, value in rerun_attention.image_errors(cal, frame.record).items():
             RL.log_scalar(name, value)
         RL.log_text(f"layer {layer}")

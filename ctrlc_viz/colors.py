@@ -12,8 +12,8 @@ NEGATIVE = (150, 150, 150)  # negative for both classifiers
 IGNORED = (230, 60, 200)  # inside the ignore band of a classifier
 HORIZON = (255, 40, 40)
 ZENITH_DIRECTION = (40, 220, 255)
-TRUTH = (255, 255, 255)  # ground-truth markers beside estimates (true VPs, GT horizon)
-PREDICTION = (255, 230, 0)  # a network prediction drawn against the ground truth
+GT_MARKER = (255, 255, 255)  # ground-truth markers beside estimates (true VPs; GT horizon and zenith in the inspector)
+LAYER_PREDICTION = (255, 230, 0)  # a decoder layer's prediction (inspector), drawn against GT_MARKER
 REJECTED = (90, 90, 90)  # greyed-out items: rejected candidates, removed lines
 
 # Line classes (class ids of the Rerun AnnotationContext; 0 is left unused):

@@ -104,9 +104,9 @@ def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
     w, h = ins.grid.image_size
     bounds = RL.view_bounds(w, h)
     if truth is not None and truth.horizon is not None:
-        RL.log_horizon(P.horizon_path("gt"), truth.horizon, w, h, color=colors.TRUTH, label="GT horizon")
+        RL.log_horizon(P.horizon_path("gt"), truth.horizon, w, h, color=colors.GT_MARKER, label="GT horizon")
     if truth is not None and truth.zenith_vp is not None:
-        RL.log_far_points(P.zenith_path("gt"), truth.zenith_vp, w, h, bounds, colors_rgb=[colors.TRUTH], radii=7.0,
+        RL.log_far_points(P.zenith_path("gt"), truth.zenith_vp, w, h, bounds, colors_rgb=[colors.GT_MARKER], radii=7.0,
                           names=["GT zenith"], show_labels=True)
 
 
@@ -151,12 +151,12 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
     rr.send_columns(P.LINE_TOKENS, indexes=ticks.columns(), columns=rr.LineStrips2D.columns(
         strips=seg_px[ins.slot_segment[slots.ravel()]].reshape(-1, 2, 2).astype(np.float32),
         labels=[f"rank {r + 1}: slot {s}" for row in slots for r, s in enumerate(row)],
-        colors=[colors.PREDICTION] * slots.size, radii=np.full(slots.size, 3.0, np.float32)).partition([k] * n_layers))
+        colors=[colors.LAYER_PREDICTION] * slots.size, radii=np.full(slots.size, 3.0, np.float32)).partition([k] * n_layers))
     cals = ins.layer_calibrations
-    RL.send_horizons(P.horizon_path("pred"), np.array([c.horizon for c in cals]), w, h, ticks, color=colors.PREDICTION,
+    RL.send_horizons(P.horizon_path("pred"), np.array([c.horizon for c in cals]), w, h, ticks, color=colors.LAYER_PREDICTION,
                      labels=[f"layer {layer + 1} horizon" for layer in range(n_layers)])
     RL.send_far_points(P.zenith_path("pred"), np.array([c.zenith_vp for c in cals]), w, h, RL.view_bounds(w, h), ticks,
-                       color=colors.PREDICTION, names=[f"layer {layer + 1} zenith" for layer in range(n_layers)])
+                       color=colors.LAYER_PREDICTION, names=[f"layer {layer + 1} zenith" for layer in range(n_layers)])
     for layer in range(n_layers):  # tensors do not batch over time
         rr.set_time(P.LAYER, sequence=ticks.values[layer])
         RL.log_tensor(P.CROSS_TENSOR, ins.attention["dec_cross"][layer, :, :nq], ("head", "query", "y", "x"))

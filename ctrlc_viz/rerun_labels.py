@@ -228,9 +228,9 @@ class _Stepper:
         self.segments(6, cols)
         self.candidates(6, colors.REJECTED, 1.2, 0.006)
         if s.true_vps is not None:
-            RL.log_far_points(P.TRUE_VPS, s.true_vps, s.width, s.height, self.bounds, colors_rgb=[colors.TRUTH], radii=6.0,
+            RL.log_far_points(P.TRUE_VPS, s.true_vps, s.width, s.height, self.bounds, colors_rgb=[colors.GT_MARKER], radii=6.0,
                               names=[f"true VP {i + 1}" for i in range(len(s.true_vps))], show_labels=True)
-            RL.log_sphere_points(P.SPHERE_TRUE_VPS, s.true_vps, s.K_n, colors_rgb=[colors.TRUTH], radii=0.035,
+            RL.log_sphere_points(P.SPHERE_TRUE_VPS, s.true_vps, s.K_n, colors_rgb=[colors.GT_MARKER], radii=0.035,
                                  labels=[f"true {i + 1}" for i in range(len(s.true_vps))])
         if t.first_index >= 0:
             self.vp(t.first_index, P.VP1, f"{P.SPHERE_VPS}/vp1", colors.HORIZONTAL_1, "VP1")
