@@ -9,9 +9,9 @@ query->line and score colours, per-layer predictions, errors and text), of the e
 through the untrained paper network. The inputs (trace, inspection) are computed once, untimed.
 
 ``ours``: what the apps do (``ctrlc_viz.rerun_labels`` / ``rerun_attention``: per-layer data in
-one ``send_columns`` per entity, segment strips sent once, the apps' batcher). ``baseline``: the
-same content with one ``rr.log`` per item and layer, strips resent every layer, Rerun's default
-batcher. Each frame is flushed to the file before the size is read; times include the flush.
+one ``send_columns`` per entity, segment strips sent once, the apps' batcher, no log_time /
+log_tick). ``baseline``: the same content with one ``rr.log`` per item and layer, strips resent
+every layer, Rerun's default recording. Each frame is flushed to the file before the size is read; times include the flush.
 """
 
 from __future__ import annotations
@@ -98,6 +98,9 @@ def run(name, log_frame, batcher, data, frames: int, folder: Path):
     per frame."""
     path = folder / f"{name}.rrd"
     rec = rr.RecordingStream(f"bench_{name}", make_default=True, make_thread_default=True, batcher_config=batcher)
+    if name == "ours":  # as rerun_sinks.new_recording: only the apps' timelines
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
     rec.save(str(path))
     rec.flush()
     times, cpus, sizes = [], [], []

@@ -75,9 +75,14 @@ BATCHER = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=2), flush_num_bytes
 
 
 def new_recording(application_id: str) -> rr.RecordingStream:
-    """The app's recording, global and thread default, in strict mode (logging errors raise)."""
+    """The app's recording, global and thread default, in strict mode (logging errors raise).
+    Rows carry only the apps' timelines (stage, layer, frame): no log_time / log_tick, which
+    would add a timeline that means nothing here."""
     rr.set_strict_mode(True)
-    return rr.RecordingStream(application_id, make_default=True, make_thread_default=True, batcher_config=BATCHER)
+    rec = rr.RecordingStream(application_id, make_default=True, make_thread_default=True, batcher_config=BATCHER)
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    return rec
 
 
 def sink_path(args: argparse.Namespace, default_save: str | Path) -> Path | None:
