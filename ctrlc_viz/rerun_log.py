@@ -262,7 +262,10 @@ def log_heat_map(path: str, values: np.ndarray) -> None:
 
 
 def log_tensor(path: str, values: np.ndarray, dim_names: Sequence[str]) -> None:
-    rr.log(path, rr.Tensor(np.asarray(values, np.float32), dim_names=list(dim_names)))
+    """A Tensor with its own value range (the colour map spans [min, max] of this tensor; attention
+    weights are far below 1, so the viewer's default range would show them black)."""
+    values = np.asarray(values, np.float32)
+    rr.log(path, rr.Tensor(values, dim_names=list(dim_names), value_range=(float(values.min()), float(values.max()))))
 
 
 # -- many time points in one call (rr.send_columns): one row per tick ---------------------------
