@@ -1,0 +1,167 @@
+"""The attention inspector's Rerun logging: one :class:`~ctrlc_core.calibrate.Inspection`, one
+tick of the ``layer`` timeline per decoder layer.
+
+Per layer:
+
+- ``image/attention/<query>/mean`` and ``.../head_<k>``: the cross-attention of the zenith, FoV and
+  horizon queries over the feature grid, as RGBA heat maps of one pixel per grid cell, placed on
+  the image by the scale on ``image/attention`` (``FeatureGrid.cell_size_px``: the grid of the resized network input
+  mapped back onto the ORIGINAL image, non-square and padded inputs included). Each map is scaled
+  to its own range (min to max); the raw values are in ``attention/cross``, a Tensor (head, query, y, x).
+- ``image/attention/lines/rank_<r>``: the cross-attention of the top-k line tokens (by the
+  layer's max(vertical, horizontal) score, or the slots asked for), their segments in
+  ``image/line_tokens``.
+- ``image/self_attention/<query>``: decoder self-attention from each query to the line tokens,
+  as segment colours (summed over the slots that hold the same segment).
+- ``image/scores/vertical`` / ``horizontal``: the layer's line scores as segment colours.
+- ``image/horizon/pred``, ``image/zenith/pred``: the layer's predictions; ``.../gt`` when known;
+  the layer's errors as scalars ``metrics/<error>``; a markdown text.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import rerun as rr
+
+from ctrlc_core.evaluate import image_errors
+
+from . import colors
+from . import rerun_log as RL
+from . import rerun_paths as P
+
+DEFAULT_TOP_K = 3
+ERROR_UNITS = {"horizon_error": "(of the image height)", "up_error_deg": "°", "zenith_error_deg": "°",
+               "pitch_error_deg": "°", "roll_error_deg": "°", "fov_error_deg": "°"}
+
+
+def visible_grid(grid) -> tuple[int, int]:
+    """(rows, cols) of grid cells that start inside the image (cells over an aspect-keeping
+    input's padding lie beyond it)."""
+    (h, w), (cw, ch), (W, H) = grid.shape, grid.cell_size_px, grid.image_size
+    return min(h, int(np.ceil(H / ch - 1e-9))), min(w, int(np.ceil(W / cw - 1e-9)))
+
+
+def distinct_slots(ins) -> np.ndarray:
+    """Positions of the first line slot of each distinct segment (slots repeat segments)."""
+    idx = ins.slot_segment
+    valid = np.flatnonzero(ins.prepared.mask & (idx >= 0))
+    _, first = np.unique(idx[valid], return_index=True)
+    return valid[np.sort(first)]
+
+
+def per_segment(ins, slot_values: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """(N,) values per line slot -> one value per distinct segment of ``slots`` (summed over the
+    slots holding that segment)."""
+    idx = ins.slot_segment
+    ok = ins.prepared.mask & (idx >= 0)
+    sums = np.bincount(idx[ok], weights=np.asarray(slot_values, np.float64)[ok], minlength=len(ins.prepared.segments_px))
+    return sums[idx[slots]]
+
+
+def top_line_slots(ins, layer: int, k: int, chosen: Sequence[int] | None = None) -> np.ndarray:
+    """The line slots to show at ``layer``: ``chosen`` (slot indices), else the k distinct
+    segments' slots with the highest max(vertical, horizontal) score."""
+    if chosen:
+        return np.asarray(chosen, np.int64)
+    slots = distinct_slots(ins)
+    score = np.maximum(ins.layers["vline"][layer, slots], ins.layers["hline"][layer, slots])
+    return slots[np.argsort(-score, kind="stable")[:k]]
+
+
+def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) -> str:
+    cal = ins.layer_calibrations[layer]
+    lines = [header, "", f"## Decoder layer {layer + 1}/{ins.num_layers}", "",
+             f"- prediction: pitch {cal.pitch_deg:+.2f}°, roll {cal.roll_deg:+.2f}°, vfov {cal.vfov_deg:.1f}°"]
+    if truth is not None and truth.pitch is not None:
+        lines.append(f"- ground truth: pitch {np.degrees(truth.pitch):+.2f}°, roll {np.degrees(truth.roll):+.2f}°"
+                     + (f", vfov {np.degrees(truth.vfov):.1f}°" if truth.vfov is not None else ""))
+    finite = {k: v for k, v in errors.items() if np.isfinite(v)}
+    if finite:
+        lines.append("- errors: " + ", ".join(f"{k.replace('_deg', '')} {v:.3f}{ERROR_UNITS[k] if ERROR_UNITS[k] == '°' else ''}"
+                                              for k, v in finite.items()))
+    elif truth is None:
+        lines.append("- no ground truth for this image (pass --gt FILE)")
+    seg = ins.slot_segment
+    lines.append("- line tokens shown (top-k by score): " + ", ".join(
+        f"slot {s} (segment {seg[s]}: v {ins.layers['vline'][layer, s]:.2f}, h {ins.layers['hline'][layer, s]:.2f})" for s in slots))
+    lines.append(f"- heat maps: each scaled to its own range (min to max); grid {ins.grid.shape[0]}x{ins.grid.shape[1]}, "
+                 f"cell {ins.grid.cell_size_px[0]:.1f}x{ins.grid.cell_size_px[1]:.1f} px")
+    return "\n".join(lines) + "\n"
+
+
+def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
+    """What does not change over the layers (logged at the current time): the image, the grid
+    transform above every heat map, the segments of the line tokens (each layer then sends their
+    colours only) and the ground truth."""
+    if image is not None:
+        RL.log_image(image)
+    RL.log_grid_transform(P.ATTENTION, ins.grid.cell_size_px)
+    segs = ins.prepared.segments_px[ins.slot_segment[distinct_slots(ins)]]
+    for path in [P.self_attention_path(q) for q in ins.query_names] + [P.score_path(k) for k in ("vertical", "horizontal")]:
+        RL.log_segments(segs, path, colors_rgb=[colors.NEGATIVE], radius=2.0)
+    w, h = ins.grid.image_size
+    bounds = RL.view_bounds(w, h)
+    if truth is not None and truth.horizon is not None:
+        RL.log_horizon(P.horizon_path("gt"), truth.horizon, w, h, color=colors.GT_MARKER, label="GT horizon")
+    if truth is not None and truth.zenith_vp is not None:
+        RL.log_far_points(P.zenith_path("gt"), truth.zenith_vp, w, h, bounds, colors_rgb=[colors.GT_MARKER], radii=7.0,
+                          names=["GT zenith"], show_labels=True)
+
+
+def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: Callable[[int], int] = lambda layer: layer,
+                   top_k: int = DEFAULT_TOP_K, chosen_slots: Sequence[int] | None = None, frame: int | None = None) -> list[dict]:
+    """Every decoder layer of ``ins``: layer l goes to ``layer = tick(l)`` (and ``frame`` when
+    given). ``image`` is the original image (RGB, the size the grid maps onto; None when the
+    caller logged it already); ``truth`` an
+    ImageRecord of its ground truth or None. Per-layer data goes out in one ``send_columns`` per
+    entity. Returns the per-layer errors."""
+    n_layers, nq = ins.num_layers, ins.num_queries
+    ticks = RL.Ticks(P.LAYER, tuple(tick(layer) for layer in range(n_layers)), frame)
+    rr.set_time(P.LAYER, sequence=ticks.values[0])
+    if frame is not None:
+        rr.set_time(P.FRAME, sequence=frame)
+    log_static_frame(ins, image, truth)
+
+    cross = ins.attention["dec_cross"]  # (L, heads, T, h, w)
+    rows, cols = visible_grid(ins.grid)
+    cross = cross[..., :rows, :cols]
+    heads = cross.shape[1]
+    slots = np.stack([top_line_slots(ins, layer, top_k, chosen_slots) for layer in range(n_layers)])  # (L, k)
+    queries = np.moveaxis(cross[:, :, :nq], 2, 0)  # (Q, L, heads, h, w)
+    lines = cross[np.arange(n_layers)[:, None], :, nq + slots].mean(2)  # (L, k, h, w): head mean of each shown token
+    paths = [P.attention_path(q, head) for q in ins.query_names for head in [None] + list(range(heads))]
+    paths += [P.line_attention_path(r) for r in range(slots.shape[1])]
+    maps = np.concatenate([np.concatenate([queries.mean(2, keepdims=True), queries], axis=2).transpose(0, 2, 1, 3, 4).reshape(-1, n_layers, rows, cols),
+                           lines.transpose(1, 0, 2, 3)])  # (paths, L, h, w) in the order of ``paths``
+    RL.send_heat_maps(paths, maps, ticks)
+
+    distinct = distinct_slots(ins)
+    self_att = ins.attention["dec_self"][:, :, :nq].mean(1)  # (L, queries, T): the query rows, target by source
+    for qi, q in enumerate(ins.query_names):
+        v = np.stack([per_segment(ins, self_att[layer, qi, nq:], distinct) for layer in range(n_layers)])
+        RL.send_segment_colors(P.self_attention_path(q), np.stack([RL.colormap_rgb(x, 0.0, max(float(x.max()), 1e-12)) for x in v]), ticks)
+    for kind, key in (("vertical", "vline"), ("horizontal", "hline")):
+        RL.send_segment_colors(P.score_path(kind), RL.colormap_rgb(ins.layers[key][:, distinct]), ticks)
+
+    w, h = ins.grid.image_size
+    seg_px = ins.prepared.segments_px
+    k = slots.shape[1]
+    rr.send_columns(P.LINE_TOKENS, indexes=ticks.columns(), columns=rr.LineStrips2D.columns(
+        strips=seg_px[ins.slot_segment[slots.ravel()]].reshape(-1, 2, 2).astype(np.float32),
+        labels=[f"rank {r + 1}: slot {s}" for row in slots for r, s in enumerate(row)],
+        colors=[colors.LAYER_PREDICTION] * slots.size, radii=np.full(slots.size, 3.0, np.float32)).partition([k] * n_layers))
+    cals = ins.layer_calibrations
+    RL.send_horizons(P.horizon_path("pred"), np.array([c.horizon for c in cals]), w, h, ticks, color=colors.LAYER_PREDICTION,
+                     labels=[f"layer {layer + 1} horizon" for layer in range(n_layers)])
+    RL.send_far_points(P.zenith_path("pred"), np.array([c.zenith_vp for c in cals]), w, h, RL.view_bounds(w, h), ticks,
+                       color=colors.LAYER_PREDICTION, names=[f"layer {layer + 1} zenith" for layer in range(n_layers)])
+    for layer in range(n_layers):  # tensors do not batch over time
+        rr.set_time(P.LAYER, sequence=ticks.values[layer])
+        RL.log_tensor(P.CROSS_TENSOR, ins.attention["dec_cross"][layer, :, :nq], ("head", "query", "y", "x"))
+    errors = [{k: v for k, v in image_errors(c, truth).items() if k in ERROR_UNITS} if truth is not None else {} for c in cals]
+    for name in (errors[0] if errors else {}):
+        RL.send_scalars(name, [e[name] for e in errors], ticks)
+    RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer]) for layer in range(n_layers)], ticks)
+    return errors
