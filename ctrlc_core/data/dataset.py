@@ -91,8 +91,13 @@ class CalibrationDataset(Dataset):
         raise SampleError("no usable sample in the dataset")
 
     def load(self, index: int) -> dict:
+        """The sample of record ``index``, its line sampling seeded by (dataset seed, index)."""
+        return self.load_record(self.records[index], np.random.default_rng([self.seed, index]), index)
+
+    def load_record(self, rec: ImageRecord, rng: np.random.Generator, index: int = -1) -> dict:
+        """The sample of any record (e.g. one made on the fly by ``data.sources``), its line
+        sampling and pseudo VPs drawn from ``rng``; ``index`` is stored as the sample's index."""
         opt = self.options
-        rec = self.records[index]
         try:
             loaded = as_loaded_image(rec.image if rec.image is not None else rec.image_path, opt.max_side)
         except ImageError as err:
@@ -103,7 +108,6 @@ class CalibrationDataset(Dataset):
         segs_px = read_line_file(rec.line_file, opt.min_length_px) if rec.line_file is not None else detect_segments(loaded, opt)
         if len(segs_px) == 0:
             raise SampleError(f"{rec.image_path or rec.name}: no line segments of at least {opt.min_length_px:g} px")
-        rng = np.random.default_rng([self.seed, index])
         p = preprocess(loaded, opt, rng=rng, segments_px=segs_px)
         all_segs = L.normalize_segments(p.segments_px, w, h)
         sampled = np.where(p.mask[:, None], all_segs[np.maximum(p.index, 0)], 0.0)

@@ -1,0 +1,331 @@
+"""Training data: sources of records, mixed with weights, every sample a pure function of
+(seed, epoch, index), so a run can be resumed mid-epoch and split over ranks exactly.
+
+Sources (``--data KIND[:PATH][:WEIGHT]`` on the command line, :func:`parse_source`):
+
+* ``synthetic[:W]``: procedural street scenes rendered on the fly (``synthetic.render_scene``),
+  exact ground truth and the TRUE horizontal VPs. Infinite; the validation scenes come from a
+  seed stream the training never draws from.
+* ``panos:DIR[:W]``: a folder of equirectangular panoramas cropped on the fly with random
+  cameras (the ranges of ``benchmark_builder.PROTOCOLS``, yaw uniform) at one of
+  ``crop_sizes``. Split BY PANORAMA (``benchmark_builder.assign_splits``): training crops come
+  only from the training panoramas, validation crops only from the held-out ones. Pseudo
+  horizontal VPs are traced from the crop's segments (``labels.trace_labels``), as for the
+  official lists.
+* ``list:PATH[:W]``: any ground-truth file or folder ``formats.load_records`` reads (official
+  GSV/SUN360 lists, a benchmark-builder CSV, York Urban, HLW, ECD); finite, cycled. Validation
+  from a list only when given with ``--val list:PATH``.
+
+A weight is the share of each epoch's samples that come from the source (exact counts,
+largest remainder). Each sample carries ``sample_id``: how to find it again (the scene seed,
+the panorama and camera, or the record's name).
+"""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from torch.utils.data import Dataset, DistributedSampler, Sampler
+
+from ..evaluate import record_from_camera
+from .benchmark_builder import PROTOCOLS, PanoramaError, assign_splits, list_panoramas, read_panorama, sample_view, split_counts
+from .dataset import CalibrationDataset, DatasetOptions, SampleError
+from .formats import DatasetFormatError, ImageRecord, load_records
+from .panorama import EquirectPanorama
+from .synthetic import CameraRanges, render_scene
+
+SOURCE_KINDS = ("synthetic", "panos", "list")
+# Seed-stream tags, so that no two uses of the run seed draw the same numbers.
+_PLAN, _SCENE, _VAL_SCENE, _CROP, _VAL_CROP, _LINES, _SPLIT = range(7)
+
+
+class SourceError(ValueError):
+    """A data source that cannot be used (bad spec, missing folder, no usable file); one line."""
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """kind: one of ``SOURCE_KINDS``; path: folder or file (None for synthetic); weight > 0."""
+
+    kind: str
+    path: str | None = None
+    weight: float = 1.0
+
+    def __str__(self) -> str:
+        return ":".join([self.kind] + ([self.path] if self.path else []) + [f"{self.weight:g}"])
+
+
+def parse_source(text: str) -> SourceSpec:
+    """``synthetic[:W]``, ``panos:DIR[:W]`` or ``list:PATH[:W]`` -> :class:`SourceSpec`. A last
+    part that parses as a number is the weight (paths may contain ``:``)."""
+    kind, _, rest = str(text).partition(":")
+    if kind not in SOURCE_KINDS:
+        raise SourceError(f"data source {text!r}: kind must be one of {', '.join(SOURCE_KINDS)}")
+    parts = rest.split(":") if rest else []
+    weight = 1.0
+    if parts:
+        try:
+            weight = float(parts[-1])
+            parts = parts[:-1]
+        except ValueError:
+            pass
+    path = ":".join(parts) or None
+    if not np.isfinite(weight) or weight <= 0:
+        raise SourceError(f"data source {text!r}: the weight must be a positive number")
+    if kind == "synthetic" and path:
+        raise SourceError(f"data source {text!r}: synthetic takes no path (synthetic[:WEIGHT])")
+    if kind != "synthetic" and not path:
+        raise SourceError(f"data source {text!r}: {kind} needs a path ({kind}:PATH[:WEIGHT])")
+    return SourceSpec(kind, path, weight)
+
+
+@dataclass(frozen=True)
+class SourceOptions:
+    """How sources make images. synthetic_size (W, H) of rendered scenes; crop_sizes: (W, H)
+    choices for panorama crops; protocol: camera ranges (``PROTOCOLS``); val_fraction: share of
+    the panoramas held out for validation; seed: of the split, the cameras and the scenes."""
+
+    synthetic_size: tuple[int, int] = (512, 512)
+    crop_sizes: tuple[tuple[int, int], ...] = ((640, 640), (640, 480))
+    protocol: str = "gsv"
+    val_fraction: float = 0.15
+    seed: int = 0
+
+    @property
+    def ranges(self) -> CameraRanges:
+        return PROTOCOLS[self.protocol]
+
+
+class SyntheticSource:
+    """Rendered scenes; draw ``(epoch, i)`` renders scene seed ``[seed, epoch, i]`` hashed."""
+
+    finite = False
+
+    def __init__(self, options: SourceOptions):
+        self.options = options
+        self.name = "synthetic"
+
+    def _scene(self, seed: int) -> ImageRecord:
+        w, h = self.options.synthetic_size
+        sc = render_scene(seed, w, h, ranges=self.options.ranges)
+        rec = record_from_camera(f"synthetic:{seed}", sc.camera, image=sc.image)
+        rec.horizontal_vps = np.asarray(sc.horizontal_vps)
+        return rec
+
+    def train_record(self, epoch: int, draw: int) -> ImageRecord:
+        return self._scene(_seed(self.options.seed, _SCENE, epoch, draw))
+
+    def val_records(self, n: int) -> list[ImageRecord]:
+        return [self._scene(_seed(self.options.seed, _VAL_SCENE, k)) for k in range(n)]
+
+    def describe(self) -> str:
+        w, h = self.options.synthetic_size
+        return f"synthetic scenes {w}x{h}, {self.options.protocol} cameras"
+
+
+class PanoramaSource:
+    """Random-camera crops of a panorama folder, split by panorama (module docstring)."""
+
+    finite = False
+
+    def __init__(self, folder: str | Path, options: SourceOptions):
+        self.options = options
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise SourceError(f"panos:{folder}: not a folder")
+        usable, self.skipped = [], []
+        for path in list_panoramas(self.folder):
+            try:
+                read_panorama(path)
+                usable.append(path)
+            except PanoramaError as err:
+                self.skipped.append((str(path), str(err)))
+        if len(usable) < 2:
+            raise SourceError(f"panos:{folder}: {len(usable)} usable 2:1 panorama(s); need at least 2 (one to train, one to validate)")
+        split = assign_splits([p.name for p in usable], (1.0 - options.val_fraction, options.val_fraction, 0.0),
+                              _seed(options.seed, _SPLIT))
+        self.train = [p for p in usable if split[p.name] == "train"]
+        self.val = [p for p in usable if split[p.name] == "val"]
+        if not self.val or not self.train:  # tiny folders: one panorama each way
+            self.train, self.val = usable[:-1], usable[-1:]
+        self.name = f"panos:{self.folder}"
+        self._cache: dict[Path, EquirectPanorama] = {}
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_cache": {}}  # each DataLoader worker loads what it crops
+
+    def _pano(self, path: Path) -> EquirectPanorama:
+        if path not in self._cache:
+            self._cache[path] = EquirectPanorama(read_panorama(path))
+        return self._cache[path]
+
+    def _crop(self, path: Path, rng: np.random.Generator) -> ImageRecord:
+        fov, pitch, roll, yaw = sample_view(rng, self.options.ranges)
+        w, h = self.options.crop_sizes[int(rng.integers(len(self.options.crop_sizes)))]
+        image, geo = self._pano(path).view(w, h, np.radians(fov), np.radians(pitch), np.radians(roll), yaw)
+        name = f"pano:{path.name}:{w}x{h}:fov={fov:g}:pitch={pitch:g}:roll={roll:g}:yaw={np.degrees(yaw):.2f}"
+        return record_from_camera(name, geo, image=image, panorama=path.name)
+
+    def train_record(self, epoch: int, draw: int) -> ImageRecord:
+        order = np.random.default_rng(_seed(self.options.seed, _CROP, epoch)).permutation(len(self.train))
+        pano = self.train[order[draw % len(self.train)]]
+        return self._crop(pano, np.random.default_rng(_seed(self.options.seed, _CROP, epoch, draw)))
+
+    def val_records(self, n: int) -> list[ImageRecord]:
+        return [self._crop(self.val[k % len(self.val)], np.random.default_rng(_seed(self.options.seed, _VAL_CROP, k)))
+                for k in range(n)]
+
+    def describe(self) -> str:
+        sizes = ", ".join(f"{w}x{h}" for w, h in self.options.crop_sizes)
+        return (f"{self.folder}: {len(self.train)} training + {len(self.val)} held-out panoramas, crops {sizes}, "
+                f"{self.options.protocol} cameras" + (f", {len(self.skipped)} unusable file(s) skipped" if self.skipped else ""))
+
+
+class RecordSource:
+    """A finite list of records (``formats.load_records``), cycled in a fresh order per epoch."""
+
+    finite = True
+
+    def __init__(self, path: str | Path, options: SourceOptions):
+        self.options = options
+        try:
+            self.format, self.records = load_records(path)
+        except (DatasetFormatError, OSError) as err:
+            raise SourceError(f"list:{path}: {err}") from err
+        if not self.records:
+            raise SourceError(f"list:{path}: no images")
+        self.name = f"list:{path}"
+        self.path = str(path)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def train_record(self, epoch: int, draw: int) -> ImageRecord:
+        order = np.random.default_rng(_seed(self.options.seed, _PLAN, epoch, len(self.records))).permutation(len(self.records))
+        rec = self.records[order[draw % len(self.records)]]
+        if not rec.name:
+            rec.name = str(rec.image_path)
+        return rec
+
+    def val_records(self, n: int) -> list[ImageRecord]:
+        return self.records[: n or None]
+
+    def describe(self) -> str:
+        return f"{self.path}: {len(self.records)} images ({self.format})"
+
+
+def make_source(spec: SourceSpec, options: SourceOptions):
+    """:class:`SourceSpec` -> its source object (raises :class:`SourceError`)."""
+    if spec.kind == "synthetic":
+        return SyntheticSource(options)
+    if spec.kind == "panos":
+        return PanoramaSource(spec.path, options)
+    return RecordSource(spec.path, options)
+
+
+def _seed(*parts: int) -> int:
+    """One 63-bit seed from a tuple of non-negative ints (numpy's SeedSequence hashing)."""
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(2, np.uint64)[0] >> np.uint64(1))
+
+
+class MixedDataset(Dataset):
+    """``epoch_size`` samples per epoch drawn from ``sources`` with ``weights``.
+
+    Key ``(e, i)`` (epoch, index; a plain ``i`` means epoch 0) maps to draw ``j`` of source
+    ``s`` through a plan seeded by (seed, e): exact counts per source, shuffled. The epoch
+    travels with the key (``EpochSampler``), so DataLoader workers can persist across epochs.
+    The sample is ``CalibrationDataset.load_record`` of the source's record, its lines sampled
+    with ``[seed, e, i]``; ``sample_id`` names it. ``keep_images=False`` drops the full-size
+    image copies (``org_img``, ``org_segs_px``) that training does not need, so workers ship
+    less. A sample that fails (e.g. a crop of plain sky without segments) is replaced by the
+    next draw of the same source, deterministically.
+    """
+
+    def __init__(self, sources: list, weights: list[float], epoch_size: int, options: DatasetOptions,
+                 seed: int = 0, keep_images: bool = False, retries: int = 8):
+        if len(sources) != len(weights) or not sources:
+            raise ValueError("need one weight per source and at least one source")
+        if epoch_size < 1:
+            raise ValueError(f"epoch_size must be at least 1, got {epoch_size}")
+        self.sources, self.weights = list(sources), [float(w) for w in weights]
+        self.epoch_size, self.seed, self.keep_images, self.retries = int(epoch_size), int(seed), keep_images, retries
+        self.data = CalibrationDataset([], options, seed)
+        self._plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def __len__(self) -> int:
+        return self.epoch_size
+
+    def counts(self) -> list[int]:
+        """Samples per source in one epoch."""
+        return list(split_counts(self.epoch_size, self.weights))
+
+    def plan(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(source (n,), draw (n,)) of every index of ``epoch``."""
+        if epoch not in self._plans:
+            counts = self.counts()
+            src = np.random.default_rng(_seed(self.seed, _PLAN, epoch)).permutation(np.repeat(np.arange(len(counts)), counts))
+            draw = np.zeros(len(src), np.int64)
+            for s in range(len(counts)):
+                draw[src == s] = np.arange(counts[s])
+            self._plans = {epoch: (src, draw)}
+        return self._plans[epoch]
+
+    def __getitem__(self, key) -> dict:
+        epoch, index = (int(key[0]), int(key[1])) if isinstance(key, tuple) else (0, int(key))
+        src, draw = self.plan(epoch)
+        s, j = int(src[index]), int(draw[index])
+        source, err = self.sources[s], None
+        for k in range(self.retries):
+            rec = source.train_record(epoch, j + k * self.epoch_size)
+            try:
+                sample = self.data.load_record(rec, np.random.default_rng(_seed(self.seed, _LINES, epoch, index, k)), index)
+            except (SampleError, DatasetFormatError) as e:
+                err = e
+                warnings.warn(f"skipped {rec.name}: {e}", stacklevel=2)
+                continue
+            sample["sample_id"] = rec.name
+            if not self.keep_images:
+                sample.pop("org_img", None)
+                sample.pop("org_segs_px", None)
+            return sample
+        raise SampleError(f"{source.name}: {self.retries} draws in a row unusable (last: {err})")
+
+
+class EpochSampler(Sampler):
+    """Keys ``(epoch, index)`` for :class:`MixedDataset`: this rank's share of a seeded shuffle
+    of the epoch (``DistributedSampler`` semantics: rank r takes every world-th index, the tail
+    dropped so all ranks take the same number), after skipping the first ``skip`` keys (to
+    resume mid-epoch). ``set_epoch`` picks the shuffle."""
+
+    def __init__(self, size: int, rank: int = 0, world: int = 1, seed: int = 0):
+        self.sampler = DistributedSampler(range(size), num_replicas=world, rank=rank, shuffle=True, seed=seed, drop_last=True)
+        self.epoch, self.skip = 0, 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.epoch, self.skip = int(epoch), int(skip)
+        self.sampler.set_epoch(self.epoch)
+
+    def __len__(self) -> int:
+        return len(self.sampler) - self.skip
+
+    def __iter__(self):
+        return ((self.epoch, i) for i in itertools.islice(iter(self.sampler), self.skip, None))
+
+
+def validation_records(sources: list, n_per_source: int) -> list[ImageRecord]:
+    """The fixed validation records: ``n_per_source`` from each source (held-out panoramas,
+    reserved synthetic seeds, the first records of a list)."""
+    out = []
+    for source in sources:
+        out.extend(source.val_records(n_per_source))
+    return out
+
+
+__all__ = [
+    "EpochSampler", "MixedDataset", "PanoramaSource", "RecordSource", "SOURCE_KINDS", "SourceError", "SourceOptions", "SourceSpec",
+    "SyntheticSource", "make_source", "parse_source", "validation_records",
+]

@@ -1,0 +1,101 @@
+"""Training data sources (ctrlc_core.data.sources): specs, weighted mixing, panorama splits,
+determinism per (seed, epoch, index), rank shares."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from ctrlc_core.data import sources as S
+from ctrlc_core.data.dataset import DatasetOptions
+from ctrlc_core.data.panorama import EquirectPanorama
+from ctrlc_core.data.synthetic import render_scene
+
+OPT = DatasetOptions(input_size=(64, 64), num_lines=32)
+
+
+def test_parse_source():
+    assert S.parse_source("synthetic") == S.SourceSpec("synthetic", None, 1.0)
+    assert S.parse_source("synthetic:0.5") == S.SourceSpec("synthetic", None, 0.5)
+    assert S.parse_source("panos:/a/b:2") == S.SourceSpec("panos", "/a/b", 2.0)
+    assert S.parse_source("list:C:/x/train.csv") == S.SourceSpec("list", "C:/x/train.csv", 1.0)  # ':' in a path
+    for bad in ("folder:/x", "panos", "panos:/x:0", "panos:/x:-1", "synthetic:/x"):
+        with pytest.raises(S.SourceError):
+            S.parse_source(bad)
+
+
+@pytest.fixture(scope="module")
+def pano_folder(tmp_path_factory):
+    """Ten small 2:1 panoramas with different colours, and one file that is not 2:1."""
+    d = tmp_path_factory.mktemp("panos")
+    rng = np.random.default_rng(0)
+    for i in range(10):
+        img = rng.integers(0, 255, (64, 128, 3), dtype=np.uint8)
+        cv2.line(img, (0, 32), (127, 32), (255, 255, 255), 2)
+        cv2.imwrite(str(d / f"p{i}.png"), img)
+    cv2.imwrite(str(d / "square.png"), np.zeros((64, 64, 3), np.uint8))
+    return d
+
+
+def test_panoramas_split_by_panorama(pano_folder):
+    opt = S.SourceOptions(crop_sizes=((48, 32),), val_fraction=0.2, seed=3)
+    src = S.PanoramaSource(pano_folder, opt)
+    train = {p.name for p in src.train}
+    val = {p.name for p in src.val}
+    assert len(train) == 8 and len(val) == 2 and not train & val
+    assert [p for p, _ in src.skipped] == [str(pano_folder / "square.png")]
+    # training crops only from training panoramas, validation crops only from held-out ones
+    assert {src.train_record(e, j).meta["panorama"] for e in range(2) for j in range(16)} == train
+    assert {r.meta["panorama"] for r in src.val_records(6)} == val
+    # a crop is what its id says: the view of that panorama with those angles, and its exact GT
+    rec = src.train_record(1, 5)
+    _, name, size, fov, pitch, roll, yaw = rec.name.split(":")
+    w, h = (int(v) for v in size.split("x"))
+    angles = [np.radians(float(s.split("=")[1])) for s in (fov, pitch, roll, yaw)]
+    pano = cv2.cvtColor(cv2.imread(str(pano_folder / name)), cv2.COLOR_BGR2RGB)
+    image, geo = EquirectPanorama(pano).view(w, h, *angles)
+    assert np.abs(image.astype(int) - rec.image.astype(int)).max() <= 1  # yaw printed to 0.01 deg
+    assert np.allclose(rec.zenith_vp, geo.zenith_vp) and np.isclose(rec.vfov, geo.vfov)
+    # the split depends on the seed, not on the order of calls
+    assert {p.name for p in S.PanoramaSource(pano_folder, opt).val} == val
+
+
+def test_synthetic_source_ids_reproduce_the_scene():
+    src = S.SyntheticSource(S.SourceOptions(synthetic_size=(64, 48), seed=1))
+    rec = src.train_record(2, 7)
+    seed = int(rec.name.split(":")[1])
+    sc = render_scene(seed, 64, 48)
+    assert np.array_equal(rec.image, sc.image) and np.allclose(rec.horizontal_vps, sc.horizontal_vps)
+    assert np.allclose(rec.zenith_vp, sc.zenith_vp) and np.isclose(rec.vfov, sc.vfov)
+    train_ids = {src.train_record(e, j).name for e in range(2) for j in range(6)}
+    assert len(train_ids) == 12 and not train_ids & {r.name for r in src.val_records(4)}
+
+
+def test_mixed_dataset_weights_and_determinism(pano_folder):
+    opt = S.SourceOptions(synthetic_size=(64, 48), crop_sizes=((64, 48),), seed=0)
+    sources = [S.SyntheticSource(opt), S.PanoramaSource(pano_folder, opt)]
+    ds = S.MixedDataset(sources, [1.0, 4.0], 10, OPT, seed=5)
+    assert ds.counts() == [2, 8]  # exact shares (largest remainder)
+    src, draw = ds.plan(0)
+    assert np.bincount(src).tolist() == [2, 8] and sorted(draw[src == 1]) == list(range(8))
+    ids = [ds[(0, i)]["sample_id"] for i in range(10)]
+    assert sum(i.startswith("pano:") for i in ids) == 8
+    again = S.MixedDataset(sources, [1.0, 4.0], 10, OPT, seed=5)
+    a, b = ds[(0, 4)], again[(0, 4)]
+    assert a["sample_id"] == b["sample_id"] and np.array_equal(a["lines"], b["lines"]) and np.array_equal(a["image"], b["image"])
+    assert "org_img" not in a  # training samples ship no full-size image
+    assert [ds[(1, i)]["sample_id"] for i in range(10)] != ids  # a new epoch draws new samples
+
+
+def test_epoch_sampler_shares_and_skip():
+    full = list(S.EpochSampler(10, seed=2))
+    assert sorted(i for _, i in full) == list(range(10))
+    r0, r1 = list(S.EpochSampler(10, 0, 2, seed=2)), list(S.EpochSampler(10, 1, 2, seed=2))
+    assert len(r0) == len(r1) == 5 and not {i for _, i in r0} & {i for _, i in r1}
+    s = S.EpochSampler(10, seed=2)
+    s.set_epoch(3)
+    epoch3 = list(s)
+    assert {e for e, _ in epoch3} == {3} and [i for _, i in epoch3] != [i for _, i in full]
+    s.set_epoch(3, skip=4)
+    assert list(s) == epoch3[4:] and len(s) == 6
