@@ -4,6 +4,7 @@
                              [--json PATH|-] [--overlay DIR] [--device cpu|cuda] [--precision fp32|bf16]
     ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--json PATH]
     ctrlc build-benchmark PANO_DIR OUT_DIR [options of apps.build_benchmark]
+    ctrlc train [--config cpu-small|paper] [--data SPEC]... [--out DIR] [--resume DIR] [--FIELD VALUE | --set FIELD=VALUE]...
 
 IMAGE may be a file, a folder (its images, not recursive) or a quoted glob. Results go to stdout
 (one line per image) or, with ``--json``, to a JSON Lines file written and flushed image by
@@ -300,6 +301,88 @@ def _print_summary(s: dict, method: str, fmt: str, n_items: int, failed: int) ->
             auc_txt = ("   AUC@1/5/10: " + " / ".join(f"{v * 100:.1f}" for v in auc.values())) if auc else ""
             print(f"{name} error (deg): {mm(key)}{auc_txt}")
     print(f"time per image: median {s['time_s']['median'] * 1e3:.1f} ms   status: {s['status']}")
+
+
+# ---------------------------------------------------------------------------------------------
+# train
+# ---------------------------------------------------------------------------------------------
+
+_TRAIN_OWN_FLAGS = ("model_overrides", "data", "val", "out")
+
+
+@command
+def add_train(sub) -> None:
+    import dataclasses
+
+    from ctrlc_core.train import RECIPES, TrainConfig
+
+    p = sub.add_parser("train", help="train a CTRL-C network (one CPU, one GPU, or N GPUs under torchrun)",
+                       description="Train CTRL-C: a recipe (--config), data sources mixed with weights, every "
+                                   "field of the recipe overridable (--FIELD VALUE or --set FIELD=VALUE, "
+                                   "--set model.FIELD=VALUE for the network). Under torchrun each process is "
+                                   "one rank of DistributedDataParallel; batch-size is global. Writes "
+                                   "OUT/config.json, OUT/log.jsonl, OUT/last.pth (resumable) and OUT/best.pth.")
+    p.add_argument("--config", choices=sorted(RECIPES), default="cpu-small", help="the recipe (default cpu-small)")
+    p.add_argument("--data", action="append", metavar="SPEC",
+                   help="a training source, repeatable: synthetic[:W], panos:DIR[:W], list:PATH[:W] "
+                        "(official GSV/SUN360 list, benchmark-builder CSV, York Urban, HLW, ECD); W = share of each epoch")
+    p.add_argument("--val", action="append", metavar="list:PATH", help="an extra validation list, repeatable "
+                                                                      "(held-out panoramas and synthetic scenes validate anyway)")
+    p.add_argument("--out", metavar="DIR", help="run folder (default out/train/CONFIG; with --resume the checkpoint's folder)")
+    p.add_argument("--resume", metavar="PATH", help="continue a run: its folder or a last.pth (its saved config, "
+                                                  "then the options given here)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override any field (model.FIELD for the network), repeatable; applied after the --FIELD flags")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    group = p.add_argument_group("recipe fields (see ctrlc_core/train.py TrainConfig; defaults from --config)")
+    for f in dataclasses.fields(TrainConfig):
+        if f.name not in _TRAIN_OWN_FLAGS:
+            group.add_argument(f"--{f.name.replace('_', '-')}", dest=f"field_{f.name}", metavar="V", default=None)
+    p.set_defaults(func=run_train)
+
+
+def run_train(args) -> int:
+    import os
+
+    from ctrlc_core.train import RECIPES, NonFiniteLossError, TrainError, apply_overrides, load_resume_config, resume_path, train
+
+    main_rank = int(os.environ.get("RANK", "0")) == 0
+    say = error if main_rank else (lambda msg: None)
+    overrides = [(k.removeprefix("field_"), v) for k, v in vars(args).items() if k.startswith("field_") and v is not None]
+    for item in args.set:
+        if "=" not in item:
+            say(f"ctrlc train: --set {item}: expected FIELD=VALUE")
+            return EXIT_BAD_INPUT
+        overrides.append(tuple(item.split("=", 1)))
+    try:
+        base = load_resume_config(args.resume) if args.resume else RECIPES[args.config]
+        changes = dict(overrides)
+        if args.data:
+            changes["data"] = tuple(args.data)
+        if args.val:
+            changes["val"] = tuple(args.val)
+        if args.no_progress:
+            changes["progress"] = False
+        if args.out:
+            changes["out"] = args.out
+        elif args.resume:
+            changes["out"] = str(resume_path(args.resume).parent)
+        else:
+            changes["out"] = str(Path("out") / "train" / args.config)
+        cfg = apply_overrides(base, changes)
+        result = train(cfg, resume=args.resume, echo=say)
+    except TrainError as err:
+        say(f"ctrlc train: {err}")
+        return EXIT_BAD_INPUT
+    except NonFiniteLossError as err:
+        say(f"ctrlc train: stopped: {err}")
+        return 1
+    if result.status == "interrupted":
+        say(f"ctrlc train: interrupted at step {result.step}; saved {result.checkpoint}; "
+            f"continue with: ctrlc train --resume {result.run_dir}")
+        return 130
+    say(f"ctrlc train: {result.status} at step {result.step} (epoch {result.epoch}); checkpoint {result.checkpoint}")
+    return EXIT_OK
 
 
 @command

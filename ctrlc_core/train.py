@@ -1,0 +1,1058 @@
+"""The training engine: ONE loop for one CPU, one GPU or N GPUs / nodes (``torchrun`` + DDP).
+
+    ctrlc train --config cpu-small --data synthetic:1 --data panos:DIR:2 --out out/run
+    torchrun --nproc_per_node 8 -m apps.cli train --config paper --data list:gsv_train.csv --precision bf16
+
+The loop is DETR's (and the official CTRL-C ``main.py``): AdamW with a backbone and a rest
+parameter group, StepLR drops, gradient clipping, :class:`~ctrlc_core.losses.CTRLCCriterion`
+on every decoder layer. Around it:
+
+* Config: :class:`TrainConfig`, presets in :data:`RECIPES` (``paper``, ``cpu-small``), every
+  field (and every ``model.<ModelConfig field>``) overridable by ``KEY=VALUE`` strings
+  (:func:`apply_overrides`). The resolved config is written to ``<out>/config.json`` and into
+  every checkpoint (``train_config``).
+* Data: ``data.sources`` (synthetic scenes, panorama crops split by panorama, ground-truth
+  lists; mixed with weights). Every sample is a pure function of (seed, epoch, index), so a
+  resumed run sees exactly the batches the uninterrupted one would have seen.
+* Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) the process group is initialised (gloo
+  on CPU, nccl on CUDA), the model wrapped in ``DistributedDataParallel``, each rank draws its
+  share of every epoch (``EpochSampler``), and the step's loss terms are averaged over ranks
+  (``all_reduce``) before they are logged. ``batch_size`` is GLOBAL: each of N ranks takes
+  ``batch_size / N``, so a recipe means the same on 1 or N devices. Only rank 0 writes the log,
+  the checkpoints and runs validation and the hooks.
+* Precision: ``bf16`` runs the forward under ``torch.autocast(device, torch.bfloat16)`` on CPU
+  and CUDA; the losses are float32 (``losses.py``), the weights and the optimizer float32.
+* Checkpoints (``<out>/last.pth``, ``<out>/best.pth``): ``model.checkpoint.save_checkpoint``
+  (atomic: a temporary file, then a rename), readable by ``load_model`` (``ctrlc calibrate
+  --checkpoint``); ``last.pth`` also holds the optimizer, scheduler, every rank's RNG states
+  (python, numpy, torch, CUDA), epoch and step, so ``resume=`` continues to the same weights.
+  SIGINT / SIGTERM finish the current step, save and return (``status="interrupted"``); a second
+  SIGINT aborts. A non-finite loss or gradient norm stops before the weights change, with
+  :class:`NonFiniteLossError` naming the batch's sample ids; the last good checkpoint stays.
+* Logging: a tqdm bar (loss, lr) and ``<out>/log.jsonl``, one JSON object per line: ``kind``
+  "train" (every loss term, per decoder layer, the total, both lrs, images/s, data wait), "eval"
+  (validation metrics), "checkpoint", "note", "stop".
+* Hooks: objects with any of ``on_step(StepInfo)``, ``on_eval(EvalInfo)``,
+  ``on_checkpoint(CheckpointInfo)``, called on rank 0 with plain data (dataclasses below). They
+  run in the training thread: a live viewer should hand the payload to a bounded queue and
+  return. The engine imports no viewer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import random
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+
+from . import camera
+from . import metrics as M
+from .calibration import Calibration, calibration_from_geometry
+from .data.dataset import CalibrationDataset, DatasetOptions, SampleError, collate
+from .data.formats import DatasetFormatError
+from .data.sources import (EpochSampler, MixedDataset, RecordSource, SourceError, SourceOptions, make_source,
+                           parse_source)
+from .evaluate import evaluate_predictions
+from .jsonable import json_ready
+from .losses import CTRLCCriterion, LossWeights
+from .model import CTRLC, ModelConfig, build_model, get_config
+from .model.checkpoint import save_checkpoint
+from .model.official import read_checkpoint
+
+PRECISIONS = ("fp32", "bf16")
+TERM_NAMES = tuple(LossWeights().by_name())  # loss_zvp, loss_fovy, loss_hl, loss_vline_ce, loss_hline_ce, loss_consistency
+
+
+class TrainError(ValueError):
+    """A training request that cannot run (bad config, data, run folder); one line."""
+
+
+class NonFiniteLossError(RuntimeError):
+    """Training stopped at a non-finite loss or gradient norm. ``step``, ``sample_ids`` (every
+    rank's batch), ``checkpoint``: the last good checkpoint (None if none was written yet)."""
+
+    def __init__(self, message: str, step: int, sample_ids: list[str], checkpoint: str | None):
+        super().__init__(message)
+        self.step, self.sample_ids, self.checkpoint = step, sample_ids, checkpoint
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run depends on. Sizes in pixels (W, H); ``batch_size`` and ``epoch_size``
+    count images over ALL ranks; steps are optimizer steps.
+
+    model / model_overrides: a ``ModelConfig`` preset and field changes (``model.dropout=0``).
+    backbone_weights: a local torchvision ResNet state dict; None: torchvision's cache if the
+        standard file is there, else random init (the log says which). Nothing downloads.
+    data: source specs (``data.sources.parse_source``); val: extra validation sources (lists);
+        held-out panoramas and reserved synthetic scenes of ``data`` validate too, ``val_size``
+        samples per source (0: no validation).
+    epoch_size: samples per epoch; 0 = the total size of the finite sources (an error if all
+        sources are infinite). input_size, num_lines: network input (``DatasetOptions``).
+    synthetic_size, crop_sizes, protocol, val_fraction: how sources make images (``SourceOptions``).
+    lr, lr_backbone, weight_decay: AdamW; lr_drop: epochs at which the lr is multiplied by
+        lr_gamma (StepLR / MultiStepLR); warmup_steps: linear warm-up; clip_max_norm: gradient
+        clipping (0: none). loss_*: loss weights (``losses.LossWeights``); aux_loss: on every layer.
+    precision: fp32 or bf16 (autocast); device: auto, cpu or cuda; threads: torch threads of the
+        training process (0: torch's default); num_workers: DataLoader worker processes.
+    out: run folder; log_every, checkpoint_every (0: epoch ends only), preview_every (0: never;
+        ``on_eval`` with the preview samples only) in steps; val_every in epochs;
+        preview_samples: how many validation samples hooks see (at most 8); max_steps,
+        max_minutes: stop early (and save) after this many steps / minutes (0: no limit);
+        progress: the tqdm bar.
+    """
+
+    model: str = "paper"
+    model_overrides: dict = field(default_factory=dict)
+    backbone_weights: str | None = None
+    data: tuple = ("synthetic:1",)
+    val: tuple = ()
+    val_size: int = 48
+    epoch_size: int = 10_000
+    input_size: tuple = (512, 512)
+    num_lines: int = 512
+    synthetic_size: tuple = (640, 480)
+    crop_sizes: tuple = ((640, 640), (640, 480))
+    protocol: str = "gsv"
+    val_fraction: float = 0.15
+    batch_size: int = 48
+    epochs: int = 30
+    lr: float = 1e-4
+    lr_backbone: float = 1e-4
+    weight_decay: float = 1e-4
+    lr_drop: tuple = (20,)
+    lr_gamma: float = 0.1
+    warmup_steps: int = 0
+    clip_max_norm: float = 0.1
+    loss_zvp: float = 1.0
+    loss_fovy: float = 1.0
+    loss_hl: float = 1.0
+    loss_vline: float = 1.0
+    loss_hline: float = 1.0
+    loss_consistency: float = 0.0
+    aux_loss: bool = True
+    precision: str = "fp32"
+    device: str = "auto"
+    threads: int = 0
+    num_workers: int = 4
+    seed: int = 0
+    out: str = "out/train/run"
+    log_every: int = 20
+    checkpoint_every: int = 500
+    val_every: int = 1
+    preview_every: int = 0
+    preview_samples: int = 8
+    max_steps: int = 0
+    max_minutes: float = 0.0
+    progress: bool = True
+
+    def model_config(self) -> ModelConfig:
+        return get_config(self.model, **self.model_overrides)
+
+    def loss_weights(self) -> LossWeights:
+        return LossWeights(self.loss_zvp, self.loss_fovy, self.loss_hl, self.loss_vline, self.loss_hline, self.loss_consistency)
+
+    def dataset_options(self) -> DatasetOptions:
+        return DatasetOptions(input_size=tuple(self.input_size), num_lines=self.num_lines, on_error="raise")
+
+    def source_options(self) -> SourceOptions:
+        return SourceOptions(tuple(self.synthetic_size), tuple(tuple(s) for s in self.crop_sizes), self.protocol,
+                             self.val_fraction, self.seed)
+
+    def to_dict(self) -> dict:
+        return json_ready(dataclasses.asdict(self))
+
+
+RECIPES = {
+    # The official recipe (jwlee-vcl/CTRL-C ctrl-c.yaml): AdamW 1e-4 / 1e-4, wd 1e-4, batch 48,
+    # 30 epochs, lr x0.1 at 20, clip 0.1, all five losses on every decoder layer, paper model.
+    "paper": TrainConfig(),
+    # Learns in tens of minutes on a 2-core CPU (measured: docs/BENCHMARKS.md, "Training").
+    "cpu-small": TrainConfig(
+        model="cpu-small", input_size=(256, 256), num_lines=256, synthetic_size=(320, 240),
+        crop_sizes=((320, 320), (320, 240)), batch_size=8, epoch_size=1200, epochs=12, lr=2e-4, lr_backbone=2e-4,
+        lr_drop=(9,), warmup_steps=100, val_size=32, num_workers=2, log_every=10, checkpoint_every=150,
+        preview_every=150,
+    ),
+}
+
+
+def _parse_value(text: str, like, key: str):
+    """``text`` -> a value of the type of ``like`` (the field's default)."""
+    t = text.strip()
+    try:
+        if isinstance(like, bool):
+            if t.lower() in ("1", "true", "yes", "on"):
+                return True
+            if t.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError("expected true or false")
+        if isinstance(like, int):
+            return int(t)
+        if isinstance(like, float):
+            return float(t)
+        if isinstance(like, tuple):
+            items = [s.strip() for s in t.split(",") if s.strip()]
+            if key in ("input_size", "synthetic_size"):
+                items = [s for s in t.replace(",", "x").split("x") if s]
+                if len(items) != 2:
+                    raise ValueError("expected WxH")
+                return tuple(int(s) for s in items)
+            if key == "crop_sizes":
+                return tuple(tuple(int(v) for v in s.split("x")) for s in items)
+            if key == "lr_drop":
+                return tuple(int(s) for s in items)
+            return tuple(items)
+    except ValueError as err:
+        raise TrainError(f"{key}={text}: {err}") from None
+    if like is None or isinstance(like, str):
+        return None if t.lower() in ("", "none") else t
+    raise TrainError(f"{key}: cannot be set from the command line")
+
+
+def apply_overrides(cfg: TrainConfig, overrides) -> TrainConfig:
+    """``["lr=3e-4", "batch_size=8", "model.dropout=0", ...]`` (or a dict of values) -> a new
+    config. Raises :class:`TrainError` (one line) for unknown keys and bad values."""
+    items = overrides.items() if isinstance(overrides, dict) else [(s.partition("=")[0], s.partition("=")[2]) for s in overrides]
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    model_fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
+    changes, model_changes = {}, dict(cfg.model_overrides)
+    for raw_key, value in items:
+        key = raw_key.strip().replace("-", "_")
+        if key.startswith("model."):
+            name = key[len("model."):]
+            if name not in model_fields:
+                raise TrainError(f"unknown model field {name!r}; choose from {', '.join(model_fields)}")
+            like = getattr(ModelConfig(), name)
+            model_changes[name] = _parse_value(value, like, key) if isinstance(value, str) else value
+        elif key in fields and key != "model_overrides":
+            like = getattr(cfg, key)
+            changes[key] = _parse_value(value, like, key) if isinstance(value, str) else value
+        else:
+            raise TrainError(f"unknown training field {raw_key!r}; choose from {', '.join(k for k in fields if k != 'model_overrides')} "
+                             "or model.<field>")
+    out = dataclasses.replace(cfg, **changes, model_overrides=model_changes)
+    validate(out)
+    return out
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    """The inverse of ``TrainConfig.to_dict`` (lists back to tuples)."""
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(d) - fields)
+    if unknown:
+        raise TrainError(f"saved training config has unknown fields: {', '.join(unknown)}")
+    tup = lambda v: tuple(tup(x) for x in v) if isinstance(v, list) else v  # noqa: E731
+    return TrainConfig(**{k: (tup(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Raise :class:`TrainError` (one line) for a config that cannot run."""
+    try:
+        cfg.model_config()
+    except (ValueError, TypeError) as err:
+        raise TrainError(f"model config: {err}") from None
+    checks = [(cfg.precision in PRECISIONS, f"precision must be one of {PRECISIONS}"),
+              (cfg.device in ("auto", "cpu", "cuda"), "device must be auto, cpu or cuda"),
+              (cfg.batch_size >= 1 and cfg.epochs >= 1 and cfg.num_lines >= 1, "batch_size, epochs, num_lines must be >= 1"),
+              (cfg.epoch_size >= 0 and cfg.val_size >= 0 and cfg.num_workers >= 0, "epoch_size, val_size, num_workers must be >= 0"),
+              (cfg.log_every >= 1 and cfg.val_every >= 1, "log_every and val_every must be >= 1"),
+              (len(cfg.input_size) == 2 and min(cfg.input_size) >= 32, "input_size must be W,H of at least 32 px"),
+              (0.0 < cfg.val_fraction < 1.0, "val_fraction must lie in (0, 1)"),
+              (0 <= cfg.preview_samples <= 8, "preview_samples must lie in 0..8"),
+              (cfg.lr > 0 and cfg.lr_backbone >= 0 and cfg.weight_decay >= 0 and cfg.clip_max_norm >= 0, "lrs, weight decay and clip must be >= 0"),
+              (len(cfg.data) > 0, "give at least one data source")]
+    for ok, message in checks:
+        if not ok:
+            raise TrainError(message)
+    try:
+        specs = [parse_source(spec) for spec in tuple(cfg.data) + tuple(cfg.val)]
+    except SourceError as err:
+        raise TrainError(str(err)) from None
+    if any(s.kind != "list" for s in specs[len(cfg.data):]):
+        raise TrainError("val sources are lists (val=list:PATH); held-out panoramas and synthetic scenes come from data")
+
+
+# ---------------------------------------------------------------------------------------------
+# Hook payloads (plain data; shapes and units documented)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class StepInfo:
+    """After an optimizer step (every ``log_every`` steps). step: optimizer steps so far (all
+    epochs); epoch, step_in_epoch (steps done in this epoch), steps_per_epoch; loss: the
+    weighted total, terms: every unweighted loss term (``loss_zvp`` = last decoder layer,
+    ``loss_zvp_0`` = layer 0, ...), both averaged over the steps since the last call and over
+    ranks; lr: {"lr", "lr_backbone"}; images_per_s over all ranks (data loading included);
+    data_wait: the fraction of that time spent waiting for the data loader; world_size."""
+
+    step: int
+    epoch: int
+    step_in_epoch: int
+    steps_per_epoch: int
+    loss: float
+    terms: dict
+    lr: dict
+    images_per_s: float
+    data_wait: float
+    world_size: int
+
+
+@dataclass
+class SamplePreview:
+    """One fixed validation sample and what the network makes of it now (numpy, CPU).
+
+    sample_id: how to find it again (``data.sources``); image: (H, W, 3) uint8 RGB, the working
+    copy the lines were detected on (original size unless above ``max_side``); width, height:
+    ORIGINAL size in pixels. Ground truth: camera: ``CameraGeometry`` (pitch, roll, vfov in
+    radians) or None where the source has no full camera (e.g. horizon-only lists); zenith_vp
+    (3,) and horizon (3,) normalized homogeneous, or None. Per decoder layer (L layers, last =
+    final): layers["zvp"] (L, 3) unit VP, layers["fovy"] (L,) radians, layers["hl"] (L, 3) unit
+    line, all normalized coordinates of the original image; layers["vline"], layers["hline"]
+    (L, N) sigmoid scores of the N line slots. segments_px: (N, 4) the slot's segment
+    [x0, y0, x1, y1] in original pixels (zeros on padding); line_mask: (N,) bool valid slots;
+    vline_labels, hline_labels: (N,) int8 ground-truth classes (1 converges, 0 does not,
+    -1 ignored). calibration: the final layer's :class:`Calibration` (pitch, roll, FoV,
+    horizon in pixels; the ``ctrlc calibrate`` result)."""
+
+    sample_id: str
+    image: np.ndarray
+    width: int
+    height: int
+    camera: camera.CameraGeometry | None
+    zenith_vp: np.ndarray | None
+    horizon: np.ndarray | None
+    layers: dict
+    segments_px: np.ndarray
+    line_mask: np.ndarray
+    vline_labels: np.ndarray
+    hline_labels: np.ndarray
+    calibration: Calibration
+
+
+@dataclass
+class EvalInfo:
+    """After a validation pass. full: True at epoch ends (all validation samples), False for
+    the cheap previews every ``preview_every`` steps (the preview samples only). metrics: flat
+    {name: float}: ``horizon_auc`` (0..1), ``up_error_deg_median`` / ``_mean``, the same for
+    zenith, pitch, roll and FoV (degrees), ``horizon_error_median`` (/H), ``vline_accuracy``,
+    ``hline_accuracy`` (0..1), ``loss`` and its terms, ``layer{i}/horizon_auc`` and
+    ``layer{i}/up_error_deg_median`` per decoder layer, ``n``; samples: up to 8
+    :class:`SamplePreview`, always the same ones, in the same order."""
+
+    step: int
+    epoch: int
+    full: bool
+    metrics: dict
+    samples: list
+
+
+@dataclass
+class CheckpointInfo:
+    """After a checkpoint was written. path; reason: "periodic", "epoch", "best", "interrupted",
+    "final"; step, epoch; metrics: the latest validation metrics (may be empty)."""
+
+    path: Path
+    reason: str
+    step: int
+    epoch: int
+    metrics: dict
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns (on rank 0; other ranks get the same without metrics). status:
+    "done", "interrupted", "max_steps" or "time_limit"; checkpoint: ``last.pth``."""
+
+    status: str
+    step: int
+    epoch: int
+    run_dir: Path
+    checkpoint: Path | None
+    metrics: dict
+
+
+# ---------------------------------------------------------------------------------------------
+# Pieces
+# ---------------------------------------------------------------------------------------------
+
+
+def standard_backbone_file(backbone: str) -> str:
+    """File name torchvision caches the ImageNet weights of ``backbone`` under (its V1 weights,
+    the ones DETR and CTRL-C start from), read from torchvision's weight enum (no download)."""
+    import torchvision
+
+    enum = getattr(torchvision.models, f"ResNet{backbone.removeprefix('resnet')}_Weights")
+    return enum.IMAGENET1K_V1.url.rsplit("/", 1)[-1]
+
+
+def resolve_backbone_weights(cfg: TrainConfig) -> tuple[str | None, str]:
+    """(path or None, one-line note): ``backbone_weights``, else torchvision's cache
+    (``torch.hub.get_dir()/checkpoints/<standard file>``) if the file is already there, else
+    random init. Never downloads."""
+    backbone = cfg.model_config().backbone
+    if cfg.backbone_weights:
+        p = Path(cfg.backbone_weights)
+        if not p.is_file():
+            raise TrainError(f"--backbone-weights {p}: file not found")
+        return str(p), f"backbone {backbone}: ImageNet weights from {p}"
+    cached = Path(torch.hub.get_dir()) / "checkpoints" / standard_backbone_file(backbone)
+    if cached.is_file():
+        return str(cached), f"backbone {backbone}: ImageNet weights from torchvision's cache {cached}"
+    return None, (f"backbone {backbone}: random init (no --backbone-weights, and no {cached.name} in "
+                  f"{cached.parent}); nothing is downloaded")
+
+
+def param_groups(model: CTRLC, cfg: TrainConfig) -> list[dict]:
+    """AdamW groups as DETR: the trainable backbone parameters at ``lr_backbone``, the rest at ``lr``."""
+    rest = [p for n, p in model.named_parameters() if not n.startswith("backbone") and p.requires_grad]
+    backbone = [p for n, p in model.named_parameters() if n.startswith("backbone") and p.requires_grad]
+    return [{"params": rest, "lr": cfg.lr, "name": "lr"}, {"params": backbone, "lr": cfg.lr_backbone, "name": "lr_backbone"}]
+
+
+class LRSchedule:
+    """lr factor at optimizer step ``s``: linear warm-up over ``warmup`` steps, times ``gamma``
+    for every drop epoch reached (epoch = s // steps_per_epoch). A class, not a lambda, so
+    ``LambdaLR.state_dict`` stores it."""
+
+    def __init__(self, steps_per_epoch: int, drops, gamma: float, warmup: int):
+        self.steps_per_epoch, self.drops, self.gamma, self.warmup = steps_per_epoch, tuple(drops), gamma, warmup
+
+    def __call__(self, s: int) -> float:
+        warm = min(1.0, (s + 1) / self.warmup) if self.warmup else 1.0
+        return warm * self.gamma ** sum(s // self.steps_per_epoch >= d for d in self.drops)
+
+
+def rng_state() -> dict:
+    """This process's python, numpy, torch (and CUDA) RNG states, in types ``torch.load(...,
+    weights_only=True)`` accepts."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    return {"python": random.getstate(), "numpy": [kind, keys.tolist(), pos, has_gauss, gauss],
+            "torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}
+
+
+def set_rng_state(state: dict) -> None:
+    v, internal, gauss = state["python"]
+    random.setstate((v, tuple(internal), gauss))
+    kind, keys, pos, has_gauss, g = state["numpy"]
+    np.random.set_state((kind, np.asarray(keys, np.uint32), pos, has_gauss, g))
+    torch.set_rng_state(state["torch"])
+    if state.get("cuda") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _worker_init(_worker_id: int) -> None:
+    """DataLoader workers: one thread each, and Ctrl-C is the training process's business."""
+    import cv2
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+
+
+def _forward(model, batch: dict, precision: str, device: torch.device):
+    """The network on a collated batch (autocast for bf16)."""
+    image_mask = batch["image_mask"] if bool(batch["image_mask"].any()) else None
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+        return model(batch["image"], batch["lines"], batch["line_mask"], image_mask=image_mask)
+
+
+class _Dist:
+    """rank, world, local rank and device of this process; initialises the process group under
+    torchrun (``WORLD_SIZE`` > 1) unless the caller did; ``close`` undoes only what it did."""
+
+    def __init__(self, device: str):
+        self.own_group = False
+        if not dist.is_initialized() and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
+            if cuda:
+                torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+            dist.init_process_group("nccl" if cuda else "gloo")
+            self.own_group = True
+        self.active = dist.is_initialized()
+        self.rank = dist.get_rank() if self.active else 0
+        self.world = dist.get_world_size() if self.active else 1
+        self.local_rank = int(os.environ.get("LOCAL_RANK", self.rank))
+        if device == "cuda" and not torch.cuda.is_available():
+            raise TrainError("device cuda requested but CUDA is not available")
+        use_cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
+        self.device = torch.device("cuda", self.local_rank % max(1, torch.cuda.device_count())) if use_cuda else torch.device("cpu")
+
+    def all_reduce_mean(self, t: torch.Tensor) -> torch.Tensor:
+        if self.active and self.world > 1:
+            dist.all_reduce(t)
+            t /= self.world
+        return t
+
+    def gather(self, obj) -> list:
+        if not (self.active and self.world > 1):
+            return [obj]
+        out = [None] * self.world
+        dist.all_gather_object(out, obj)
+        return out
+
+    def barrier(self) -> None:
+        if self.active and self.world > 1:
+            dist.barrier()
+
+    def close(self) -> None:
+        if self.own_group:
+            dist.destroy_process_group()
+
+
+class _Log:
+    """Rank 0's JSONL log (appends; one object per line, flushed) and one-line notes."""
+
+    def __init__(self, path: Path | None, echo):
+        self.fh = open(path, "a", encoding="utf-8") if path is not None else None
+        self.echo = echo
+
+    def write(self, kind: str, **fields) -> None:
+        if self.fh is not None:
+            self.fh.write(json.dumps(json_ready({"kind": kind, "time": time.time(), **fields}), allow_nan=False) + "\n")
+            self.fh.flush()
+
+    def note(self, message: str) -> None:
+        self.write("note", message=message)
+        if self.echo is not None:
+            self.echo(message)
+
+    def close(self) -> None:
+        if self.fh is not None:
+            self.fh.close()
+
+
+class _Stop:
+    """SIGINT / SIGTERM -> a stop request at the end of the current step; a second SIGINT aborts."""
+
+    def __init__(self):
+        self.requested = None
+        self.saved = {}
+
+    def _handle(self, signum, frame):
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = signal.Signals(signum).name
+
+    def __enter__(self):
+        if threading_main():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self.saved[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self.saved.items():
+            signal.signal(s, h)
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _ValSet:
+    """Prepared validation samples (the records, the dataset samples) and their batches."""
+
+    records: list
+    samples: list
+
+    def batches(self, size: int, limit: int | None = None):
+        samples = self.samples[:limit] if limit else self.samples
+        for i in range(0, len(samples), size):
+            yield i, collate(samples[i:i + size])
+
+
+def build_val_set(cfg: TrainConfig, sources: list, val_lists: list, log: _Log) -> _ValSet:
+    """The fixed validation samples: ``val_size`` per synthetic / panorama source of ``data``
+    (reserved scene seeds, crops of held-out panoramas) and the first ``val_size`` of each ``val`` list. Samples
+    that cannot be used are left out with a note. The first ``preview_samples`` keep their image."""
+    records = []
+    if cfg.val_size > 0:
+        for source in sources:
+            if not isinstance(source, RecordSource):  # training lists never validate
+                records.extend(source.val_records(cfg.val_size))
+        for source in val_lists:
+            records.extend(source.val_records(cfg.val_size))
+    data = CalibrationDataset([], cfg.dataset_options(), cfg.seed)
+    kept, samples = [], []
+    for k, rec in enumerate(records):
+        try:
+            s = data.load_record(rec, np.random.default_rng([cfg.seed, 99, k]), k)
+        except (SampleError, DatasetFormatError) as err:
+            log.note(f"validation: left out {rec.name or rec.image_path}: {err}")
+            continue
+        s["sample_id"] = rec.name or str(rec.image_path)
+        if len(samples) >= cfg.preview_samples:
+            s.pop("org_img", None)
+        rec.image = None  # the sample holds what is needed
+        kept.append(rec)
+        samples.append(s)
+    return _ValSet(kept, samples)
+
+
+def _layer_arrays(out, i: int) -> dict:
+    """Per-layer numpy outputs of sample ``i`` of a batch: zvp (L,3), fovy (L,), hl (L,3), vline/hline (L,N)."""
+    lay = out.layers
+    f = lambda t: t.detach().float().cpu().numpy()  # noqa: E731
+    return {"zvp": f(lay["zvp"][:, i]), "fovy": f(lay["fovy"][:, i, 0]), "hl": f(lay["hl"][:, i]),
+            "vline": f(lay["vline_logits"][:, i, :, 0].sigmoid()), "hline": f(lay["hline_logits"][:, i, :, 0].sigmoid())}
+
+
+def _calibration(layers: dict, layer: int, sample: dict) -> Calibration:
+    h, w = sample["org_size"]
+    return calibration_from_geometry(layers["zvp"][layer], layers["hl"][layer], float(layers["fovy"][layer]), w, h,
+                                     segments_px=np.zeros((0, 4)), vline_scores=np.zeros(0), hline_scores=np.zeros(0),
+                                     vline_labels=np.zeros(0, np.int8), hline_labels=np.zeros(0, np.int8),
+                                     method="network", image=sample["sample_id"])
+
+
+@torch.no_grad()
+def validate_model(model: CTRLC, val: _ValSet, cfg: TrainConfig, device: torch.device, criterion: CTRLCCriterion,
+                   limit: int | None = None) -> tuple[dict, list]:
+    """Run ``model`` (eval mode, no grad) over the validation samples (the first ``limit``) ->
+    (flat metrics of :class:`EvalInfo`, per-sample per-layer arrays)."""
+    was_training = model.training
+    model.eval()
+    per_sample, losses = [], []
+    try:
+        for _, batch in val.batches(max(1, cfg.batch_size), limit):
+            batch = _to_device(batch, device)
+            out = _forward(model, batch, cfg.precision, device)
+            total, terms = criterion(out, batch)
+            n = len(batch["sample_id"])
+            losses.append((n, float(total), {k: float(v) for k, v in terms.items() if k in TERM_NAMES}))
+            per_sample.extend(_layer_arrays(out, i) for i in range(n))
+    finally:
+        model.train(was_training)
+    samples, records = val.samples[: len(per_sample)], val.records[: len(per_sample)]
+    n_layers = len(per_sample[0]["zvp"]) if per_sample else 0
+    metrics: dict = {"n": len(per_sample)}
+    for layer in range(n_layers):
+        preds = [_calibration(a, layer, s) for a, s in zip(per_sample, samples)]
+        summary = evaluate_predictions(preds, records).summary
+        metrics[f"layer{layer}/horizon_auc"] = summary["horizon_auc"]
+        metrics[f"layer{layer}/up_error_deg_median"] = summary["up_error_deg"]["median"]
+    if per_sample:
+        metrics["horizon_auc"] = summary["horizon_auc"]
+        metrics["horizon_error_median"] = summary["horizon_error"]["median"]
+        for key in ("up", "zenith", "pitch", "roll", "fov"):
+            for stat in ("mean", "median"):
+                metrics[f"{key}_error_deg_{stat}"] = summary[f"{key}_error_deg"][stat]
+        for name in ("vline", "hline"):
+            scores = np.concatenate([a[name][-1][s["line_mask"].numpy()] for a, s in zip(per_sample, samples)])
+            labels = np.concatenate([s[f"{name}_labels"].numpy()[s["line_mask"].numpy()] for s in samples])
+            metrics[f"{name}_accuracy"] = M.line_classification_accuracy(scores, labels)["accuracy"]
+        count = sum(n for n, _, _ in losses)
+        metrics["loss"] = sum(n * t for n, t, _ in losses) / count
+        for key in losses[0][2]:
+            metrics[key] = sum(n * t[key] for n, _, t in losses) / count
+    return metrics, per_sample
+
+
+def previews(val: _ValSet, per_sample: list, limit: int) -> list:
+    """:class:`SamplePreview` of the first ``limit`` validation samples."""
+    out = []
+    for a, s, rec in list(zip(per_sample, val.samples, val.records))[:limit]:
+        h, w = s["org_size"]
+        cam = camera.CameraGeometry(w, h, rec.pitch, rec.roll, rec.vfov) if None not in (rec.pitch, rec.roll, rec.vfov) else None
+        out.append(SamplePreview(
+            sample_id=s["sample_id"], image=s.get("org_img"), width=w, height=h, camera=cam,
+            zenith_vp=rec.zenith_vp, horizon=rec.horizon, layers=a, segments_px=s["org_segs_px"],
+            line_mask=s["line_mask"].numpy(), vline_labels=s["vline_labels"].numpy(), hline_labels=s["hline_labels"].numpy(),
+            calibration=_calibration(a, -1, s)))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The run
+# ---------------------------------------------------------------------------------------------
+
+
+def _call(hooks, name: str, payload) -> None:
+    for h in hooks:
+        fn = getattr(h, name, None)
+        if fn is not None:
+            fn(payload)
+
+
+def resume_path(path: str | os.PathLike) -> Path:
+    """A checkpoint file, or a run folder (its ``last.pth``)."""
+    p = Path(path)
+    return p / "last.pth" if p.is_dir() else p
+
+
+def load_resume_config(path: str | os.PathLike) -> TrainConfig:
+    """The training config saved in a checkpoint (``train_config``); raises TrainError."""
+    p = resume_path(path)
+    if not p.is_file():
+        raise TrainError(f"--resume {path}: no checkpoint at {p}")
+    try:
+        ckpt = read_checkpoint(p)
+    except Exception as err:
+        raise TrainError(f"--resume {p}: not a readable checkpoint ({type(err).__name__})") from None
+    if not isinstance(ckpt, dict) or "train_config" not in ckpt or "optimizer" not in ckpt:
+        raise TrainError(f"--resume {p}: not a training checkpoint of ctrlc train (no optimizer state)")
+    return config_from_dict(ckpt["train_config"])
+
+
+def _sources(cfg: TrainConfig) -> list:
+    try:
+        return [make_source(parse_source(s), cfg.source_options()) for s in cfg.data]
+    except SourceError as err:
+        raise TrainError(str(err)) from None
+
+
+@dataclass
+class TrainData:
+    """What :func:`build_data` makes: the sources, the mixed dataset, this rank's sampler and
+    DataLoader, the per-rank batch and the steps of one epoch."""
+
+    sources: list
+    dataset: MixedDataset
+    sampler: EpochSampler
+    loader: DataLoader
+    per_rank: int
+    epoch_size: int
+    steps_per_epoch: int
+
+
+def build_data(cfg: TrainConfig, rank: int = 0, world: int = 1) -> TrainData:
+    """The training data of rank ``rank`` of ``world``: sources mixed with their weights,
+    ``batch_size / world`` images per batch, ``num_workers`` DataLoader workers kept for the
+    whole run. Workers are spawned, not forked: OpenCV's thread pool does not survive a fork
+    (a forked worker can hang in it), and a spawned worker still exits when the training
+    process dies. Raises :class:`TrainError`."""
+    if cfg.batch_size % world:
+        raise TrainError(f"batch_size {cfg.batch_size} (global) is not divisible by the {world} ranks")
+    per_rank = cfg.batch_size // world
+    sources = _sources(cfg)
+    epoch_size = cfg.epoch_size or sum(len(s) for s in sources if s.finite)
+    if not epoch_size:
+        raise TrainError("epoch_size=0 needs a finite source (list:PATH); set epoch_size")
+    dataset = MixedDataset(sources, [parse_source(s).weight for s in cfg.data], epoch_size, cfg.dataset_options(), cfg.seed)
+    sampler = EpochSampler(epoch_size, rank, world, cfg.seed)
+    steps = len(sampler) // per_rank
+    if steps < 1:
+        raise TrainError(f"epoch_size {epoch_size} is smaller than one global batch ({cfg.batch_size})")
+    workers = cfg.num_workers
+    loader = DataLoader(dataset, batch_size=per_rank, sampler=sampler, num_workers=workers, collate_fn=collate,
+                        drop_last=True, pin_memory=torch.cuda.is_available() and cfg.device != "cpu",
+                        worker_init_fn=_worker_init if workers else None, persistent_workers=workers > 0,
+                        multiprocessing_context="spawn" if workers else None,
+                        generator=torch.Generator().manual_seed(cfg.seed))
+    return TrainData(sources, dataset, sampler, loader, per_rank, epoch_size, steps)
+
+
+def train(cfg: TrainConfig, hooks=(), resume: str | os.PathLike | None = None, echo=print) -> TrainResult:
+    """Train (or resume) a CTRL-C network as the module docstring says.
+
+    cfg: the run (validated); hooks: objects with ``on_step`` / ``on_eval`` / ``on_checkpoint``;
+    resume: a checkpoint of an earlier run (or its folder) to continue from, with ``cfg`` (use
+    :func:`load_resume_config` for its saved config); echo: where rank 0's one-line notes go.
+
+    Raises :class:`TrainError` for a config, data or run folder that cannot be used and
+    :class:`NonFiniteLossError` when the loss or gradient norm stops being finite.
+    """
+    validate(cfg)
+    ddp = _Dist(cfg.device)
+    try:
+        with _Stop() as stop:
+            return Trainer(cfg, ddp, list(hooks), resume, echo, stop).run()
+    finally:
+        ddp.close()
+
+
+class Trainer:
+    """One run's state (model, optimizer, data, log); :func:`train` drives it. ``train_step`` is
+    also what ``bench/bench_train.py`` times."""
+
+    def __init__(self, cfg: TrainConfig, ddp: _Dist, hooks: list = (), resume=None, echo=None, stop: _Stop | None = None):
+        self.cfg, self.ddp, self.hooks, self.stop = cfg, ddp, list(hooks), stop or _Stop()
+        self.main = ddp.rank == 0
+        self.out = Path(cfg.out)
+        self.last = self.out / "last.pth"
+        problem = None
+        if self.main:  # rank 0 owns the folder; every rank learns its verdict
+            if resume is None and self.last.exists():
+                problem = f"{self.out} already holds a run (last.pth); resume it (--resume {self.out}) or choose another --out"
+            else:
+                try:
+                    self.out.mkdir(parents=True, exist_ok=True)
+                except OSError as err:
+                    problem = f"cannot create the run folder {self.out}: {err.strerror or err}"
+        problem = ddp.gather(problem)[0]
+        if problem:
+            raise TrainError(problem)
+        self.log = _Log(self.out / "log.jsonl" if self.main else None, echo if self.main else None)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+
+        self.data = build_data(cfg, ddp.rank, ddp.world)
+        self.sources, self.dataset, self.sampler, self.loader = (self.data.sources, self.data.dataset, self.data.sampler,
+                                                                 self.data.loader)
+        self.steps_per_epoch, epoch_size = self.data.steps_per_epoch, self.data.epoch_size
+        try:
+            self.val_lists = [RecordSource(parse_source(s).path, cfg.source_options()) for s in cfg.val]
+        except SourceError as err:
+            raise TrainError(str(err)) from None
+
+        # Model: the same init on every rank (DDP broadcasts rank 0's anyway); then per-rank RNG.
+        torch.manual_seed(cfg.seed)
+        weights, note = (None, "backbone: weights from the resumed checkpoint") if resume else resolve_backbone_weights(cfg)
+        self.model = build_model(cfg.model_config(), pretrained_backbone=weights).to(ddp.device)
+        self.model.train()
+        self.net = (DistributedDataParallel(self.model, device_ids=[ddp.device.index] if ddp.device.type == "cuda" else None)
+                    if ddp.world > 1 else self.model)
+        self.criterion = CTRLCCriterion(weights=cfg.loss_weights(), aux_loss=cfg.aux_loss)
+        self.params = [p for p in self.model.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.AdamW(param_groups(self.model, cfg), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, LRSchedule(self.steps_per_epoch, cfg.lr_drop, cfg.lr_gamma, cfg.warmup_steps))
+        torch.manual_seed(cfg.seed + ddp.rank)
+        np.random.seed((cfg.seed + ddp.rank) % 2**32)
+        random.seed(cfg.seed + ddp.rank)
+        self.epoch, self.step_in_epoch, self.step, self.best, self.metrics = 0, 0, 0, -math.inf, {}
+        n_layers = cfg.model_config().dec_layers if cfg.aux_loss else 1
+        self.term_names = [f"{t}{'' if i == n_layers - 1 else f'_{i}'}" for i in range(n_layers) for t in TERM_NAMES]
+        if resume is not None:
+            self._restore(resume_path(resume))
+        if self.main:
+            self.log.note(note)
+            for s, count in zip(self.sources, self.dataset.counts()):
+                self.log.note(f"data: {count} per epoch from {s.describe()}")
+        self.val = build_val_set(cfg, self.sources, self.val_lists, self.log) if self.main else None
+        if self.main:
+            self.log.note(f"validation: {len(self.val.samples)} samples" if self.val.samples else "validation: none (val_size=0 or no held-out source)")
+            info = dict(config=cfg.to_dict(), world_size=ddp.world, device=str(ddp.device), torch=torch.__version__,
+                        steps_per_epoch=self.steps_per_epoch, epoch_size=epoch_size, resumed_from=str(resume) if resume else None)
+            (self.out / "config.json").write_text(json.dumps(json_ready(info), indent=2, allow_nan=False) + "\n")
+            self.log.write("start", **info, step=self.step, epoch=self.epoch)
+
+    # -- checkpoints ---------------------------------------------------------------------------
+
+    def _restore(self, path: Path) -> None:
+        try:
+            ckpt = read_checkpoint(path)
+        except Exception as err:
+            raise TrainError(f"--resume {path}: not a readable checkpoint ({type(err).__name__})") from None
+        if "optimizer" not in ckpt:
+            raise TrainError(f"--resume {path}: not a training checkpoint (no optimizer state)")
+        self.model.load_state_dict(ckpt["model"], strict=True)
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.scheduler.load_state_dict(ckpt["scheduler"])
+        self.epoch, self.step_in_epoch, self.step = int(ckpt["epoch"]), int(ckpt["step_in_epoch"]), int(ckpt["step"])
+        self.best, self.metrics = float(ckpt.get("best", -math.inf)), dict(ckpt.get("metrics", {}))
+        states = ckpt.get("rng") or []
+        if len(states) == self.ddp.world:
+            set_rng_state(states[self.ddp.rank])
+        elif self.main:
+            self.log.note(f"resume: {len(states)} saved RNG states for {self.ddp.world} ranks; RNG streams restart from the seed")
+        if self.step_in_epoch >= self.steps_per_epoch:
+            self.epoch, self.step_in_epoch = self.epoch + 1, 0
+        if self.main:
+            self.log.write("resume", checkpoint=str(path), step=self.step, epoch=self.epoch, step_in_epoch=self.step_in_epoch)
+
+    def _save(self, reason: str) -> Path | None:
+        """Write ``last.pth`` (every rank's RNG states gathered); rank 0 returns its path."""
+        states = self.ddp.gather(rng_state())
+        if not self.main:
+            return None
+        save_checkpoint(self.model, self.last, train_config=self.cfg.to_dict(), optimizer=self.optimizer.state_dict(),
+                        scheduler=self.scheduler.state_dict(), epoch=self.epoch, step_in_epoch=self.step_in_epoch,
+                        step=self.step, rng=states, best=self.best, metrics=json_ready(self.metrics),
+                        world_size=self.ddp.world)
+        self._announce(self.last, reason)
+        return self.last
+
+    def _announce(self, path: Path, reason: str) -> None:
+        self.log.write("checkpoint", path=str(path), reason=reason, step=self.step, epoch=self.epoch)
+        _call(self.hooks, "on_checkpoint", CheckpointInfo(path, reason, self.step, self.epoch, dict(self.metrics)))
+
+    # -- validation ----------------------------------------------------------------------------
+
+    def _validate(self, full: bool) -> None:
+        """Rank 0 validates (all samples or the previews); the other ranks wait."""
+        if self.main and self.val.samples:
+            limit = None if full else max(1, self.cfg.preview_samples)
+            metrics, per_sample = validate_model(self.model, self.val, self.cfg, self.ddp.device, self.criterion, limit)
+            if full:
+                self.metrics = metrics
+                self.log.write("eval", step=self.step, epoch=self.epoch, **{f"val/{k}": v for k, v in metrics.items()})
+                self._echo_eval()
+                if np.isfinite(metrics.get("horizon_auc", np.nan)) and metrics["horizon_auc"] > self.best:
+                    self.best = metrics["horizon_auc"]
+                    best = self.out / "best.pth"
+                    save_checkpoint(self.model, best, train_config=self.cfg.to_dict(), step=self.step, epoch=self.epoch,
+                                    metrics=json_ready(metrics))
+                    self._announce(best, "best")
+            _call(self.hooks, "on_eval", EvalInfo(self.step, self.epoch, full, metrics,
+                                                  previews(self.val, per_sample, self.cfg.preview_samples)))
+        self.ddp.barrier()
+
+    def _echo_eval(self) -> None:
+        m = self.metrics
+        if self.log.echo is not None and "horizon_auc" in m:
+            self.log.echo(f"epoch {self.epoch} step {self.step}: val horizon AUC {m['horizon_auc'] * 100:.1f}%, "
+                          f"up {m['up_error_deg_median']:.2f} deg, FoV {m['fov_error_deg_median']:.2f} deg (medians), "
+                          f"loss {m['loss']:.3f}")
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    def _stats(self, total: torch.Tensor, terms: dict, flags: list[float]) -> torch.Tensor:
+        """[total, each term, each term's presence, flags...] averaged over ranks (one all_reduce)."""
+        vals = [total.detach().float()] + [terms[k].detach().float() if k in terms else total.new_zeros((), dtype=torch.float32)
+                                           for k in self.term_names]
+        vec = torch.stack(vals + [total.new_tensor(float(k in terms), dtype=torch.float32) for k in self.term_names]
+                          + [total.new_tensor(f, dtype=torch.float32) for f in flags])
+        return self.ddp.all_reduce_mean(vec).cpu()
+
+    def train_step(self, batch: dict, flags=()) -> torch.Tensor:
+        """One optimizer step on this rank's share of a batch (collated) -> the step's stats,
+        averaged over ranks: [total, each of ``term_names``, their presence, non-finite, *flags]
+        (flags: this rank's stop requests; any rank's request shows as > 0). A non-finite loss or
+        gradient norm raises :class:`NonFiniteLossError` before the weights change."""
+        cfg = self.cfg
+        batch = _to_device(batch, self.ddp.device)
+        out = _forward(self.net, batch, cfg.precision, self.ddp.device)
+        total, terms = self.criterion(out, batch)
+        total = total + 0.0 * sum(v.float().sum() for v in out.layers.values())  # every head in the graph (DDP)
+        stats = self._stats(total, terms, [float(not torch.isfinite(total)), *flags])
+        if stats[-1 - len(flags)] > 0:
+            local = total.detach().float().item()
+            self._non_finite("loss", batch, local if not math.isfinite(local) else float("nan"))
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        norm = (torch.nn.utils.clip_grad_norm_(self.params, cfg.clip_max_norm) if cfg.clip_max_norm > 0
+                else torch.nn.utils.get_total_norm([p.grad for p in self.params if p.grad is not None]))
+        if not torch.isfinite(norm):
+            self._non_finite("gradient norm", batch, float(norm))
+        self.optimizer.step()
+        self.scheduler.step()
+        self.step += 1
+        self.step_in_epoch += 1
+        return stats
+
+    def _non_finite(self, what: str, batch: dict, value: float) -> None:
+        ids = [i for rank_ids in self.ddp.gather(list(batch["sample_id"])) for i in rank_ids]
+        ckpt = str(self.last) if self.last.exists() else None
+        message = (f"non-finite {what} ({value}) at step {self.step + 1} (epoch {self.epoch}); the weights were not updated; "
+                   f"batch samples: {', '.join(ids)}; last good checkpoint: {ckpt or 'none written yet'}")
+        if self.main:
+            self.log.write("stop", reason=f"non-finite {what}", step=self.step + 1, epoch=self.epoch, sample_ids=ids, checkpoint=ckpt)
+        raise NonFiniteLossError(message, self.step + 1, ids, ckpt)
+
+    def run(self) -> TrainResult:
+        cfg, ddp = self.cfg, self.ddp
+        t_start = time.monotonic()
+        status = "done"
+        window = {"stats": [], "images": 0, "wait": 0.0, "t": time.perf_counter()}
+        try:
+            while self.epoch < cfg.epochs and status == "done":
+                self.sampler.set_epoch(self.epoch, skip=self.step_in_epoch * self.data.per_rank)
+                bar = _bar(cfg, self.main, self.steps_per_epoch, self.step_in_epoch, self.epoch)
+                t_wait = time.perf_counter()
+                for batch in self.loader:
+                    window["wait"] += time.perf_counter() - t_wait
+                    timeout = cfg.max_minutes > 0 and time.monotonic() - t_start > cfg.max_minutes * 60
+                    stats = self.train_step(batch, (float(bool(self.stop.requested)), float(timeout)))
+                    window["stats"].append(stats)
+                    window["images"] += cfg.batch_size
+                    if self.main:
+                        bar.update(1)
+                    if self.step % cfg.log_every == 0 or self.step_in_epoch == self.steps_per_epoch:
+                        self._log_window(window, bar)
+                    if stats[-2] > 0:
+                        status = "interrupted"
+                    elif stats[-1] > 0:
+                        status = "time_limit"
+                    elif cfg.max_steps and self.step >= cfg.max_steps:
+                        status = "max_steps"
+                    if status != "done":
+                        break
+                    if cfg.preview_every and self.step % cfg.preview_every == 0:
+                        self._validate(full=False)
+                    if cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0 and self.step_in_epoch < self.steps_per_epoch:
+                        self._save("periodic")
+                    t_wait = time.perf_counter()
+                if bar is not None:
+                    bar.close()
+                if status != "done":
+                    break
+                self.epoch, self.step_in_epoch = self.epoch + 1, 0
+                if self.epoch % cfg.val_every == 0 or self.epoch == cfg.epochs:
+                    self._validate(full=True)
+                self._save("epoch")
+            if status != "done":
+                if window["stats"]:
+                    self._log_window(window, None)
+                if status != "interrupted":  # Ctrl-C: save and go, no validation pass
+                    self._validate(full=True)
+                self._save("interrupted" if status == "interrupted" else "final")
+                if self.main:
+                    self.log.write("stop", reason=status, step=self.step, epoch=self.epoch)
+            elif self.main:
+                self.log.write("stop", reason="done", step=self.step, epoch=self.epoch)
+        finally:
+            self.log.close()
+        return TrainResult(status, self.step, self.epoch, self.out, self.last if self.main else None, dict(self.metrics))
+
+    def _log_window(self, window: dict, bar) -> None:
+        stats = torch.stack(window["stats"]).mean(0)
+        n = len(self.term_names)
+        terms = {k: float(stats[1 + i] / stats[1 + n + i]) for i, k in enumerate(self.term_names) if stats[1 + n + i] > 0}
+        elapsed = time.perf_counter() - window["t"]
+        lrs = {g["name"]: g["lr"] for g in self.optimizer.param_groups}
+        info = StepInfo(self.step, self.epoch, self.step_in_epoch, self.steps_per_epoch, float(stats[0]), terms, lrs,
+                        window["images"] / max(elapsed, 1e-9), window["wait"] / max(elapsed, 1e-9), self.ddp.world)
+        window.update(stats=[], images=0, wait=0.0, t=time.perf_counter())
+        if not self.main:
+            return
+        self.log.write("train", step=info.step, epoch=info.epoch, step_in_epoch=info.step_in_epoch, loss=info.loss,
+                       **terms, **lrs, images_per_s=info.images_per_s, data_wait=info.data_wait)
+        if bar is not None:
+            bar.set_postfix(loss=f"{info.loss:.3f}", lr=f"{lrs['lr']:.2e}", refresh=False)
+        _call(self.hooks, "on_step", info)
+
+
+def _bar(cfg: TrainConfig, main: bool, total: int, initial: int, epoch: int):
+    if not main:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="step",
+                disable=not cfg.progress, dynamic_ncols=True, leave=False)
+
+
+__all__ = [
+    "CheckpointInfo", "EvalInfo", "NonFiniteLossError", "RECIPES", "SamplePreview", "StepInfo", "TrainConfig",
+    "TrainError", "TrainResult", "apply_overrides", "config_from_dict", "load_resume_config", "resolve_backbone_weights",
+    "train", "validate",
+]

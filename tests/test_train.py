@@ -1,0 +1,315 @@
+"""The training engine (ctrlc_core.train, ``ctrlc train``) on a tiny network and tiny synthetic
+scenes: the loss goes down, a killed run resumes to the same weights, two-process DDP (gloo,
+through torchrun) equals one process with the same global batch, a non-finite loss stops with
+the sample ids and keeps the last good checkpoint, Ctrl-C saves, configs override and are
+saved, hooks receive their documented payloads, backbone weights are found without download."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from ctrlc_core import metrics as M
+from ctrlc_core import train as T
+from ctrlc_core.data import sources as S
+from ctrlc_core.data.dataset import collate
+from ctrlc_core.data.synthetic import render_scene
+from ctrlc_core.losses import CTRLCCriterion
+from ctrlc_core.model import build_model
+from ctrlc_core.model.checkpoint import load_model
+from ctrlc_core.model.official import read_checkpoint
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# 4 steps per epoch, 2 epochs; a periodic checkpoint mid-epoch 0 (step 3) and at step 6.
+TINY = ["model=official-tiny", "input_size=64x64", "num_lines=32", "synthetic_size=96x72", "batch_size=2",
+        "epoch_size=8", "epochs=2", "val_size=4", "num_workers=0", "threads=1", "log_every=1",
+        "checkpoint_every=3", "preview_every=4", "lr=1e-3", "lr_backbone=1e-3", "warmup_steps=0", "lr_drop=1",
+        "progress=false"]
+
+
+def tiny(out, *more) -> T.TrainConfig:
+    return T.apply_overrides(T.RECIPES["cpu-small"], TINY + [f"out={out}", *more])
+
+
+class Recorder:
+    def __init__(self):
+        self.steps, self.evals, self.checkpoints = [], [], []
+
+    def on_step(self, info):
+        self.steps.append(info)
+
+    def on_eval(self, info):
+        self.evals.append(info)
+
+    def on_checkpoint(self, info):
+        self.checkpoints.append(info)
+
+
+def _env():
+    return {**os.environ, "PYTHONPATH": REPO, "OMP_NUM_THREADS": "1"}
+
+
+def _state(path):
+    return read_checkpoint(path)["model"]
+
+
+def _max_diff(a, b):
+    assert a.keys() == b.keys()
+    return max(float((a[k].double() - b[k].double()).abs().max()) if a[k].numel() else 0.0 for k in a)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One uninterrupted tiny run (8 steps, dropout on) with every hook recorded."""
+    out = tmp_path_factory.mktemp("train") / "ref"
+    rec = Recorder()
+    result = T.train(tiny(out), hooks=[rec], echo=None)
+    return out, rec, result
+
+
+def _val_batch(cfg):
+    """The run's validation samples, rebuilt independently of the engine's validation pass."""
+    src = S.SyntheticSource(cfg.source_options())
+    return [T.CalibrationDataset([], cfg.dataset_options()).load_record(r, np.random.default_rng([cfg.seed, 99, k]), k)
+            for k, r in enumerate(src.val_records(cfg.val_size))]
+
+
+def test_loss_goes_down_on_synthetic_scenes(reference):
+    out, rec, result = reference
+    assert result.status == "done" and result.step == 8 and result.epoch == 2
+    cfg = T.load_resume_config(out)
+    batch = collate(_val_batch(cfg))
+    criterion = CTRLCCriterion()
+    torch.manual_seed(cfg.seed)  # the engine's initialisation
+    init = build_model(cfg.model_config()).eval()
+    trained, _ = load_model(out / "last.pth")
+    with torch.no_grad():
+        before = float(criterion(init(batch["image"], batch["lines"], batch["line_mask"]), batch)[0])
+        after = float(criterion(trained(batch["image"], batch["lines"], batch["line_mask"]), batch)[0])
+    assert after < 0.9 * before, (before, after)
+    losses = [s.loss for s in rec.steps]
+    assert np.mean(losses[-3:]) < np.mean(losses[:3])
+
+
+def test_config_is_saved_with_the_run_and_overrides_parse(reference, tmp_path):
+    out, _, _ = reference
+    cfg = tiny(out)
+    saved = json.loads((out / "config.json").read_text())
+    assert T.config_from_dict(saved["config"]) == cfg
+    assert T.config_from_dict(read_checkpoint(out / "last.pth")["train_config"]) == cfg
+    assert T.config_from_dict(read_checkpoint(out / "best.pth")["train_config"]) == cfg
+    c = T.apply_overrides(T.RECIPES["paper"], ["lr=3e-4", "batch_size=8", "input_size=256x192", "aux_loss=false",
+                                               "crop_sizes=640x640,640x480", "lr_drop=20,25", "model.dropout=0",
+                                               "backbone_weights=none", "data=synthetic:1,panos:/x:2"])
+    assert (c.lr, c.batch_size, c.input_size, c.aux_loss, c.lr_drop) == (3e-4, 8, (256, 192), False, (20, 25))
+    assert c.crop_sizes == ((640, 640), (640, 480)) and c.data == ("synthetic:1", "panos:/x:2")
+    assert c.model_config().dropout == 0.0 and c.model_config().backbone == "resnet50" and c.backbone_weights is None
+    # the paper recipe is the official one
+    p = T.RECIPES["paper"]
+    assert (p.lr, p.lr_backbone, p.weight_decay, p.batch_size, p.epochs, p.lr_drop, p.lr_gamma, p.clip_max_norm) == \
+        (1e-4, 1e-4, 1e-4, 48, 30, (20,), 0.1, 0.1)
+    assert p.loss_weights() == T.LossWeights() and p.aux_loss and p.model_config() == T.get_config("paper")
+    for bad in (["nope=1"], ["lr=fast"], ["model.nope=1"], ["precision=fp8"], ["input_size=12"], ["data=folder:/x"]):
+        with pytest.raises(T.TrainError):
+            T.apply_overrides(T.RECIPES["paper"], bad)
+
+
+def test_hooks_receive_the_documented_payloads(reference):
+    out, rec, _ = reference
+    cfg = tiny(out)
+    assert [s.step for s in rec.steps] == list(range(1, 9))
+    s = rec.steps[-1]
+    assert (s.epoch, s.step_in_epoch, s.steps_per_epoch, s.world_size) == (1, 4, 4, 1)
+    assert {"loss_zvp", "loss_zvp_0", "loss_fovy", "loss_hl", "loss_vline_ce", "loss_hline_ce_0"} <= set(s.terms)
+    assert set(s.lr) == {"lr", "lr_backbone"} and s.lr["lr"] == pytest.approx(1e-4)  # dropped x0.1 after epoch 1
+    assert s.images_per_s > 0 and 0 <= s.data_wait <= 1
+    # the JSONL log holds every step's scalars, the evals and the checkpoints
+    lines = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    train_lines = [x for x in lines if x["kind"] == "train"]
+    assert [x["step"] for x in train_lines] == list(range(1, 9))
+    assert train_lines[-1]["loss"] == pytest.approx(s.loss) and train_lines[-1]["loss_zvp_0"] == pytest.approx(s.terms["loss_zvp_0"])
+    assert [x["reason"] for x in lines if x["kind"] == "checkpoint"].count("periodic") == 2
+    assert any("random init" in x.get("message", "") for x in lines if x["kind"] == "note")
+
+    assert [(e.step, e.full) for e in rec.evals] == [(4, False), (4, True), (8, False), (8, True)]
+    assert [c.reason for c in rec.checkpoints][:2] == ["periodic", "best"]
+    final = rec.evals[-1]
+    assert len(final.samples) == 4 and final.metrics["n"] == 4
+    val = _val_batch(cfg)
+    layers = []
+    for p, v in zip(final.samples, val):
+        seed = int(p.sample_id.split(":")[1])
+        sc = render_scene(seed, 96, 72)  # the id names the scene: its GT is the sample's GT
+        assert np.array_equal(p.image, sc.image) and (p.width, p.height) == (96, 72)
+        assert np.allclose(p.camera.zenith_vp, sc.zenith_vp) and np.allclose(p.zenith_vp, sc.zenith_vp)
+        assert p.layers["zvp"].shape == (2, 3) and p.layers["fovy"].shape == (2,) and p.layers["vline"].shape == (2, 32)
+        assert p.segments_px.shape == (32, 4) and p.line_mask.dtype == bool and p.vline_labels.dtype == np.int8
+        assert np.array_equal(p.vline_labels, v["vline_labels"].numpy())
+        assert p.calibration.vfov_deg == pytest.approx(np.degrees(p.layers["fovy"][-1]))
+        layers.append((p.layers["hl"][-1], sc.horizon))
+    # the reported horizon AUC, recomputed from the final layer's horizon head
+    errors = [M.horizon_errors(h, g, 96, 72)[0] for h, g in layers]
+    assert final.metrics["horizon_auc"] == pytest.approx(M.horizon_auc(np.array(errors)), abs=1e-9)
+    assert rec.checkpoints[-1].path == out / "last.pth"
+
+
+KILLER = """
+import os, signal, sys
+from ctrlc_core import train as T
+class Kill:
+    def on_step(self, info):
+        if info.step == 7:  # mid-epoch 1; the last checkpoint is the periodic one of step 6 (mid-epoch 1 too)
+            os.kill(os.getpid(), signal.SIGKILL)
+T.train(T.apply_overrides(T.RECIPES["cpu-small"], sys.argv[1:]), hooks=[Kill()], echo=None)
+"""
+
+
+def test_killed_run_resumes_to_the_same_weights(reference, tmp_path):
+    ref_out, _, _ = reference
+    out = tmp_path / "killed"
+    args = TINY + [f"out={out}", "num_workers=1"]  # workers or not: the same batches
+    with open(tmp_path / "killed.log", "wb") as log:  # a file, not a pipe: no orphan can hold it open
+        proc = subprocess.run([sys.executable, "-c", KILLER, *args], env=_env(), cwd=REPO, stdout=log, stderr=log, timeout=600)
+    assert proc.returncode == -signal.SIGKILL, (tmp_path / "killed.log").read_text()[-2000:]
+    ckpt = read_checkpoint(out / "last.pth")
+    assert (ckpt["step"], ckpt["epoch"], ckpt["step_in_epoch"]) == (6, 1, 2)
+    at_kill = ckpt["model"]
+    result = T.train(T.load_resume_config(out), resume=out, echo=None)
+    assert result.step == 8
+    ref, resumed = _state(ref_out / "last.pth"), _state(out / "last.pth")
+    assert _max_diff(ref, resumed) <= 1e-6
+    assert _max_diff(ref, at_kill) > 1e-4  # the resumed run did train on
+    log = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert [x["kind"] for x in log].count("resume") == 1
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_process_ddp_equals_one_process(tmp_path):
+    common = TINY + ["batch_size=4", "epochs=1", "max_steps=2", "val_size=2", "model.dropout=0", "preview_every=0",
+                     "checkpoint_every=0"]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "apps.cli", "train", "--out", str(tmp_path / "ddp"),
+           *[f"--set={s}" for s in common]]
+    proc = subprocess.run(cmd, env=_env(), cwd=REPO, capture_output=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr.decode()[-3000:]
+    single = T.train(T.apply_overrides(T.RECIPES["cpu-small"], common + [f"out={tmp_path / 'one'}"]), echo=None)
+    assert single.step == 2
+    log = [json.loads(x) for x in (tmp_path / "ddp" / "log.jsonl").read_text().splitlines()]
+    start = [x for x in log if x["kind"] == "start"]
+    assert len(start) == 1 and start[0]["world_size"] == 2  # rank 0 alone writes
+    one = [json.loads(x) for x in (tmp_path / "one" / "log.jsonl").read_text().splitlines()]
+    ddp_loss = [x["loss"] for x in log if x["kind"] == "train"]
+    one_loss = [x["loss"] for x in one if x["kind"] == "train"]
+    # rank r takes every second index of the same shuffle: the two ranks' batches of 2 are the
+    # single process's batch of 4, so the loss averaged over ranks is the 4-image loss
+    assert ddp_loss == pytest.approx(one_loss, rel=1e-5)
+    assert _max_diff(_state(tmp_path / "ddp" / "last.pth"), _state(tmp_path / "one" / "last.pth")) <= 1e-5
+
+
+def test_non_finite_loss_stops_naming_the_samples(tmp_path, monkeypatch):
+    calls = []
+
+    class Poisoned(CTRLCCriterion):
+        def forward(self, outputs, targets):
+            total, terms = super().forward(outputs, targets)
+            if torch.is_grad_enabled():
+                calls.append(list(targets["sample_id"]))
+                if len(calls) == 3:
+                    return total * float("nan"), terms
+            return total, terms
+
+    monkeypatch.setattr(T, "CTRLCCriterion", Poisoned)
+    cfg = tiny(tmp_path / "nan", "checkpoint_every=2", "val_size=0", "preview_every=0")
+    with pytest.raises(T.NonFiniteLossError) as err:
+        T.train(cfg, echo=None)
+    assert err.value.step == 3 and err.value.sample_ids == calls[2]
+    # the ids are the samples the data order puts at step 3, computed independently
+    ds = S.MixedDataset([S.SyntheticSource(cfg.source_options())], [1.0], 8, cfg.dataset_options(), cfg.seed)
+    keys = list(S.EpochSampler(8, seed=cfg.seed))[4:6]
+    assert err.value.sample_ids == [ds[k]["sample_id"] for k in keys]
+    assert all(i in str(err.value) for i in calls[2])
+    ckpt = read_checkpoint(tmp_path / "nan" / "last.pth")
+    assert ckpt["step"] == 2 and err.value.checkpoint == str(tmp_path / "nan" / "last.pth")
+    load_model(tmp_path / "nan" / "last.pth")
+    stop = [json.loads(x) for x in (tmp_path / "nan" / "log.jsonl").read_text().splitlines()][-1]
+    assert stop["kind"] == "stop" and stop["sample_ids"] == calls[2]
+
+
+def test_ctrl_c_saves_a_loadable_checkpoint(tmp_path):
+    out = tmp_path / "sigint"
+    flags = ["--epochs", "100", "--checkpoint-every", "0", "--preview-every", "0", "--val-size", "0"]  # one flag per field
+    mine = {f.lstrip("-").replace("-", "_") for f in flags[::2]}
+    args = [f"--set={s}" for s in TINY if s.split("=")[0] not in mine] + ["--out", str(out), *flags]
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "train", *args], env=_env(), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    log = out / "log.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if log.exists() and '"kind": "train"' in log.read_text():
+            break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=300)
+    stderr = stderr.decode()
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr and "interrupted at step" in stderr
+    model, _ = load_model(out / "last.pth")
+    ckpt = read_checkpoint(out / "last.pth")
+    assert ckpt["step"] >= 1 and ckpt["optimizer"]["state"]
+    assert [x["reason"] for x in map(json.loads, log.read_text().splitlines()) if x["kind"] == "checkpoint"] == ["interrupted"]
+    assert T.load_resume_config(out).epochs == 100
+
+
+def test_bf16_autocast_trains_on_cpu(tmp_path):
+    r = T.train(tiny(tmp_path / "bf16", "precision=bf16", "max_steps=2", "val_size=0", "preview_every=0"), echo=None)
+    assert r.status == "max_steps" and r.step == 2
+    lines = [json.loads(x) for x in (tmp_path / "bf16" / "log.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(x["loss"]) for x in lines if x["kind"] == "train")
+
+
+def test_backbone_weights_from_a_file_or_the_cache_never_downloaded(tmp_path, monkeypatch):
+    import torchvision
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "home"))
+    cfg = T.apply_overrides(T.RECIPES["cpu-small"], ["model=official-tiny"])
+    path, note = T.resolve_backbone_weights(cfg)
+    assert path is None and "random init" in note
+    torch.manual_seed(1)
+    state = torchvision.models.resnet18(weights=None).state_dict()
+    cached = tmp_path / "home" / "hub" / "checkpoints" / T.standard_backbone_file("resnet18")
+    cached.parent.mkdir(parents=True)
+    torch.save(state, cached)
+    path, note = T.resolve_backbone_weights(cfg)
+    assert path == str(cached) and "cache" in note
+    model = build_model(cfg.model_config(), pretrained_backbone=path)
+    assert torch.equal(model.backbone[0].body.layer3[0].conv1.weight, state["layer3.0.conv1.weight"])
+    given = T.apply_overrides(cfg, [f"backbone_weights={tmp_path / 'missing.pth'}"])
+    with pytest.raises(T.TrainError, match="not found"):
+        T.resolve_backbone_weights(given)
+
+
+def test_cli_train_bad_input_is_one_line(tmp_path, capsys, reference):
+    from apps import cli
+
+    ref_out, _, _ = reference
+    assert cli.main(["train", "--set", "nope=1"]) == 2
+    assert cli.main(["train", "--data", f"panos:{tmp_path / 'none'}", "--out", str(tmp_path / "x")]) == 2
+    assert cli.main(["train", "--out", str(ref_out), *[f"--set={s}" for s in TINY]]) == 2  # never overwrites a run
+    assert cli.main(["train", "--resume", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) >= 4 and all(line.startswith("ctrlc train: ") for line in err[-4:])
+    assert "already holds a run" in err[-2] and "Traceback" not in "".join(err)
