@@ -459,12 +459,27 @@ def set_rng_state(state: dict) -> None:
 
 
 def _worker_init(_worker_id: int) -> None:
-    """DataLoader workers: one thread each, and Ctrl-C is the training process's business."""
+    """DataLoader workers: one torch thread (OpenCV runs serially, see :func:`epoch_batches`),
+    and Ctrl-C is the training process's business."""
+    torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def epoch_batches(loader: DataLoader):
+    """``iter(loader)``. The first call forks the persistent workers, with OpenCV's thread pool
+    switched off in this process meanwhile: the pool does not survive a fork (a worker that
+    touches it can hang), and with 0 threads inherited the workers run OpenCV serially, never
+    touching it. (Spawned workers avoid the fork but abort at exit in C++ static destructors.)"""
+    if loader.num_workers == 0 or getattr(loader, "_iterator", None) is not None:
+        return iter(loader)
     import cv2
 
-    torch.set_num_threads(1)
-    cv2.setNumThreads(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(0)
+    try:
+        return iter(loader)
+    finally:
+        cv2.setNumThreads(n)
 
 
 def _to_device(batch: dict, device: torch.device) -> dict:
@@ -743,13 +758,19 @@ class TrainData:
     epoch_size: int
     steps_per_epoch: int
 
+    def close(self) -> None:
+        """Stop the persistent DataLoader workers now (not at interpreter exit, where a worker
+        busy prefetching can be torn down mid-sample)."""
+        it = getattr(self.loader, "_iterator", None)
+        if it is not None and hasattr(it, "_shutdown_workers"):
+            it._shutdown_workers()
+        self.loader._iterator = None
+
 
 def build_data(cfg: TrainConfig, rank: int = 0, world: int = 1) -> TrainData:
     """The training data of rank ``rank`` of ``world``: sources mixed with their weights,
     ``batch_size / world`` images per batch, ``num_workers`` DataLoader workers kept for the
-    whole run. Workers are spawned, not forked: OpenCV's thread pool does not survive a fork
-    (a forked worker can hang in it), and a spawned worker still exits when the training
-    process dies. Raises :class:`TrainError`."""
+    whole run, forked by :func:`epoch_batches`. Raises :class:`TrainError`."""
     if cfg.batch_size % world:
         raise TrainError(f"batch_size {cfg.batch_size} (global) is not divisible by the {world} ranks")
     per_rank = cfg.batch_size // world
@@ -766,7 +787,6 @@ def build_data(cfg: TrainConfig, rank: int = 0, world: int = 1) -> TrainData:
     loader = DataLoader(dataset, batch_size=per_rank, sampler=sampler, num_workers=workers, collate_fn=collate,
                         drop_last=True, pin_memory=torch.cuda.is_available() and cfg.device != "cpu",
                         worker_init_fn=_worker_init if workers else None, persistent_workers=workers > 0,
-                        multiprocessing_context="spawn" if workers else None,
                         generator=torch.Generator().manual_seed(cfg.seed))
     return TrainData(sources, dataset, sampler, loader, per_rank, epoch_size, steps)
 
@@ -979,7 +999,7 @@ class Trainer:
                 self.sampler.set_epoch(self.epoch, skip=self.step_in_epoch * self.data.per_rank)
                 bar = _bar(cfg, self.main, self.steps_per_epoch, self.step_in_epoch, self.epoch)
                 t_wait = time.perf_counter()
-                for batch in self.loader:
+                for batch in epoch_batches(self.loader):
                     window["wait"] += time.perf_counter() - t_wait
                     timeout = cfg.max_minutes > 0 and time.monotonic() - t_start > cfg.max_minutes * 60
                     stats = self.train_step(batch, (float(bool(self.stop.requested)), float(timeout)))
@@ -1021,6 +1041,7 @@ class Trainer:
             elif self.main:
                 self.log.write("stop", reason="done", step=self.step, epoch=self.epoch)
         finally:
+            self.data.close()
             self.log.close()
         return TrainResult(status, self.step, self.epoch, self.out, self.last if self.main else None, dict(self.metrics))
 
