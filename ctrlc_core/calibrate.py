@@ -35,6 +35,7 @@ the image (:class:`Inspection`).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -178,6 +179,13 @@ class Inspection:
 # ---------------------------------------------------------------------------------------------
 
 
+def model_options(config: ModelConfig, options: PreprocessOptions | None = None) -> PreprocessOptions:
+    """``options`` (default ``PreprocessOptions()``) with the network input size and the number
+    of line slots the model was trained with (``config.input_size``, ``config.max_lines``)."""
+    options = options or PreprocessOptions()
+    return dataclasses.replace(options, input_size=tuple(config.input_size), num_lines=config.max_lines)
+
+
 def _unique_slots(index: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Positions of the first slot of each distinct segment, in segment order."""
     valid = np.flatnonzero(mask & (index >= 0))
@@ -200,7 +208,8 @@ class Calibrator:
         precision: ``"fp32"`` (default), ``"bf16"`` (autocast fast path, see the module doc) or
             ``"mixed"`` (bf16 backbone, float32 transformer: closer to fp32, ~40 ms slower).
         checkpoint: path the weights came from (reported in the results).
-        options: :class:`PreprocessOptions`; ``num_lines`` defaults to the model's ``max_lines``.
+        options: :class:`PreprocessOptions`; default :func:`model_options` (the model's input size
+            and number of line slots).
         channels_last: backbone memory format (default: True; both precisions are faster with it).
         fold_bn: fold the frozen batch norms into the convolutions (default True; exact in fp32).
         copy_model: rewrite a copy of ``model`` (default); False rewrites ``model`` itself and
@@ -222,7 +231,7 @@ class Calibrator:
         self.precision = precision
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.config = model.config
-        self.options = options or PreprocessOptions(num_lines=model.config.max_lines)
+        self.options = options or model_options(model.config)
         self.net = prepare_for_inference(model, precision, channels_last=channels_last, fold_bn=fold_bn,
                                          copy=copy_model).to(self.device)
 
@@ -235,7 +244,7 @@ class Calibrator:
         model, _ = load_model(path, config)
         kwargs.setdefault("copy_model", False)
         if "options" not in kwargs:
-            kwargs["options"] = PreprocessOptions(num_lines=model.config.max_lines)
+            kwargs["options"] = model_options(model.config)
         return cls(model, device=device, precision=precision, checkpoint=path, **kwargs)
 
     # -- running the network -------------------------------------------------------------------
@@ -380,8 +389,8 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
                      options: PreprocessOptions | None = None) -> tuple["Calibrator | ClassicalCalibrator", list[str]]:
     """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``, else the
     classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
-    (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()`` with the
-    model's number of line slots.
+    (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()``; the network route
+    takes the input size and line slots of the model (:func:`model_options`).
 
     Raises ValueError (one line) for an impossible request (``method="network"`` without weights,
     CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
@@ -407,8 +416,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda requested but CUDA is not available")
     model, _ = load_model(checkpoint, config)
-    if options.num_lines != model.config.max_lines:
-        options = PreprocessOptions(**{**options.__dict__, "num_lines": model.config.max_lines})
+    options = model_options(model.config, options)
     return Calibrator(model, device=device, precision=precision, checkpoint=checkpoint, options=options,
                       copy_model=False), notes
 
@@ -485,4 +493,5 @@ def calibrate_paths(inputs: Iterable, calibrator: "Calibrator | ClassicalCalibra
 __all__ = [
     "Calibration", "Calibrator", "CheckpointLoadError", "ClassicalCalibrator", "FeatureGrid", "ImageError",
     "Inspection", "METHODS", "PathResult", "build_calibrator", "calibrate_paths", "classical_calibrate",
+    "model_options",
 ]

@@ -163,7 +163,10 @@ class TrainConfig:
     progress: bool = True
 
     def model_config(self) -> ModelConfig:
-        return get_config(self.model, **self.model_overrides)
+        """The network: the preset, with the input size and line slots of this run (so inference
+        on the checkpoint prepares images the same way), then ``model_overrides``."""
+        return get_config(self.model, **{"input_size": tuple(self.input_size), "max_lines": self.num_lines,
+                                         **self.model_overrides})
 
     def loss_weights(self) -> LossWeights:
         return LossWeights(self.loss_zvp, self.loss_fovy, self.loss_hl, self.loss_vline, self.loss_hline, self.loss_consistency)
@@ -349,7 +352,8 @@ class SamplePreview:
 
 @dataclass
 class EvalInfo:
-    """After a validation pass. full: True at epoch ends (all validation samples), False for
+    """After a validation pass. full: True before the first step and at epoch ends (all
+    validation samples), False for
     the cheap previews every ``preview_every`` steps (the preview samples only). metrics: flat
     {name: float}: ``horizon_auc`` (0..1), ``up_error_deg_median`` / ``_mean``, the same for
     zenith, pitch, roll and FoV (degrees), ``horizon_error_median`` (/H), ``vline_accuracy``,
@@ -927,7 +931,7 @@ class Trainer:
                 self.metrics = metrics
                 self.log.write("eval", step=self.step, epoch=self.epoch, **{f"val/{k}": v for k, v in metrics.items()})
                 self._echo_eval()
-                if np.isfinite(metrics.get("horizon_auc", np.nan)) and metrics["horizon_auc"] > self.best:
+                if self.step > 0 and np.isfinite(metrics.get("horizon_auc", np.nan)) and metrics["horizon_auc"] > self.best:
                     self.best = metrics["horizon_auc"]
                     best = self.out / "best.pth"
                     save_checkpoint(self.model, best, train_config=self.cfg.to_dict(), step=self.step, epoch=self.epoch,
@@ -995,6 +999,8 @@ class Trainer:
         status = "done"
         window = {"stats": [], "images": 0, "wait": 0.0, "t": time.perf_counter()}
         try:
+            if self.step == 0:
+                self._validate(full=True)  # the untrained network: where the curves start
             while self.epoch < cfg.epochs and status == "done":
                 self.sampler.set_epoch(self.epoch, skip=self.step_in_epoch * self.data.per_rank)
                 bar = _bar(cfg, self.main, self.steps_per_epoch, self.step_in_epoch, self.epoch)

@@ -100,6 +100,18 @@ def test_loss_goes_down_on_synthetic_scenes(reference):
     assert np.mean(losses[-3:]) < np.mean(losses[:3])
 
 
+def test_checkpoints_load_for_inference_at_the_trained_size(reference):
+    from ctrlc_core import calibrate as C
+
+    out, _, _ = reference
+    model, _ = load_model(out / "best.pth")
+    assert model.config.input_size == (64, 64) and model.config.max_lines == 32
+    calibrator, _ = C.build_calibrator(str(out / "last.pth"))
+    assert calibrator.options.input_size == (64, 64) and calibrator.options.num_lines == 32
+    cal = calibrator.calibrate(render_scene(5, 96, 72).image)
+    assert np.isfinite(cal.pitch_deg) and cal.method == "network"
+
+
 def test_config_is_saved_with_the_run_and_overrides_parse(reference, tmp_path):
     out, _, _ = reference
     cfg = tiny(out)
@@ -140,7 +152,7 @@ def test_hooks_receive_the_documented_payloads(reference):
     assert [x["reason"] for x in lines if x["kind"] == "checkpoint"].count("periodic") == 2
     assert any("random init" in x.get("message", "") for x in lines if x["kind"] == "note")
 
-    assert [(e.step, e.full) for e in rec.evals] == [(4, False), (4, True), (8, False), (8, True)]
+    assert [(e.step, e.full) for e in rec.evals] == [(0, True), (4, False), (4, True), (8, False), (8, True)]
     assert [c.reason for c in rec.checkpoints][:2] == ["periodic", "best"]
     final = rec.evals[-1]
     assert len(final.samples) == 4 and final.metrics["n"] == 4

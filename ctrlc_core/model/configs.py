@@ -44,6 +44,8 @@ class ModelConfig:
         pos_temperature: sine position embedding temperature.
         pos_scale: scale used when ``pos_normalize``.
         channels_last: run the backbone in ``torch.channels_last`` memory format.
+        input_size: (W, H) pixels of the network input the weights were trained at (official
+            512x512); inference resizes images to it (``calibrate.Calibrator``). Training sets it.
     """
 
     backbone: str = "resnet50"
@@ -66,8 +68,12 @@ class ModelConfig:
     pos_temperature: float = 10000.0
     pos_scale: float = 2 * math.pi
     channels_last: bool = False
+    input_size: tuple = (512, 512)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "input_size", tuple(int(v) for v in self.input_size))  # lists from JSON
+        if len(self.input_size) != 2 or min(self.input_size) < 32:
+            raise ValueError(f"input_size must be (W, H) of at least 32 px, got {self.input_size}")
         if self.backbone not in _BACKBONE_CHANNELS:
             raise ValueError(f"backbone must be one of {sorted(_BACKBONE_CHANNELS)}, got {self.backbone!r}")
         if self.dilation and self.backbone != "resnet50":
