@@ -14,8 +14,8 @@ the York Urban images, or on any folder given with ``--images`` (searched recurs
 preprocessed inputs for all). A random-init network is too sensitive to show agreement (its outputs
 move as much under half a grey level of noise), so pass trained weights::
 
-    .venv/bin/python bench/train_briefly.py --minutes 12 --out /tmp/ctrlc_brief.pth
-    .venv/bin/python bench/bench_model.py --only agree --checkpoint /tmp/ctrlc_brief.pth
+    .venv/bin/ctrlc train --config paper --data synthetic --batch-size 2 --max-minutes 12 --out /tmp/ctrlc_brief
+    .venv/bin/python bench/bench_model.py --only agree --checkpoint /tmp/ctrlc_brief/last.pth
 
 It reports horizon difference at the image
 borders as a fraction of the image height, angle between the zenith VPs and between the up

@@ -140,12 +140,12 @@ class TrainConfig:
     lr_gamma: float = 0.1
     warmup_steps: int = 0
     clip_max_norm: float = 0.1
-    loss_zvp: float = 1.0
-    loss_fovy: float = 1.0
-    loss_hl: float = 1.0
-    loss_vline: float = 1.0
-    loss_hline: float = 1.0
-    loss_consistency: float = 0.0
+    loss_zvp: float = LossWeights.zvp
+    loss_fovy: float = LossWeights.fovy
+    loss_hl: float = LossWeights.hl
+    loss_vline: float = LossWeights.vline
+    loss_hline: float = LossWeights.hline
+    loss_consistency: float = LossWeights.consistency
     aux_loss: bool = True
     precision: str = "fp32"
     device: str = "auto"
@@ -188,10 +188,9 @@ RECIPES = {
     "paper": TrainConfig(),
     # Learns in tens of minutes on a 2-core CPU (measured: docs/BENCHMARKS.md, "Training").
     "cpu-small": TrainConfig(
-        model="cpu-small", input_size=(256, 256), num_lines=256, synthetic_size=(320, 240),
-        crop_sizes=((320, 320), (320, 240)), batch_size=8, epoch_size=1200, epochs=12, lr=2e-4, lr_backbone=2e-4,
-        lr_drop=(9,), warmup_steps=100, val_size=32, num_workers=2, log_every=10, checkpoint_every=150,
-        preview_every=150,
+        model="cpu-small", input_size=(256, 256), num_lines=256, synthetic_size=(640, 480), batch_size=8,
+        epoch_size=800, epochs=20, lr=3e-4, lr_backbone=3e-4, lr_drop=(16,), warmup_steps=100, val_size=24,
+        threads=1, num_workers=2, log_every=10, checkpoint_every=50, preview_every=100,
     ),
 }
 
@@ -353,8 +352,8 @@ class SamplePreview:
 @dataclass
 class EvalInfo:
     """After a validation pass. full: True before the first step and at epoch ends (all
-    validation samples), False for
-    the cheap previews every ``preview_every`` steps (the preview samples only). metrics: flat
+    validation samples), False for the cheap previews every ``preview_every`` steps (the
+    preview samples only). metrics: flat
     {name: float}: ``horizon_auc`` (0..1), ``up_error_deg_median`` / ``_mean``, the same for
     zenith, pitch, roll and FoV (degrees), ``horizon_error_median`` (/H), ``vline_accuracy``,
     ``hline_accuracy`` (0..1), ``loss`` and its terms, ``layer{i}/horizon_auc`` and
