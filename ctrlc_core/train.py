@@ -302,7 +302,7 @@ class StepInfo:
     epochs); epoch, step_in_epoch (steps done in this epoch), steps_per_epoch; loss: the
     weighted total, terms: every unweighted loss term (``loss_zvp`` = last decoder layer,
     ``loss_zvp_0`` = layer 0, ...), both averaged over the steps since the last call and over
-    ranks; lr: {"lr", "lr_backbone"}; images_per_s over all ranks (data loading included);
+    ranks; lr: {"lr", "lr_backbone"} the last step used; images_per_s over all ranks (data loading included);
     data_wait: the fraction of that time spent waiting for the data loader; world_size."""
 
     step: int
@@ -890,7 +890,13 @@ class Trainer:
             raise TrainError(f"--resume {path}: not a training checkpoint (no optimizer state)")
         self.model.load_state_dict(ckpt["model"], strict=True)
         self.optimizer.load_state_dict(ckpt["optimizer"])
-        self.scheduler.load_state_dict(ckpt["scheduler"])
+        # the schedule itself (lr, drops, warm-up) comes from THIS run's config, so that a resume
+        # can change it (--lr-drop, --epochs); only the position in it is restored
+        sched = {k: v for k, v in ckpt["scheduler"].items() if k != "base_lrs"}
+        sched["lr_lambdas"] = [None] * len(self.scheduler.lr_lambdas)
+        self.scheduler.load_state_dict(sched)
+        for group, base, fn in zip(self.optimizer.param_groups, self.scheduler.base_lrs, self.scheduler.lr_lambdas):
+            group["initial_lr"], group["lr"] = base, base * fn(self.scheduler.last_epoch)
         self.epoch, self.step_in_epoch, self.step = int(ckpt["epoch"]), int(ckpt["step_in_epoch"]), int(ckpt["step"])
         self.best, self.metrics = float(ckpt.get("best", -math.inf)), dict(ckpt.get("metrics", {}))
         states = ckpt.get("rng") or []
@@ -978,6 +984,7 @@ class Trainer:
         if not torch.isfinite(norm):
             self._non_finite("gradient norm", batch, float(norm))
         self.optimizer.step()
+        self.lrs_used = {g["name"]: g["lr"] for g in self.optimizer.param_groups}  # what the log reports
         self.scheduler.step()
         self.step += 1
         self.step_in_epoch += 1
@@ -1055,7 +1062,7 @@ class Trainer:
         n = len(self.term_names)
         terms = {k: float(stats[1 + i] / stats[1 + n + i]) for i, k in enumerate(self.term_names) if stats[1 + n + i] > 0}
         elapsed = time.perf_counter() - window["t"]
-        lrs = {g["name"]: g["lr"] for g in self.optimizer.param_groups}
+        lrs = dict(self.lrs_used)
         info = StepInfo(self.step, self.epoch, self.step_in_epoch, self.steps_per_epoch, float(stats[0]), terms, lrs,
                         window["images"] / max(elapsed, 1e-9), window["wait"] / max(elapsed, 1e-9), self.ddp.world)
         window.update(stats=[], images=0, wait=0.0, t=time.perf_counter())

@@ -204,6 +204,25 @@ def test_killed_run_resumes_to_the_same_weights(reference, tmp_path):
     assert [x["kind"] for x in log].count("resume") == 1
 
 
+def test_resume_takes_the_new_schedule(reference, tmp_path):
+    """A resume may change the schedule (here: two more epochs, the drop moved to epoch 3): the
+    position is restored, the lr follows the new config, not the one saved with the scheduler."""
+    import shutil
+
+    ref_out, _, _ = reference
+    out = tmp_path / "longer"
+    shutil.copytree(ref_out, out)
+    cfg = T.apply_overrides(T.load_resume_config(out), [f"out={out}", "epochs=4", "lr_drop=3", "lr_gamma=0.5"])
+    result = T.train(cfg, resume=out, echo=None)
+    assert result.step == 16
+    log = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    lrs = {x["step"]: x["lr"] for x in log if x["kind"] == "train"}
+    # 4 steps per epoch, no warm-up: steps 1-12 (epochs 0-2) at 1e-3 (the saved run had dropped at
+    # epoch 1), steps 13-16 at 5e-4; the log reports the lr each step used
+    assert lrs[9] == pytest.approx(1e-3) and lrs[12] == pytest.approx(1e-3)
+    assert lrs[13] == pytest.approx(5e-4) and lrs[16] == pytest.approx(5e-4)
+
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
