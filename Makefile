@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export RERUN_ANALYTICS := off
 
-.PHONY: demo test bench install clean train-demo
+.PHONY: demo test bench install clean train-demo export-demo eval-demo
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,12 +29,23 @@ bench: $(STAMP)
 
 # The recipe of the demo checkpoint: cpu-small, synthetic scenes + random-camera crops of the
 # TRAINING panoramas (split by panorama), validation on crops of the held-out panoramas, all five
-# losses on every decoder layer. More: make train-demo TRAIN_ARGS="--resume out/train-demo --epochs 40"
+# losses on every decoder layer, bf16 autocast. Two phases: 2072 steps at lr 3e-4 (synthetic and
+# panorama crops 1:1), then to step 2300 at lr 3e-5 with panorama crops 3:1. The shipped file's run
+# (weights/ctrlc-cpu-small-demo.md) differs in that steps 2042-2072 already took the 3:1 mix.
 PANORAMAS ?= ../shared/data/panoramas
 TRAIN_OUT ?= out/train-demo
 train-demo: $(STAMP)
 	nice -n 10 $(PY) -m apps.cli train --config cpu-small --data synthetic:1 --data panos:$(PANORAMAS):1 \
-		--out $(TRAIN_OUT) $(TRAIN_ARGS)
+		--precision bf16 --epochs 40 --lr-drop 34 --max-steps 2072 --out $(TRAIN_OUT) $(TRAIN_ARGS)
+	nice -n 10 $(PY) -m apps.cli train --resume $(TRAIN_OUT) --data panos:$(PANORAMAS):3 --data synthetic:1 \
+		--lr-drop 20 --epochs 23 --max-steps 0
+
+# The shipped file from the run above (its last.pth: best.pth is chosen on 48 validation samples,
+# too few to pick by), then its measured accuracy into the card and docs/BENCHMARKS.md.
+export-demo: $(STAMP)
+	$(PY) -m apps.cli export-checkpoint $(TRAIN_OUT)/last.pth weights/ctrlc-cpu-small-demo.pth --fp16
+eval-demo: $(STAMP)
+	nice -n 10 $(PY) bench/eval_demo_checkpoint.py --out out/eval-demo --card --update-docs
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

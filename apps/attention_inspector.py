@@ -2,7 +2,8 @@
 
     python -m apps.attention_inspector IMAGE... --checkpoint ctrl-c.pth            # ours or official
     python -m apps.attention_inspector IMG.jpg --gt yud_train/gt.csv --checkpoint W # errors per layer
-    python -m apps.attention_inspector                 # the demo scene, UNTRAINED network (says so)
+    python -m apps.attention_inspector                 # the demo scene, the shipped demo weights (weights/)
+    python -m apps.attention_inspector --untrained     # the demo scene, UNTRAINED network (says so)
     python -m apps.attention_inspector IMG.jpg --serve # web viewer on 127.0.0.1 only
 
 Per layer: each query's (zenith, FoV, horizon) cross-attention over the image grid, per head and
@@ -28,7 +29,7 @@ from tqdm import tqdm
 from ctrlc_core.calibrate import Calibrator, CheckpointLoadError
 from ctrlc_core.imageio import ImageError
 from ctrlc_core.model import CTRLC
-from ctrlc_core.model.checkpoint import load_model
+from ctrlc_core.model.checkpoint import load_model, shipped_checkpoint, shipped_note
 from ctrlc_core.model.configs import config_names
 from ctrlc_core.preprocess import PreprocessOptions
 from ctrlc_viz import blueprints, rerun_attention, rerun_sinks
@@ -38,19 +39,21 @@ from . import inputs
 APP_ID = "ctrlc_attention_inspector"
 DEFAULT_SAVE = "out/attention_inspector.rrd"
 FRAME_STRIDE = 100  # many images: image f's layer l is at layer = 100 f + l
-UNTRAINED = "**UNTRAINED network: random weights, no --checkpoint given.** The maps show the plumbing, not what a trained model attends to."
+UNTRAINED = "**UNTRAINED network: random weights (--untrained, or no --checkpoint and no shipped weights).** The maps show the plumbing, not what a trained model attends to."
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description="Per-layer decoder attention of CTRL-C in Rerun.",
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("images", nargs="*", type=Path, help="image files (default: the embedded demo scene)")
-    p.add_argument("--checkpoint", type=Path, help="our or an official checkpoint (default: an untrained network)")
+    p.add_argument("--checkpoint", type=Path, help="our or an official checkpoint (default: the shipped demo weights, "
+                                                  "weights/ctrlc-cpu-small-demo.pth; an untrained network where they are absent)")
+    p.add_argument("--untrained", action="store_true", help="random weights (--config, default paper) instead of any checkpoint")
     p.add_argument("--config", choices=config_names(), help="architecture (default: the checkpoint's, else paper)")
     p.add_argument("--gt", type=Path, metavar="FILE", help="ground truth of the images (York Urban gt.csv or any format `ctrlc evaluate` reads)")
     p.add_argument("--top-k", type=int, default=rerun_attention.DEFAULT_TOP_K, help="line tokens shown by score (default 3)")
     p.add_argument("--line-slots", help="comma-separated line slots to show instead of the top-k, e.g. 0,5,17")
-    p.add_argument("--input-size", default="512x512", help="network input W x H (default 512x512, as the official model)")
+    p.add_argument("--input-size", help="network input W x H (default: the checkpoint's, e.g. 512x512 for the official model)")
     p.add_argument("--keep-aspect", action="store_true", help="pad the network input instead of squashing the image")
     p.add_argument("--seed", type=int, default=0, help="line sampling (and the untrained network's weights)")
     rerun_sinks.add_sink_args(p)
@@ -58,16 +61,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def build_network(args) -> tuple[Calibrator, str]:
-    """The calibrator and the first line of the text panel."""
-    options = dict(input_size=inputs.parse_size(args.input_size, "--input-size"), keep_aspect=args.keep_aspect, seed=args.seed)
-    if args.checkpoint is not None:
-        model, described = load_model(args.checkpoint, args.config)
-        first = f"checkpoint: `{args.checkpoint}` ({described}: {model.config.backbone}, {model.config.dec_layers} decoder layers)"
+    """The calibrator and the first line of the text panel: ``--checkpoint``, else (unless
+    ``--untrained``) the shipped demo weights, else an untrained network."""
+    if args.untrained and args.checkpoint is not None:
+        raise ValueError("--untrained and --checkpoint exclude each other")
+    checkpoint, shipped = args.checkpoint, False
+    if checkpoint is None and not args.untrained:
+        checkpoint = shipped_checkpoint()
+        shipped = checkpoint is not None
+    if checkpoint is not None:
+        model, described = load_model(checkpoint, None if shipped else args.config)
+        first = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}, {model.config.dec_layers} decoder layers)"
+        if shipped:
+            first += "; the shipped demo weights (a small CPU-trained model, far from paper accuracy)"
     else:
         torch.manual_seed(args.seed)
         model = CTRLC(args.config or "paper").eval()
         first = UNTRAINED
-    opts = PreprocessOptions(num_lines=model.config.max_lines, **options)
+    size = inputs.parse_size(args.input_size, "--input-size") if args.input_size else tuple(model.config.input_size)
+    opts = PreprocessOptions(num_lines=model.config.max_lines, input_size=size, keep_aspect=args.keep_aspect, seed=args.seed)
     return Calibrator(model, options=opts, copy_model=False), first
 
 
@@ -124,7 +136,9 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if first_line == UNTRAINED:
-        print("note: no --checkpoint: running the UNTRAINED network (random weights)")
+        print("note: running the UNTRAINED network (random weights)" + ("" if args.untrained else "; no --checkpoint and no shipped weights"))
+    elif args.checkpoint is None:
+        print(f"note: {shipped_note(shipped_checkpoint())}" + ("; --config ignored (the shipped weights have their own)" if args.config else ""))
     many = len(loaders) > 1
     for f, loader in enumerate(tqdm(loaders, desc="images", unit="image", disable=not many)):
         try:

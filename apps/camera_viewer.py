@@ -12,7 +12,7 @@ world with a ground grid and the horizon plane; ground truth and prediction side
 For a synthetic scene or a panorama the sliders move the true camera and the view is re-rendered
 (or re-cropped) from it; for an image file or a York Urban record they move the prediction over
 the fixed image. Predictions come from ``ctrlc calibrate``'s route: the network with
---checkpoint, else the classical estimator. Ctrl-C stops it.
+--checkpoint, else the shipped demo weights, else the classical estimator. Ctrl-C stops it.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     src.add_argument("--seed", type=_non_negative_int, metavar="N", help="a synthetic scene (default: seed 0)")
     p.add_argument("--index", type=_non_negative_int, metavar="K", help="with --yud: the 0-based record in GT_CSV (default 0)")
     p.add_argument("--checkpoint", metavar="CKPT",
-                   help="trained weights for the predictions (default: the classical line-based estimator)")
+                   help="trained weights for the predictions (default: the shipped demo weights, else the classical estimator)")
     args = p.parse_args(argv)
     if args.index is not None and args.yud is None:
         p.error("--index needs --yud GT_CSV")

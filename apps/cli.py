@@ -7,6 +7,7 @@
                         [--compare classical|network:CKPT[+refine]]... [--layers] [--json PATH] [--csv PATH]
                         [--curve PNG]
     ctrlc build-benchmark PANO_DIR OUT_DIR [options of apps.build_benchmark]
+    ctrlc export-checkpoint RUN_DIR_or_PTH OUT.pth [--fp16] [--log PATH] [--run-config PATH] [--no-card] [--train-command TEXT]...
     ctrlc train [--config cpu-small|paper] [--data SPEC]... [--out DIR] [--resume DIR] [--FIELD VALUE | --set FIELD=VALUE]...
 
 IMAGE may be a file, a folder (its images, not recursive) or a quoted glob. Results go to stdout
@@ -510,6 +511,89 @@ def run_train(args) -> int:
             f"continue with: ctrlc train --resume {result.run_dir}")
         return 130
     say(f"ctrlc train: {result.status} at step {result.step} (epoch {result.epoch}); checkpoint {result.checkpoint}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# export-checkpoint
+# ---------------------------------------------------------------------------------------------
+
+
+@command
+def add_export_checkpoint(sub) -> None:
+    p = sub.add_parser("export-checkpoint", help="a run's weights, for shipping (weights only, optional fp16, model card)",
+                       description="Keep only the model weights (optionally float16, loaded back as float32), the "
+                                   "model config and the provenance (training command and config, log summary, steps, "
+                                   "date, torch version) of a run folder (its best.pth, else last.pth) or a checkpoint, "
+                                   "written atomically; it loads strictly with --checkpoint. Also writes the model card "
+                                   "OUT.json / OUT.md beside it (metrics: bench/eval_demo_checkpoint.py --card).")
+    p.add_argument("source", metavar="RUN_DIR_or_PTH")
+    p.add_argument("out", metavar="OUT.pth")
+    p.add_argument("--fp16", action="store_true", help="store floating weights as float16 (half the size)")
+    p.add_argument("--log", metavar="PATH", help="the run's log.jsonl (default: beside the checkpoint)")
+    p.add_argument("--run-config", metavar="PATH", help="the run's config.json (default: beside the checkpoint)")
+    p.add_argument("--no-card", action="store_true", help="do not write OUT.json / OUT.md")
+    p.add_argument("--train-command", metavar="TEXT", action="append",
+                   help="the commands that made the run, in order, repeatable (default: one command rebuilt "
+                        "from the checkpoint's final config; a run resumed with other options needs them all)")
+    p.set_defaults(func=run_export_checkpoint)
+
+
+def run_export_checkpoint(args) -> int:
+    import shlex
+
+    from ctrlc_core.model.card import build_card, write_card
+    from ctrlc_core.model.checkpoint import CheckpointLoadError, export_checkpoint, load_model
+    from ctrlc_core.model.official import read_checkpoint
+    from ctrlc_core.train import TrainError, run_files, summarize_log, train_command
+
+    out = Path(args.out)
+    if out.suffix != ".pth":
+        error(f"ctrlc export-checkpoint: {out}: the output must end in .pth")
+        return EXIT_BAD_INPUT
+    if not out.resolve().parent.is_dir():
+        error(f"ctrlc export-checkpoint: {out.parent}: no such folder")
+        return EXIT_BAD_INPUT
+    try:
+        ckpt, log, run_config = run_files(args.source)
+        log = Path(args.log) if args.log else log
+        run_config = Path(args.run_config) if args.run_config else run_config
+        for what, path in (("--log", args.log), ("--run-config", args.run_config)):
+            if path and not Path(path).is_file():
+                raise TrainError(f"{what} {path}: no such file")
+        words = ["ctrlc", "export-checkpoint", str(args.source), str(args.out)] + (["--fp16"] if args.fp16 else [])
+        words += ["--log", args.log] if args.log else []
+        words += ["--run-config", args.run_config] if args.run_config else []
+        for command in args.train_command or []:
+            words += ["--train-command", command]
+        prov = {"export_command": shlex.join(words)}
+        if run_config is not None:
+            prov["run_config"] = json.loads(run_config.read_text())
+        if log is not None:
+            prov["log_summary"] = summarize_log(log)
+        try:
+            train_config = read_checkpoint(ckpt).get("train_config")
+        except Exception:  # not a readable dict: export_checkpoint says why in one line
+            train_config = None
+        if args.train_command:
+            prov["train_command"] = "\n".join(args.train_command)
+        elif isinstance(train_config, dict):
+            prov["train_command"] = train_command(train_config)
+        prov = export_checkpoint(ckpt, out, fp16=args.fp16, provenance=prov)
+    except (TrainError, CheckpointLoadError, OSError, ValueError) as err:
+        error(f"ctrlc export-checkpoint: {err}")
+        return EXIT_BAD_INPUT
+    model, _ = load_model(out)
+    size = out.stat().st_size
+    print(f"{out}: {size / 2**20:.1f} MiB, {'float16' if args.fp16 else 'float32'} weights from {ckpt} "
+          f"(step {prov.get('step')}); loads strictly")
+    if not args.no_card:
+        import dataclasses
+
+        card = build_card(out, dataclasses.asdict(model.config), prov, sum(t.numel() for t in model.parameters()),
+                          "float16" if args.fp16 else "float32")
+        for path in write_card(out, card):
+            print(f"{path}: model card")
     return EXIT_OK
 
 

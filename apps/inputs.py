@@ -5,7 +5,7 @@ command line), a plain image, and whole datasets (``--dataset``).
 
 A :class:`Frame` says whether its geometry is ground truth. For a plain image the label stepper
 needs a horizon and zenith anyway: :func:`estimate` fills them in from ``ctrlc calibrate``'s route
-(network with a checkpoint, else classical) and marks the frame as NOT ground truth.
+(the network with a checkpoint or the shipped demo weights, else classical) and marks the frame as NOT ground truth.
 """
 
 from __future__ import annotations

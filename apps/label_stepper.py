@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--vfov-deg", type=float, help="ground-truth vertical FoV of IMAGE, or the crop's (default 60)")
     src.add_argument("--yaw-deg", type=float, default=0.0, help="panorama crop's yaw")
     src.add_argument("--size", default="640x480", help="size of synthetic scenes and panorama crops (default 640x480)")
-    src.add_argument("--checkpoint", help="weights for the estimate of a plain image (default: the classical estimator)")
+    src.add_argument("--checkpoint", help="weights for the estimate of a plain image (default: the shipped demo weights, else the classical estimator)")
     ds = p.add_argument_group("many images (frame timeline)")
     ds.add_argument("--dataset", metavar="DIR_OR_CSV", help="'synthetic', a GT file or folder, a panorama folder or an image folder")
     ds.add_argument("--frames", type=int, default=20, help="how many images of --dataset (default 20)")

@@ -58,6 +58,7 @@ from .fastpath import PRECISIONS, prepare_for_inference
 from .imageio import ImageError, LoadedImage, as_loaded_image, load_image
 from .jsonable import json_ready
 from .model import CTRLC, ModelConfig
+from .model import checkpoint as _checkpoint
 from .model.checkpoint import CheckpointLoadError, load_model
 from .model.ctrlc import NUM_QUERY_TOKENS, QUERY_NAMES
 from .preprocess import PreprocessOptions, Prepared, detect_segments, preprocess
@@ -450,28 +451,73 @@ class ClassicalCalibrator:
         return self.calibrate_prepared([self.prepare(image)])[0]
 
 
+class UprightCalibrator:
+    """The trivial baseline: every image is an upright camera (pitch 0, roll 0: the horizon
+    through the image centre, the zenith VP at infinity straight up) with one fixed vertical FoV
+    (e.g. the mean of the training distribution). It reads no pixels. Same interface as
+    :class:`ClassicalCalibrator`, for ``evaluate.run_methods``."""
+
+    method = "upright"
+    checkpoint = None
+    precision = None
+
+    def __init__(self, vfov_deg: float = 60.0, options: PreprocessOptions | None = None):
+        self.vfov = math.radians(float(vfov_deg))
+        self.options = options or PreprocessOptions()
+
+    def prepare(self, image) -> LoadedImage:
+        return as_loaded_image(image, self.options.max_side)
+
+    def calibrate_prepared(self, prepared: Sequence[LoadedImage]) -> list[Calibration]:
+        from . import camera
+
+        up = camera.up_from_pitch_roll(0.0, 0.0)
+        none = dict(segments_px=np.zeros((0, 4)), vline_scores=None, hline_scores=None, vline_labels=None, hline_labels=None)
+        out = []
+        for p in prepared:
+            f_n = float(camera.focal_normalized_from_vfov(self.vfov, p.width, p.height))
+            out.append(calibration_from_geometry(camera.zenith_vp_from_up(up, f_n), camera.horizon_from_up(up, f_n), self.vfov,
+                                                 p.width, p.height, method=self.method, **none))
+        return out
+
+    def calibrate(self, image) -> Calibration:
+        return self.calibrate_prepared([self.prepare(image)])[0]
+
+
 def build_calibrator(checkpoint: str | PathLike | None = None, method: str | None = None,
                      config: str | ModelConfig | None = None, device: str = "cpu", precision: str = "fp32",
                      options: PreprocessOptions | None = None,
                      refine: bool | RefineParams = False, focal: KnownFocal | None = None) -> tuple["Calibrator | ClassicalCalibrator", list[str]]:
-    """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``, else the
-    classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
+    """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``; without
+    one (and ``method`` None or ``"network"``) the network with the shipped demo weights
+    (``model.checkpoint.shipped_checkpoint``, a note says so), else, where that file is absent, the
+    classical estimator; ``method="classical"`` is always the classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
     (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()``; the network route
     takes the input size and line slots of the model (:func:`model_options`). ``refine``: the network's
     line-score refinement (:class:`Calibrator`); the classical estimator has its own and ignores it
     (with a note). ``focal``: a :class:`KnownFocal` for either route.
 
-    Raises ValueError (one line) for an impossible request (``method="network"`` without weights,
+    Raises ValueError (one line) for an impossible request (``method="network"`` without any weights,
     CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
     """
     notes: list[str] = []
     if method not in (None,) + METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if method == "network" and not checkpoint:
-        raise ValueError("--method network needs --checkpoint PATH (no trained weights are bundled)")
-    if not checkpoint:
-        method = "classical"
-        notes.append("no trained weights given (--checkpoint); using the classical line-based estimator")
+    if not checkpoint and method in (None, "network"):
+        shipped = _checkpoint.shipped_checkpoint()
+        if shipped is not None:
+            checkpoint, method = str(shipped), "network"
+            notes.append(_checkpoint.shipped_note(shipped))
+            if config is not None:
+                notes.append("--config applies to a --checkpoint; the shipped weights use their own config")
+                config = None
+        elif method == "network":
+            raise ValueError(f"--method network needs --checkpoint PATH (the shipped demo weights "
+                             f"weights/{_checkpoint.SHIPPED_CHECKPOINT_NAME} are not in this install)")
+        else:
+            method = "classical"
+            notes.append("no trained weights given (--checkpoint) and no shipped demo weights found; "
+                         "using the classical line-based estimator")
     elif method is None:
         method = "network"
     options = options or PreprocessOptions()
@@ -563,5 +609,5 @@ def calibrate_paths(inputs: Iterable, calibrator: "Calibrator | ClassicalCalibra
 __all__ = [
     "Calibration", "Calibrator", "CheckpointLoadError", "ClassicalCalibrator", "FeatureGrid", "ImageError",
     "Inspection", "KnownFocal", "METHODS", "PathResult", "RefineParams", "build_calibrator", "calibrate_paths",
-    "classical_calibrate", "model_options",
+    "UprightCalibrator", "classical_calibrate", "model_options",
 ]

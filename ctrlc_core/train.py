@@ -741,6 +741,124 @@ def load_resume_config(path: str | os.PathLike) -> TrainConfig:
     return config_from_dict(ckpt["train_config"])
 
 
+
+# ---------------------------------------------------------------------------------------------
+# A finished run, read back: its command line and the summary of its log (for exported weights)
+# ---------------------------------------------------------------------------------------------
+
+
+def _flag_value(key: str, value) -> str:
+    """A TrainConfig value as ``ctrlc train`` parses it back (``_parse_value``)."""
+    if key in ("input_size", "synthetic_size"):
+        return "x".join(str(v) for v in value)
+    if key == "crop_sizes":
+        return ",".join("x".join(str(v) for v in s) for s in value)
+    if isinstance(value, (tuple, list)):
+        return ",".join(str(v) for v in value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def train_command(train_config: dict, recipe: str | None = None) -> str:
+    """The ``ctrlc train`` command line that gives ``train_config`` (a ``TrainConfig.to_dict``):
+    ``--config RECIPE`` (default: the recipe named like the config's model, else ``paper``), each
+    ``--data`` / ``--val``, ``--out``, then ``--FIELD VALUE`` for every field that differs from the
+    recipe and ``--set model.K=V`` for the model overrides (``progress`` left out: display only)."""
+    import shlex
+
+    cfg = config_from_dict(dict(train_config))
+    recipe = recipe or (cfg.model if cfg.model in RECIPES else "paper")
+    base = RECIPES[recipe]
+    parts = ["ctrlc", "train", "--config", recipe]
+    for spec in cfg.data:
+        parts += ["--data", spec]
+    for spec in cfg.val:
+        parts += ["--val", spec]
+    parts += ["--out", cfg.out]
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in ("data", "val", "out", "progress", "model_overrides"):
+            continue
+        ours, theirs = getattr(cfg, f.name), getattr(base, f.name)
+        if ours != theirs:
+            parts += [f"--{f.name.replace('_', '-')}", _flag_value(f.name, ours)]
+    for k, v in sorted(cfg.model_overrides.items()):
+        parts += ["--set", f"model.{k}={_flag_value(k, v)}"]
+    return shlex.join(parts)
+
+
+
+def run_files(source: str | os.PathLike) -> tuple[Path, Path | None, Path | None]:
+    """A run folder or a checkpoint file -> (checkpoint, log.jsonl, config.json): for a folder its
+    ``best.pth`` (best validation horizon AUC; ``last.pth`` when there is none); for a file, the
+    ``log.jsonl`` / ``config.json`` beside it. None where a file is absent; raises TrainError when
+    there is no checkpoint."""
+    p = Path(source)
+    if p.is_dir():
+        ckpt = next((p / n for n in ("best.pth", "last.pth") if (p / n).is_file()), None)
+        if ckpt is None:
+            raise TrainError(f"{p}: no best.pth or last.pth in this run folder")
+    elif p.is_file():
+        ckpt = p
+    else:
+        raise TrainError(f"{p}: no such run folder or checkpoint")
+    log, config = ckpt.parent / "log.jsonl", ckpt.parent / "config.json"
+    return ckpt, (log if log.is_file() else None), (config if config.is_file() else None)
+
+def summarize_log(path: str | os.PathLike) -> dict:
+    """The summary of a run's ``log.jsonl``: ``steps`` and ``epoch`` reached, ``images_seen``
+    (steps x the global batch of the ``start`` row's config), ``wall_s`` (the sum over the run's
+    segments, each from its ``start`` / ``resume`` row to its last row), ``images_per_s`` (median
+    of the logged windows), ``final_train`` (the loss terms of the last ``train`` row, final
+    decoder layer), ``best_val`` (the ``eval`` row with the highest ``val/horizon_auc``, keys
+    without ``val/``), ``last_val``, ``evals``, ``notes`` (each ``note`` message once, e.g. the
+    backbone's init) and ``stop`` (the reason of the last ``stop`` row, None if the log just ends).
+    Raises OSError / ValueError for an unreadable log."""
+    rows = []
+    with open(path) as fh:
+        for line in fh:
+            if line.strip():
+                rows.append(json.loads(line))
+    if not rows:
+        raise ValueError(f"{path}: empty log")
+    start = next((r for r in rows if r.get("kind") == "start"), None)
+    batch = (start or {}).get("config", {}).get("batch_size")
+    steps = max((int(r["step"]) for r in rows if "step" in r), default=0)
+    epoch = max((int(r["epoch"]) for r in rows if "epoch" in r), default=0)
+    wall, seg_t0, last_t = 0.0, None, None
+    for r in rows:
+        t = r.get("time")
+        if t is None:
+            continue
+        if r.get("kind") in ("start", "resume"):
+            if seg_t0 is not None:
+                wall += last_t - seg_t0
+            seg_t0 = t
+        last_t = t
+    if seg_t0 is not None:
+        wall += last_t - seg_t0
+    trains = [r for r in rows if r.get("kind") == "train"]
+    evals = [r for r in rows if r.get("kind") == "eval" and "val/horizon_auc" in r]
+    strip = lambda r: {k.removeprefix("val/"): v for k, v in r.items() if k.startswith("val/") or k in ("step", "epoch")}  # noqa: E731
+    final = {}
+    if trains:
+        last = trains[-1]
+        final = {k: last[k] for k in ("step", "loss", "loss_zvp", "loss_fovy", "loss_hl", "loss_vline_ce", "loss_hline_ce")
+                 if k in last}
+    stops = [r for r in rows if r.get("kind") == "stop"]
+    return {
+        "steps": steps, "epoch": epoch, "batch_size": batch,
+        "images_seen": steps * int(batch) if batch else None,
+        "wall_s": round(wall, 1),
+        "images_per_s": float(np.median([r["images_per_s"] for r in trains])) if trains else None,
+        "final_train": final,
+        "best_val": strip(max(evals, key=lambda r: r["val/horizon_auc"])) if evals else None,
+        "last_val": strip(evals[-1]) if evals else None,
+        "evals": len(evals),
+        "notes": list(dict.fromkeys(r["message"] for r in rows if r.get("kind") == "note")),  # once each
+        "stop": stops[-1].get("reason") if stops else None,
+    }
+
 def _sources(cfg: TrainConfig) -> list:
     try:
         return [make_source(parse_source(s), cfg.source_options()) for s in cfg.data]
@@ -1087,5 +1205,5 @@ def _bar(cfg: TrainConfig, main: bool, total: int, initial: int, epoch: int):
 __all__ = [
     "CheckpointInfo", "EvalInfo", "NonFiniteLossError", "RECIPES", "SamplePreview", "StepInfo", "TrainConfig",
     "TrainError", "TrainResult", "apply_overrides", "config_from_dict", "load_resume_config", "resolve_backbone_weights",
-    "train", "validate",
+    "run_files", "summarize_log", "train", "train_command", "validate",
 ]

@@ -119,7 +119,7 @@ class CameraViewer:
     """The viewer. ``source`` is a ``view_sources`` source already loaded, or a ``SourceRequest``
     (default: the synthetic scene of seed 0); ``request`` fills the source panel's fields for a
     loaded source. ``calibrator`` is anything with ``calibrate(image) -> Calibration`` (default:
-    ``build_calibrator()``, the classical estimator); ``notes`` are shown in the GUI. ``server``: one
+    ``build_calibrator()``: the shipped demo weights, else the classical estimator); ``notes`` are shown in the GUI. ``server``: one
     already started with :func:`start_server` (else it starts one on ``host``:``port``)."""
 
     def __init__(self, source=None, calibrator=None, notes=(), host: str = "127.0.0.1", port: int = 8080,

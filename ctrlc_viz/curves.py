@@ -31,8 +31,12 @@ def save_horizon_curves(path: str | PathLike, errors: dict, max_error: float = 0
     ax = fig.add_subplot()
     styles = ("-", "--", ":", "-.")  # curves that coincide stay visible
     for i, (label, ((x, y), auc, n)) in enumerate(curves.items()):
-        # the protocol's curve (its area is the AUC), with the drop to 0 before the smallest error
-        ax.plot(np.r_[0.0, x[0], x], np.r_[0.0, 0.0, y], linewidth=2, linestyle=styles[i % len(styles)], label=f"{label} (AUC {auc * 100:.2f}%, n={n})")
+        # the protocol's curve (its area is the AUC), with the drop to 0 before the smallest error;
+        # the clipped errors (>= max_error) are not drawn as a riser at the right edge
+        below = x < max_error
+        y_end = y[below][-1] if below.any() else 0.0
+        ax.plot(np.r_[0.0, x[0], x[below], max_error], np.r_[0.0, 0.0, y[below], y_end], linewidth=2,
+                linestyle=styles[i % len(styles)], label=f"{label} (AUC {auc * 100:.2f}%, n={n})")
     ax.set_xlim(0.0, max_error)
     ax.set_ylim(0.0, 1.0)
     ax.set_xlabel("horizon error (fraction of the image height)")

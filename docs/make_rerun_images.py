@@ -3,8 +3,8 @@ docs/images/attention_inspector.png.
 
     RERUN_ANALYTICS=off .venv/bin/python docs/make_rerun_images.py
 
-Each app writes its recording (embedded demo scene; the inspector runs the untrained paper network,
-as its text panel says), the recording is served on loopback (``rerun_sinks.LoopbackViewer``) and
+Each app writes its recording (embedded demo scene; the inspector runs the shipped demo weights,
+weights/ctrlc-cpu-small-demo.pth, as its text panel says), the recording is served on loopback (``rerun_sinks.LoopbackViewer``) and
 headless Chromium (``tests/browser.py``) waits in real time for the web viewer to draw it. The
 viewer opens at the last time logged, so the stepper's picture is a recording that stops at
 stage 5 (``--last-stage 5``: the candidates' support).

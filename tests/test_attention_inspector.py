@@ -62,8 +62,8 @@ def test_inspector_with_an_official_checkpoint(tiny_checkpoint, tmp_path, capsys
     assert "UNTRAINED" not in capsys.readouterr().out
 
 
-def test_without_a_checkpoint_the_text_says_untrained(tmp_path, capsys):
-    rc = attention_inspector.main(["--config", "official-tiny", "--save", str(tmp_path / "u.rrd")])
+def test_untrained_the_text_says_so(tmp_path, capsys):
+    rc = attention_inspector.main(["--untrained", "--config", "official-tiny", "--save", str(tmp_path / "u.rrd")])
     assert rc == 0
     rows = read_rows(tmp_path / "u.rrd")
     text = logged_at(rows, "/text", "TextDocument:text", "layer", 1)[0]
@@ -133,9 +133,10 @@ def test_self_attention_colours_follow_the_query_to_line_weights(tmp_path):
 @pytest.mark.parametrize("argv,message", [
     (["missing.jpg"], "image not found"),
     (["--checkpoint", "nothing.pth"], "checkpoint not found"),
-    (["--config", "official-tiny", "--line-slots", "1,x"], "--line-slots"),
-    (["--config", "official-tiny", "--line-slots", "5000"], "outside"),
-    (["--config", "official-tiny", "--input-size", "huge"], "--input-size"),
+    (["--untrained", "--config", "official-tiny", "--line-slots", "1,x"], "--line-slots"),
+    (["--untrained", "--config", "official-tiny", "--line-slots", "5000"], "outside"),
+    (["--untrained", "--config", "official-tiny", "--input-size", "huge"], "--input-size"),
+    (["--untrained", "--checkpoint", "x.pth"], "exclude each other"),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
     out = tmp_path / "keep.rrd"

@@ -140,7 +140,8 @@ def test_cli_classical_reports_its_fallback_and_ignored_network_options(files, t
     assert sum("--precision bf16" in s and "ignored" in s for s in captured.err.splitlines()) == 1
 
 
-def test_cli_without_checkpoint_says_so_and_uses_classical(files, tmp_path, capsys):
+def test_cli_without_checkpoint_or_shipped_weights_says_so_and_uses_classical(files, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("CTRLC_SHIPPED_WEIGHTS", "none")  # as an install without weights/
     out = tmp_path / "out.jsonl"
     rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--json", str(out)])
     assert rc == 0

@@ -6,6 +6,13 @@ from apps.cli import main
 from test_dataset import _official_folder
 
 
+@pytest.fixture(autouse=True)
+def no_shipped_weights(monkeypatch):
+    """These tests are about ``ctrlc evaluate`` itself: no --checkpoint means the classical
+    estimator here, as in an install without weights/ (the shipped default: test_shipped_checkpoint.py)."""
+    monkeypatch.setenv("CTRLC_SHIPPED_WEIGHTS", "none")
+
+
 def test_evaluate_classical_on_an_official_list(tmp_path, capsys):
     lst = _official_folder(tmp_path, n=2, size=(320, 240))
     rc = main(["evaluate", str(lst), "--json", str(tmp_path / "ev.jsonl"), "--no-progress"])

@@ -106,14 +106,18 @@ def test_network_route_with_a_known_focal(demo):
 def test_cli_known_focal_flags(demo, capsys):
     d, _ = demo
     out = d / "out.jsonl"
-    assert cli.main(["calibrate", str(d / "plain.jpg"), "--focal-px", "650", "--json", str(out), "--no-progress"]) == 0
+    assert cli.main(["calibrate", str(d / "plain.jpg"), "--method", "classical", "--focal-px", "650", "--json", str(out), "--no-progress"]) == 0
     rec = json.loads(out.read_text())
     assert rec["focal_source"] == "given" and rec["focal_px"] == pytest.approx(650.0)
     assert 0.0 <= rec["confidence"] <= 1.0 and rec["status"] == rec["classical_status"]
-    assert cli.main(["calibrate", str(d / "tagged.jpg"), "--exif", "--json", str(out), "--no-progress"]) == 0
+    assert cli.main(["calibrate", str(d / "tagged.jpg"), "--method", "classical", "--exif", "--json", str(out), "--no-progress"]) == 0
     assert json.loads(out.read_text())["focal_source"] == "exif"
-    assert cli.main(["calibrate", str(d / "plain.jpg"), "--json", str(out), "--no-progress"]) == 0
+    assert cli.main(["calibrate", str(d / "plain.jpg"), "--method", "classical", "--json", str(out), "--no-progress"]) == 0
     assert json.loads(out.read_text())["focal_source"] == "estimated"
+    # the default route (the shipped network where weights/ has it) takes the given focal too
+    assert cli.main(["calibrate", str(d / "plain.jpg"), "--focal-px", "650", "--json", str(out), "--no-progress"]) == 0
+    rec = json.loads(out.read_text())
+    assert rec["focal_source"] == "given" and rec["focal_px"] == pytest.approx(650.0)
     capsys.readouterr()
     for bad, msg in ((["--focal-px", "-3"], "positive"), (["--vfov-deg", "0"], "between 0 and 180")):
         assert cli.main(["calibrate", str(d / "plain.jpg"), *bad, "--no-progress"]) == 2

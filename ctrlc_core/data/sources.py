@@ -163,7 +163,9 @@ class PanoramaSource:
             self._cache[path] = EquirectPanorama(read_panorama(path))
         return self._cache[path]
 
-    def _crop(self, path: Path, rng: np.random.Generator) -> ImageRecord:
+    def crop(self, path: Path, rng: np.random.Generator) -> ImageRecord:
+        """One crop of panorama ``path`` with a camera drawn from ``rng`` (``sample_view`` over the
+        protocol's ranges, then one of ``crop_sizes``): a record with exact ground truth."""
         fov, pitch, roll, yaw = sample_view(rng, self.options.ranges)
         w, h = self.options.crop_sizes[int(rng.integers(len(self.options.crop_sizes)))]
         image, geo = self._pano(path).view(w, h, np.radians(fov), np.radians(pitch), np.radians(roll), yaw)
@@ -173,10 +175,10 @@ class PanoramaSource:
     def train_record(self, epoch: int, draw: int) -> ImageRecord:
         order = np.random.default_rng(_seed(self.options.seed, _CROP, epoch)).permutation(len(self.train))
         pano = self.train[order[draw % len(self.train)]]
-        return self._crop(pano, np.random.default_rng(_seed(self.options.seed, _CROP, epoch, draw)))
+        return self.crop(pano, np.random.default_rng(_seed(self.options.seed, _CROP, epoch, draw)))
 
     def val_records(self, n: int) -> list[ImageRecord]:
-        return [self._crop(self.val[k % len(self.val)], np.random.default_rng(_seed(self.options.seed, _VAL_CROP, k)))
+        return [self.crop(self.val[k % len(self.val)], np.random.default_rng(_seed(self.options.seed, _VAL_CROP, k)))
                 for k in range(n)]
 
     def describe(self) -> str:

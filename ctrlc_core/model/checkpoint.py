@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from ..jsonable import json_ready
 from .configs import ModelConfig, get_config
 from .ctrlc import CTRLC
 from .official import CheckpointError, load_official_state_dict, read_checkpoint
@@ -150,3 +151,97 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
                                   f"({cfg.backbone}, hidden {cfg.hidden_dim}, {cfg.enc_layers}+{cfg.dec_layers} layers): "
                                   f"{_summary(err)}", detail=str(err)) from err
     return model.eval(), name
+
+
+# ---------------------------------------------------------------------------------------------
+# Exported weights (what ships in weights/) and the shipped demo checkpoint
+# ---------------------------------------------------------------------------------------------
+
+SHIPPED_CHECKPOINT_NAME = "ctrlc-cpu-small-demo.pth"
+SHIPPED_ENV = "CTRLC_SHIPPED_WEIGHTS"
+WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
+"""``weights/`` at the repository root, found relative to this package: the source tree and the
+editable install (``pip install -e .``, what ``make`` does) import the package from the checkout.
+A wheel / non-editable install does not carry ``weights/`` (25 MB); there
+:func:`shipped_checkpoint` is None and ``--checkpoint PATH`` names the file."""
+
+
+def shipped_checkpoint() -> Path | None:
+    """The demo checkpoint that ships with the repository (``weights/ctrlc-cpu-small-demo.pth``),
+    or None where the file is absent (a non-editable install, a checkout without it).
+    ``$CTRLC_SHIPPED_WEIGHTS`` overrides: a path to use instead (e.g. for a wheel install), or
+    ``none`` (or empty) for none at all (the classical fallback)."""
+    env = os.environ.get(SHIPPED_ENV)
+    if env is not None:
+        if env.strip().lower() in ("", "none"):
+            return None
+        p = Path(env).expanduser()
+    else:
+        p = WEIGHTS_DIR / SHIPPED_CHECKPOINT_NAME
+    return p if p.is_file() else None
+
+
+def shipped_note(path: str | PathLike) -> str:
+    """The one-line remark printed when the shipped weights are used because none were given;
+    how the backbone started comes from the model card beside the file (``card.py``) when there is one."""
+    import json
+
+    init = ""
+    with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
+        notes = json.loads(Path(path).with_suffix(".json").read_text())["training"]["notes"]
+        backbone = [n for n in notes if n.startswith("backbone")]
+        if backbone:
+            init = " from random init" if "random init" in backbone[0] else " from ImageNet backbone weights"
+    return (f"no --checkpoint: using the shipped demo weights {Path(path).name} (a small cpu-small network trained on a "
+            f"2-core CPU{init}, on synthetic scenes and a few dozen panoramas; far from paper accuracy: "
+            "--checkpoint for official weights, --method classical for the line-based estimator)")
+
+
+def export_checkpoint(source: str | PathLike, out: str | PathLike, fp16: bool = False,
+                      provenance: Mapping | None = None) -> dict:
+    """Write the weights of ``source`` (our checkpoint, e.g. a run's ``best.pth``) to ``out``
+    for shipping: ``{"format", "config", "model", "weights_dtype", "provenance"}``, nothing of
+    the optimizer, scheduler or RNG states. ``fp16``: floating tensors stored as float16
+    (:func:`load_model` casts them back to float32). ``provenance`` (plain JSON-like values,
+    e.g. the training command and log summary) is stored with what the source checkpoint says:
+    its ``train_config``, ``step``, ``epoch``, validation ``metrics``; plus the export date, the
+    torch version and the source file name. Written atomically, and only once the new file is
+    checked to load strictly with :func:`load_model` (an existing ``out`` is kept otherwise). -> the stored provenance.
+
+    Raises:
+        CheckpointLoadError: ``source`` unreadable or not one of this project's checkpoints.
+    """
+    import datetime
+
+    src = Path(source)
+    model, _ = load_model(src)  # strict: only a complete, matching state dict is exported
+    obj = read_checkpoint(src)
+    if obj.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointLoadError(f"{src}: not a checkpoint of this project (format {obj.get('format')!r}); "
+                                  "official checkpoints load as they are with --checkpoint")
+    dtype = torch.float16 if fp16 else torch.float32
+    state = {k: (v.detach().to(dtype) if v.is_floating_point() else v.detach()).contiguous().clone()
+             for k, v in model.state_dict().items()}
+    prov = {"source": src.name, "exported": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "torch": str(torch.__version__), "step": obj.get("step"), "epoch": obj.get("epoch"),
+            "train_config": obj.get("train_config"), "val_metrics": obj.get("metrics"), **dict(provenance or {})}
+    payload = {"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(model.config), "model": state,
+               "weights_dtype": str(dtype).removeprefix("torch."), "provenance": json_ready(prov)}
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staged = out.with_name(f".{out.name}.export")
+    try:
+        atomic_torch_save(payload, staged)
+        os.chmod(staged, 0o644)  # a file to ship, not a private temporary
+        load_model(staged)  # what was written must load strictly (and with weights_only) before it replaces anything
+        os.replace(staged, out)
+    finally:
+        staged.unlink(missing_ok=True)
+    return payload["provenance"]
+
+
+def checkpoint_provenance(path: str | PathLike) -> dict | None:
+    """The ``provenance`` entry of an exported checkpoint (:func:`export_checkpoint`), else None."""
+    obj = read_checkpoint(path)
+    prov = obj.get("provenance") if isinstance(obj, Mapping) else None
+    return dict(prov) if isinstance(prov, Mapping) else None
