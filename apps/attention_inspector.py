@@ -22,7 +22,6 @@ import sys
 from pathlib import Path
 
 import cv2
-import numpy as np
 import torch
 from tqdm import tqdm
 

@@ -22,7 +22,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import rerun as rr
 from tqdm import tqdm
 
 from ctrlc_core import labels as LB
@@ -30,7 +29,6 @@ from ctrlc_core import lines as L
 from ctrlc_core.calibrate import CheckpointLoadError, build_calibrator
 from ctrlc_core.imageio import ImageError
 from ctrlc_viz import blueprints, overlay, rerun_labels, rerun_sinks
-from ctrlc_viz import rerun_paths as P
 
 from . import inputs
 

@@ -197,9 +197,9 @@ class PseudoVPTrace:
             f"1. candidates: {k} random pairs -> {int(self.candidate_valid.sum())} intersections ({int((self.candidate_at_infinity & self.candidate_valid).sum())} at infinity)",
             f"2. near the horizon (d <= sin {np.degrees(np.arcsin(self.params['horizon_threshold'])):.1f}°): {int(self.near_horizon.sum())}",
             f"3. support: best m_i = {self.support.max() if k else 0.0:.3f} ({int(self.inlier_count.max()) if k else 0} inliers)",
-            f"4. first VP: " + (f"candidate {self.first_index}, {int(self.first_inliers.sum())} inliers" if self.first_index >= 0 else "none"),
+            "4. first VP: " + (f"candidate {self.first_index}, {int(self.first_inliers.sum())} inliers" if self.first_index >= 0 else "none"),
             f"5. lines removed: {int(self.removed.sum())}",
-            f"6. second VP: " + (f"candidate {self.second_index}, {int(self.second_inliers.sum())} inliers" if self.second_index >= 0 else "none"),
+            "6. second VP: " + (f"candidate {self.second_index}, {int(self.second_inliers.sum())} inliers" if self.second_index >= 0 else "none"),
             f"7. labels: zenith {counts['zenith']}, horizontal {counts['horizontal']}",
             f"status: {self.status}" + (f" ({'; '.join(self.messages)})" if self.messages else ""),
         ]
@@ -389,7 +389,6 @@ def reference_pseudo_vps_loop(lines, lengths, horizon, pairs, horizon_threshold=
     lines = [tuple(map(float, l)) for l in np.asarray(lines, dtype=np.float64).reshape(-1, 3)]
     lengths = [float(x) for x in lengths]
     h = tuple(map(float, horizon))
-    hn = math.sqrt(sum(x * x for x in h))
 
     def dist(l, v, vn):
         return abs(l[0] * v[0] + l[1] * v[1] + l[2] * v[2]) / max(math.sqrt(l[0] ** 2 + l[1] ** 2 + l[2] ** 2) * vn, _EPS)
