@@ -31,7 +31,8 @@ on every decoder layer. Around it:
   :class:`NonFiniteLossError` naming the batch's sample ids; the last good checkpoint stays.
 * Logging: a tqdm bar (loss, lr) and ``<out>/log.jsonl``, one JSON object per line: ``kind``
   "train" (every loss term, per decoder layer, the total, both lrs, images/s, data wait), "eval"
-  (validation metrics), "checkpoint", "note", "stop".
+  (validation metrics), "checkpoint", "note", "stop"; and ``<out>/previews/`` (``preview_store``):
+  the hooks' validation previews of every evaluation, so that a view can replay the run.
 * Hooks: objects with any of ``on_step(StepInfo)``, ``on_eval(EvalInfo)``,
   ``on_checkpoint(CheckpointInfo)``, called on rank 0 with plain data (dataclasses below). They
   run in the training thread: a live viewer should hand the payload to a bounded queue and
@@ -58,7 +59,7 @@ from torch.utils.data import DataLoader
 
 from . import camera
 from . import metrics as M
-from .calibration import Calibration, calibration_from_geometry
+from .calibration import Calibration
 from .data.dataset import CalibrationDataset, DatasetOptions, SampleError, collate
 from .data.formats import DatasetFormatError
 from .data.sources import (EpochSampler, MixedDataset, RecordSource, SourceError, SourceOptions, make_source,
@@ -69,6 +70,7 @@ from .losses import CTRLCCriterion, LossWeights
 from .model import CTRLC, ModelConfig, build_model, get_config
 from .model.checkpoint import save_checkpoint
 from .model.official import read_checkpoint
+from .preview_store import PreviewWriter, preview_calibration
 
 PRECISIONS = ("fp32", "bf16")
 TERM_NAMES = tuple(LossWeights().by_name())  # loss_zvp, loss_fovy, loss_hl, loss_vline_ce, loss_hline_ce, loss_consistency
@@ -113,7 +115,9 @@ class TrainConfig:
         training process (0: torch's default); num_workers: DataLoader worker processes.
     out: run folder; log_every, checkpoint_every (0: epoch ends only), preview_every (0: never;
         ``on_eval`` with the preview samples only) in steps; val_every in epochs;
-        preview_samples: how many validation samples hooks see (at most 8); max_steps,
+        preview_samples: how many validation samples hooks see (at most 8); save_previews: write
+        them at every evaluation to ``<out>/previews/`` (``preview_store``: what ``--replay``
+        shows); max_steps,
         max_minutes: stop early (and save) after this many steps / minutes (0: no limit);
         progress: the tqdm bar.
     """
@@ -158,6 +162,7 @@ class TrainConfig:
     val_every: int = 1
     preview_every: int = 0
     preview_samples: int = 8
+    save_previews: bool = True
     max_steps: int = 0
     max_minutes: float = 0.0
     progress: bool = True
@@ -646,10 +651,7 @@ def _layer_arrays(out, i: int) -> dict:
 
 def _calibration(layers: dict, layer: int, sample: dict) -> Calibration:
     h, w = sample["org_size"]
-    return calibration_from_geometry(layers["zvp"][layer], layers["hl"][layer], float(layers["fovy"][layer]), w, h,
-                                     segments_px=np.zeros((0, 4)), vline_scores=np.zeros(0), hline_scores=np.zeros(0),
-                                     vline_labels=np.zeros(0, np.int8), hline_labels=np.zeros(0, np.int8),
-                                     method="network", image=sample["sample_id"])
+    return preview_calibration(layers, layer, w, h, sample["sample_id"])
 
 
 @torch.no_grad()
@@ -835,6 +837,7 @@ class Trainer:
         if problem:
             raise TrainError(problem)
         self.log = _Log(self.out / "log.jsonl" if self.main else None, echo if self.main else None)
+        self.previews = PreviewWriter(self.out) if self.main and cfg.save_previews else None
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
 
@@ -936,8 +939,10 @@ class Trainer:
                     save_checkpoint(self.model, best, train_config=self.cfg.to_dict(), step=self.step, epoch=self.epoch,
                                     metrics=json_ready(metrics))
                     self._announce(best, "best")
-            _call(self.hooks, "on_eval", EvalInfo(self.step, self.epoch, full, metrics,
-                                                  previews(self.val, per_sample, self.cfg.preview_samples)))
+            info = EvalInfo(self.step, self.epoch, full, metrics, previews(self.val, per_sample, self.cfg.preview_samples))
+            if self.previews is not None:
+                self.previews.write(info)
+            _call(self.hooks, "on_eval", info)
         self.ddp.barrier()
 
     def _echo_eval(self) -> None:
