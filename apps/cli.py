@@ -462,6 +462,9 @@ def add_train(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override any field (model.FIELD for the network), repeatable; applied after the --FIELD flags")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from apps import train_views
+
+    train_views.add_view_args(p)
     group = p.add_argument_group("recipe fields (see ctrlc_core/train.py TrainConfig; defaults from --config)")
     for f in dataclasses.fields(TrainConfig):
         if f.name not in _TRAIN_OWN_FLAGS:
@@ -474,8 +477,12 @@ def run_train(args) -> int:
 
     from ctrlc_core.train import RECIPES, NonFiniteLossError, TrainError, apply_overrides, load_resume_config, resume_path, train
 
+    from apps import train_views
+
     main_rank = int(os.environ.get("RANK", "0")) == 0
     say = error if main_rank else (lambda msg: None)
+    if args.replay:
+        return train_views.run_replay(args, say)
     overrides = [(k.removeprefix("field_"), v) for k, v in vars(args).items() if k.startswith("field_") and v is not None]
     for item in args.set:
         if "=" not in item:
@@ -498,13 +505,35 @@ def run_train(args) -> int:
         else:
             changes["out"] = str(Path("out") / "train" / args.config)
         cfg = apply_overrides(base, changes)
-        result = train(cfg, resume=args.resume, echo=say)
+    except TrainError as err:
+        say(f"ctrlc train: {err}")
+        return EXIT_BAD_INPUT
+    views = None
+    if main_rank and train_views.wants_views(args):
+        try:
+            views = train_views.open_views(args, cfg)
+        except OSError as err:
+            say(f"ctrlc train: {err}")
+            return EXIT_BAD_INPUT
+    result = None
+    try:
+        result = train(cfg, hooks=views.hooks if views else (), resume=args.resume, echo=say)
     except TrainError as err:
         say(f"ctrlc train: {err}")
         return EXIT_BAD_INPUT
     except NonFiniteLossError as err:
         say(f"ctrlc train: stopped: {err}")
         return 1
+    finally:
+        if views is not None and result is None:  # an error: close the views, never hold
+            views.finish(hold=False)
+    code = _train_summary(result, say)
+    if views is not None:
+        views.finish(hold=args.hold and result.status != "interrupted")
+    return code
+
+
+def _train_summary(result, say) -> int:
     if result.status == "interrupted":
         say(f"ctrlc train: interrupted at step {result.step}; saved {result.checkpoint}; "
             f"continue with: ctrlc train --resume {result.run_dir}")

@@ -21,13 +21,14 @@ def image_bounds(width: int, height: int) -> rrb.VisualBounds2D:
     return rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])
 
 
-def image_view(name: str, width: int, height: int, *extra: str, everything: bool = False, far: bool = True) -> rrb.Spatial2DView:
-    """A 2D view of ``image`` showing the image and the ``extra`` entities (their subtrees), or
-    all of ``image/**`` with ``everything``; with fixed bounds (image plus margin) when it may
-    show far points (``far``), else fitted to the image."""
+def image_view(name: str, width: int | None, height: int | None, *extra: str, everything: bool = False, far: bool = True,
+               origin: str = P.IMAGE) -> rrb.Spatial2DView:
+    """A 2D view of ``origin`` (default ``image``) showing the image and the ``extra`` entities
+    (their subtrees), or all of ``origin/**`` with ``everything``; with fixed bounds (image plus
+    margin) when it may show far points (``far``, and the size is known), else fitted."""
     contents = "$origin/**" if everything else ["+ $origin"] + [f"+ {e}/**" for e in extra]
-    return rrb.Spatial2DView(name=name, origin=P.IMAGE, contents=contents,
-                             visual_bounds=image_bounds(width, height) if far else None)
+    bounds = image_bounds(width, height) if far and width and height else None
+    return rrb.Spatial2DView(name=name, origin=origin, contents=contents, visual_bounds=bounds)
 
 
 def label_stepper_blueprint(width: int, height: int, dataset: bool = False) -> rrb.Blueprint:
@@ -84,6 +85,32 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
             column_shares=[3, 1.3],
         ),
         rrb.TimePanel(timeline=P.LAYER, expanded=True),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
+
+
+def training_blueprint(num_samples: int, sample_names: Sequence[str] = ()) -> rrb.Blueprint:
+    """The training monitor (``ctrlc train --rerun``): the loss terms (final layer and total),
+    every decoder layer's terms, the learning rates and speed, the validation metrics (left);
+    a grid of the ``num_samples`` preview images with GT and predicted horizon and zenith and
+    the line classes (right); the ``step`` timeline selected. Fitted image bounds: the far
+    zenith markers are clamped into the image plus a margin, which bounds the fit."""
+    names = list(sample_names) + [f"sample {k}" for k in range(len(sample_names), num_samples)]
+    scalars = rrb.Vertical(
+        rrb.TimeSeriesView(name="loss: total and terms (final layer)", origin=P.TRAIN_LOSS),
+        rrb.TimeSeriesView(name="loss terms per decoder layer", origin=P.TRAIN_LAYERS),
+        rrb.Horizontal(rrb.TimeSeriesView(name="learning rate", origin=P.TRAIN_LR),
+                       rrb.TimeSeriesView(name="images/s", origin=P.TRAIN_SPEED)),
+        rrb.TimeSeriesView(name="validation (full passes)", origin=P.VAL_METRICS,
+                           contents=["+ $origin/**", "- $origin/layer*/**", "- $origin/n"]),
+        row_shares=[3, 3, 2, 3],
+    )
+    grid = rrb.Grid(*[image_view(name, None, None, everything=True, origin=P.val_sample_path(k))
+                      for k, name in enumerate(names[:num_samples])], name="validation previews")
+    return rrb.Blueprint(
+        rrb.Horizontal(scalars, grid, column_shares=[2, 3]) if num_samples else scalars,
+        rrb.TimePanel(timeline=P.STEP, expanded=False),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
     )

@@ -60,6 +60,13 @@ def start_server(host: str, port: int):
         return viser.ViserServer(host=host, port=port, label="ctrlc camera viewer")
 
 
+def server_url(host: str, port: int) -> str:
+    """The page of a server bound to ``host``:``port`` (a wildcard address: its loopback)."""
+    host = {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "[::1]"}.get(host, host)
+    host = f"[{host}]" if ":" in host and not host.startswith("[") else host
+    return f"http://{host}:{int(port)}/"
+
+
 def stop_server(server) -> None:
     """Stop a server from :func:`start_server` (quietly: viser prints a line when it stops)."""
     with contextlib.redirect_stdout(io.StringIO()):
@@ -172,9 +179,7 @@ class CameraViewer:
 
     @property
     def url(self) -> str:
-        host = {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "[::1]"}.get(self.host, self.host)
-        host = f"[{host}]" if ":" in host and not host.startswith("[") else host
-        return f"http://{host}:{self.port}/"
+        return server_url(self.host, self.port)
 
     def num_clients(self) -> int:
         return len(self.server.get_clients())

@@ -48,10 +48,13 @@ class LiveQueue:
     def enabled(self) -> bool:
         return self.error is None and not self._closing
 
-    def put(self, item) -> bool:
+    def put(self, item, wait: bool = False) -> bool:
         """Queue ``item`` without blocking; drops the oldest queued item when full. Returns False
-        when the queue is disabled or closed (the item is ignored)."""
+        when the queue is disabled or closed (the item is ignored). ``wait=True`` (replaying a
+        finished run, where nothing may be lost) waits for room instead of dropping."""
         with self._cond:
+            while wait and len(self._items) >= self.maxsize and self.error is None and not self._closing:
+                self._cond.wait(1.0)
             if self.error is not None or self._closing:
                 return False
             if len(self._items) >= self.maxsize:
@@ -85,6 +88,7 @@ class LiveQueue:
                     return
                 item = self._items.popleft()
                 self._busy = True
+                self._cond.notify_all()
             try:
                 self.handler(item)
             except BaseException as err:  # noqa: BLE001 - reported once, the view disables itself

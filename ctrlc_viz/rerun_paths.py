@@ -50,18 +50,41 @@ SELF_ATTENTION = "image/self_attention"  # image/self_attention/<query>: query -
 SCORES = "image/scores"  # image/scores/vertical, image/scores/horizontal
 CROSS_TENSOR = "attention/cross"  # Tensor (head, query, y, x)
 
+# the training monitor (ctrlc train --rerun): loss terms, lrs and speed on the step timeline,
+# validation metrics on the epoch timeline (and at their step), the preview samples with overlays
+STEP = "step"  # optimizer steps
+EPOCH = "epoch"  # completed epochs (full validation passes)
+TRAIN_LOSS = "train/loss"  # train/loss/total and train/loss/<term> (the final decoder layer)
+TRAIN_LAYERS = "train/layers"  # train/layers/<term>/layer_<i> (every decoder layer)
+TRAIN_LR = "train/lr"  # train/lr/lr, train/lr/lr_backbone
+TRAIN_SPEED = "train/images_per_s"
+VAL_METRICS = "val/metrics"  # val/metrics/<name> (layer metrics: val/metrics/layer<i>/<name>)
+VAL_SAMPLES = "val/samples"  # val/samples/<k>: a preview image; below it horizon/, zenith/, segments
+
 TEXT = "text"  # the markdown panel
 METRICS = "metrics"  # scalars: metrics/<name>
 
 
-def horizon_path(kind: str) -> str:
-    """``image/horizon/<kind>``, kind in {"gt", "estimate", "pred"}."""
-    return f"{HORIZON}/{kind}"
+def horizon_path(kind: str, image: str = IMAGE) -> str:
+    """``image/horizon/<kind>``, kind in {"gt", "estimate", "pred"} (below another image entity
+    with ``image``)."""
+    return f"{image}/horizon/{kind}"
 
 
-def zenith_path(kind: str) -> str:
+def zenith_path(kind: str, image: str = IMAGE) -> str:
     """``image/zenith/<kind>``, kind in {"gt", "estimate", "pred"}."""
-    return f"{ZENITH}/{kind}"
+    return f"{image}/zenith/{kind}"
+
+
+def val_sample_path(k: int) -> str:
+    """``val/samples/<k>``: the k-th preview image of a training run."""
+    return f"{VAL_SAMPLES}/{k}"
+
+
+def train_loss_path(term: str, layer: int | None = None) -> str:
+    """``train/loss/<term>`` (``total``, or a term of the final layer), or with ``layer``
+    ``train/layers/<term>/layer_<i>``."""
+    return f"{TRAIN_LOSS}/{term}" if layer is None else f"{TRAIN_LAYERS}/{term}/layer_{layer}"
 
 
 def attention_path(query: str, head: int | None = None) -> str:

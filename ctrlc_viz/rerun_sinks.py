@@ -8,7 +8,9 @@ is a display) and the two ports of ``--serve``. ``setup`` starts the recording:
 - ``--spawn`` with a display: a native viewer;
 - otherwise (``--save PATH``, ``--headless``, no flag, or ``--spawn`` without a display): an
   ``.rrd`` file (``--save`` or the app's default path); ``finish`` prints how to open it;
-- ``--serve``: the same file, then served by :class:`LoopbackViewer` on 127.0.0.1 only.
+- ``--serve``: the same file, then served by :class:`LoopbackViewer` on 127.0.0.1 only; with
+  ``live=True`` (a training run) the loopback server starts first and the recording streams to
+  it while it is also saved, so the page shows the run as it happens.
 
 ``rr.serve_grpc`` / ``rr.serve_web_viewer`` listen on every interface, so ``--serve`` runs the
 bundled CLI (``rerun --serve-web --bind 127.0.0.1 ...``) with a throwaway HOME whose analytics
@@ -43,11 +45,12 @@ DEFAULT_WEB_PORT = 9090
 LOOPBACK = "127.0.0.1"
 
 
-def add_sink_args(parser: argparse.ArgumentParser) -> None:
-    """Rerun's standard sink flags, ``--spawn`` and the ports of ``--serve``."""
+def add_sink_args(parser: argparse.ArgumentParser, grpc_port_flag: str = "--port") -> None:
+    """Rerun's standard sink flags, ``--spawn`` and the ports of ``--serve`` (the gRPC port's
+    flag is ``grpc_port_flag``; its value is ``args.port`` either way)."""
     rr.script_add_args(parser)
     parser.add_argument("--spawn", action="store_true", help="open the native Rerun viewer (needs a display; else save)")
-    parser.add_argument("--port", type=int, default=DEFAULT_GRPC_PORT,
+    parser.add_argument(grpc_port_flag, dest="port", type=int, default=DEFAULT_GRPC_PORT,
                         help=f"--serve: gRPC port on 127.0.0.1 (default {DEFAULT_GRPC_PORT}; 0 = any free port)")
     parser.add_argument("--web-viewer-port", type=int, default=DEFAULT_WEB_PORT,
                         help=f"--serve: web viewer port on 127.0.0.1 (default {DEFAULT_WEB_PORT}; 0 = any free port)")
@@ -67,6 +70,7 @@ class Sink:
     kind: str
     path: Path | None = None
     notes: list = field(default_factory=list)
+    viewer: "LoopbackViewer | None" = None  # live --serve: the server already running
 
 
 # One frame's rows of an entity go into one chunk even when logging it takes a while (the default
@@ -92,12 +96,20 @@ def sink_path(args: argparse.Namespace, default_save: str | Path) -> Path | None
     return Path(args.save or default_save)
 
 
-def setup(args: argparse.Namespace, application_id: str, blueprint, default_save: str | Path) -> Sink:
+def setup(args: argparse.Namespace, application_id: str, blueprint, default_save: str | Path, live: bool = False) -> Sink:
     """A new recording and the sink the flags ask for (see the module docstring). Raises OSError
-    (one line) when the .rrd cannot be created or a port of ``--serve`` is taken."""
+    (one line) when the .rrd cannot be created or a port of ``--serve`` is taken. ``live``:
+    ``--serve`` streams to a loopback server started now (and saves the .rrd too)."""
     if args.serve:  # fail before anything is written
         free_port(args.port)
         free_port(args.web_viewer_port)
+    if args.serve and live:
+        path = Path(args.save or default_save)
+        _touch(path)
+        viewer = LoopbackViewer(None, grpc_port=args.port, web_port=args.web_viewer_port).start()
+        rec = new_recording(application_id)
+        rec.set_sinks(rr.GrpcSink(viewer.grpc_url), rr.FileSink(str(path)), default_blueprint=blueprint)
+        return Sink("serve", path, viewer=viewer)
     rec = new_recording(application_id)
     if args.stdout:
         rec.stdout(default_blueprint=blueprint)
@@ -110,14 +122,18 @@ def setup(args: argparse.Namespace, application_id: str, blueprint, default_save
         rec.spawn(default_blueprint=blueprint)
         return Sink("spawn")
     notes = ["no display: saving instead of --spawn"] if args.spawn and not has_display() else []
+    _touch(path)
+    rec.save(str(path), default_blueprint=blueprint)
+    return Sink("serve" if args.serve else "save", path, notes)
+
+
+def _touch(path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         with open(path, "ab"):
             pass
     except OSError as err:
         raise OSError(f"cannot write {path}: {err.strerror or err}") from None
-    rec.save(str(path), default_blueprint=blueprint)
-    return Sink("serve" if args.serve else "save", path, notes)
 
 
 def rerun_cli() -> str:
@@ -155,7 +171,7 @@ def _finish(sink: Sink, args: argparse.Namespace, out) -> None:
         print(f"wrote {sink.path}\nopen it with: rerun {sink.path}   (Rerun's native viewer; "
               "`rerun analytics disable` once keeps its analytics off)", file=out)
     elif sink.kind == "serve":
-        with LoopbackViewer(sink.path, grpc_port=args.port, web_port=args.web_viewer_port) as viewer:
+        with (sink.viewer or LoopbackViewer(sink.path, grpc_port=args.port, web_port=args.web_viewer_port)) as viewer:
             print(f"wrote {sink.path}\nserving on 127.0.0.1 only: open {viewer.url}\n(Ctrl-C stops)", file=out, flush=True)
             try:
                 while viewer.alive():
@@ -258,10 +274,11 @@ class LoopbackViewer:
 
     ``with LoopbackViewer(path) as v: print(v.url)``; ``grpc_port`` / ``web_port`` 0 pick free
     ports. Raises OSError (one line) when a port is taken or the server does not start.
+    ``rrd_path=None``: a live server with no file; a recording streams to it at :attr:`grpc_url`.
     """
 
-    def __init__(self, rrd_path: str | Path, grpc_port: int = 0, web_port: int = 0, start_timeout_s: float = 30.0):
-        self.rrd_path = Path(rrd_path)
+    def __init__(self, rrd_path: str | Path | None, grpc_port: int = 0, web_port: int = 0, start_timeout_s: float = 30.0):
+        self.rrd_path = None if rrd_path is None else Path(rrd_path)
         self.grpc_port = free_port(grpc_port)
         self.web_port = free_port(web_port)
         self.start_timeout_s = start_timeout_s
@@ -274,15 +291,22 @@ class LoopbackViewer:
         """The page to open: the web viewer, connected to the loopback gRPC proxy."""
         return self.url_at()
 
+    @property
+    def grpc_url(self) -> str:
+        """Where recordings stream to (``rr.GrpcSink``) and the web viewer reads from."""
+        return f"rerun+http://{LOOPBACK}:{self.grpc_port}/proxy"
+
     def url_at(self, timeline: str | None = None, value: int | None = None) -> str:
         """The page, opened at ``timeline`` = ``value`` (a sequence time) when given."""
-        source = f"rerun+http://{LOOPBACK}:{self.grpc_port}/proxy"
+        source = self.grpc_url
         if timeline is not None:
             source += f"#when={timeline}@{int(value)}"
         return f"http://{LOOPBACK}:{self.web_port}/?url=" + quote(source, safe="")
 
     def start(self) -> "LoopbackViewer":
-        if not self.rrd_path.is_file():
+        if self._proc is not None:  # already serving (a live sink started it)
+            return self
+        if self.rrd_path is not None and not self.rrd_path.is_file():
             raise OSError(f"{self.rrd_path}: no such recording")
         self._home = tempfile.mkdtemp(prefix="ctrlc-rerun-home-")
         env = {**os.environ, "HOME": self._home, "XDG_CONFIG_HOME": f"{self._home}/.config",
@@ -292,7 +316,7 @@ class LoopbackViewer:
         internal = free_port(0)
         self._log = open(Path(self._home) / "rerun.log", "wb")
         self._proc = subprocess.Popen([cli, "--serve-web", "--bind", LOOPBACK, "--port", str(self.grpc_port),
-                                       "--web-viewer-port", str(internal), str(self.rrd_path)],
+                                       "--web-viewer-port", str(internal), *([] if self.rrd_path is None else [str(self.rrd_path)])],
                                       env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                       start_new_session=True)  # its own process group: close() ends all of it
         try:

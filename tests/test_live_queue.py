@@ -41,6 +41,15 @@ def test_a_full_queue_drops_the_oldest_and_counts_without_blocking():
     assert seen == [0, 8, 9, 10] and q.handled == 4
 
 
+def test_put_with_wait_loses_nothing():
+    seen = []
+    q = LiveQueue(lambda item: (time.sleep(0.001), seen.append(item)), maxsize=2)
+    for i in range(30):
+        assert q.put(i, wait=True)
+    assert q.close(timeout=10)
+    assert seen == list(range(30)) and q.dropped == 0
+
+
 def test_an_error_in_the_viewer_is_reported_once_and_disables_the_queue():
     reports = []
 
