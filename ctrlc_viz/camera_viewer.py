@@ -122,7 +122,25 @@ class _Worker:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-class CameraViewer:
+class ServedPage:
+    """What an object owning a viser ``server`` bound to ``host`` tells about it."""
+
+    server: object
+    host: str
+
+    @property
+    def port(self) -> int:
+        return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        return server_url(self.host, self.port)
+
+    def num_clients(self) -> int:
+        return len(self.server.get_clients())
+
+
+class CameraViewer(ServedPage):
     """The viewer. ``source`` is a ``view_sources`` source already loaded, or a ``SourceRequest``
     (default: the synthetic scene of seed 0); ``request`` fills the source panel's fields for a
     loaded source. ``calibrator`` is anything with ``calibrate(image) -> Calibration`` (default:
@@ -172,17 +190,6 @@ class CameraViewer:
             self._worker.submit(lambda: self._use_source(source))
 
     # -- server ------------------------------------------------------------------------------
-
-    @property
-    def port(self) -> int:
-        return int(self.server.get_port())
-
-    @property
-    def url(self) -> str:
-        return server_url(self.host, self.port)
-
-    def num_clients(self) -> int:
-        return len(self.server.get_clients())
 
     def stop(self) -> None:
         self._worker.stop()

@@ -23,7 +23,7 @@ import numpy as np
 from ctrlc_core.preview_store import sample_errors
 
 from .camera_overlay import camera_pair_overlay
-from .camera_viewer import server_url, start_server, stop_server
+from .camera_viewer import ServedPage, start_server, stop_server
 from .live_queue import DEFAULT_MAXSIZE, LiveQueue
 from .viser_gui import ImagePanel, Legend
 from .viser_scene import CameraScene, as_camera, setup_world
@@ -44,7 +44,7 @@ def errors_table(samples) -> str:
     return "\n".join(rows) + "\n\nhorizon: error at the image borders / height; angles in degrees"
 
 
-class ViserTrainView:
+class ViserTrainView(ServedPage):
     """``ViserTrainView(host="127.0.0.1", port=8080)``; ``url``, ``num_clients()``, ``select(k)``,
     ``wait_idle()``, ``close()``; ``scenes`` (one CameraScene per sample so far), ``step``."""
 
@@ -75,19 +75,6 @@ class ViserTrainView:
             Legend(gui).set("ground truth", "prediction (network, final decoder layer)")
         self.lossless = False  # replay: wait for room in the queue instead of dropping
         self.queue = LiveQueue(self._handle, maxsize, "viser view", on_error)
-
-    # -- server ------------------------------------------------------------------------------
-
-    @property
-    def port(self) -> int:
-        return int(self.server.get_port())
-
-    @property
-    def url(self) -> str:
-        return server_url(self.host, self.port)
-
-    def num_clients(self) -> int:
-        return len(self.server.get_clients())
 
     # -- hook --------------------------------------------------------------------------------
 

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
-from browser import non_blank_fraction, open_page  # noqa: E402
+from browser import non_blank_fraction, open_page, viser_ready  # noqa: E402
 
 from ctrlc_viz.camera_viewer import CameraViewer  # noqa: E402
 
@@ -28,20 +27,8 @@ def main() -> int:
     viewer = CameraViewer(port=0)
     try:
         viewer.wait_idle()
-        since = []
-
-        def ready(page) -> bool:
-            if viewer.num_clients() < 1 or page.query_selector("canvas") is None:
-                return False
-            since.append(time.monotonic())
-            if time.monotonic() - since[0] < SETTLE_S:
-                return False
-            for button in page.query_selector_all(".mantine-Notification-closeButton"):  # "software WebGL" notice
-                button.click()
-            page.wait_for_timeout(1000)
-            return True
-
-        visit = open_page(viewer.url, screenshot=args.out, until=ready, timeout_s=180, viewport=(1400, 1050))
+        visit = open_page(viewer.url, screenshot=args.out, until=viser_ready(viewer.num_clients, SETTLE_S), timeout_s=180,
+                          viewport=(1400, 1050))
     finally:
         viewer.stop()
     print(f"wrote {args.out}: {non_blank_fraction(visit.screenshot):.2f} non-blank, page errors {visit.page_errors}")

@@ -110,3 +110,23 @@ def non_blank_fraction(png: bytes, threshold: int = 12) -> float:
     values, counts = np.unique(flat, axis=0, return_counts=True)
     background = values[np.argmax(counts)]
     return float((np.abs(flat - background).max(axis=1) > threshold).mean())
+
+
+def viser_ready(num_clients, settle_s: float):
+    """An ``until`` for :func:`open_page` on a viser page: a client is connected and a canvas
+    exists, ``settle_s`` seconds have passed since (textures arrive, SwiftShader draws); then the
+    "software WebGL" notice is closed."""
+    since = []
+
+    def ready(page) -> bool:
+        if num_clients() < 1 or page.query_selector("canvas") is None:
+            return False
+        since.append(time.monotonic())
+        if time.monotonic() - since[0] < settle_s:
+            return False
+        for button in page.query_selector_all(".mantine-Notification-closeButton"):
+            button.click()
+        page.wait_for_timeout(1000)
+        return True
+
+    return ready
