@@ -3,9 +3,10 @@
 :class:`ViserTrainView` owns the viser server (as ``camera_viewer.CameraViewer`` does): a row of
 up to 8 :class:`~ctrlc_viz.viser_scene.CameraScene` pairs, one per fixed validation sample, the
 ground truth and the network's current prediction side by side; a GUI panel with the step
-counter, the errors of every sample (``preview_store.sample_errors``), a sample picker and the
-picked sample's image with both horizons and zenith directions (``camera_overlay``). Clicking a
-sample's frustum picks it too.
+counter (and the updates dropped), the errors of every sample (``preview_store.sample_errors``),
+a slider over the run's evaluations so far ("Follow the run" shows each new one), a sample picker
+and the picked sample's image with both horizons and zenith directions (``camera_overlay``).
+Clicking a sample's frustum picks it too. Images are shared with the engine, never copied.
 
 Threads: the engine calls ``on_step`` / ``on_eval`` in the training thread; they put cheap copies
 on a :class:`~ctrlc_viz.live_queue.LiveQueue` and return. The queue's thread redraws (each
@@ -30,6 +31,7 @@ from .viser_scene import CameraScene, as_camera, setup_world
 
 MAX_SAMPLES = 8
 ROW_SPACING = 6.5  # world x between neighbouring pairs (a pair's ground grid is 6 m wide)
+HISTORY = 1000  # evaluations kept for the slider (a preview of 8 samples is ~0.1 MB without images)
 
 
 def errors_table(samples) -> str:
@@ -64,6 +66,12 @@ class ViserTrainView(ServedPage):
         gui.configure_theme(control_width="large")
         self.title = gui.add_markdown(f"**{title}**: waiting for the first evaluation…")
         self.counter = gui.add_markdown("step 0")
+        self._history: list = []  # every evaluation with samples so far (at most HISTORY), oldest first
+        self._quiet = 0  # > 0 while the viewer thread moves the slider itself
+        self.follow = gui.add_checkbox("Follow the run", True, hint="show each new evaluation as it arrives")
+        self.history = gui.add_slider("Evaluation", min=0, max=1, step=1, initial_value=0, disabled=True,
+                                      hint="earlier evaluations of this run (previews and full passes)")
+        self.history.on_update(lambda _: self._history_moved())
         self.picker = gui.add_dropdown("Sample", ("0",), initial_value="0", hint="or click a camera in the scene")
         self.picker.on_update(lambda _: self.select(int(self.picker.value)))
         with gui.add_folder("Image: GT (green) and prediction (orange)"):
@@ -92,9 +100,40 @@ class ViserTrainView(ServedPage):
     def _handle(self, item) -> None:
         if item[0] == "step":
             self.step = item[1]
-            self.counter.content = f"step {item[1]} (epoch {item[2] + 1})"
+            self.counter.content = self._counter(f"step {item[1]} (epoch {item[2] + 1})")
             return
         info = item[1]
+        with self._lock:
+            self._history = (self._history + [info])[-HISTORY:]
+            last = len(self._history) - 1
+        self.step = max(self.step, info.step)
+        self.counter.content = self._counter(f"step {self.step}")
+        self._quiet += 1
+        try:
+            self.history.max = max(1, last)
+            self.history.disabled = last < 1
+            if self.follow.value:
+                self.history.value = last
+        finally:
+            self._quiet -= 1
+        if self.follow.value or self._latest is None:
+            self._draw(info)
+
+    def _counter(self, text: str) -> str:
+        return text + (f" · {self.dropped} updates dropped (the view fell behind)" if self.dropped else "")
+
+    def _history_moved(self) -> None:
+        if self._quiet:
+            return
+        with self._lock:
+            k = min(int(self.history.value), len(self._history) - 1)
+            info = self._history[k] if k >= 0 else None
+        if info is not None:
+            self.follow.value = k == len(self._history) - 1 and self.follow.value
+            self._draw(info)
+
+    def _draw(self, info) -> None:
+        """Show one evaluation: every sample's camera pair, the errors, the picked image."""
         for k in range(len(self.scenes), len(info.samples)):
             scene = CameraScene(self.server, f"/samples/{k}", offset=(k * ROW_SPACING, 0.0, 0.0))
             for nodes in scene.nodes.values():
@@ -106,13 +145,16 @@ class ViserTrainView(ServedPage):
             first = self._latest is None
             self._latest = info
         kind = "validation pass" if info.full else "preview"
-        self.step = max(self.step, info.step)
         self.title.content = f"**{kind} at step {info.step}** (epoch {info.epoch}), {len(info.samples)} samples"
-        self.counter.content = f"step {self.step}"
         self.errors.content = errors_table(info.samples)
         if first:
             self.picker.options = tuple(str(k) for k in range(len(info.samples)))
         self._show(self._selected)
+
+    def shown(self):
+        """The evaluation on screen (an ``EvalInfo``), or None."""
+        with self._lock:
+            return self._latest
 
     def select(self, k: int) -> None:
         """Show sample ``k``'s image with both horizons (and pick it in the dropdown)."""

@@ -161,6 +161,13 @@ def test_viser_scene_holds_the_predictions_and_training_needs_no_client(tmp_path
         view.select(2)
         found["caption"] = view.caption.content
         found["image"] = np.asarray(view.image.image.image).shape
+        # the slider goes back to the first evaluation: its predictions are drawn
+        assert view.history.max == len(rec.evals) - 1 and view.shown() is not None and view.shown().step == 4
+        view.history.value = 0
+        first = rec.evals[0]
+        assert view.shown().step == 0 and not view.follow.value
+        for scene, p in zip(view.scenes, first.samples):
+            assert _rotation(scene.nodes["prediction"].frame.wxyz) @ p.calibration.up == pytest.approx([0, 1, 0], abs=1e-5)
 
     rec, seen, run = _cli_train(monkeypatch, tmp_path / "run", "--viser", "--port", str(port))
     seen["inspect"] = inspect
