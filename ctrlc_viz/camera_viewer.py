@@ -51,13 +51,13 @@ def open_source(request: SourceRequest):
     raise ValueError(f"unknown source kind {request.kind!r}")
 
 
-def start_server(host: str, port: int):
+def start_server(host: str, port: int, label: str = "ctrlc camera viewer"):
     """A ``viser.ViserServer`` on ``host``:``port`` (viser takes the next free port when that one
     is taken: read ``get_port()``), without viser's banner: the app prints its own line."""
     import viser
 
     with contextlib.redirect_stdout(io.StringIO()):
-        return viser.ViserServer(host=host, port=port, label="ctrlc camera viewer")
+        return viser.ViserServer(host=host, port=port, label=label)
 
 
 def server_url(host: str, port: int) -> str:

@@ -30,18 +30,18 @@ from .viser_gui import ImagePanel, Legend
 from .viser_scene import CameraScene, as_camera, setup_world
 
 MAX_SAMPLES = 8
-ROW_SPACING = 6.5  # world x between neighbouring pairs (a pair's ground grid is 6 m wide)
+ROW_SPACING = 4.5  # world x between neighbouring pairs (their 6 m ground grids overlap a little)
 HISTORY = 1000  # evaluations kept for the slider (a preview of 8 samples is ~0.1 MB without images)
 
 
 def errors_table(samples) -> str:
     """Markdown: one row per sample with its errors (what its ground truth allows)."""
-    rows = ["| # | sample | horizon | up | pitch | roll | FoV |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    rows = ["| # | horizon | up | pitch | roll | FoV |", "| --- | --- | --- | --- | --- | --- |"]
     for k, s in enumerate(samples):
         e = sample_errors(s)
         deg = lambda key: f"{e[key]:.2f}°" if key in e else "—"  # noqa: E731
         hor = f"{e['horizon_error']:.3f}" if "horizon_error" in e else "—"
-        rows.append(f"| {k} | {s.sample_id} | {hor} | {deg('up_error_deg')} | {deg('pitch_error_deg')} | "
+        rows.append(f"| {k} | {hor} | {deg('up_error_deg')} | {deg('pitch_error_deg')} | "
                     f"{deg('roll_error_deg')} | {deg('fov_error_deg')} |")
     return "\n".join(rows) + "\n\nhorizon: error at the image borders / height; angles in degrees"
 
@@ -53,10 +53,9 @@ class ViserTrainView(ServedPage):
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, maxsize: int = DEFAULT_MAXSIZE, on_error=None,
                  title: str = "ctrlc train"):
         self.host = host
-        self.server = start_server(host, port)
+        self.server = start_server(host, port, label=title)
         setup_world(self.server)
-        self.server.initial_camera.position = (3 * ROW_SPACING / 2, 7.0, 14.0)
-        self.server.initial_camera.look_at = (3 * ROW_SPACING / 2, 1.2, 0.0)
+        self._aim(MAX_SAMPLES)
         self._lock = threading.Lock()
         self._latest = None  # the last EvalInfo with samples
         self._selected = 0
@@ -100,7 +99,7 @@ class ViserTrainView(ServedPage):
     def _handle(self, item) -> None:
         if item[0] == "step":
             self.step = item[1]
-            self.counter.content = self._counter(f"step {item[1]} (epoch {item[2] + 1})")
+            self.counter.content = self._counter(f"step {item[1]} (epoch {item[2]})")
             return
         info = item[1]
         with self._lock:
@@ -118,6 +117,12 @@ class ViserTrainView(ServedPage):
             self._quiet -= 1
         if self.follow.value or self._latest is None:
             self._draw(info)
+
+    def _aim(self, n: int) -> None:
+        """Where a new page's camera starts: behind and above the middle of a row of n pairs."""
+        middle, width = (n - 1) * ROW_SPACING / 2 + 0.07 * n * ROW_SPACING, n * ROW_SPACING  # the GUI covers the right
+        self.server.initial_camera.position = (middle, 1.5 + 0.2 * width, 0.6 * width + 1.0)
+        self.server.initial_camera.look_at = (middle, 1.4, -0.5)
 
     def _counter(self, text: str) -> str:
         return text + (f" · {self.dropped} updates dropped (the view fell behind)" if self.dropped else "")
@@ -149,6 +154,7 @@ class ViserTrainView(ServedPage):
         self.errors.content = errors_table(info.samples)
         if first:
             self.picker.options = tuple(str(k) for k in range(len(info.samples)))
+            self._aim(len(info.samples))
         self._show(self._selected)
 
     def shown(self):

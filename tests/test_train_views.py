@@ -157,7 +157,7 @@ def test_viser_scene_holds_the_predictions_and_training_needs_no_client(tmp_path
 
         for k, p in enumerate(last.samples):
             e = sample_errors(p)
-            assert f"| {k} | {p.sample_id} | {e['horizon_error']:.3f} | {e['up_error_deg']:.2f}°" in errors
+            assert f"| {k} | {e['horizon_error']:.3f} | {e['up_error_deg']:.2f}° | {e['pitch_error_deg']:.2f}°" in errors
         view.select(2)
         found["caption"] = view.caption.content
         found["image"] = np.asarray(view.image.image.image).shape
