@@ -46,8 +46,9 @@ class Views:
     """The views of one run: ``hooks`` for ``train``; ``finish(hold)`` drains them, reports drops,
     then (``hold`` or a live ``--serve``) keeps them open until Ctrl-C."""
 
-    def __init__(self, args, num_samples: int, default_save: Path, out=sys.stderr):
-        self.args, self.out = args, out
+    def __init__(self, args, num_samples: int, default_save: Path, out=None):
+        self.args, self.out = args, out or sys.stderr
+        out = self.out
         self.rerun = self.viser = self.sink = None
         if args.rerun:
             from ctrlc_viz import blueprints

@@ -115,9 +115,14 @@ def shoot_viser(png: Path, settle_s: float = 6.0, viewport=(1500, 950)):
             while thread.is_alive() and not (view.scenes and view.step >= 4):
                 time.sleep(0.5)
             view.select(1)
-            visit = open_page(view.url, screenshot=png, until=viser_ready(view.num_clients, settle_s), timeout_s=180,
-                              viewport=viewport)
-            visit.clients = view.num_clients()
+            ready, clients = viser_ready(view.num_clients, settle_s), []
+
+            def until(page) -> bool:
+                clients.append(view.num_clients())  # while the page is open
+                return ready(page)
+
+            visit = open_page(view.url, screenshot=png, until=until, timeout_s=180, viewport=viewport)
+            visit.clients = clients[-1]
     finally:
         view.close()
     return visit
