@@ -8,13 +8,16 @@ browser connected), updates (preview evaluations) every ``--every`` steps, inter
 
 images/s: (steps between the first and the last "train" row of the run's log) x batch / the
 time between them (the log's timestamps): data loading, preview evaluations and the viewer
-thread's share of the CPU included; the step-0 validation and start-up excluded.
+thread's share of the CPU included; the step-0 validation and start-up excluded. Beside it,
+the viewer thread's own CPU time (``LiveQueue.cpu_s``) as a share of the run's wall time: the
+view's cost whatever the machine's load does meanwhile.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import sys
@@ -55,6 +58,11 @@ def images_per_s(run: Path, batch: int) -> float:
     return (last["step"] - first["step"]) * batch / (last["time"] - first["time"])
 
 
+def train_wall(run: Path) -> float:
+    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    return rows[-1]["time"] - rows[0]["time"]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100)
@@ -82,12 +90,14 @@ def main() -> int:
                 try:
                     T.train(T.apply_overrides(base, {"out": str(run)}), hooks=[view] if view else [], echo=None)
                 finally:
-                    dropped = view.dropped if view else 0
                     if view is not None:
                         view.close()
                 ips = images_per_s(run, base.batch_size)
                 results[kind].append(ips)
-                print(f"round {r}  {kind:13s} {ips:6.2f} images/s  (dropped updates: {dropped})", flush=True)
+                extra = (f"  viewer thread {view.queue.cpu_s:.2f} CPU s for {view.queue.handled} updates = "
+                         f"{100 * view.queue.cpu_s / train_wall(run):.2f}% of the run's wall time, "
+                         f"dropped {view.dropped}") if view else ""
+                print(f"round {r}  {kind:13s} {ips:6.2f} images/s{extra}  (load {os.getloadavg()[0]:.2f})", flush=True)
                 shutil.rmtree(run / "last.pth", ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -26,7 +26,8 @@ def _print_error(name: str, err: BaseException) -> None:
 
 class LiveQueue:
     """``LiveQueue(handler, maxsize=16, name="viewer")``; ``put``, ``close``, ``dropped``,
-    ``handled``, ``error`` (the exception that disabled it, or None), ``enabled``."""
+    ``handled``, ``cpu_s`` (the handler's CPU time), ``error`` (the exception that disabled it,
+    or None), ``enabled``."""
 
     def __init__(self, handler: Callable[[object], None], maxsize: int = DEFAULT_MAXSIZE, name: str = "viewer",
                  on_error: Callable[[str, BaseException], None] | None = None):
@@ -40,6 +41,7 @@ class LiveQueue:
         self._busy = False
         self.dropped = 0
         self.handled = 0
+        self.cpu_s = 0.0  # CPU seconds the viewer thread spent in the handler (its cost, whatever the load)
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._loop, name=f"{name}-thread", daemon=True)
         self._thread.start()
@@ -89,6 +91,7 @@ class LiveQueue:
                 item = self._items.popleft()
                 self._busy = True
                 self._cond.notify_all()
+            t0 = time.thread_time()
             try:
                 self.handler(item)
             except BaseException as err:  # noqa: BLE001 - reported once, the view disables itself
@@ -103,6 +106,7 @@ class LiveQueue:
                     pass
                 return
             with self._cond:
+                self.cpu_s += time.thread_time() - t0
                 self.handled += 1
                 self._busy = False
                 self._cond.notify_all()
