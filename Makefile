@@ -24,7 +24,7 @@ bench: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[dev,bench]"
 	cd bench && ../$(PY) bench_labels.py && ../$(PY) bench_lsd.py && ../$(PY) bench_synthetic.py && ../$(PY) bench_model.py
 	@echo "with shared data: bench_yud_pseudo_vps.py, bench_pano_zenith.py, eval_classical.py, bench_lu_vp.py (see docs/BENCHMARKS.md)"
-	@echo "training throughput: bench_train.py (CPU), gpu_train.sh (paper config, bf16, one GPU)"
+	@echo "training throughput: bench_train.py (CPU), gpu_train.sh (paper config, bf16, one GPU); live views overhead: bench_train_views.py"
 	@echo "bf16 agreement needs trained weights: make train-demo (or ctrlc train ...), then bench_model.py --only agree --checkpoint out/train-demo/last.pth"
 
 # The recipe of the demo checkpoint: cpu-small, synthetic scenes + random-camera crops of the
