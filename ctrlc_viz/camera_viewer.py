@@ -51,13 +51,20 @@ def open_source(request: SourceRequest):
     raise ValueError(f"unknown source kind {request.kind!r}")
 
 
-def start_server(host: str, port: int):
+def start_server(host: str, port: int, label: str = "ctrlc camera viewer"):
     """A ``viser.ViserServer`` on ``host``:``port`` (viser takes the next free port when that one
     is taken: read ``get_port()``), without viser's banner: the app prints its own line."""
     import viser
 
     with contextlib.redirect_stdout(io.StringIO()):
-        return viser.ViserServer(host=host, port=port, label="ctrlc camera viewer")
+        return viser.ViserServer(host=host, port=port, label=label)
+
+
+def server_url(host: str, port: int) -> str:
+    """The page of a server bound to ``host``:``port`` (a wildcard address: its loopback)."""
+    host = {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "[::1]"}.get(host, host)
+    host = f"[{host}]" if ":" in host and not host.startswith("[") else host
+    return f"http://{host}:{int(port)}/"
 
 
 def stop_server(server) -> None:
@@ -115,7 +122,25 @@ class _Worker:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-class CameraViewer:
+class ServedPage:
+    """What an object owning a viser ``server`` bound to ``host`` tells about it."""
+
+    server: object
+    host: str
+
+    @property
+    def port(self) -> int:
+        return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        return server_url(self.host, self.port)
+
+    def num_clients(self) -> int:
+        return len(self.server.get_clients())
+
+
+class CameraViewer(ServedPage):
     """The viewer. ``source`` is a ``view_sources`` source already loaded, or a ``SourceRequest``
     (default: the synthetic scene of seed 0); ``request`` fills the source panel's fields for a
     loaded source. ``calibrator`` is anything with ``calibrate(image) -> Calibration`` (default:
@@ -165,19 +190,6 @@ class CameraViewer:
             self._worker.submit(lambda: self._use_source(source))
 
     # -- server ------------------------------------------------------------------------------
-
-    @property
-    def port(self) -> int:
-        return int(self.server.get_port())
-
-    @property
-    def url(self) -> str:
-        host = {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "[::1]"}.get(self.host, self.host)
-        host = f"[{host}]" if ":" in host and not host.startswith("[") else host
-        return f"http://{host}:{self.port}/"
-
-    def num_clients(self) -> int:
-        return len(self.server.get_clients())
 
     def stop(self) -> None:
         self._worker.stop()
