@@ -476,6 +476,7 @@ def add_train(sub) -> None:
 def run_train(args) -> int:
     import os
 
+    from ctrlc_core.data.dataset import SampleError
     from ctrlc_core.train import RECIPES, NonFiniteLossError, TrainError, apply_overrides, load_resume_config, resume_path, train
 
     from apps import train_views
@@ -525,6 +526,9 @@ def run_train(args) -> int:
     except NonFiniteLossError as err:
         say(f"ctrlc train: stopped: {err}")
         return 1
+    except SampleError as err:  # a training source gave nothing usable, draw after draw
+        say(f"ctrlc train: stopped: {err} (the last checkpoint is kept)")
+        return EXIT_BAD_INPUT
     finally:
         if views is not None and result is None:  # an error: close the views, never hold
             views.finish(hold=False)

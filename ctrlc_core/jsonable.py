@@ -1,7 +1,9 @@
-"""JSON-ready values: numpy / torch scalars and arrays -> Python, non-finite floats -> None."""
+"""JSON-ready values: numpy / torch scalars and arrays -> Python, non-finite floats -> None; JSON
+Lines files read back (the training log)."""
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from os import PathLike
@@ -28,3 +30,17 @@ def json_ready(x):
     if hasattr(x, "item"):  # numpy / torch scalars
         return json_ready(x.item())
     return x
+
+
+def read_jsonl(path: str | PathLike) -> list[dict]:
+    """The objects of a JSON Lines file, in order; blank lines and a line that does not parse (the
+    torn last line of a process killed mid-write) are left out. Raises OSError."""
+    rows = []
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            if line.strip():
+                try:
+                    rows.append(json.loads(line))
+                except json.JSONDecodeError:
+                    continue
+    return rows

@@ -34,7 +34,7 @@ import numpy as np
 from . import camera
 from . import metrics as M
 from .calibration import Calibration, calibration_from_geometry
-from .jsonable import json_ready
+from .jsonable import json_ready, read_jsonl
 
 FOLDER = "previews"
 SAMPLES = "samples.npz"
@@ -157,14 +157,7 @@ def load_evals(run_dir) -> list:
 
 def read_log(run_dir) -> list[dict]:
     """The rows of ``RUN_DIR/log.jsonl`` (a torn last line is left out)."""
-    path = Path(run_dir) / "log.jsonl"
-    rows = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return rows
+    return read_jsonl(Path(run_dir) / "log.jsonl")
 
 
 def step_infos(rows: list[dict]) -> list:

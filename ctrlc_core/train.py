@@ -65,7 +65,7 @@ from .data.formats import DatasetFormatError
 from .data.sources import (EpochSampler, MixedDataset, RecordSource, SourceError, SourceOptions, make_source,
                            parse_source)
 from .evaluate import evaluate_predictions
-from .jsonable import json_ready
+from .jsonable import json_ready, read_jsonl
 from .losses import CTRLCCriterion, LossWeights
 from .model import CTRLC, ModelConfig, build_model, get_config
 from .model.checkpoint import save_checkpoint
@@ -816,11 +816,7 @@ def summarize_log(path: str | os.PathLike) -> dict:
     without ``val/``), ``last_val``, ``evals``, ``notes`` (each ``note`` message once, e.g. the
     backbone's init) and ``stop`` (the reason of the last ``stop`` row, None if the log just ends).
     Raises OSError / ValueError for an unreadable log."""
-    rows = []
-    with open(path) as fh:
-        for line in fh:
-            if line.strip():
-                rows.append(json.loads(line))
+    rows = read_jsonl(path)  # a torn last line (a run killed mid-write) is left out
     if not rows:
         raise ValueError(f"{path}: empty log")
     start = next((r for r in rows if r.get("kind") == "start"), None)
@@ -1009,8 +1005,15 @@ class Trainer:
             raise TrainError(f"--resume {path}: not a readable checkpoint ({type(err).__name__})") from None
         if "optimizer" not in ckpt:
             raise TrainError(f"--resume {path}: not a training checkpoint (no optimizer state)")
+        saved = ckpt.get("train_config") or {}
+        for key in ("epoch_size", "batch_size"):  # the position in the data and the schedule depends on them
+            if key in saved and saved[key] != getattr(self.cfg, key):
+                raise TrainError(f"--resume {path}: {key} {getattr(self.cfg, key)} differs from the run's {saved[key]}; "
+                                 "a resumed run keeps it (start a new run to change it)")
         self.model.load_state_dict(ckpt["model"], strict=True)
         self.optimizer.load_state_dict(ckpt["optimizer"])
+        for group in self.optimizer.param_groups:  # the saved groups carry the old run's value
+            group["weight_decay"] = self.cfg.weight_decay
         # the schedule itself (lr, drops, warm-up) comes from THIS run's config, so that a resume
         # can change it (--lr-drop, --epochs); only the position in it is restored
         sched = {k: v for k, v in ckpt["scheduler"].items() if k != "base_lrs"}

@@ -99,3 +99,32 @@ def test_epoch_sampler_shares_and_skip():
     assert {e for e, _ in epoch3} == {3} and [i for _, i in epoch3] != [i for _, i in full]
     s.set_epoch(3, skip=4)
     assert list(s) == epoch3[4:] and len(s) == 6
+
+
+class _ListLike:
+    """A finite source of 4 records, the first unreadable (a missing file), cycled as a list is."""
+
+    finite, name = True, "list:stub"
+
+    def __init__(self, tmp_path):
+        from ctrlc_core import evaluate as E
+
+        scenes = [render_scene(s, 96, 72) for s in range(3)]
+        good = [E.record_from_camera(f"r{i + 1}", sc.camera, image=sc.image) for i, sc in enumerate(scenes)]
+        bad = E.record_from_camera("r0", scenes[0].camera)
+        bad.image_path = tmp_path / "missing.png"
+        self.records = [bad, *good]
+
+    def train_record(self, epoch, draw):
+        return self.records[draw % len(self.records)]
+
+
+def test_a_list_retry_takes_the_next_record(tmp_path):
+    # epoch_size 8 is a multiple of the list's 4 records: draw j + k * epoch_size would be r0 every time
+    src = _ListLike(tmp_path)
+    ds = S.MixedDataset([src], [1.0], 8, OPT, seed=0)
+    src_idx, draw = ds.plan(0)
+    index = int(np.flatnonzero(draw % 4 == 0)[0])  # the sample that draws the unreadable r0
+    with pytest.warns(UserWarning, match="skipped r0"):
+        sample = ds[(0, index)]
+    assert sample["sample_id"] == "r1"  # the next record of the list

@@ -344,3 +344,25 @@ def test_cli_train_bad_input_is_one_line(tmp_path, capsys, reference):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) >= 4 and all(line.startswith("ctrlc train: ") for line in err[-4:])
     assert "already holds a run" in err[-2] and "Traceback" not in "".join(err)
+
+
+def test_summarize_log_leaves_out_a_torn_last_line(reference, tmp_path):
+    ref_out, _, _ = reference
+    whole = T.summarize_log(ref_out / "log.jsonl")
+    torn = tmp_path / "log.jsonl"
+    text = (ref_out / "log.jsonl").read_text()
+    torn.write_text(text + '{"kind": "train", "step": 9, "lo')  # killed mid-write
+    assert T.summarize_log(torn) == whole
+    rows = [json.loads(x) for x in text.splitlines()]
+    assert whole["steps"] == max(r["step"] for r in rows if "step" in r) == 8
+
+
+def test_resume_refuses_another_epoch_size(reference, tmp_path):
+    import shutil
+
+    ref_out, _, _ = reference
+    out = tmp_path / "other"
+    shutil.copytree(ref_out, out)
+    cfg = T.apply_overrides(T.load_resume_config(out), [f"out={out}", "epochs=3", "epoch_size=12"])
+    with pytest.raises(T.TrainError, match="epoch_size 12 differs from the run's 8"):
+        T.train(cfg, resume=out, echo=None)

@@ -282,7 +282,9 @@ class MixedDataset(Dataset):
         s, j = int(src[index]), int(draw[index])
         source, err = self.sources[s], None
         for k in range(self.retries):
-            rec = source.train_record(epoch, j + k * self.epoch_size)
+            # a retry: an infinite source draws a fresh camera / scene, a finite list the next record
+            # of this epoch's order (j + k * epoch_size could land on the same record again)
+            rec = source.train_record(epoch, j + k if source.finite else j + k * self.epoch_size)
             try:
                 sample = self.data.load_record(rec, np.random.default_rng(_seed(self.seed, _LINES, epoch, index, k)), index)
             except (SampleError, DatasetFormatError) as e:
