@@ -320,16 +320,7 @@ class EpochSampler(Sampler):
         return ((self.epoch, i) for i in itertools.islice(iter(self.sampler), self.skip, None))
 
 
-def validation_records(sources: list, n_per_source: int) -> list[ImageRecord]:
-    """The fixed validation records: ``n_per_source`` from each source (held-out panoramas,
-    reserved synthetic seeds, the first records of a list)."""
-    out = []
-    for source in sources:
-        out.extend(source.val_records(n_per_source))
-    return out
-
-
 __all__ = [
     "EpochSampler", "MixedDataset", "PanoramaSource", "RecordSource", "SOURCE_KINDS", "SourceError", "SourceOptions", "SourceSpec",
-    "SyntheticSource", "make_source", "parse_source", "validation_records",
+    "SyntheticSource", "make_source", "parse_source",
 ]
