@@ -63,7 +63,7 @@ class LiveQueue:
                 self._items.popleft()
                 self.dropped += 1
             self._items.append(item)
-            self._cond.notify()
+            self._cond.notify_all()  # the consumer, wait_idle and waiting puts share it
         return True
 
     def pending(self) -> int:
