@@ -11,7 +11,8 @@ Clicking a sample's frustum picks it too. Images are shared with the engine, nev
 Threads: the engine calls ``on_step`` / ``on_eval`` in the training thread; they put cheap copies
 on a :class:`~ctrlc_viz.live_queue.LiveQueue` and return. The queue's thread redraws (each
 ``CameraScene.update`` is one ``server.atomic()`` block). GUI callbacks run in viser's threads
-and only read the latest evaluation, which sits behind ``self._lock``.
+and redraw too: ``self._lock`` (re-entrant) is held around every redraw (``_draw``, ``_show``)
+and every change of the view's state, so the two never interleave.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ class ViserTrainView(ServedPage):
         self.server = start_server(host, port, label=title)
         setup_world(self.server)
         self._aim(MAX_SAMPLES)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # the queue thread and viser's callback threads redraw
         self._latest = None  # the last EvalInfo with samples
         self._selected = 0
         self.scenes: list[CameraScene] = []
@@ -105,18 +106,18 @@ class ViserTrainView(ServedPage):
         with self._lock:
             self._history = (self._history + [info])[-HISTORY:]
             last = len(self._history) - 1
-        self.step = max(self.step, info.step)
-        self.counter.content = self._counter(f"step {self.step}")
-        self._quiet += 1
-        try:
-            self.history.max = max(1, last)
-            self.history.disabled = last < 1
-            if self.follow.value:
-                self.history.value = last
-        finally:
-            self._quiet -= 1
-        if self.follow.value or self._latest is None:
-            self._draw(info)
+            self.step = max(self.step, info.step)
+            self.counter.content = self._counter(f"step {self.step}")
+            self._quiet += 1
+            try:
+                self.history.max = max(1, last)
+                self.history.disabled = last < 1
+                if self.follow.value:
+                    self.history.value = last
+            finally:
+                self._quiet -= 1
+            if self.follow.value or self._latest is None:
+                self._draw(info)
 
     def _aim(self, n: int) -> None:
         """Where a new page's camera starts: behind and above the middle of a row of n pairs."""
@@ -128,17 +129,21 @@ class ViserTrainView(ServedPage):
         return text + (f" · {self.dropped} updates dropped (the view fell behind)" if self.dropped else "")
 
     def _history_moved(self) -> None:
-        if self._quiet:
-            return
         with self._lock:
+            if self._quiet:
+                return
             k = min(int(self.history.value), len(self._history) - 1)
             info = self._history[k] if k >= 0 else None
-        if info is not None:
-            self.follow.value = k == len(self._history) - 1 and self.follow.value
-            self._draw(info)
+            if info is not None:
+                self.follow.value = k == len(self._history) - 1 and self.follow.value
+                self._draw(info)
 
     def _draw(self, info) -> None:
         """Show one evaluation: every sample's camera pair, the errors, the picked image."""
+        with self._lock:
+            self._draw_locked(info)
+
+    def _draw_locked(self, info) -> None:
         for k in range(len(self.scenes), len(info.samples)):
             scene = CameraScene(self.server, f"/samples/{k}", offset=(k * ROW_SPACING, 0.0, 0.0))
             for nodes in scene.nodes.values():
@@ -146,9 +151,8 @@ class ViserTrainView(ServedPage):
             self.scenes.append(scene)
         for scene, s in zip(self.scenes, info.samples):
             scene.update(s.calibration, s.camera, s.image)
-        with self._lock:
-            first = self._latest is None
-            self._latest = info
+        first = self._latest is None
+        self._latest = info
         kind = "validation pass" if info.full else "preview"
         self.title.content = f"**{kind} at step {info.step}** (epoch {info.epoch}), {len(info.samples)} samples"
         self.errors.content = errors_table(info.samples)
@@ -166,19 +170,19 @@ class ViserTrainView(ServedPage):
         """Show sample ``k``'s image with both horizons (and pick it in the dropdown)."""
         with self._lock:
             self._selected = int(k)
-        if str(k) != self.picker.value and str(k) in self.picker.options:
-            self.picker.value = str(k)
-        self._show(k)
+            if str(k) != self.picker.value and str(k) in self.picker.options:
+                self.picker.value = str(k)
+            self._show(k)
 
     def _show(self, k: int) -> None:
         with self._lock:
             info = self._latest
-        if info is None or not 0 <= k < len(info.samples):
-            return
-        s = info.samples[k]
-        image = s.image if s.image is not None else np.zeros((s.height, s.width, 3), np.uint8)
-        self.image.set(camera_pair_overlay(image, as_camera(s.calibration), s.camera))
-        self.caption.content = f"sample {k}: `{s.sample_id}`"
+            if info is None or not 0 <= k < len(info.samples):
+                return
+            s = info.samples[k]
+            image = s.image if s.image is not None else np.zeros((s.height, s.width, 3), np.uint8)
+            self.image.set(camera_pair_overlay(image, as_camera(s.calibration), s.camera))
+            self.caption.content = f"sample {k}: `{s.sample_id}`"
 
     def wait_idle(self, timeout: float = 60.0) -> bool:
         return self.queue.wait_idle(timeout)
