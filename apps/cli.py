@@ -527,10 +527,10 @@ def run_train(args) -> int:
         return 1
     finally:
         if views is not None and result is None:  # an error: close the views, never hold
-            views.finish(hold=False)
+            views.close()
     code = _train_summary(result, say)
-    if views is not None:
-        views.finish(hold=args.hold and result.status != "interrupted")
+    if views is not None:  # interrupted: close without holding; done: hold if asked (--hold, --serve)
+        views.close() if result.status == "interrupted" else views.finish(hold=args.hold)
     return code
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 from ctrlc_viz import rerun_sinks
@@ -43,31 +44,38 @@ def wants_views(args) -> bool:
 
 
 class Views:
-    """The views of one run: ``hooks`` for ``train``; ``finish(hold)`` drains them, reports drops,
-    then (``hold`` or a live ``--serve``) keeps them open until Ctrl-C."""
+    """The views of one run: ``hooks`` for ``train``. After a successful run ``finish(hold)``
+    drains them, reports drops, then (``hold``, or a live ``--serve``) keeps them open until
+    Ctrl-C; after an error or an interrupted run ``close()`` drains and closes them, never holding.
+    Either way the ``--serve`` server is stopped."""
 
     def __init__(self, args, num_samples: int, default_save: Path, out=None):
         self.args, self.out = args, out or sys.stderr
         out = self.out
         self.rerun = self.viser = self.sink = None
-        if args.rerun:
-            from ctrlc_viz import blueprints
-            from ctrlc_viz.rerun_train import RerunTrainView
+        self._created = None  # the .rrd this run created (removed again when nothing reached it)
+        self._logged = 0  # updates the rerun view got
+        try:
+            if args.rerun:
+                from ctrlc_viz import blueprints
+                from ctrlc_viz.rerun_train import RerunTrainView
 
-            self.sink = rerun_sinks.setup(args, APP_ID, blueprints.training_blueprint(num_samples), default_save, live=True)
-            self.rerun = RerunTrainView(maxsize=args.view_queue)
-            where = {"serve": f"serving on 127.0.0.1 only, live: open {self.sink.viewer.url}" if self.sink.viewer else "",
-                     "save": f"recording to {self.sink.path}", "connect": f"streaming to {args.url or 'the viewer'}"}
-            print(f"rerun view: {where.get(self.sink.kind, self.sink.kind)}", file=out, flush=True)
-        if args.viser:
-            from ctrlc_viz.viser_train import ViserTrainView
+                path = rerun_sinks.sink_path(args, default_save)
+                created = path if path is not None and not path.exists() else None
+                self.sink = rerun_sinks.setup(args, APP_ID, blueprints.training_blueprint(num_samples), default_save, live=True)
+                self._created = created
+                self.rerun = RerunTrainView(maxsize=args.view_queue)
+                where = {"serve": f"serving on 127.0.0.1 only, live: open {self.sink.viewer.url}" if self.sink.viewer else "",
+                         "save": f"recording to {self.sink.path}", "connect": f"streaming to {args.url or 'the viewer'}"}
+                print(f"rerun view: {where.get(self.sink.kind, self.sink.kind)}", file=out, flush=True)
+            if args.viser:
+                from ctrlc_viz.viser_train import ViserTrainView
 
-            try:
                 self.viser = ViserTrainView(host=args.host, port=args.viser_port, maxsize=args.view_queue)
-            except BaseException:
-                self.close_rerun()
-                raise
-            print(f"viser view: open {self.viser.url}", file=out, flush=True)
+                print(f"viser view: open {self.viser.url}", file=out, flush=True)
+        except BaseException:
+            self.close(report=False)
+            raise
 
     @property
     def hooks(self) -> list:
@@ -75,27 +83,42 @@ class Views:
 
     def close_rerun(self) -> None:
         if self.rerun is not None:
-            self.rerun.close()
-            self._report("rerun", self.rerun)
-            self.rerun = None
+            rerun, self.rerun = self.rerun, None
+            rerun.close()
+            self._report("rerun", rerun)
+            self._logged += rerun.queue.handled + rerun.dropped
 
     def _report(self, name: str, view) -> None:
         if view.dropped:
             print(f"{name} view: {view.dropped} updates dropped (the view fell behind)", file=self.out)
 
     def finish(self, hold: bool) -> int:
+        """After a successful run: drain, then hold (``hold``, or ``--serve``) until Ctrl-C."""
+        return self._end(hold=hold, serve=True)
+
+    def close(self, report: bool = True) -> int:
+        """After an error or an interrupted run: drain and close everything, never hold."""
+        return self._end(hold=False, serve=False, report=report)
+
+    def _end(self, hold: bool, serve: bool, report: bool = True) -> int:
         code = 0
-        rerun_closed = self.rerun is not None
-        self.close_rerun()
-        if self.viser is not None:
-            self.viser.wait_idle(30)
         try:
-            if rerun_closed and self.sink is not None:
-                serving = self.sink.kind == "serve"
-                if serving and self.viser is not None:
-                    print(f"viser view: still at {self.viser.url}", file=self.out, flush=True)
-                code = rerun_sinks.finish(self.sink, self.args, out=self.out)  # --serve: until Ctrl-C
-                hold = hold and not serving
+            self.close_rerun()
+            if self.viser is not None:
+                self.viser.wait_idle(30)
+            if self.sink is not None:
+                if not serve and self._created is not None and not self._logged:
+                    rr_disconnect()  # nothing was logged (e.g. the run folder was refused): no stray .rrd
+                    self._created.unlink(missing_ok=True)
+                elif self.sink.kind == "serve" and not serve:
+                    rr_disconnect()
+                    if report:
+                        print(f"rerun view: wrote {self.sink.path}", file=self.out, flush=True)
+                else:
+                    if self.sink.kind == "serve" and self.viser is not None:
+                        print(f"viser view: still at {self.viser.url}", file=self.out, flush=True)
+                    code = rerun_sinks.finish(self.sink, self.args, out=self.out)  # --serve: until Ctrl-C
+                    hold = hold and self.sink.kind != "serve"
             if hold and self.viser is not None:
                 print(f"viser view: still at {self.viser.url} (Ctrl-C stops)", file=self.out, flush=True)
                 try:
@@ -104,11 +127,22 @@ class Views:
                 except KeyboardInterrupt:
                     pass
         finally:
-            if self.viser is not None:
-                self.viser.close()
-                self._report("viser", self.viser)
-                self.viser = None
+            sink, self.sink = self.sink, None
+            try:
+                if sink is not None and sink.viewer is not None:
+                    sink.viewer.close()  # never leave the rerun server behind
+            finally:
+                if self.viser is not None:
+                    viser, self.viser = self.viser, None
+                    viser.close()
+                    self._report("viser", viser)
         return code
+
+
+def rr_disconnect() -> None:
+    import rerun as rr
+
+    rr.disconnect()  # flushes and finishes the file
 
 
 def open_views(args, cfg) -> Views:
@@ -137,7 +171,7 @@ def run_replay(args, say) -> int:
     run_dir = Path(args.replay)
     try:
         calls = preview_store.replay(run_dir)
-    except (FileNotFoundError, OSError, ValueError, KeyError) as err:
+    except (FileNotFoundError, OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
         say(f"ctrlc train: --replay {run_dir}: {err}")
         return 2
     n = max((len(p.samples) for name, p in calls if name == "on_eval"), default=0)
@@ -156,5 +190,9 @@ def run_replay(args, say) -> int:
                 getattr(hook, name)(payload)
         say(f"ctrlc train: replayed {run_dir}: {steps} logged steps, {evals} evaluations with previews")
     except KeyboardInterrupt:
-        pass
+        views.close()
+        return 130
+    except BaseException:
+        views.close()
+        raise
     return views.finish(hold=args.viser or args.hold)

@@ -107,8 +107,12 @@ def setup(args: argparse.Namespace, application_id: str, blueprint, default_save
         path = Path(args.save or default_save)
         _touch(path)
         viewer = LoopbackViewer(None, grpc_port=args.port, web_port=args.web_viewer_port).start()
-        rec = new_recording(application_id)
-        rec.set_sinks(rr.GrpcSink(viewer.grpc_url), rr.FileSink(str(path)), default_blueprint=blueprint)
+        try:
+            rec = new_recording(application_id)
+            rec.set_sinks(rr.GrpcSink(viewer.grpc_url), rr.FileSink(str(path)), default_blueprint=blueprint)
+        except BaseException:
+            viewer.close()  # never leave the server running
+            raise
         return Sink("serve", path, viewer=viewer)
     rec = new_recording(application_id)
     if args.stdout:
