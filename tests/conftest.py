@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def sigint_default() -> None:
+    """``preexec_fn`` of a child that a test stops with SIGINT: a shell that runs the tests in the
+    background without job control starts them with SIGINT ignored, which a child inherits (and
+    Python then installs no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def shared_data_dir() -> Path:

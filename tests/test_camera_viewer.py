@@ -23,6 +23,7 @@ from ctrlc_core.imageio import LoadedImage
 from ctrlc_viz import colors, viser_scene
 from ctrlc_viz.camera_viewer import CameraViewer, start_server, stop_server
 from ctrlc_viz.viser_gui import SourceRequest
+from conftest import sigint_default
 
 REPO = Path(__file__).resolve().parents[1]
 W, H = 640, 480
@@ -426,7 +427,7 @@ def test_ctrl_c_stops_cleanly():
     import urllib.request
 
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "apps.camera_viewer", "--port", "0", "--exit-after", "300"], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, "-m", "apps.camera_viewer", "--port", "0", "--exit-after", "300"], cwd=REPO, preexec_fn=sigint_default,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         url = None

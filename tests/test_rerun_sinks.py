@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from apps import label_stepper
-from conftest import REPO
+from conftest import REPO, sigint_default
 from ctrlc_viz.rerun_sinks import LoopbackViewer
 
 
@@ -59,7 +59,7 @@ def test_serve_flag_prints_a_loopback_url_and_stops_on_ctrl_c(tmp_path):
     env = {**os.environ, "RERUN_ANALYTICS": "off", "PYTHONPATH": str(REPO)}
     cmd = [sys.executable, "-m", "apps.label_stepper", "--synthetic", "3", "--size", "160x120", "--serve",
            "--port", "0", "--web-viewer-port", "0", "--save", str(tmp_path / "served.rrd")]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, cwd=REPO, preexec_fn=sigint_default, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     url, lines = None, []
     try:
         start = time.monotonic()

@@ -27,6 +27,7 @@ from ctrlc_core.losses import CTRLCCriterion
 from ctrlc_core.model import build_model
 from ctrlc_core.model.checkpoint import load_model
 from ctrlc_core.model.official import read_checkpoint
+from conftest import sigint_default
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # 4 steps per epoch, 2 epochs; a periodic checkpoint mid-epoch 0 (step 3) and at step 6.
@@ -285,7 +286,7 @@ def test_ctrl_c_saves_a_loadable_checkpoint(tmp_path):
     flags = ["--epochs", "100", "--checkpoint-every", "0", "--preview-every", "0", "--val-size", "0"]  # one flag per field
     mine = {f.lstrip("-").replace("-", "_") for f in flags[::2]}
     args = [f"--set={s}" for s in TINY if s.split("=")[0] not in mine] + ["--out", str(out), *flags]
-    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "train", *args], env=_env(), cwd=REPO,
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "train", *args], env=_env(), cwd=REPO, preexec_fn=sigint_default,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     log = out / "log.jsonl"
     deadline = time.monotonic() + 300
