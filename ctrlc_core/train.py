@@ -21,7 +21,10 @@ on every decoder layer. Around it:
   ``batch_size / N``, so a recipe means the same on 1 or N devices. Only rank 0 writes the log,
   the checkpoints and runs validation and the hooks.
 * Precision: ``bf16`` runs the forward under ``torch.autocast(device, torch.bfloat16)`` on CPU
-  and CUDA; the losses are float32 (``losses.py``), the weights and the optimizer float32.
+  and CUDA; the losses are float32 (``losses.py``), the weights and the optimizer float32. Where
+  the device has no bf16 kernels (``precision.bf16_support``: an AVX2-only CPU, where autocast
+  would be emulated about 100x slower) the run trains in fp32 and the log says so
+  (``Trainer.precision``, the "start" record's ``precision``).
 * Checkpoints (``<out>/last.pth``, ``<out>/best.pth``): ``model.checkpoint.save_checkpoint``
   (atomic: a temporary file, then a rename), readable by ``load_model`` (``ctrlc calibrate
   --checkpoint``); ``last.pth`` also holds the optimizer, scheduler, every rank's RNG states
@@ -70,6 +73,7 @@ from .losses import CTRLCCriterion, LossWeights
 from .model import CTRLC, ModelConfig, build_model, get_config
 from .model.checkpoint import save_checkpoint
 from .model.official import read_checkpoint
+from .precision import resolve_precision
 from .preview_store import PreviewWriter, preview_calibration
 
 PRECISIONS = ("fp32", "bf16")
@@ -656,16 +660,18 @@ def _calibration(layers: dict, layer: int, sample: dict) -> Calibration:
 
 @torch.no_grad()
 def validate_model(model: CTRLC, val: _ValSet, cfg: TrainConfig, device: torch.device, criterion: CTRLCCriterion,
-                   limit: int | None = None) -> tuple[dict, list]:
-    """Run ``model`` (eval mode, no grad) over the validation samples (the first ``limit``) ->
-    (flat metrics of :class:`EvalInfo`, per-sample per-layer arrays)."""
+                   limit: int | None = None, precision: str | None = None) -> tuple[dict, list]:
+    """Run ``model`` (eval mode, no grad) over the validation samples (the first ``limit``) in
+    ``precision`` (default ``cfg.precision``) -> (flat metrics of :class:`EvalInfo`, per-sample
+    per-layer arrays)."""
+    precision = precision or cfg.precision
     was_training = model.training
     model.eval()
     per_sample, losses = [], []
     try:
         for _, batch in val.batches(max(1, cfg.batch_size), limit):
             batch = _to_device(batch, device)
-            out = _forward(model, batch, cfg.precision, device)
+            out = _forward(model, batch, precision, device)
             total, terms = criterion(out, batch)
             n = len(batch["sample_id"])
             losses.append((n, float(total), {k: float(v) for k, v in terms.items() if k in TERM_NAMES}))
@@ -954,6 +960,7 @@ class Trainer:
         self.previews = PreviewWriter(self.out) if self.main and cfg.save_previews else None
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
+        self.precision, precision_note = resolve_precision(cfg.precision, ddp.device.type)  # fp32 without bf16 kernels
 
         self.data = build_data(cfg, ddp.rank, ddp.world)
         self.sources, self.dataset, self.sampler, self.loader = (self.data.sources, self.data.dataset, self.data.sampler,
@@ -986,12 +993,15 @@ class Trainer:
             self._restore(resume_path(resume))
         if self.main:
             self.log.note(note)
+            if precision_note:
+                self.log.note(precision_note)
             for s, count in zip(self.sources, self.dataset.counts()):
                 self.log.note(f"data: {count} per epoch from {s.describe()}")
         self.val = build_val_set(cfg, self.sources, self.val_lists, self.log) if self.main else None
         if self.main:
             self.log.note(f"validation: {len(self.val.samples)} samples" if self.val.samples else "validation: none (val_size=0 or no held-out source)")
-            info = dict(config=cfg.to_dict(), world_size=ddp.world, device=str(ddp.device), torch=torch.__version__,
+            info = dict(config=cfg.to_dict(), world_size=ddp.world, device=str(ddp.device), precision=self.precision,
+                        torch=torch.__version__,
                         steps_per_epoch=self.steps_per_epoch, epoch_size=epoch_size, resumed_from=str(resume) if resume else None)
             (self.out / "config.json").write_text(json.dumps(json_ready(info), indent=2, allow_nan=False) + "\n")
             self.log.write("start", **info, step=self.step, epoch=self.epoch)
@@ -1055,7 +1065,8 @@ class Trainer:
         """Rank 0 validates (all samples or the previews); the other ranks wait."""
         if self.main and self.val.samples:
             limit = None if full else max(1, self.cfg.preview_samples)
-            metrics, per_sample = validate_model(self.model, self.val, self.cfg, self.ddp.device, self.criterion, limit)
+            metrics, per_sample = validate_model(self.model, self.val, self.cfg, self.ddp.device, self.criterion, limit,
+                                                 precision=self.precision)
             if full:
                 self.metrics = metrics
                 self.log.write("eval", step=self.step, epoch=self.epoch, **{f"val/{k}": v for k, v in metrics.items()})
@@ -1096,7 +1107,7 @@ class Trainer:
         gradient norm raises :class:`NonFiniteLossError` before the weights change."""
         cfg = self.cfg
         batch = _to_device(batch, self.ddp.device)
-        out = _forward(self.net, batch, cfg.precision, self.ddp.device)
+        out = _forward(self.net, batch, self.precision, self.ddp.device)
         total, terms = self.criterion(out, batch)
         total = total + 0.0 * sum(v.float().sum() for v in out.layers.values())  # every head in the graph (DDP)
         stats = self._stats(total, terms, [float(not torch.isfinite(total)), *flags])

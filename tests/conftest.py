@@ -18,6 +18,19 @@ def sigint_default() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def bf16_missing_reason() -> str | None:
+    """Why this machine cannot run the bf16 fast path (``precision.bf16_support``), or None."""
+    from ctrlc_core.precision import bf16_support
+
+    support = bf16_support("cpu")
+    return None if support.ok else support.reason
+
+
+# bf16 NUMERIC tests (what bfloat16 computes) need the hardware; the fallback is tested everywhere.
+requires_bf16 = pytest.mark.skipif(bf16_missing_reason() is not None,
+                                   reason=f"no bf16 on this CPU: {bf16_missing_reason()}")
+
+
 def shared_data_dir() -> Path:
     """``$CTRLC_SHARED_DATA`` or ``<repo>/../shared/data``."""
     return Path(os.environ.get("CTRLC_SHARED_DATA", REPO.parent / "shared" / "data"))

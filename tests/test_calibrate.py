@@ -23,6 +23,8 @@ from ctrlc_core.fastpath import FusedResNetBody, prepare_for_inference
 from ctrlc_core.model import CTRLC, get_config
 from ctrlc_core.model.backbone import FrozenBatchNorm2d
 
+from conftest import requires_bf16
+
 REQUIRED = ("image", "width", "height", "pitch_deg", "roll_deg", "vfov_deg", "focal_px", "horizon_px",
             "zenith_vp_px", "method", "checkpoint")
 
@@ -90,6 +92,7 @@ def test_fp32_fast_network_equals_original(tiny_model, channels_last, padded):
         assert torch.allclose(fast(x, lines, mask).hl, ref.hl, atol=2e-5)
 
 
+@requires_bf16
 def test_bf16_fast_network_outputs_float32_and_stays_close(tiny_model):
     fast = prepare_for_inference(tiny_model, "bf16")
     assert fast.backbone[0].body.body.conv1.weight.dtype == torch.bfloat16
@@ -127,6 +130,7 @@ def test_prepacked_convolution_weights_are_reused_per_input_shape(tiny_model):
     assert len(body._packed) <= body.max_shapes
 
 
+@requires_bf16
 def test_bf16_network_keeps_projections_float32_and_products_bfloat16(tiny_model):
     from ctrlc_core.fastpath import Bf16FFNDecoderLayer, Bf16FFNEncoderLayer, Bf16ProductAttention
 
@@ -140,6 +144,7 @@ def test_bf16_network_keeps_projections_float32_and_products_bfloat16(tiny_model
     assert fast.input_line_proj.weight.dtype == torch.float32
 
 
+@requires_bf16
 def test_bf16_product_attention_matches_float32_and_respects_padding():
     from ctrlc_core.fastpath import Bf16ProductAttention
     from ctrlc_core.model.transformer import MultiheadAttention
@@ -165,6 +170,7 @@ def test_bf16_product_attention_matches_float32_and_respects_padding():
         assert torch.allclose(fast(q, kv, kv, pad, need_weights=True)[1], ref(q, kv, kv, pad, need_weights=True)[1])
 
 
+@requires_bf16
 def test_mixed_precision_keeps_the_transformer_float32_and_is_closer_than_bf16(tiny_model):
     from ctrlc_core.fastpath import Float32Transformer
 
@@ -298,6 +304,7 @@ def test_batch_equals_singles(calibrator, scene):
     assert calibrator.calibrate_batch([]) == []
 
 
+@requires_bf16
 @pytest.mark.parametrize("precision", ["bf16", "mixed"])
 def test_fast_precisions_batch_equals_singles_with_padded_lines(tiny_model, scene, precision):
     sparse = np.full_like(scene.image, 128)  # 4 line slots used: the batch pads the other 508
@@ -313,6 +320,7 @@ def test_fast_precisions_batch_equals_singles_with_padded_lines(tiny_model, scen
         np.testing.assert_allclose(b.horizon_px, s.horizon_px, atol=1e-2)
 
 
+@requires_bf16
 def test_bf16_calibrator_runs(tiny_model, scene):
     cal = C.Calibrator(tiny_model, precision="bf16").calibrate(scene.image)
     assert cal.precision == "bf16"

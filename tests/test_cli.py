@@ -14,6 +14,8 @@ from ctrlc_core.model import checkpoint as CK
 from ctrlc_core.demo_scene import load_demo_scene
 from ctrlc_core.model import CTRLC, get_config
 
+from conftest import bf16_missing_reason
+
 REQUIRED = ("image", "width", "height", "pitch_deg", "roll_deg", "vfov_deg", "focal_px", "horizon_px",
             "zenith_vp_px", "method", "checkpoint")
 
@@ -69,7 +71,8 @@ def test_cli_json_to_stdout_glob_and_lines(files, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1
     rec = json.loads(lines[0])
-    assert rec["precision"] == "bf16" and len(rec["segments_px"]) == rec["num_lines"] == len(rec["vline_scores"])
+    ran = "fp32" if bf16_missing_reason() else "bf16"  # the precision that ran is what the JSON says
+    assert rec["precision"] == ran and len(rec["segments_px"]) == rec["num_lines"] == len(rec["vline_scores"])
 
 
 @pytest.mark.parametrize("batch", [1, 3])

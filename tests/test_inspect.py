@@ -15,6 +15,8 @@ from ctrlc_core.model.ctrlc import CTRLC, QUERY_NAMES
 from ctrlc_core.model.official import load_official_state_dict
 from ctrlc_core.preprocess import Prepared
 
+from conftest import requires_bf16
+
 WIDTH, HEIGHT = 640, 512  # the original size the fixture's images are declared to have
 
 
@@ -74,7 +76,7 @@ def test_calibrator_reproduces_the_official_outputs(tiny):
     assert abs(results[0].pitch_deg - results[1].pitch_deg) + abs(results[0].vfov_deg - results[1].vfov_deg) > 1e-3
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=requires_bf16)])
 def test_inspect_gives_every_layer_and_the_official_attention(tiny, precision):
     model, npz = tiny
     cal = Calibrator(model, precision=precision)

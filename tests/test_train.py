@@ -27,7 +27,7 @@ from ctrlc_core.losses import CTRLCCriterion
 from ctrlc_core.model import build_model
 from ctrlc_core.model.checkpoint import load_model
 from ctrlc_core.model.official import read_checkpoint
-from conftest import sigint_default
+from conftest import requires_bf16, sigint_default
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # 4 steps per epoch, 2 epochs; a periodic checkpoint mid-epoch 0 (step 3) and at step 6.
@@ -306,11 +306,31 @@ def test_ctrl_c_saves_a_loadable_checkpoint(tmp_path):
     assert T.load_resume_config(out).epochs == 100
 
 
+@requires_bf16
 def test_bf16_autocast_trains_on_cpu(tmp_path):
     r = T.train(tiny(tmp_path / "bf16", "precision=bf16", "max_steps=2", "val_size=0", "preview_every=0"), echo=None)
     assert r.status == "max_steps" and r.step == 2
     lines = [json.loads(x) for x in (tmp_path / "bf16" / "log.jsonl").read_text().splitlines()]
     assert all(np.isfinite(x["loss"]) for x in lines if x["kind"] == "train")
+    assert [x["precision"] for x in lines if x["kind"] == "start"] == ["bf16"]
+
+
+def test_bf16_without_bf16_kernels_trains_in_fp32_and_says_so(tmp_path, monkeypatch):
+    """The fallback on every machine: no bf16 kernels (forced) -> the same steps as an fp32 run."""
+    common = ("max_steps=2", "val_size=0", "preview_every=0")
+    monkeypatch.setenv("CTRLC_BF16", "off")
+    r = T.train(tiny(tmp_path / "fallback", "precision=bf16", *common), echo=None)
+    monkeypatch.delenv("CTRLC_BF16")
+    ref = T.train(tiny(tmp_path / "fp32", "precision=fp32", *common), echo=None)
+    assert r.status == ref.status == "max_steps"
+    log = [json.loads(x) for x in (tmp_path / "fallback" / "log.jsonl").read_text().splitlines()]
+    assert [x["precision"] for x in log if x["kind"] == "start"] == ["fp32"]
+    assert [x["config"]["precision"] for x in log if x["kind"] == "start"] == ["bf16"]  # what was asked stays recorded
+    notes = [x["message"] for x in log if x["kind"] == "note" and "bf16" in x["message"]]
+    assert len(notes) == 1 and "runs as fp32" in notes[0] and "\n" not in notes[0]
+    ref_log = [json.loads(x) for x in (tmp_path / "fp32" / "log.jsonl").read_text().splitlines()]
+    losses = [x["loss"] for x in log if x["kind"] == "train"]
+    assert losses == [x["loss"] for x in ref_log if x["kind"] == "train"]  # fp32 itself, step for step
 
 
 def test_backbone_weights_from_a_file_or_the_cache_never_downloaded(tmp_path, monkeypatch):
