@@ -65,8 +65,12 @@ def _overlay_path(folder: Path, image: str, used: set[str]) -> Path:
 
 
 def _human(cal) -> str:
-    status = cal.extras.get("classical_status")
-    note = f", {status}: see the JSON's classical_* fields" if status not in (None, "ok") else ""
+    status = cal.status
+    if "classical_status" in cal.extras:
+        note = f", {status}: see the JSON's classical_* fields" if status != "ok" else ""
+    else:
+        note = {"no_lines": ", no_lines: no segment found, the network's answer from the image alone",
+                "few_lines": ", few_lines: fewer than 3 segments"}.get(status, "")
     if "refinement" in cal.extras:
         note += ", refined" if cal.refined else ", network's answer kept: see the JSON's refinement messages"
     conf = f", confidence {cal.confidence:.2f}" if cal.confidence is not None else ""

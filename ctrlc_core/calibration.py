@@ -88,9 +88,10 @@ class Calibration:
 
     @property
     def status(self) -> str:
-        """``"ok"``, or the classical estimator's fallback status (``classical.Estimate.status``);
-        the network has none."""
-        return str(self.extras.get("classical_status", "ok"))
+        """``"ok"``, the classical estimator's fallback status (``classical.Estimate.status``) or,
+        for the network, its line status: ``"no_lines"`` (no segment: the answer comes from the
+        image alone) or ``"few_lines"`` (1-2 segments)."""
+        return str(self.extras.get("classical_status", self.extras.get("line_status", "ok")))
 
     def to_json_dict(self, include_lines: bool = False) -> dict:
         """A JSON-ready dict (finite floats or None, no numpy types).

@@ -125,7 +125,7 @@ def sample_lines(segments_px: np.ndarray, width: int, height: int, options: Prep
         if keep.sum() >= 2:
             rows = rows[keep]
     sampled, mask, pick = L.sample_segments(segs[rows], options.num_lines, seed=rng)
-    index = np.where(mask, rows[np.maximum(pick, 0)], -1).astype(np.int64)
+    index = np.where(mask, rows[np.maximum(pick, 0)], -1).astype(np.int64) if len(rows) else pick.astype(np.int64)
     return L.segments_to_lines(sampled).astype(np.float32), mask, index
 
 

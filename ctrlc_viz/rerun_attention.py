@@ -141,7 +141,7 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
     self_att = ins.attention["dec_self"][:, :, :nq].mean(1)  # (L, queries, T): the query rows, target by source
     for qi, q in enumerate(ins.query_names):
         v = np.stack([per_segment(ins, self_att[layer, qi, nq:], distinct) for layer in range(n_layers)])
-        RL.send_segment_colors(P.self_attention_path(q), np.stack([RL.colormap_rgb(x, 0.0, max(float(x.max()), 1e-12)) for x in v]), ticks)
+        RL.send_segment_colors(P.self_attention_path(q), np.stack([RL.colormap_rgb(x, 0.0, max(float(x.max(initial=0.0)), 1e-12)) for x in v]), ticks)
     for kind, key in (("vertical", "vline"), ("horizontal", "hline")):
         RL.send_segment_colors(P.score_path(kind), RL.colormap_rgb(ins.layers[key][:, distinct]), ticks)
 
