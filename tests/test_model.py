@@ -290,3 +290,30 @@ def test_pretrained_backbone_from_local_file(tmp_path):
         expect = torch.nn.Sequential(OrderedDict((n, getattr(ref, n)) for n in
                                                  ("conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4")))(x)
     assert mask is None and torch.allclose(feats, expect, atol=1e-5)
+
+
+@pytest.mark.parametrize("name,dilation", [("resnet18", False), ("resnet34", False), ("resnet50", False), ("resnet50", True)])
+def test_own_resnet_equals_torchvisions_on_the_same_weights(name, dilation):
+    """ctrlc_core.model.resnet (no torchvision import) against torchvision's ResNet itself: its
+    state dict loads strictly and the features agree to float32 rounding."""
+    from ctrlc_core.model.backbone import Backbone
+
+    kwargs = {"replace_stride_with_dilation": [False, False, True]} if dilation else {}
+    ref = getattr(torchvision.models, name)(weights=None, **kwargs).eval()
+    g = torch.Generator().manual_seed(0)
+    for m in ref.modules():  # batch norms that do something
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.normal_(0, 0.1, generator=g)
+            m.running_var.uniform_(0.5, 2.0, generator=g)
+            m.weight.data.uniform_(0.5, 1.5, generator=g)
+            m.bias.data.normal_(0, 0.1, generator=g)
+    ours = Backbone(name, dilation=dilation)
+    state = {k: v for k, v in ref.state_dict().items() if not k.startswith("fc.") and "num_batches_tracked" not in k}
+    ours.body.load_state_dict(state, strict=True)
+    assert set(ours.body.state_dict()) == set(state)
+    x = torch.randn(2, 3, 96, 128, generator=g)
+    with torch.no_grad():
+        want = torch.nn.Sequential(*list(ref.children())[:-2])(x)
+        got, _ = ours(x)
+    assert got.shape == want.shape
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-4 * want.abs().max().item())

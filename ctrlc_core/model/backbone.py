@@ -4,8 +4,9 @@ Reference: ``models/backbone.py`` of jwlee-vcl/CTRL-C (Apache-2.0, itself DETR's
 names reproduce the official state-dict keys: ``backbone.0.body.<torchvision resnet name>``;
 ``backbone.1`` is the (parameter-free) position embedding.
 
-Nothing is ever downloaded: torchvision models are built with ``weights=None``; ImageNet weights
-can be given as a local torchvision state-dict file (``pretrained_path``).
+The ResNet is ``resnet.ResNetBody`` (torchvision's network and names, without importing
+torchvision, whose import costs over a second). Nothing is ever downloaded; ImageNet weights can
+be given as a local torchvision state-dict file (``pretrained_path``).
 """
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ from os import PathLike
 
 import torch
 import torch.nn.functional as F
-import torchvision
 from torch import Tensor, nn
 
 from .position import PositionEmbeddingSine
+from .resnet import ResNetBody
 
 _CHANNELS = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}
 # torchvision ResNet children kept by the official IntermediateLayerGetter(return_layers={"layer4"}).
@@ -73,8 +74,7 @@ class Backbone(nn.Module):
         super().__init__()
         if name not in _CHANNELS:
             raise ValueError(f"unsupported backbone {name!r}")
-        kwargs = {"replace_stride_with_dilation": [False, False, True]} if dilation else {}
-        resnet = getattr(torchvision.models, name)(weights=None, norm_layer=FrozenBatchNorm2d, **kwargs)
+        resnet = ResNetBody(name, FrozenBatchNorm2d, dilate_layer4=dilation)
         self.body = nn.Sequential(OrderedDict((n, getattr(resnet, n)) for n in _BODY_NAMES))
         self.num_channels = _CHANNELS[name]
         if pretrained_path is not None:
