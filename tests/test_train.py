@@ -387,3 +387,11 @@ def test_resume_refuses_another_epoch_size(reference, tmp_path):
     cfg = T.apply_overrides(T.load_resume_config(out), [f"out={out}", "epochs=3", "epoch_size=12"])
     with pytest.raises(T.TrainError, match="epoch_size 12 differs from the run's 8"):
         T.train(cfg, resume=out, echo=None)
+
+
+def test_config_loss_defaults_are_the_criterions():
+    """train_config.py states the loss weights' defaults without importing torch: they must stay
+    those of losses.LossWeights."""
+    from ctrlc_core.losses import LossWeights
+
+    assert T.TrainConfig().loss_weights() == LossWeights()

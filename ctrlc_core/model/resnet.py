@@ -91,7 +91,9 @@ class ResNetBody(nn.Module):
         self.layer4 = self._layer(512, counts[3], stride=2, dilate=dilate_layer4)
         self.num_channels = 512 * block.expansion
         for m in self.modules():
-            if isinstance(m, nn.Conv2d):
+            # on the meta device (a checkpoint about to be loaded) there is nothing to draw, and
+            # normal_ there would import torch._dynamo (~1 s)
+            if isinstance(m, nn.Conv2d) and not m.weight.is_meta:
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
 
     def _layer(self, planes: int, blocks: int, stride: int = 1, dilate: bool = False) -> nn.Sequential:

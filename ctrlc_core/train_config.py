@@ -1,0 +1,237 @@
+"""What a training run depends on: :class:`TrainConfig`, the recipes (:data:`RECIPES`) and
+``KEY=VALUE`` overrides (:func:`apply_overrides`). Plain Python: ``ctrlc train --help`` builds its
+flags from these fields without importing torch; the engine is ``train.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from .jsonable import json_ready
+from .model.configs import ModelConfig, get_config
+
+PRECISIONS = ("fp32", "bf16")
+
+
+class TrainError(ValueError):
+    """A training request that cannot run (bad config, data, run folder); one line."""
+
+
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run depends on. Sizes in pixels (W, H); ``batch_size`` and ``epoch_size``
+    count images over ALL ranks; steps are optimizer steps.
+
+    model / model_overrides: a ``ModelConfig`` preset and field changes (``model.dropout=0``).
+    backbone_weights: a local torchvision ResNet state dict; None: torchvision's cache if the
+        standard file is there, else random init (the log says which). Nothing downloads.
+    data: source specs (``data.sources.parse_source``); val: extra validation sources (lists);
+        held-out panoramas and reserved synthetic scenes of ``data`` validate too, ``val_size``
+        samples per source (0: no validation).
+    epoch_size: samples per epoch; 0 = the total size of the finite sources (an error if all
+        sources are infinite). input_size, num_lines: network input (``DatasetOptions``).
+    synthetic_size, crop_sizes, protocol, val_fraction: how sources make images (``SourceOptions``).
+    lr, lr_backbone, weight_decay: AdamW; lr_drop: epochs at which the lr is multiplied by
+        lr_gamma (StepLR / MultiStepLR); warmup_steps: linear warm-up; clip_max_norm: gradient
+        clipping (0: none). loss_*: loss weights (``losses.LossWeights``); aux_loss: on every layer.
+    precision: fp32 or bf16 (autocast); device: auto, cpu or cuda; threads: torch threads of the
+        training process (0: torch's default); num_workers: DataLoader worker processes.
+    out: run folder; log_every, checkpoint_every (0: epoch ends only), preview_every (0: never;
+        ``on_eval`` with the preview samples only) in steps; val_every in epochs;
+        preview_samples: how many validation samples hooks see (at most 8); save_previews: write
+        them at every evaluation to ``<out>/previews/`` (``preview_store``: what ``--replay``
+        shows); max_steps,
+        max_minutes: stop early (and save) after this many steps / minutes (0: no limit);
+        progress: the tqdm bar.
+    """
+
+    model: str = "paper"
+    model_overrides: dict = field(default_factory=dict)
+    backbone_weights: str | None = None
+    data: tuple = ("synthetic:1",)
+    val: tuple = ()
+    val_size: int = 48
+    epoch_size: int = 10_000
+    input_size: tuple = (512, 512)
+    num_lines: int = 512
+    synthetic_size: tuple = (640, 480)
+    crop_sizes: tuple = ((640, 640), (640, 480))
+    protocol: str = "gsv"
+    val_fraction: float = 0.15
+    batch_size: int = 48
+    epochs: int = 30
+    lr: float = 1e-4
+    lr_backbone: float = 1e-4
+    weight_decay: float = 1e-4
+    lr_drop: tuple = (20,)
+    lr_gamma: float = 0.1
+    warmup_steps: int = 0
+    clip_max_norm: float = 0.1
+    # losses.LossWeights' defaults (official ctrl-c.yaml: 1 for all five, no consistency); a test keeps them equal
+    loss_zvp: float = 1.0
+    loss_fovy: float = 1.0
+    loss_hl: float = 1.0
+    loss_vline: float = 1.0
+    loss_hline: float = 1.0
+    loss_consistency: float = 0.0
+    aux_loss: bool = True
+    precision: str = "fp32"
+    device: str = "auto"
+    threads: int = 0
+    num_workers: int = 4
+    seed: int = 0
+    out: str = "out/train/run"
+    log_every: int = 20
+    checkpoint_every: int = 500
+    val_every: int = 1
+    preview_every: int = 0
+    preview_samples: int = 8
+    save_previews: bool = True
+    max_steps: int = 0
+    max_minutes: float = 0.0
+    progress: bool = True
+
+    def model_config(self) -> ModelConfig:
+        """The network: the preset, with the input size and line slots of this run (so inference
+        on the checkpoint prepares images the same way), then ``model_overrides``."""
+        return get_config(self.model, **{"input_size": tuple(self.input_size), "max_lines": self.num_lines,
+                                         **self.model_overrides})
+
+    def loss_weights(self):
+        """-> ``losses.LossWeights`` (imports torch)."""
+        from .losses import LossWeights
+
+        return LossWeights(self.loss_zvp, self.loss_fovy, self.loss_hl, self.loss_vline, self.loss_hline, self.loss_consistency)
+
+    def dataset_options(self):
+        """-> ``data.dataset.DatasetOptions`` (imports torch)."""
+        from .data.dataset import DatasetOptions
+
+        return DatasetOptions(input_size=tuple(self.input_size), num_lines=self.num_lines, on_error="raise")
+
+    def source_options(self):
+        """-> ``data.sources.SourceOptions`` (imports torch)."""
+        from .data.sources import SourceOptions
+
+        return SourceOptions(tuple(self.synthetic_size), tuple(tuple(s) for s in self.crop_sizes), self.protocol,
+                             self.val_fraction, self.seed)
+
+    def to_dict(self) -> dict:
+        return json_ready(dataclasses.asdict(self))
+
+
+RECIPES = {
+    # The official recipe (jwlee-vcl/CTRL-C ctrl-c.yaml): AdamW 1e-4 / 1e-4, wd 1e-4, batch 48,
+    # 30 epochs, lr x0.1 at 20, clip 0.1, all five losses on every decoder layer, paper model.
+    "paper": TrainConfig(),
+    # Learns in tens of minutes on a 2-core CPU (measured: docs/BENCHMARKS.md, "Training").
+    "cpu-small": TrainConfig(
+        model="cpu-small", input_size=(256, 256), num_lines=256, synthetic_size=(640, 480), batch_size=8,
+        epoch_size=800, epochs=20, lr=3e-4, lr_backbone=3e-4, lr_drop=(16,), warmup_steps=100, val_size=24,
+        threads=1, num_workers=2, log_every=10, checkpoint_every=50, preview_every=100,
+    ),
+}
+
+
+def _parse_value(text: str, like, key: str):
+    """``text`` -> a value of the type of ``like`` (the field's default)."""
+    t = text.strip()
+    try:
+        if isinstance(like, bool):
+            if t.lower() in ("1", "true", "yes", "on"):
+                return True
+            if t.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError("expected true or false")
+        if isinstance(like, int):
+            return int(t)
+        if isinstance(like, float):
+            return float(t)
+        if isinstance(like, tuple):
+            items = [s.strip() for s in t.split(",") if s.strip()]
+            if key in ("input_size", "synthetic_size"):
+                items = [s for s in t.replace(",", "x").split("x") if s]
+                if len(items) != 2:
+                    raise ValueError("expected WxH")
+                return tuple(int(s) for s in items)
+            if key == "crop_sizes":
+                return tuple(tuple(int(v) for v in s.split("x")) for s in items)
+            if key == "lr_drop":
+                return tuple(int(s) for s in items)
+            return tuple(items)
+    except ValueError as err:
+        raise TrainError(f"{key}={text}: {err}") from None
+    if like is None or isinstance(like, str):
+        return None if t.lower() in ("", "none") else t
+    raise TrainError(f"{key}: cannot be set from the command line")
+
+
+def apply_overrides(cfg: TrainConfig, overrides) -> TrainConfig:
+    """``["lr=3e-4", "batch_size=8", "model.dropout=0", ...]`` (or a dict of values) -> a new
+    config. Raises :class:`TrainError` (one line) for unknown keys and bad values."""
+    items = overrides.items() if isinstance(overrides, dict) else [(s.partition("=")[0], s.partition("=")[2]) for s in overrides]
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    model_fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
+    changes, model_changes = {}, dict(cfg.model_overrides)
+    for raw_key, value in items:
+        key = raw_key.strip().replace("-", "_")
+        if key.startswith("model."):
+            name = key[len("model."):]
+            if name not in model_fields:
+                raise TrainError(f"unknown model field {name!r}; choose from {', '.join(model_fields)}")
+            like = getattr(ModelConfig(), name)
+            model_changes[name] = _parse_value(value, like, key) if isinstance(value, str) else value
+        elif key in fields and key != "model_overrides":
+            like = getattr(cfg, key)
+            changes[key] = _parse_value(value, like, key) if isinstance(value, str) else value
+        else:
+            raise TrainError(f"unknown training field {raw_key!r}; choose from {', '.join(k for k in fields if k != 'model_overrides')} "
+                             "or model.<field>")
+    out = dataclasses.replace(cfg, **changes, model_overrides=model_changes)
+    validate(out)
+    return out
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    """The inverse of ``TrainConfig.to_dict`` (lists back to tuples)."""
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(d) - fields)
+    if unknown:
+        raise TrainError(f"saved training config has unknown fields: {', '.join(unknown)}")
+    tup = lambda v: tuple(tup(x) for x in v) if isinstance(v, list) else v  # noqa: E731
+    return TrainConfig(**{k: (tup(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Raise :class:`TrainError` (one line) for a config that cannot run."""
+    try:
+        cfg.model_config()
+    except (ValueError, TypeError) as err:
+        raise TrainError(f"model config: {err}") from None
+    checks = [(cfg.precision in PRECISIONS, f"precision must be one of {PRECISIONS}"),
+              (cfg.device in ("auto", "cpu", "cuda"), "device must be auto, cpu or cuda"),
+              (cfg.batch_size >= 1 and cfg.epochs >= 1 and cfg.num_lines >= 1, "batch_size, epochs, num_lines must be >= 1"),
+              (cfg.epoch_size >= 0 and cfg.val_size >= 0 and cfg.num_workers >= 0, "epoch_size, val_size, num_workers must be >= 0"),
+              (cfg.log_every >= 1 and cfg.val_every >= 1, "log_every and val_every must be >= 1"),
+              (len(cfg.input_size) == 2 and min(cfg.input_size) >= 32, "input_size must be W,H of at least 32 px"),
+              (0.0 < cfg.val_fraction < 1.0, "val_fraction must lie in (0, 1)"),
+              (0 <= cfg.preview_samples <= 8, "preview_samples must lie in 0..8"),
+              (cfg.lr > 0 and cfg.lr_backbone >= 0 and cfg.weight_decay >= 0 and cfg.clip_max_norm >= 0, "lrs, weight decay and clip must be >= 0"),
+              (len(cfg.data) > 0, "give at least one data source")]
+    for ok, message in checks:
+        if not ok:
+            raise TrainError(message)
+    from .data.sources import SourceError, parse_source
+
+    try:
+        specs = [parse_source(spec) for spec in tuple(cfg.data) + tuple(cfg.val)]
+    except SourceError as err:
+        raise TrainError(str(err)) from None
+    if any(s.kind != "list" for s in specs[len(cfg.data):]):
+        raise TrainError("val sources are lists (val=list:PATH); held-out panoramas and synthetic scenes come from data")
+
+
+__all__ = ["PRECISIONS", "RECIPES", "TrainConfig", "TrainError", "apply_overrides", "config_from_dict", "validate"]
