@@ -11,6 +11,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import pickle
+import re
 import tempfile
 from collections.abc import Mapping
 from os import PathLike
@@ -104,6 +106,56 @@ def _summary(err: CheckpointError) -> str:
     return "; ".join(parts)
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_REASON_CHARS = 240
+
+
+def unreadable_reason(path: Path, err: BaseException) -> str:
+    """Why ``torch.load`` could not read ``path``, as one complete phrase. torch's messages run to
+    several sentences and lines, mostly advice (the weights_only ones); the sentence that names
+    the cause is kept whole, after what the file's first bytes say it is."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as os_err:
+        return f"cannot read it: {os_err.strerror or os_err}"
+    if not head:
+        return "the file is empty"
+    cause = _torch_cause(err)
+    refused = isinstance(err, pickle.UnpicklingError) and "Unsupported global" in str(err)
+    if refused:  # readable, but it holds code references (weights_only=True loads plain data only)
+        what = "it holds Python objects besides weights, which are not loaded"
+    elif head.startswith(b"PK"):  # torch's zip format
+        what = "a damaged or truncated zip archive"
+    elif head[0] == 0x80:  # a pickle (torch's legacy format)
+        what = "a truncated pickle" if isinstance(err, EOFError) or "EOF" in str(err) else "a damaged pickle"
+    else:
+        what = "neither a zip archive nor a pickle"
+    return f"{what}; torch says: {cause}" if cause else what
+
+
+def _torch_cause(err: BaseException) -> str:
+    text = _ANSI.sub("", str(err))
+    unpickler = re.search(r"WeightsUnpickler error:(.*?)(?:Check the documentation|$)", text, re.S)
+    if unpickler and unpickler.group(1).strip():
+        text = unpickler.group(1)
+    text = re.sub(r"^\s*\[enforce fail at [^\]]*\]\s*\.?\s*", "", text)  # c10's source location
+    line = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    sentence = " ".join(re.split(r"(?<=[.!?])\s+(?=[A-Z])", line, maxsplit=1)[0].split()).rstrip(".")
+    if len(sentence.split()) < 2:  # e.g. KeyError '101', EOFError
+        sentence = f"{type(err).__name__} {sentence}".strip()
+    if len(sentence) > _REASON_CHARS:  # at a word boundary
+        sentence = sentence[:_REASON_CHARS].rsplit(" ", 1)[0] + " ..."
+    return sentence
+
+
+def _holds_weights(obj: Mapping) -> bool:
+    """A state dict (some tensor values) or a non-empty ``model`` entry."""
+    if isinstance(obj.get("model"), Mapping):
+        return bool(obj["model"])
+    return any(isinstance(v, torch.Tensor) for v in obj.values())
+
+
 def load_model(path: str | PathLike, config: str | ModelConfig | None = None) -> tuple[CTRLC, str]:
     """Load a checkpoint (ours or official) into a new CTRLC in eval mode, strictly.
 
@@ -120,10 +172,15 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
     try:
         obj = read_checkpoint(p)
     except Exception as err:  # torch raises many types for non-checkpoints
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
-        raise CheckpointLoadError(f"{p}: not a readable PyTorch checkpoint ({type(err).__name__}: {first[:160]})") from err
+        raise CheckpointLoadError(f"{p}: not a readable PyTorch checkpoint ({unreadable_reason(p, err)})",
+                                  detail=str(err)) from err
     if not isinstance(obj, Mapping):
         raise CheckpointLoadError(f"{p}: not a checkpoint (a {type(obj).__name__}, expected a dict)")
+    if not _holds_weights(obj):
+        keys = [str(k) for k in obj]
+        held = "an empty 'model' entry" if "model" in obj else f"only {_listing(keys)}" if keys else "an empty dict"
+        raise CheckpointLoadError(f"{p}: a PyTorch file without model weights (expected a state dict or a 'model' entry, "
+                                  f"found {held})")
     try:
         if isinstance(config, str):
             cfg, name = get_config(config), config
