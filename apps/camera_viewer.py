@@ -12,7 +12,8 @@ world with a ground grid and the horizon plane; ground truth and prediction side
 For a synthetic scene or a panorama the sliders move the true camera and the view is re-rendered
 (or re-cropped) from it; for an image file or a York Urban record they move the prediction over
 the fixed image. Predictions come from ``ctrlc calibrate``'s route: the network with
---checkpoint, else the shipped demo weights, else the classical estimator. Ctrl-C stops it.
+--checkpoint, else the shipped demo weights, else the classical estimator. Ctrl-C stops it, and
+so do SIGTERM and SIGHUP (the server stopped, the port freed, exit code 0).
 """
 
 from __future__ import annotations
@@ -121,6 +122,17 @@ def serve(viewer, exit_after: float | None) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from apps.signals import stop_signals_as_ctrl_c
+
+    with stop_signals_as_ctrl_c():
+        try:
+            return _run(args)
+        except KeyboardInterrupt:  # before the server started
+            print("camera viewer: interrupted", flush=True)
+            return 130
+
+
+def _run(args) -> int:
     from ctrlc_viz.camera_viewer import open_source, start_server, stop_server
 
     request = source_request(args)

@@ -8,6 +8,11 @@ finished one. Thin: the views are ``ctrlc_viz.rerun_train.RerunTrainView`` and
     ctrlc train ... --rerun --connect [--url U] # stream to a running viewer
     ctrlc train ... --viser [--port 8080]       # camera pairs on 127.0.0.1 (--hold keeps it open after the run)
     ctrlc train --replay OUT --rerun|--viser    # a finished run: its log and stored previews
+
+While the views are open, SIGTERM and SIGHUP act as Ctrl-C (``apps.signals``): during training
+that is the engine's stop request (finish the step, save, return), then the views close; while
+they hold, it ends the hold. Either way the ``--serve`` server is stopped. A missing folder of
+``--save`` is created, and said so.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import zipfile
 from pathlib import Path
 
 from ctrlc_viz import rerun_sinks
+
+from .signals import stop_signals_as_ctrl_c
 
 APP_ID = "ctrlc_train"
 DEFAULT_VISER_PORT = 8080
@@ -55,6 +62,7 @@ class Views:
         self.rerun = self.viser = self.sink = None
         self._created = None  # the .rrd this run created (removed again when nothing reached it)
         self._logged = 0  # updates the rerun view got
+        self._signals = stop_signals_as_ctrl_c().install()  # restored when the views end
         try:
             if args.rerun:
                 from ctrlc_viz import blueprints
@@ -132,10 +140,13 @@ class Views:
                 if sink is not None and sink.viewer is not None:
                     sink.viewer.close()  # never leave the rerun server behind
             finally:
-                if self.viser is not None:
-                    viser, self.viser = self.viser, None
-                    viser.close()
-                    self._report("viser", viser)
+                try:
+                    if self.viser is not None:
+                        viser, self.viser = self.viser, None
+                        viser.close()
+                        self._report("viser", viser)
+                finally:
+                    self._signals.restore()
         return code
 
 

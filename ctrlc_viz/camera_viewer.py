@@ -19,6 +19,7 @@ import contextlib
 import io
 import sys
 import threading
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -84,6 +85,7 @@ class _Worker:
         self._cond = threading.Condition()
         self._pending = 0
         self._generation = 0
+        self._closed = False
         self.errors: list[BaseException] = []
 
     def _run(self, fn, *args) -> None:
@@ -111,15 +113,19 @@ class _Worker:
         self._pool.submit(self._run, lambda: None if self.superseded(token) else fn(token))
 
     def superseded(self, token: int) -> bool:
+        """A newer redraw was asked for, or the worker is stopping."""
         with self._cond:
-            return token != self._generation
+            return token != self._generation or self._closed
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
         with self._cond:
             return self._cond.wait_for(lambda: self._pending == 0, timeout)
 
-    def stop(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+    def stop(self, wait: bool = True) -> None:
+        """Drop the queued jobs; ``wait``: also wait for the running one."""
+        with self._cond:
+            self._closed = True
+        self._pool.shutdown(wait=wait, cancel_futures=True)
 
 
 class ServedPage:
@@ -155,6 +161,7 @@ class CameraViewer(ServedPage):
             calibrator, notes = build_calibrator()
         self.calibrator = calibrator
         self.notes = list(notes)
+        self._stopping = False
         self.server = start_server(host, port) if server is None else server  # a server given is owned from now on
         self.host = host
         self._lock = threading.Lock()
@@ -192,13 +199,23 @@ class CameraViewer(ServedPage):
     # -- server ------------------------------------------------------------------------------
 
     def stop(self) -> None:
-        self._worker.stop()
-        stop_server(self.server)
+        """Stop serving at once (the port is free), then let a running job end; queued ones are dropped."""
+        self._stopping = True
+        # a job that was running draws into the stopped server: viser warns that nothing is delivered
+        warnings.filterwarnings("ignore", message="Queued a .* on a closed connection", category=UserWarning)
+        self._worker.stop(wait=False)
+        try:
+            stop_server(self.server)
+        finally:
+            self._worker.stop()
 
     # -- work --------------------------------------------------------------------------------
 
     def _report(self, err: BaseException) -> None:
-        """An unexpected error in the worker: one line on stderr and in the source panel."""
+        """An unexpected error in the worker: one line on stderr and in the source panel (none
+        while stopping: a job that outlives the server may fail)."""
+        if self._stopping:
+            return
         line = f"{type(err).__name__}: {' '.join(str(err).split())}"
         print(f"camera viewer: error: {line}", file=sys.stderr, flush=True)
         self.source_panel.set_status(f"**error:** {line}")
@@ -242,6 +259,8 @@ class CameraViewer(ServedPage):
                 estimate = as_camera(self.calibrator.calibrate(LoadedImage(source.image, source.width, source.height)))
             except Exception as err:  # noqa: BLE001 - shown in the GUI; the sliders start at the GT or at rest
                 problem = f"the calibrator failed on this image: {' '.join(str(err).split())}"
+        if self._stopping:  # the server is gone
+            return
         with self._lock:
             self._source, self._estimate, self._prediction = source, estimate, None
         self.sliders.set_mode(source.regenerates, source.initial is not None, estimate is not None or source.regenerates)
@@ -293,7 +312,9 @@ class CameraViewer(ServedPage):
         return self._display[1]
 
     def _show(self, view, prediction, gt, lines=(), pending: bool = False) -> None:
-        """Redraw the 3-D pair, the 2-D overlay and the readout together."""
+        """Redraw the 3-D pair, the 2-D overlay and the readout together (not once stopping)."""
+        if self._stopping:
+            return
         with self.server.atomic():
             prediction, gt = self.scene.update(prediction, gt, view.image)
             self.image_panel.set(camera_pair_overlay(self._display_copy(view.image), prediction, gt, max_side=None))

@@ -16,7 +16,10 @@ is a display) and the two ports of ``--serve``. ``setup`` starts the recording:
 bundled CLI (``rerun --serve-web --bind 127.0.0.1 ...``) with a throwaway HOME whose analytics
 are disabled first, behind a small loopback proxy that adds a Content-Security-Policy: the web
 viewer's own requests to outside hosts (fonts, release checks, telemetry) are refused by the
-browser, so nothing leaves the machine.
+browser, so nothing leaves the machine. The server is a child process in its own process group:
+:meth:`LoopbackViewer.close` ends it, and on Linux it also gets SIGTERM when this process dies.
+
+``rerun`` is imported only when a recording starts (``ctrlc --help`` stays fast).
 """
 
 from __future__ import annotations
@@ -36,9 +39,13 @@ import time
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import quote
 
-import rerun as rr
+from .outputs import prepare_output  # noqa: F401 (the apps' --save policy; re-exported)
+
+if TYPE_CHECKING:
+    import rerun as rr
 
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
@@ -48,12 +55,24 @@ LOOPBACK = "127.0.0.1"
 def add_sink_args(parser: argparse.ArgumentParser, grpc_port_flag: str = "--port") -> None:
     """Rerun's standard sink flags, ``--spawn`` and the ports of ``--serve`` (the gRPC port's
     flag is ``grpc_port_flag``; its value is ``args.port`` either way)."""
-    rr.script_add_args(parser)
+    add_rerun_script_args(parser)
     parser.add_argument("--spawn", action="store_true", help="open the native Rerun viewer (needs a display; else save)")
     parser.add_argument(grpc_port_flag, dest="port", type=int, default=DEFAULT_GRPC_PORT,
                         help=f"--serve: gRPC port on 127.0.0.1 (default {DEFAULT_GRPC_PORT}; 0 = any free port)")
     parser.add_argument("--web-viewer-port", type=int, default=DEFAULT_WEB_PORT,
                         help=f"--serve: web viewer port on 127.0.0.1 (default {DEFAULT_WEB_PORT}; 0 = any free port)")
+
+
+def add_rerun_script_args(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``rr.script_add_args`` (same names and defaults), without importing rerun."""
+    parser.add_argument("--headless", action="store_true", help="Don't show GUI")
+    parser.add_argument("--connect", dest="connect", action="store_true", help="Connect to an external viewer")
+    parser.add_argument("--serve", dest="serve", action="store_true",
+                        help="Host a GRPC & web server and open a web viewer connecting to it.")
+    parser.add_argument("--url", type=str, default=None, help="Connect to this Rerun URL")
+    parser.add_argument("--save", type=str, default=None, help="Save data to a .rrd file at this path")
+    parser.add_argument("--stdout", dest="stdout", action="store_true",
+                        help="Log data to standard output, to be piped into a Rerun Viewer")
 
 
 def has_display() -> bool:
@@ -73,17 +92,29 @@ class Sink:
     viewer: "LoopbackViewer | None" = None  # live --serve: the server already running
 
 
-# One frame's rows of an entity go into one chunk even when logging it takes a while (the default
-# flushes every 200 ms; each chunk carries its own schema, so one-row chunks triple the file size).
-BATCHER = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=2), flush_num_bytes=8 << 20)
+def batcher():
+    """One frame's rows of an entity go into one chunk even when logging it takes a while (the
+    default flushes every 200 ms; each chunk carries its own schema, so one-row chunks triple the
+    file size)."""
+    import rerun as rr
+
+    return rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=2), flush_num_bytes=8 << 20)
+
+
+def __getattr__(name: str):
+    if name == "BATCHER":  # the old constant, built on first use (bench/bench_rerun_log.py)
+        return batcher()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def new_recording(application_id: str) -> rr.RecordingStream:
     """The app's recording, global and thread default, in strict mode (logging errors raise).
     Rows carry only the apps' timelines (stage, layer, frame): no log_time / log_tick, which
     would add a timeline that means nothing here."""
+    import rerun as rr
+
     rr.set_strict_mode(True)
-    rec = rr.RecordingStream(application_id, make_default=True, make_thread_default=True, batcher_config=BATCHER)
+    rec = rr.RecordingStream(application_id, make_default=True, make_thread_default=True, batcher_config=batcher())
     rec.set_log_time_enabled(False)
     rec.set_log_tick_enabled(False)
     return rec
@@ -96,16 +127,21 @@ def sink_path(args: argparse.Namespace, default_save: str | Path) -> Path | None
     return Path(args.save or default_save)
 
 
-def setup(args: argparse.Namespace, application_id: str, blueprint, default_save: str | Path, live: bool = False) -> Sink:
+def setup(args: argparse.Namespace, application_id: str, blueprint, default_save: str | Path, live: bool = False,
+          out=None) -> Sink:
     """A new recording and the sink the flags ask for (see the module docstring). Raises OSError
     (one line) when the .rrd cannot be created or a port of ``--serve`` is taken. ``live``:
-    ``--serve`` streams to a loopback server started now (and saves the .rrd too)."""
+    ``--serve`` streams to a loopback server started now (and saves the .rrd too). A missing
+    folder of ``--save`` is created, and said so on ``out`` (stderr)."""
+    import rerun as rr
+
+    flag = "--save" if args.save else None
     if args.serve:  # fail before anything is written
         free_port(args.port)
         free_port(args.web_viewer_port)
     if args.serve and live:
         path = Path(args.save or default_save)
-        _touch(path)
+        _touch(path, flag, out)
         viewer = LoopbackViewer(None, grpc_port=args.port, web_port=args.web_viewer_port).start()
         try:
             rec = new_recording(application_id)
@@ -126,13 +162,13 @@ def setup(args: argparse.Namespace, application_id: str, blueprint, default_save
         rec.spawn(default_blueprint=blueprint)
         return Sink("spawn")
     notes = ["no display: saving instead of --spawn"] if args.spawn and not has_display() else []
-    _touch(path)
+    _touch(path, flag, out)
     rec.save(str(path), default_blueprint=blueprint)
     return Sink("serve" if args.serve else "save", path, notes)
 
 
-def _touch(path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _touch(path: Path, flag: str | None = None, out=None) -> None:
+    prepare_output(path, flag, out)
     try:
         with open(path, "ab"):
             pass
@@ -168,6 +204,8 @@ def finish(sink: Sink, args: argparse.Namespace, out=None) -> int:
 
 
 def _finish(sink: Sink, args: argparse.Namespace, out) -> None:
+    import rerun as rr
+
     rr.disconnect()  # flushes and finishes the file
     for note in sink.notes:
         print(f"note: {note}", file=out)
@@ -258,6 +296,28 @@ def _proxy_handler(upstream_port: int, csp: str):
     return Handler
 
 
+def _die_with_parent():
+    """A ``preexec_fn`` (Linux; None elsewhere or off the main thread) under which the child gets
+    SIGTERM when this process dies, however it dies. PR_SET_PDEATHSIG follows the thread that
+    forks, hence the main thread only."""
+    if not sys.platform.startswith("linux") or threading.current_thread() is not threading.main_thread():
+        return None
+    import ctypes
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def preexec():
+        prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # the parent died before the line above
+            os._exit(1)
+
+    return preexec
+
+
 def _stop_group(proc: subprocess.Popen) -> None:
     """Terminate the process group ``proc`` leads (then kill it if it lingers)."""
     for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 10)):
@@ -322,7 +382,8 @@ class LoopbackViewer:
         self._proc = subprocess.Popen([cli, "--serve-web", "--bind", LOOPBACK, "--port", str(self.grpc_port),
                                        "--web-viewer-port", str(internal), *([] if self.rrd_path is None else [str(self.rrd_path)])],
                                       env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                      start_new_session=True)  # its own process group: close() ends all of it
+                                      start_new_session=True,  # its own process group: close() ends all of it
+                                      preexec_fn=_die_with_parent())
         try:
             _wait_for_port(internal, self._proc, self.start_timeout_s)
             _wait_for_port(self.grpc_port, self._proc, self.start_timeout_s)
@@ -339,17 +400,28 @@ class LoopbackViewer:
         return self._proc is not None and self._proc.poll() is None
 
     def close(self) -> None:
-        if self._proxy is not None:
-            self._proxy.shutdown()
-            self._proxy.server_close()
-            self._proxy = None
-        if self._proc is not None:
-            _stop_group(self._proc)
-            self._proc = None
-            self._log.close()
-        if self._home is not None:
-            shutil.rmtree(self._home, ignore_errors=True)
-            self._home = None
+        """Stop the server (first: a second Ctrl-C / SIGTERM meanwhile must not leave it running),
+        then the proxy."""
+        try:
+            if self._proc is not None:
+                proc, self._proc = self._proc, None
+                try:
+                    _stop_group(proc)
+                finally:
+                    if proc.poll() is None:  # interrupted while stopping it
+                        try:
+                            os.killpg(proc.pid, signal.SIGKILL)
+                        except OSError:
+                            pass
+                    self._log.close()
+        finally:
+            if self._proxy is not None:
+                proxy, self._proxy = self._proxy, None
+                proxy.shutdown()
+                proxy.server_close()
+            if self._home is not None:
+                shutil.rmtree(self._home, ignore_errors=True)
+                self._home = None
 
     def __enter__(self) -> "LoopbackViewer":
         return self.start()

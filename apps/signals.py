@@ -1,0 +1,52 @@
+"""SIGTERM and SIGHUP end an app the way Ctrl-C does.
+
+    with stop_signals_as_ctrl_c():
+        ...  # serve; a `kill PID` or a closed terminal now unwinds like Ctrl-C (finally blocks run)
+
+Inside the block either signal calls the SIGINT handler in force at that moment: Python's
+(KeyboardInterrupt), or e.g. the training engine's stop request (finish the step, save, return).
+Where SIGINT is ignored or left at its default, the handler raises KeyboardInterrupt. Only a
+signal at its default action is taken over: one ignored at start (``nohup``) stays ignored, and
+a handler someone else installed stays. Main thread only (Python delivers signals there).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+def _as_ctrl_c(signum, frame) -> None:
+    handler = signal.getsignal(signal.SIGINT)
+    if callable(handler):
+        handler(signum, frame)
+    else:
+        raise KeyboardInterrupt
+
+
+class stop_signals_as_ctrl_c:  # noqa: N801 (used as a context manager)
+    """While active, SIGTERM and SIGHUP act as Ctrl-C (see the module docstring). ``with`` it, or
+    ``install()`` then ``restore()``."""
+
+    def __init__(self):
+        self.saved: dict = {}
+
+    def install(self) -> "stop_signals_as_ctrl_c":
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                if sig not in self.saved and signal.getsignal(sig) is signal.SIG_DFL:
+                    self.saved[sig] = signal.signal(sig, _as_ctrl_c)
+        return self
+
+    def restore(self) -> None:
+        while self.saved:
+            sig, handler = self.saved.popitem()
+            signal.signal(sig, handler)
+
+    def __enter__(self) -> "stop_signals_as_ctrl_c":
+        return self.install()
+
+    def __exit__(self, *exc) -> None:
+        self.restore()
