@@ -12,7 +12,10 @@ tokens' cross-attention (``--line-slots`` picks them by index); the self-attenti
 queries to the line tokens and the vertical / horizontal line scores as segment colours; the
 layer's horizon and zenith against the ground truth, with the errors as scalars. Everything comes
 from ``Calibrator.inspect``. Sinks as in Rerun's examples (``--save``, ``--serve``, ``--connect``,
-``--stdout``, ``--spawn``); by default an .rrd is saved and the command that opens it printed.
+``--stdout``, ``--spawn``); by default an .rrd is saved and the command that opens it printed
+(a missing folder of ``--save`` is created, and said so). Bad input: one line on stderr, exit
+code 2; so is an image that is skipped (the others are still logged). SIGTERM and SIGHUP stop
+it as Ctrl-C does.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from ctrlc_core.preprocess import PreprocessOptions
 from ctrlc_viz import blueprints, rerun_attention, rerun_sinks
 
 from . import inputs
+from .signals import stop_signals_as_ctrl_c
 
 APP_ID = "ctrlc_attention_inspector"
 DEFAULT_SAVE = "out/attention_inspector.rrd"
@@ -117,6 +121,15 @@ def load_frames(args) -> list:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    with stop_signals_as_ctrl_c():
+        try:
+            return run(args)
+        except KeyboardInterrupt:  # before serving (--serve's wait ends with Ctrl-C by design)
+            print("interrupted", file=sys.stderr)
+            return 130
+
+
+def run(args) -> int:
     try:
         loaders = load_frames(args)
         calibrator, first_line = build_network(args)
@@ -139,12 +152,14 @@ def main(argv=None) -> int:
     elif args.checkpoint is None:
         print(f"note: {shipped_note(shipped_checkpoint())}" + ("; --config ignored (the shipped weights have their own)" if args.config else ""))
     many = len(loaders) > 1
+    skipped = 0
     for f, loader in enumerate(tqdm(loaders, desc="images", unit="image", disable=not many)):
         try:
             frame = first if f == 0 else loader()
             ins = calibrator.inspect(frame.image)
         except (ImageError, ValueError) as err:
             print(f"skipped: {err}", file=sys.stderr)
+            skipped += 1
             continue
         truth = frame.record if frame.is_truth else None
         image = frame.image
@@ -156,7 +171,10 @@ def main(argv=None) -> int:
         cal = ins.calibration
         print(f"{frame.record.name}: {ins.num_layers} decoder layers, last: pitch {cal.pitch_deg:+.2f}, roll {cal.roll_deg:+.2f}, "
               f"vfov {cal.vfov_deg:.1f} deg" + (f", horizon error {errors[-1]['horizon_error']:.4f}" if truth is not None else ""))
-    return rerun_sinks.finish(sink, args)
+    if skipped:
+        print(f"{skipped} of {len(loaders)} images skipped (exit code 2)", file=sys.stderr)
+    code = rerun_sinks.finish(sink, args)
+    return 2 if skipped else code
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@
         [--size W H] [--split 0.8 0.1 0.1] [--seed S] [--write-lines] [--param-list CSV]
 
 Panoramas that cannot be used (unreadable, truncated, not 2:1) are reported and skipped; a
-count is printed at the end. See ``ctrlc_core/data/benchmark_builder.py`` and docs/DATA.md.
+count is printed at the end. Exit code: 0; 2 for bad input, including a skipped panorama (the
+others are still built); 1 when no crop could be made. See
+``ctrlc_core/data/benchmark_builder.py`` and docs/DATA.md.
 """
 
 from __future__ import annotations
@@ -100,6 +102,8 @@ def main(argv=None) -> int:
     print(f"skipped {len(report.skipped)} panoramas; gave up {report.rejected_views} views without two pseudo VPs")
     for path, reason in report.skipped:
         print(f"  skipped {path}: {reason}")
+    if report.skipped:
+        return 2
     return 0 if report.crops else 1
 
 

@@ -153,7 +153,10 @@ def _open_output(path: str | None, command_name: str):
         return None
     if path == "-":
         return sys.stdout
+    from ctrlc_viz.outputs import prepare_output
+
     try:
+        prepare_output(path, "--json")
         return open(path, "w", encoding="utf-8")
     except OSError as err:
         error(f"ctrlc {command_name}: cannot write {path}: {err.strerror or err}")
@@ -174,11 +177,12 @@ def run_calibrate(args) -> int:
         return EXIT_BAD_INPUT
     overlay_dir = None
     if args.overlay:
-        overlay_dir = Path(args.overlay)
+        from ctrlc_viz.outputs import prepare_folder
+
         try:
-            overlay_dir.mkdir(parents=True, exist_ok=True)
+            overlay_dir = prepare_folder(args.overlay, "--overlay")
         except OSError as err:
-            error(f"ctrlc calibrate: cannot create overlay folder {overlay_dir}: {err.strerror or err}")
+            error(f"ctrlc calibrate: {err}")
             return EXIT_BAD_INPUT
     out = _open_output(args.json, "calibrate")
     if out is False:
@@ -321,10 +325,16 @@ def _evaluation_methods(args, primary):
 
 
 def _writable(path: str | None, what: str) -> bool:
-    """False (after a one-line error) when ``path``'s folder does not exist."""
-    if path and path != "-" and not Path(path).resolve().parent.is_dir():
-        error(f"ctrlc evaluate: cannot write {what} {path}: no folder {Path(path).parent}")
-        return False
+    """Create ``path``'s missing folder (and say so); False (after a one-line error) where it
+    cannot be made."""
+    from ctrlc_viz.outputs import prepare_output
+
+    if path and path != "-":
+        try:
+            prepare_output(path, what)
+        except OSError as err:
+            error(f"ctrlc evaluate: cannot write {what} {path}: {err}")
+            return False
     return True
 
 
@@ -447,7 +457,7 @@ _TRAIN_OWN_FLAGS = ("model_overrides", "data", "val", "out")
 def add_train(sub) -> None:
     import dataclasses
 
-    from ctrlc_core.train import RECIPES, TrainConfig
+    from ctrlc_core.train_config import RECIPES, TrainConfig
 
     p = sub.add_parser("train", help="train a CTRL-C network (one CPU, one GPU, or N GPUs under torchrun)",
                        description="Train CTRL-C: a recipe (--config), data sources mixed with weights, every "
@@ -588,9 +598,6 @@ def run_export_checkpoint(args) -> int:
     if out.suffix != ".pth":
         error(f"ctrlc export-checkpoint: {out}: the output must end in .pth")
         return EXIT_BAD_INPUT
-    if not out.resolve().parent.is_dir():
-        error(f"ctrlc export-checkpoint: {out.parent}: no such folder")
-        return EXIT_BAD_INPUT
     try:
         ckpt, log, run_config = run_files(args.source)
         log = Path(args.log) if args.log else log
@@ -616,6 +623,9 @@ def run_export_checkpoint(args) -> int:
             prov["train_command"] = "\n".join(args.train_command)
         elif isinstance(train_config, dict):
             prov["train_command"] = train_command(train_config)
+        from ctrlc_viz.outputs import prepare_output
+
+        prepare_output(out, "OUT")
         prov = export_checkpoint(ckpt, out, fp16=args.fp16, provenance=prov)
     except (TrainError, CheckpointLoadError, OSError, ValueError) as err:
         error(f"ctrlc export-checkpoint: {err}")
@@ -670,8 +680,11 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
         return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    from apps.signals import stop_signals_as_ctrl_c
+
     try:
-        return int(args.func(args) or 0)
+        with stop_signals_as_ctrl_c():  # SIGTERM / SIGHUP end a run as Ctrl-C does (files closed, runs saved)
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         error("ctrlc: interrupted")
         return 130

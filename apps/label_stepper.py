@@ -12,8 +12,10 @@
 
 Sinks (Rerun's own flags): ``--save PATH``, ``--serve``, ``--connect``, ``--stdout``, ``--spawn``;
 with none (or ``--headless``, or no display) it saves an .rrd and prints how to open it.
-``--png PATH`` also writes the final labels as a PNG overlay. Entity paths:
-``ctrlc_viz/rerun_paths.py`` (and the README).
+``--png PATH`` also writes the final labels as a PNG overlay (a missing folder of ``--save`` or
+``--png`` is created, and said so). Entity paths: ``ctrlc_viz/rerun_paths.py`` (and the README).
+Bad input: one line on stderr, exit code 2; so is an image of ``--dataset`` that is skipped
+(the others are still logged). SIGTERM and SIGHUP stop it as Ctrl-C does.
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
 from ctrlc_core.calibrate import CheckpointLoadError, build_calibrator
 from ctrlc_core.imageio import ImageError
-from ctrlc_viz import blueprints, overlay, rerun_labels, rerun_sinks
+from ctrlc_viz import blueprints, outputs, overlay, rerun_labels, rerun_sinks
 
 from . import inputs
+from .signals import stop_signals_as_ctrl_c
 
 APP_ID = "ctrlc_label_stepper"
 DEFAULT_SAVE = "out/label_stepper.rrd"
@@ -117,6 +120,15 @@ def label(frame: inputs.Frame, args) -> tuple[LB.PseudoVPTrace, rerun_labels.Lab
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    with stop_signals_as_ctrl_c():
+        try:
+            return run(args)
+        except KeyboardInterrupt:  # before serving (--serve's wait ends with Ctrl-C by design)
+            print("interrupted", file=sys.stderr)
+            return 130
+
+
+def run(args) -> int:
     try:
         description, count, loaders = plan(args)
         calibrator, notes = build_calibrator(args.checkpoint) if args.checkpoint or args.dataset or args.image else (None, [])
@@ -126,9 +138,10 @@ def main(argv=None) -> int:
     dataset = args.dataset is not None
     loaders = iter(loaders)
     first = None
+    skipped: list[str] = []
     try:  # the first frame fixes the view bounds of the blueprint
         while first is None:
-            first = _load(next(loaders), calibrator, notes, dataset)
+            first = _load(next(loaders), calibrator, notes, dataset, skipped)
     except StopIteration:
         print("error: no usable image", file=sys.stderr)
         return 2
@@ -137,12 +150,14 @@ def main(argv=None) -> int:
         return 2
     blueprint = blueprints.label_stepper_blueprint(first.record.width, first.record.height, dataset=dataset)
     try:
+        if args.png is not None:
+            outputs.prepare_output(args.png, "--png")
         sink = rerun_sinks.setup(args, APP_ID, blueprint, DEFAULT_SAVE)
     except OSError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"input: {description}")
-    frames = _chain(first, loaders, calibrator, notes, dataset)
+    frames = _chain(first, loaders, calibrator, notes, dataset, skipped)
     last = None
     for f, frame in enumerate(tqdm(frames, total=count, desc="frames", unit="image", disable=not dataset)):
         trace, scene = label(frame, args)
@@ -155,34 +170,42 @@ def main(argv=None) -> int:
             for line in trace.summary():
                 print(line)
         last = (frame, trace)
+    png_failed = False
     if args.png is not None and last is not None:
         frame, trace = last
-        args.png.parent.mkdir(parents=True, exist_ok=True)
-        overlay.save_png(args.png, overlay.label_overlay(frame.image, rerun_labels.segments_px(trace, frame.record.width, frame.record.height),
-                                                         trace, frame.record.horizon, frame.record.zenith_vp, frame.is_truth))
-        print(f"wrote {args.png}")
-    return rerun_sinks.finish(sink, args)
+        try:
+            overlay.save_png(args.png, overlay.label_overlay(frame.image, rerun_labels.segments_px(trace, frame.record.width, frame.record.height),
+                                                             trace, frame.record.horizon, frame.record.zenith_vp, frame.is_truth))
+            print(f"wrote {args.png}")
+        except OSError as err:  # the recording is still finished (and served)
+            print(f"error: {err}", file=sys.stderr)
+            png_failed = True
+    if skipped:
+        print(f"{len(skipped)} of {count} images skipped (exit code 2)", file=sys.stderr)
+    code = rerun_sinks.finish(sink, args)
+    return 2 if skipped or png_failed else code
 
 
-def _load(loader, calibrator, notes, dataset: bool):
+def _load(loader, calibrator, notes, dataset: bool, skipped: list):
     """Run one loader; estimate the geometry a frame lacks. In dataset mode a bad image is
-    reported in one line and skipped (None)."""
+    reported in one line, added to ``skipped`` and skipped (None)."""
     try:
         frame = loader()
     except (ImageError, ValueError) as err:
         if not dataset:
             raise
         print(f"skipped: {err}", file=sys.stderr)
+        skipped.append(str(err))
         return None
     if not frame.has_geometry:
         frame = inputs.estimate(frame, calibrator, notes)
     return frame
 
 
-def _chain(first, loaders, calibrator, notes, dataset):
+def _chain(first, loaders, calibrator, notes, dataset, skipped):
     yield first
     for loader in loaders:
-        frame = _load(loader, calibrator, notes, dataset)
+        frame = _load(loader, calibrator, notes, dataset, skipped)
         if frame is not None:
             yield frame
 

@@ -145,3 +145,27 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert out.read_bytes() == b"earlier"
+
+
+def test_a_skipped_image_exits_2_and_the_good_one_is_still_written(tmp_path, capsys):
+    import cv2
+
+    good, bad = tmp_path / "good.png", tmp_path / "bad.jpg"
+    cv2.imwrite(str(good), cv2.cvtColor(render_scene(seed=1, width=160, height=120).image, cv2.COLOR_RGB2BGR))
+    bad.write_bytes(b"not an image")
+    out = tmp_path / "two.rrd"
+    rc = attention_inspector.main([str(good), str(bad), "--untrained", "--config", "official-tiny", "--save", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert f"skipped: {bad}" in err and "1 of 2 images skipped" in err and "Traceback" not in err
+    rows = read_rows(out)
+    assert times(rows, "layer") == {0, 1}  # image 0's two decoder layers (frame stride 100): the good one
+    assert "/image/attention/zenith/mean" in entities(rows)
+
+
+def test_save_into_a_missing_folder_creates_it_and_says_so(tmp_path, capsys):
+    out = tmp_path / "new" / "sub" / "u.rrd"
+    assert attention_inspector.main(["--untrained", "--config", "official-tiny", "--save", str(out)]) == 0
+    assert out.stat().st_size > 0
+    err = capsys.readouterr().err
+    assert f"created folder {tmp_path / 'new'} for --save\n" in err

@@ -158,7 +158,7 @@ def test_command_line(pano_dir, tmp_path, capsys):
     out = tmp_path / "cli"
     rc = app.main([str(pano_dir), str(out), "--crops-per-pano", "1", "--size", "96", "96", "--quiet"])
     printed = capsys.readouterr().out
-    assert rc == 0 and "wrote 3 crops from 3 panoramas" in printed and "skipped 3 panoramas" in printed
+    assert rc == 2 and "wrote 3 crops from 3 panoramas" in printed and "skipped 3 panoramas" in printed
     assert (out / "gsv_train.csv").exists()
     info = json.loads((out / "build_report.json").read_text())  # the app writes the report file
     assert info["protocol"] == "gsv" and len(info["skipped"]) == 3 and sum(info["rows"].values()) == 3

@@ -186,3 +186,16 @@ def test_adding_a_subcommand_is_one_function(monkeypatch, capsys):
 
     monkeypatch.setattr(cli, "COMMANDS", cli.COMMANDS + [add_hello])
     assert cli.main(["hello"]) == 0 and calls == ["hello"]
+
+
+def test_missing_output_folders_are_created_and_said_so(files, tmp_path, capsys):
+    """One policy in every app: a missing folder of --json / --overlay is created, one line says so."""
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--checkpoint", str(files / "tiny.pt"), "--no-progress",
+                   "--json", str(tmp_path / "new" / "deep" / "out.jsonl"), "--overlay", str(tmp_path / "ov" / "x")])
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 0 and (tmp_path / "new" / "deep" / "out.jsonl").is_file() and (tmp_path / "ov" / "x" / "a.png").is_file()
+    assert f"created folder {tmp_path / 'new'} for --json" in err and f"created folder {tmp_path / 'ov'} for --overlay" in err
+    (tmp_path / "file").write_text("x")
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--method", "classical", "--json", str(tmp_path / "file" / "o.jsonl")])
+    err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
+    assert rc == 2 and len(err) == 1 and "cannot create folder" in err[0]

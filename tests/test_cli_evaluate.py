@@ -137,10 +137,12 @@ def test_calibrate_refine_says_whether_it_refined(tmp_path, capsys, tiny_checkpo
 @pytest.mark.parametrize("extra,msg", [(["--compare", "netwrk:x"], "--compare netwrk:x: expected"),
                                        (["--compare", "network:"], "expected classical"),
                                        (["--compare", "network:/no/such.pt"], "--compare network:/no/such.pt"),
-                                       (["--curve", "/no/such/dir/c.png"], "cannot write --curve"),
-                                       (["--csv", "/no/such/dir/e.csv"], "cannot write --csv")])
+                                       (["--curve", "{tmp}/file/c.png"], "cannot write --curve"),
+                                       (["--csv", "{tmp}/file/e.csv"], "cannot write --csv")])
 def test_evaluate_bad_options_are_one_line_exit_2(tmp_path, capsys, extra, msg):
     lst = _official_folder(tmp_path, n=1, size=(320, 240))
+    (tmp_path / "file").write_text("a file where a folder would have to be")
+    extra = [a.format(tmp=tmp_path) for a in extra]
     rc = main(["evaluate", str(lst), "--no-progress"] + extra)
     err = [l for l in capsys.readouterr().err.strip().splitlines() if "no trained weights given" not in l]
     assert rc == 2 and len(err) == 1 and msg in err[0], err

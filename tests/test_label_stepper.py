@@ -191,3 +191,29 @@ def test_unwritable_save_path_is_one_line(tmp_path, capsys):
     assert label_stepper.main(["--save", str(tmp_path / "file" / "x.rrd")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "error:" in err
+
+
+def test_a_skipped_dataset_image_exits_2_and_the_others_are_logged(tmp_path, monkeypatch, capsys):
+    from ctrlc_core.data.synthetic import render_scene
+
+    monkeypatch.setenv("CTRLC_SHIPPED_WEIGHTS", "none")  # the classical estimate: quick
+    folder = tmp_path / "images"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a_good.png"), cv2.cvtColor(render_scene(seed=3, width=160, height=120).image, cv2.COLOR_RGB2BGR))
+    (folder / "b_bad.jpg").write_bytes(b"not an image")
+    out = tmp_path / "d.rrd"
+    assert label_stepper.main(["--dataset", str(folder), "--save", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "skipped: " in err and "b_bad.jpg" in err and "1 of 2 images skipped" in err
+    rows = read_rows(out)
+    assert {r.times.get("frame") for r in rows if "frame" in r.times} == {0}  # the good image
+    assert SEG in entities(rows)
+
+
+def test_save_and_png_into_missing_folders_create_them_and_say_so(tmp_path, capsys):
+    save, png = tmp_path / "rec" / "x.rrd", tmp_path / "pics" / "deep" / "x.png"
+    assert label_stepper.main(["--synthetic", "3", "--size", "160x120", "--save", str(save), "--png", str(png)]) == 0
+    assert save.stat().st_size > 0 and png.stat().st_size > 0
+    err = capsys.readouterr().err.splitlines()
+    assert f"created folder {tmp_path / 'rec'} for --save" in err
+    assert f"created folder {tmp_path / 'pics'} for --png" in err
