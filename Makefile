@@ -17,7 +17,12 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m apps.label_stepper --headless --save out/demo/labels.rrd --png out/demo/labels_overlay.png
 
+# First the precision and zero-line tests as an AVX2-only CPU runs them (oneDNN and ATen capped to
+# AVX2: no bf16 kernels), whatever this CPU is; then the whole suite on this CPU as it is.
+AVX2_ONLY := ONEDNN_MAX_CPU_ISA=AVX2 ATEN_CPU_CAPABILITY=avx2
 test: $(STAMP)
+	$(AVX2_ONLY) $(PY) -m pytest -q -p no:cacheprovider tests/test_precision.py tests/test_zero_lines.py \
+		tests/test_calibrate.py tests/test_inspect.py tests/test_cli.py
 	$(PY) -m pytest
 
 bench: $(STAMP)

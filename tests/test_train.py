@@ -20,6 +20,7 @@ import torch
 
 from ctrlc_core import metrics as M
 from ctrlc_core import train as T
+from ctrlc_core.model import get_config
 from ctrlc_core.data import sources as S
 from ctrlc_core.data.dataset import collate
 from ctrlc_core.data.synthetic import render_scene
@@ -130,7 +131,7 @@ def test_config_is_saved_with_the_run_and_overrides_parse(reference, tmp_path):
     p = T.RECIPES["paper"]
     assert (p.lr, p.lr_backbone, p.weight_decay, p.batch_size, p.epochs, p.lr_drop, p.lr_gamma, p.clip_max_norm) == \
         (1e-4, 1e-4, 1e-4, 48, 30, (20,), 0.1, 0.1)
-    assert p.loss_weights() == T.LossWeights() and p.aux_loss and p.model_config() == T.get_config("paper")
+    assert p.loss_weights() == T.LossWeights() and p.aux_loss and p.model_config() == get_config("paper")
     for bad in (["nope=1"], ["lr=fast"], ["model.nope=1"], ["precision=fp8"], ["input_size=12"], ["data=folder:/x"]):
         with pytest.raises(T.TrainError):
             T.apply_overrides(T.RECIPES["paper"], bad)
@@ -388,10 +389,3 @@ def test_resume_refuses_another_epoch_size(reference, tmp_path):
     with pytest.raises(T.TrainError, match="epoch_size 12 differs from the run's 8"):
         T.train(cfg, resume=out, echo=None)
 
-
-def test_config_loss_defaults_are_the_criterions():
-    """train_config.py states the loss weights' defaults without importing torch: they must stay
-    those of losses.LossWeights."""
-    from ctrlc_core.losses import LossWeights
-
-    assert T.TrainConfig().loss_weights() == LossWeights()
