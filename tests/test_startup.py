@@ -15,7 +15,7 @@ from ctrlc_core.demo_scene import load_demo_scene
 
 from conftest import REPO
 
-HEAVY = ("torch", "torchvision", "rerun", "viser", "matplotlib")
+HEAVY = ("torch", "torchvision", "torch._dynamo", "rerun", "viser", "matplotlib")
 
 
 def _loaded_after(argv: list[str]) -> tuple[int, set[str], str]:
@@ -48,7 +48,7 @@ def test_classical_route_leaves_torch_unimported(image):
     assert loaded == set()
 
 
-def test_network_route_imports_torch_without_torchvision(image):
+def test_network_route_imports_torch_without_torchvision_or_dynamo(image):
     rc, loaded, out = _loaded_after(["calibrate", str(image), "--json", "-"])
     assert rc == 0 and json.loads(out.splitlines()[-1])["method"] == "network"
-    assert "torch" in loaded and "torchvision" not in loaded and "rerun" not in loaded
+    assert "torch" in loaded and not {"torchvision", "torch._dynamo", "rerun"} & loaded

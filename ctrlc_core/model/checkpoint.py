@@ -192,7 +192,9 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
             cfg, name = _config_from_official_cfg(obj["cfg"]), "official checkpoint cfg"
         else:
             cfg, name = get_config("paper"), "paper"
-        with torch.device("meta"):
+        # Built on the CPU, not on the meta device: the random init costs 0.1-0.3 s, while the
+        # meta device's normal_ (nn.Embedding) imports torch._dynamo, ~0.9 s once per process.
+        with torch.no_grad():
             model = CTRLC(cfg)
     except (ValueError, TypeError) as err:  # a config field of the wrong type or value
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -201,7 +203,6 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
     # anywhere else are official and must meet a model in the official structure-tensor order.
     ours = obj.get("format") == CHECKPOINT_FORMAT and name == "checkpoint config"
     try:
-        model.to_empty(device="cpu")
         load_official_state_dict(model, obj, require_official_order=not ours)
     except CheckpointError as err:
         raise CheckpointLoadError(f"{p}: checkpoint does not match the {name} architecture "
