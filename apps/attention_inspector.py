@@ -37,7 +37,7 @@ from ctrlc_core.preprocess import PreprocessOptions
 from ctrlc_viz import blueprints, rerun_attention, rerun_sinks
 
 from . import inputs
-from .signals import stop_signals_as_ctrl_c
+from .signals import run_stoppable
 
 APP_ID = "ctrlc_attention_inspector"
 DEFAULT_SAVE = "out/attention_inspector.rrd"
@@ -121,12 +121,7 @@ def load_frames(args) -> list:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    with stop_signals_as_ctrl_c():
-        try:
-            return run(args)
-        except KeyboardInterrupt:  # before serving (--serve's wait ends with Ctrl-C by design)
-            print("interrupted", file=sys.stderr)
-            return 130
+    return run_stoppable(run, args)  # --serve's wait ends with Ctrl-C by design, inside run
 
 
 def run(args) -> int:

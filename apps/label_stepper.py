@@ -33,7 +33,7 @@ from ctrlc_core.imageio import ImageError
 from ctrlc_viz import blueprints, outputs, overlay, rerun_labels, rerun_sinks
 
 from . import inputs
-from .signals import stop_signals_as_ctrl_c
+from .signals import run_stoppable
 
 APP_ID = "ctrlc_label_stepper"
 DEFAULT_SAVE = "out/label_stepper.rrd"
@@ -120,12 +120,7 @@ def label(frame: inputs.Frame, args) -> tuple[LB.PseudoVPTrace, rerun_labels.Lab
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    with stop_signals_as_ctrl_c():
-        try:
-            return run(args)
-        except KeyboardInterrupt:  # before serving (--serve's wait ends with Ctrl-C by design)
-            print("interrupted", file=sys.stderr)
-            return 130
+    return run_stoppable(run, args)  # --serve's wait ends with Ctrl-C by design, inside run
 
 
 def run(args) -> int:

@@ -50,3 +50,16 @@ class stop_signals_as_ctrl_c:  # noqa: N801 (used as a context manager)
 
     def __exit__(self, *exc) -> None:
         self.restore()
+
+
+def run_stoppable(run, *args) -> int:
+    """``run(*args)`` with SIGTERM / SIGHUP acting as Ctrl-C; an interrupt that ``run`` does not
+    handle itself (e.g. before serving) prints ``interrupted`` and gives exit code 130."""
+    import sys
+
+    with stop_signals_as_ctrl_c():
+        try:
+            return run(*args)
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return 130
