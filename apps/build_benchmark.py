@@ -85,11 +85,14 @@ def main(argv=None) -> int:
         if done == total:
             bar.close()
 
+    from ctrlc_viz.outputs import prepare_folder
+
     try:
+        prepare_folder(args.out_dir, "OUT_DIR")
         report = B.build_benchmark(args.pano_dir, args.out_dir, args.protocol, args.crops_per_pano, tuple(args.size),
                                    tuple(args.split), args.seed, args.write_lines, args.param_list, args.max_tries,
                                    progress=progress)
-    except (DatasetFormatError, ValueError) as err:
+    except (DatasetFormatError, ValueError, OSError) as err:
         sys.stderr.write(f"build_benchmark: error: {err}\n")
         return 2
     finally:
@@ -102,9 +105,9 @@ def main(argv=None) -> int:
     print(f"skipped {len(report.skipped)} panoramas; gave up {report.rejected_views} views without two pseudo VPs")
     for path, reason in report.skipped:
         print(f"  skipped {path}: {reason}")
-    if report.skipped:
-        return 2
-    return 0 if report.crops else 1
+    if not report.crops:
+        return 1  # nothing written: the run failed, whatever was skipped
+    return 2 if report.skipped else 0
 
 
 if __name__ == "__main__":

@@ -122,14 +122,14 @@ def serve(viewer, exit_after: float | None) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from apps.signals import stop_signals_as_ctrl_c
+    from apps.signals import interrupt_exit_code, stop_signals_as_ctrl_c
 
     with stop_signals_as_ctrl_c():
         try:
             return _run(args)
         except KeyboardInterrupt:  # before the server started
             print("camera viewer: interrupted", flush=True)
-            return 130
+            return interrupt_exit_code()
 
 
 def _run(args) -> int:

@@ -311,10 +311,13 @@ def _evaluation_methods(args, primary):
         m = by_checkpoint.get(ckpt)
         if m is None:
             try:
-                calibrator, _ = C.build_calibrator(ckpt, "network", args.config, args.device, args.precision, primary.options)
+                calibrator, notes = C.build_calibrator(ckpt, "network", args.config, args.device, args.precision,
+                                                       primary.options)
             except (ValueError, C.CheckpointLoadError) as err:
                 error(f"ctrlc evaluate: --compare {spec}: {err}")
                 return None
+            for note in notes:
+                error(f"ctrlc evaluate: --compare {spec}: {note}")
             m = by_checkpoint[ckpt] = EvalMethod(calibrator, {}, layers=args.layers)
             methods.append(m)
         label = next(k for k in m.variants) if m.variants else f"network:{ckpt}"
@@ -384,8 +387,12 @@ def run_evaluate(args) -> int:
             for label, res in run.results.items():
                 for row in res.rows:
                     out.write(json.dumps(json_ready({"method": label, **row}), allow_nan=False) + "\n")
+            precisions = {k: m.calibrator.precision for m in methods for k in m.variants}  # what ran (None: no network)
             summary = {"summary": run.results[primary].summary, "method": calibrator.method, "label": primary,
                        "format": fmt, "checkpoint": args.checkpoint, "failed": failed,
+                       "precision": calibrator.precision,
+                       "precision_requested": args.precision if calibrator.method == "network" else None,
+                       "method_precisions": precisions,
                        "methods": {k: r.summary for k, r in run.results.items()},
                        "layers": {k: [r.summary for r in rs] for k, rs in run.layer_results.items()}}
             out.write(json.dumps(json_ready(summary), allow_nan=False) + "\n")
@@ -680,14 +687,14 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
         return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
-    from apps.signals import stop_signals_as_ctrl_c
+    from apps.signals import interrupt_exit_code, stop_signals_as_ctrl_c
 
     try:
         with stop_signals_as_ctrl_c():  # SIGTERM / SIGHUP end a run as Ctrl-C does (files closed, runs saved)
             return int(args.func(args) or 0)
     except KeyboardInterrupt:
         error("ctrlc: interrupted")
-        return 130
+        return interrupt_exit_code()  # 130 for Ctrl-C, 143 for SIGTERM, 129 for SIGHUP
     except BrokenPipeError:  # e.g. `ctrlc calibrate ... --json - | head`
         return EXIT_OK
 

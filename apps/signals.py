@@ -18,7 +18,36 @@ import threading
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
+_received: list[int] = []  # the stop signals taken over so far, in order
+
+
+def interrupt_exit_code() -> int:
+    """The exit code of a run ended by an interrupt: 128 + the signal (130 for Ctrl-C, 143 for
+    SIGTERM, 129 for SIGHUP), as a shell reports a process killed by it."""
+    return 128 + (_received[-1] if _received else int(signal.SIGINT))
+
+
+def _quiet_hung_up_terminal() -> None:
+    """After a hang-up, writing to the lost terminal fails with EIO: stdout / stderr that are a
+    terminal no longer working (a character device that ``isatty`` no longer recognises) go to
+    /dev/null, so that the clean-up runs to its end. A live terminal (``kill -HUP``) is kept."""
+    import os
+    import stat
+
+    for fd in (1, 2):
+        try:
+            if stat.S_ISCHR(os.fstat(fd).st_mode) and not os.isatty(fd):
+                null = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(null, fd)
+                os.close(null)
+        except OSError:
+            pass
+
+
 def _as_ctrl_c(signum, frame) -> None:
+    _received.append(int(signum))
+    if hasattr(signal, "SIGHUP") and signum == signal.SIGHUP:
+        _quiet_hung_up_terminal()
     handler = signal.getsignal(signal.SIGINT)
     if callable(handler):
         handler(signum, frame)
@@ -54,7 +83,7 @@ class stop_signals_as_ctrl_c:  # noqa: N801 (used as a context manager)
 
 def run_stoppable(run, *args) -> int:
     """``run(*args)`` with SIGTERM / SIGHUP acting as Ctrl-C; an interrupt that ``run`` does not
-    handle itself (e.g. before serving) prints ``interrupted`` and gives exit code 130."""
+    handle itself (e.g. before serving) prints ``interrupted`` and gives :func:`interrupt_exit_code`."""
     import sys
 
     with stop_signals_as_ctrl_c():
@@ -62,4 +91,4 @@ def run_stoppable(run, *args) -> int:
             return run(*args)
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
-            return 130
+            return interrupt_exit_code()

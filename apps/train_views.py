@@ -202,7 +202,9 @@ def run_replay(args, say) -> int:
         say(f"ctrlc train: replayed {run_dir}: {steps} logged steps, {evals} evaluations with previews")
     except KeyboardInterrupt:
         views.close()
-        return 130
+        from apps.signals import interrupt_exit_code
+
+        return interrupt_exit_code()
     except BaseException:
         views.close()
         raise

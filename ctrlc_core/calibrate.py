@@ -149,7 +149,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
                      refine: bool | RefineParams = False, focal: KnownFocal | None = None) -> tuple[Calibrator | ClassicalCalibrator, list[str]]:
     """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``; without
     one (and ``method`` None or ``"network"``) the network with the shipped demo weights
-    (``model.checkpoint.shipped_checkpoint``, a note says so), else, where that file is absent, the
+    (``model.shipped.shipped_checkpoint``, a note says so), else, where that file is absent, the
     classical estimator; ``method="classical"`` is always the classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
     (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()``; the network route
     takes the input size and line slots of the model (:func:`model_options`). ``refine``: the network's
@@ -163,18 +163,18 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     if method not in (None,) + METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not checkpoint and method in (None, "network"):
-        from .model import checkpoint as _checkpoint  # imports torch: only where a network may answer
+        from .model import shipped as _shipped  # no torch until a network answers
 
-        shipped = _checkpoint.shipped_checkpoint()
+        shipped = _shipped.shipped_checkpoint()
         if shipped is not None:
             checkpoint, method = str(shipped), "network"
-            notes.append(_checkpoint.shipped_note(shipped))
+            notes.append(_shipped.shipped_note(shipped))
             if config is not None:
                 notes.append("--config applies to a --checkpoint; the shipped weights use their own config")
                 config = None
         elif method == "network":
             raise ValueError(f"--method network needs --checkpoint PATH (the shipped demo weights "
-                             f"weights/{_checkpoint.SHIPPED_CHECKPOINT_NAME} are not in this install)")
+                             f"weights/{_shipped.SHIPPED_CHECKPOINT_NAME} are not in this install)")
         else:
             method = "classical"
             notes.append("no trained weights given (--checkpoint) and no shipped demo weights found; "
@@ -273,7 +273,12 @@ def calibrate_paths(inputs: Iterable, calibrator: "Calibrator | ClassicalCalibra
     yield from flush()
 
 
-__all__ = [  # and, imported on first use: Calibrator, CheckpointLoadError, FeatureGrid, Inspection, model_options
-    "Calibration", "ClassicalCalibrator", "ImageError", "KnownFocal", "METHODS", "PathResult", "RefineParams",
-    "UprightCalibrator", "build_calibrator", "calibrate_paths", "classical_calibrate",
-]
+__all__ = [
+    "Calibration", "Calibrator", "CheckpointLoadError", "ClassicalCalibrator", "FeatureGrid", "ImageError",
+    "Inspection", "KnownFocal", "METHODS", "PathResult", "RefineParams", "UprightCalibrator", "build_calibrator",
+    "calibrate_paths", "classical_calibrate", "model_options",
+]  # Calibrator, CheckpointLoadError, FeatureGrid, Inspection, model_options: imported (with torch) on first use
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -34,10 +34,14 @@ class Bf16Support:
     reason: str
 
 
+class PrecisionError(ValueError):
+    """A precision request that cannot be read (one line)."""
+
+
 def _env_mode() -> str:
     mode = os.environ.get(BF16_ENV, "auto").strip().lower() or "auto"
     if mode not in ("auto", "on", "off"):
-        raise ValueError(f"{BF16_ENV} must be auto, on or off, got {mode!r}")
+        raise PrecisionError(f"{BF16_ENV} must be auto, on or off, got {mode!r}")
     return mode
 
 
@@ -45,10 +49,10 @@ def _env_mode() -> str:
 def _probe(device_type: str) -> Bf16Support:
     import torch
 
-    if device_type == "cuda":
-        if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
+    if device_type == "cuda":  # native bf16 only (Ampere and later): emulated bf16 is slower than fp32
+        if torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False):
             return Bf16Support(True, "CUDA device supports bfloat16")
-        return Bf16Support(False, "this CUDA device has no bfloat16 support")
+        return Bf16Support(False, "this CUDA device has no native bfloat16 (needs compute capability 8.0+)")
     if device_type != "cpu":
         return Bf16Support(False, f"bf16 is not checked on device {device_type!r}")
     try:
@@ -83,7 +87,7 @@ def bf16_support(device_type: str = "cpu") -> Bf16Support:
 def resolve_precision(requested: str, device_type: str = "cpu") -> tuple[str, str | None]:
     """The precision that will run for a ``requested`` one -> (precision, note): ``bf16`` and
     ``mixed`` become ``fp32`` where :func:`bf16_support` says no, with a one-line note; else
-    (requested, None)."""
+    (requested, None). Raises :class:`PrecisionError` for a bad ``CTRLC_BF16``."""
     if requested not in BF16_PRECISIONS:
         return requested, None
     support = bf16_support(device_type)
@@ -92,4 +96,4 @@ def resolve_precision(requested: str, device_type: str = "cpu") -> tuple[str, st
     return "fp32", f"precision {requested} runs as fp32 here: {support.reason}"
 
 
-__all__ = ["BF16_ENV", "BF16_PRECISIONS", "Bf16Support", "bf16_support", "resolve_precision"]
+__all__ = ["BF16_ENV", "BF16_PRECISIONS", "Bf16Support", "PrecisionError", "bf16_support", "resolve_precision"]

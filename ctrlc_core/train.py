@@ -73,7 +73,7 @@ from .losses import CTRLCCriterion, LossWeights
 from .model import CTRLC, build_model
 from .model.checkpoint import save_checkpoint
 from .model.official import read_checkpoint
-from .precision import resolve_precision
+from .precision import PrecisionError, resolve_precision
 from .preview_store import PreviewWriter, preview_calibration
 from .train_config import (PRECISIONS, RECIPES, TrainConfig, TrainError, _parse_value, apply_overrides,  # noqa: F401 (re-exported)
                            config_from_dict, validate)
@@ -750,7 +750,10 @@ class Trainer:
         self.previews = PreviewWriter(self.out) if self.main and cfg.save_previews else None
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
-        self.precision, precision_note = resolve_precision(cfg.precision, ddp.device.type)  # fp32 without bf16 kernels
+        try:  # fp32 where the device has no bf16 kernels
+            self.precision, precision_note = resolve_precision(cfg.precision, ddp.device.type)
+        except PrecisionError as err:
+            raise TrainError(str(err)) from None
 
         self.data = build_data(cfg, ddp.rank, ddp.world)
         self.sources, self.dataset, self.sampler, self.loader = (self.data.sources, self.data.dataset, self.data.sampler,

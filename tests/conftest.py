@@ -20,9 +20,12 @@ def sigint_default() -> None:
 
 def bf16_missing_reason() -> str | None:
     """Why this machine cannot run the bf16 fast path (``precision.bf16_support``), or None."""
-    from ctrlc_core.precision import bf16_support
+    from ctrlc_core.precision import PrecisionError, bf16_support
 
-    support = bf16_support("cpu")
+    try:
+        support = bf16_support("cpu")
+    except PrecisionError as err:
+        return str(err)
     return None if support.ok else support.reason
 
 

@@ -29,6 +29,7 @@ psutil = pytest.importorskip("psutil", reason="psutil (installed with rerun-sdk)
 
 LOOPBACK = "127.0.0.1"
 STOP_WITHIN_S = 5.0
+TRAIN_STOP_WITHIN_S = 30.0  # training: the step in flight and the checkpoint, then the views
 START_TIMEOUT_S = 240.0
 STOP_SIGNALS = [pytest.param(signal.SIGTERM, id="SIGTERM"), pytest.param(signal.SIGHUP, id="SIGHUP")]
 
@@ -139,8 +140,9 @@ def _get(url: str) -> int:
         return page.status
 
 
-def stop_and_check(app: App, sig: int, expected_code: int, children: int | None = None) -> str:
-    """Send ``sig`` to a serving app; within STOP_WITHIN_S it must exit with ``expected_code``,
+def stop_and_check(app: App, sig: int, expected_code: int, children: int | None = None,
+                   within_s: float = STOP_WITHIN_S) -> str:
+    """Send ``sig`` to a serving app; within ``within_s`` it must exit with ``expected_code``,
     every port it listened on must be free and no child left running. -> its output."""
     procs = app.tree()
     kids = procs[1:]
@@ -152,16 +154,16 @@ def stop_and_check(app: App, sig: int, expected_code: int, children: int | None 
     start = time.monotonic()
     app.proc.send_signal(sig)
     try:
-        code = app.proc.wait(STOP_WITHIN_S)
+        code = app.proc.wait(within_s)
     except subprocess.TimeoutExpired:
-        pytest.fail(f"still running {STOP_WITHIN_S:g} s after {signal.Signals(sig).name}:\n{app.output()}")
+        pytest.fail(f"still running {within_s:g} s after {signal.Signals(sig).name}:\n{app.output()}")
     while True:
         busy = [p for p in ports if not port_free(p)]
         left = [k for k in kids if _alive(k)]
         if not busy and not left:
             break
-        if time.monotonic() - start > STOP_WITHIN_S:
-            pytest.fail(f"{STOP_WITHIN_S:g} s after {signal.Signals(sig).name}: ports {busy} still taken, "
+        if time.monotonic() - start > within_s:
+            pytest.fail(f"{within_s:g} s after {signal.Signals(sig).name}: ports {busy} still taken, "
                         f"children left: {[k.pid for k in left]}\n{app.output()}")
         time.sleep(0.1)
     out = app.output()
@@ -193,6 +195,45 @@ def test_label_stepper_serve_stops_on(sig, tmp_path):
     finally:
         app.kill()
     assert out.rstrip().endswith("stopped")
+    assert (tmp_path / "served.rrd").stat().st_size > 0
+
+
+def test_a_hung_up_terminal_stops_the_stepper_as_ctrl_c(tmp_path):
+    """SIGHUP as a terminal sends it: the app's stdout and stderr are that terminal, gone by then
+    (writes would fail with EIO); it still exits 0 with the port free and no child left."""
+    import pty
+
+    master, slave = pty.openpty()
+    args = [sys.executable, "-m", "apps.label_stepper", "--synthetic", "3", "--size", "160x120", "--serve", "--port", "0",
+            "--web-viewer-port", "0", "--save", str(tmp_path / "served.rrd")]
+    env = {**os.environ, "RERUN_ANALYTICS": "off", "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(args, cwd=REPO, env=env, preexec_fn=_default_signals, stdin=subprocess.DEVNULL,
+                            stdout=slave, stderr=slave)
+    os.close(slave)
+    seen, deadline = b"", time.monotonic() + START_TIMEOUT_S
+    try:
+        while b"(Ctrl-C stops)" not in seen:
+            assert time.monotonic() < deadline and proc.poll() is None, seen.decode(errors="replace")
+            try:
+                seen += os.read(master, 4096)
+            except OSError:
+                break
+        tree = [psutil.Process(proc.pid), *psutil.Process(proc.pid).children(recursive=True)]
+        ports = sorted({c.laddr.port for p in tree for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN})
+        os.close(master)  # the terminal is gone ...
+        master = None
+        proc.send_signal(signal.SIGHUP)  # ... and says so
+        assert proc.wait(STOP_WITHIN_S) == 0
+        start = time.monotonic()
+        while [p for p in ports if not port_free(p)] or [k for k in tree[1:] if _alive(k)]:
+            assert time.monotonic() - start < STOP_WITHIN_S, ports
+            time.sleep(0.1)
+    finally:
+        if master is not None:
+            os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
     assert (tmp_path / "served.rrd").stat().st_size > 0
 
 
@@ -251,7 +292,8 @@ def test_train_views_during_training_stop_on(sig, tmp_path):
     try:
         app.wait_for(r"rerun view: serving on 127\.0\.0\.1 only, live: open")
         app.wait_for(r"epoch 0 step 0: val")  # inside the training loop
-        out = stop_and_check(app, sig, expected_code=130, children=1)
+        # the step in flight finishes and is saved first: more time than a server alone needs
+        out = stop_and_check(app, sig, expected_code=130, children=1, within_s=TRAIN_STOP_WITHIN_S)
     finally:
         app.kill()
     assert "ctrlc train: interrupted at step" in out and (tmp_path / "run" / "last.pth").is_file()
@@ -279,7 +321,7 @@ def test_the_rerun_server_dies_with_a_killed_parent(tmp_path):
 def test_stop_signals_follow_the_sigint_handler_in_force():
     """In the process: SIGTERM raises KeyboardInterrupt; under another SIGINT handler (the
     training engine's stop request) SIGHUP calls that handler; afterwards both are restored."""
-    from apps.signals import stop_signals_as_ctrl_c
+    from apps.signals import interrupt_exit_code, stop_signals_as_ctrl_c
 
     before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
     if any(h is not signal.SIG_DFL for h in before.values()):
@@ -291,6 +333,7 @@ def test_stop_signals_follow_the_sigint_handler_in_force():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(5)  # the handler runs at the next bytecode
+        assert interrupt_exit_code() == 128 + signal.SIGTERM == 143  # as a shell reports a SIGTERM
         got = []
         saved = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
         try:
@@ -300,7 +343,7 @@ def test_stop_signals_follow_the_sigint_handler_in_force():
                 time.sleep(0.01)
         finally:
             signal.signal(signal.SIGINT, saved)
-        assert got == [signal.SIGHUP]
+        assert got == [signal.SIGHUP] and interrupt_exit_code() == 129
     assert {s: signal.getsignal(s) for s in before} == before
 
 

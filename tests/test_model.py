@@ -317,3 +317,20 @@ def test_own_resnet_equals_torchvisions_on_the_same_weights(name, dilation):
         got, _ = ours(x)
     assert got.shape == want.shape
     torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-4 * want.abs().max().item())
+
+
+@pytest.mark.parametrize("name", ["resnet18", "resnet50"])
+def test_own_resnet_seeded_init_equals_torchvisions(name):
+    """The same seed gives the same weights as torchvision's ResNet (same draws in the same order),
+    so seeded training runs from random init are what they were with torchvision."""
+    from ctrlc_core.model.backbone import FrozenBatchNorm2d
+    from ctrlc_core.model.resnet import ResNetBody
+
+    torch.manual_seed(3)
+    ref = getattr(torchvision.models, name)(weights=None, norm_layer=FrozenBatchNorm2d).state_dict()
+    after_ref = torch.rand(1)
+    torch.manual_seed(3)
+    ours = ResNetBody(name, FrozenBatchNorm2d).state_dict()
+    assert torch.rand(1) == after_ref  # the global stream continues where torchvision's left it
+    for k, v in ours.items():
+        torch.testing.assert_close(v, ref[k], rtol=0, atol=0, msg=k)

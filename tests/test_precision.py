@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 
@@ -57,11 +58,31 @@ def test_forced_unsupported_runs_fp32_and_says_so(tiny_model, scene, monkeypatch
 
 
 def test_fp32_request_never_probes_or_notes(monkeypatch):
-    monkeypatch.setenv(PR.BF16_ENV, "off")
+    def probe(device_type):
+        raise AssertionError("probed")
+
+    monkeypatch.delenv(PR.BF16_ENV, raising=False)
+    monkeypatch.setattr(PR, "_probe", probe)
     assert PR.resolve_precision("fp32") == ("fp32", None)
-    with pytest.raises(ValueError):
-        monkeypatch.setenv(PR.BF16_ENV, "maybe")
+    with pytest.raises(AssertionError, match="probed"):  # bf16 does ask
+        PR.resolve_precision("bf16")
+
+
+def test_a_bad_override_is_one_line_everywhere(monkeypatch, tmp_path, tiny_model, scene, capsys):
+    from apps import cli
+
+    monkeypatch.setenv(PR.BF16_ENV, "maybe")
+    with pytest.raises(PR.PrecisionError, match="CTRLC_BF16 must be auto, on or off"):
         PR.bf16_support()
+    CK.save_checkpoint(tiny_model, tmp_path / "tiny.pt")
+    cv2.imwrite(str(tmp_path / "s.png"), scene.image[:, :, ::-1])
+    rc = cli.main(["calibrate", str(tmp_path / "s.png"), "--checkpoint", str(tmp_path / "tiny.pt"), "--precision", "bf16"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "CTRLC_BF16" in err[0]
+    rc = cli.main(["train", "--config", "cpu-small", "--set", "model=official-tiny", "--precision", "bf16",
+                   "--out", str(tmp_path / "run"), "--max-steps", "1", "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "CTRLC_BF16 must be" in err[-1] and "Traceback" not in "\n".join(err)
 
 
 def test_build_calibrator_passes_the_note_on(tmp_path, tiny_model, monkeypatch):
@@ -86,6 +107,7 @@ def _run_avx2(args, tmp_path):
                           timeout=300)
 
 
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="the AVX2 cap is an x86-64 setting")
 def test_cli_bf16_on_an_avx2_only_cpu_runs_fp32(tmp_path, tiny_model, scene):
     """The real unsupported branch (torch's own query says no): calibrate answers, in fp32."""
     CK.save_checkpoint(tiny_model, tmp_path / "tiny.pt")

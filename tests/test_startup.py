@@ -5,6 +5,7 @@ a fresh interpreter, since the test process itself has imported everything."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -18,11 +19,12 @@ from conftest import REPO
 HEAVY = ("torch", "torchvision", "torch._dynamo", "rerun", "viser", "matplotlib")
 
 
-def _loaded_after(argv: list[str]) -> tuple[int, set[str], str]:
+def _loaded_after(argv: list[str], **env: str) -> tuple[int, set[str], str]:
     """Run ``apps.cli.main(argv)`` in a fresh interpreter -> (exit code, heavy modules imported, stdout)."""
     code = (f"import json, sys\nfrom apps import cli\ntry:\n    rc = cli.main({argv!r})\nexcept SystemExit as e:\n    rc = e.code\n"
             f"print(json.dumps([rc, [m for m in {HEAVY!r} if m in sys.modules]]), file=sys.stderr)")
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, **env})
     rc, loaded = json.loads(r.stderr.strip().splitlines()[-1])
     return rc, set(loaded), r.stdout
 
@@ -44,6 +46,14 @@ def test_help_imports_nothing_heavy(argv):
 
 def test_classical_route_leaves_torch_unimported(image):
     rc, loaded, out = _loaded_after(["calibrate", str(image), "--method", "classical", "--json", "-"])
+    assert rc == 0 and json.loads(out.splitlines()[-1])["method"] == "classical"
+    assert loaded == set()
+
+
+def test_default_route_without_shipped_weights_leaves_torch_unimported(image):
+    """An install without weights/ (a wheel): the default answers with the classical estimator,
+    and finding that out must not import torch."""
+    rc, loaded, out = _loaded_after(["calibrate", str(image), "--json", "-"], CTRLC_SHIPPED_WEIGHTS="none")
     assert rc == 0 and json.loads(out.splitlines()[-1])["method"] == "classical"
     assert loaded == set()
 

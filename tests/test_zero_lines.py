@@ -84,7 +84,10 @@ def test_cli_calibrate_and_evaluate_flat_images(files, tmp_path, capsys):
                    str(tmp_path / "e.json"), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 0, err
-    assert "IndexError" not in err
+    lines = [json.loads(x) for x in (tmp_path / "e.json").read_text().splitlines()]
+    assert [r["status"] for r in lines[:-1]] == ["no_lines", "few_lines"]  # one row per image, then the summary
+    assert lines[-1]["summary"]["n"] == 2 and lines[-1]["summary"]["status"] == {"no_lines": 1, "few_lines": 1}
+    assert lines[-1]["precision"] == "fp32" and lines[-1]["method_precisions"] == {"network": "fp32"}
 
 
 def test_inspector_and_stepper_on_a_flat_image(files, tmp_path):

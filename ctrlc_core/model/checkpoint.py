@@ -14,6 +14,7 @@ import os
 import pickle
 import re
 import tempfile
+import warnings
 from collections.abc import Mapping
 from os import PathLike
 from pathlib import Path
@@ -23,6 +24,7 @@ import torch
 from ..jsonable import json_ready
 from .configs import ModelConfig, get_config
 from .ctrlc import CTRLC
+from .shipped import SHIPPED_CHECKPOINT_NAME, SHIPPED_ENV, WEIGHTS_DIR, shipped_checkpoint, shipped_note  # noqa: F401
 from .official import CheckpointError, load_official_state_dict, read_checkpoint
 
 CHECKPOINT_FORMAT = "ctrlc-checkpoint-v1"
@@ -128,7 +130,7 @@ def unreadable_reason(path: Path, err: BaseException) -> str:
     elif head.startswith(b"PK"):  # torch's zip format
         what = "a damaged or truncated zip archive"
     elif head[0] == 0x80:  # a pickle (torch's legacy format)
-        what = "a truncated pickle" if isinstance(err, EOFError) or "EOF" in str(err) else "a damaged pickle"
+        what = "a truncated pickle" if isinstance(err, EOFError) or "EOF" in str(err) else "a pickle torch cannot load"
     else:
         what = "neither a zip archive nor a pickle"
     return f"{what}; torch says: {cause}" if cause else what
@@ -170,7 +172,9 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
     if not p.is_file():
         raise CheckpointLoadError(f"{p}: checkpoint not found")
     try:
-        obj = read_checkpoint(p)
+        with warnings.catch_warnings():  # torch warns (several lines) about some non-checkpoints before failing
+            warnings.simplefilter("ignore")
+            obj = read_checkpoint(p)
     except Exception as err:  # torch raises many types for non-checkpoints
         raise CheckpointLoadError(f"{p}: not a readable PyTorch checkpoint ({unreadable_reason(p, err)})",
                                   detail=str(err)) from err
@@ -194,7 +198,7 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
             cfg, name = get_config("paper"), "paper"
         # Built on the CPU, not on the meta device: the random init costs 0.1-0.3 s, while the
         # meta device's normal_ (nn.Embedding) imports torch._dynamo, ~0.9 s once per process.
-        with torch.no_grad():
+        with torch.no_grad(), torch.random.fork_rng(devices=[]):  # the caller's random stream stays as it was
             model = CTRLC(cfg)
     except (ValueError, TypeError) as err:  # a config field of the wrong type or value
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -215,44 +219,7 @@ def load_model(path: str | PathLike, config: str | ModelConfig | None = None) ->
 # Exported weights (what ships in weights/) and the shipped demo checkpoint
 # ---------------------------------------------------------------------------------------------
 
-SHIPPED_CHECKPOINT_NAME = "ctrlc-cpu-small-demo.pth"
-SHIPPED_ENV = "CTRLC_SHIPPED_WEIGHTS"
-WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
-"""``weights/`` at the repository root, found relative to this package: the source tree and the
-editable install (``pip install -e .``, what ``make`` does) import the package from the checkout.
-A wheel / non-editable install does not carry ``weights/`` (25 MB); there
-:func:`shipped_checkpoint` is None and ``--checkpoint PATH`` names the file."""
-
-
-def shipped_checkpoint() -> Path | None:
-    """The demo checkpoint that ships with the repository (``weights/ctrlc-cpu-small-demo.pth``),
-    or None where the file is absent (a non-editable install, a checkout without it).
-    ``$CTRLC_SHIPPED_WEIGHTS`` overrides: a path to use instead (e.g. for a wheel install), or
-    ``none`` (or empty) for none at all (the classical fallback)."""
-    env = os.environ.get(SHIPPED_ENV)
-    if env is not None:
-        if env.strip().lower() in ("", "none"):
-            return None
-        p = Path(env).expanduser()
-    else:
-        p = WEIGHTS_DIR / SHIPPED_CHECKPOINT_NAME
-    return p if p.is_file() else None
-
-
-def shipped_note(path: str | PathLike) -> str:
-    """The one-line remark printed when the shipped weights are used because none were given;
-    how the backbone started comes from the model card beside the file (``card.py``) when there is one."""
-    import json
-
-    init = ""
-    with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
-        notes = json.loads(Path(path).with_suffix(".json").read_text())["training"]["notes"]
-        backbone = [n for n in notes if n.startswith("backbone")]
-        if backbone:
-            init = " from random init" if "random init" in backbone[0] else " from ImageNet backbone weights"
-    return (f"no --checkpoint: using the shipped demo weights {Path(path).name} (a small cpu-small network trained on a "
-            f"2-core CPU{init}, on synthetic scenes and a few dozen panoramas; far from paper accuracy: "
-            "--checkpoint for official weights, --method classical for the line-based estimator)")
+# The shipped demo checkpoint's lookup lives in shipped.py (no torch); re-exported here.
 
 
 def export_checkpoint(source: str | PathLike, out: str | PathLike, fp16: bool = False,

@@ -6,7 +6,8 @@ dozen lines. This module builds the same network (He et al. 2016, torchvision's 
 the stride of a bottleneck on its 3x3 convolution), so torchvision and official CTRL-C state
 dicts load strictly and give the same features (``tests/test_model.py`` compares with
 torchvision's own ResNet on the same weights). Convolutions get torchvision's initialisation
-(Kaiming normal, fan-out); the norm layer is the caller's (``FrozenBatchNorm2d`` in CTRL-C).
+(Kaiming normal, fan-out) from the same random draws, so a seeded init equals torchvision's
+(tested); the norm layer is the caller's (``FrozenBatchNorm2d`` in CTRL-C).
 There is no classifier: the backbone keeps only the stem and ``layer1``-``layer4``.
 """
 
@@ -90,6 +91,9 @@ class ResNetBody(nn.Module):
         self.layer3 = self._layer(256, counts[2], stride=2)
         self.layer4 = self._layer(512, counts[3], stride=2, dilate=dilate_layer4)
         self.num_channels = 512 * block.expansion
+        # torchvision builds its classifier here, before the init below: drawing its weights too
+        # (and dropping them) keeps seeded initialisations identical to torchvision's
+        nn.Linear(self.num_channels, 1000, device=self.conv1.weight.device)
         for m in self.modules():
             # on the meta device (a checkpoint about to be loaded) there is nothing to draw, and
             # normal_ there would import torch._dynamo (~1 s)
