@@ -190,6 +190,7 @@ def test_ecd_hlw_and_folder_loaders(tmp_path):
 
 
 def test_official_list_without_line_files(tmp_path):
+    cv2.imwrite(str(tmp_path / "a.jpg"), np.zeros((640, 640, 3), np.uint8))
     (tmp_path / "l.csv").write_text("a.jpg,,60,1,2,554.3,10,300,600,310\n")
     (rec,) = F.load_official_list(tmp_path / "l.csv")
     assert rec.line_file is None and rec.image_path == tmp_path / "a.jpg"
@@ -252,3 +253,40 @@ def test_mixed_batch_of_full_and_horizon_only_records(tmp_path):
         assert float(terms[name]) == pytest.approx(float(terms_a[name]), rel=1e-5), name
     assert float(terms["loss_hl"]) == pytest.approx((float(terms_a["loss_hl"]) + float(terms_b["loss_hl"])) / 2, rel=1e-5)
     assert "loss_zvp" not in terms_b and "loss_hl" in terms_b  # a horizon-only batch has no zenith term
+
+
+def test_official_list_targets_follow_the_real_image_size(tmp_path):
+    """The official lists give focal, pitch and roll, not the image size: the targets come from
+    the image's own size (640x480 here), never from an assumed 640x640, and a record moved to
+    another size recomputes every target it derived (the issue's case: 55.93 deg vs 43.43 deg)."""
+    f, pitch, roll = 320 / np.tan(np.radians(55.93 / 2)), 5.0, -3.0  # 55.93 deg on a 640x640 image
+    cv2.imwrite(str(tmp_path / "a.jpg"), np.zeros((480, 640, 3), np.uint8))
+    (tmp_path / "l.csv").write_text(f"a.jpg,,0,{pitch},{roll},{f},10,300,600,310\n")
+    want_vfov = 2 * np.arctan(240 / f)  # independent: the pinhole FoV of a 480 px tall image
+    want_cam = camera.CameraGeometry.from_focal_px(640, 480, np.radians(pitch), np.radians(roll), f)
+    (rec,) = F.load_official_list(tmp_path / "l.csv")
+    assert (rec.width, rec.height) == (640, 480)
+    assert rec.vfov == pytest.approx(want_vfov, abs=1e-12) and np.degrees(rec.vfov) == pytest.approx(43.43, abs=0.05)
+    np.testing.assert_allclose(rec.zenith_vp, want_cam.zenith_vp, atol=1e-12)
+    # an assumed size first, then the real one: nothing stale survives
+    (assumed,) = F.load_official_list(tmp_path / "l.csv", image_size=(640, 640))
+    assert np.degrees(assumed.vfov) == pytest.approx(55.93, abs=0.01)
+    assumed.with_size(640, 480)
+    assert assumed.vfov == pytest.approx(want_vfov, abs=1e-12)
+    np.testing.assert_allclose(assumed.zenith_vp, want_cam.zenith_vp, atol=1e-12)
+    np.testing.assert_allclose(assumed.horizon, want_cam.horizon, atol=1e-12)
+    vps_px = np.array([[10.0, 300.0], [600.0, 310.0]])
+    np.testing.assert_allclose(camera.normalized_to_pixels(assumed.horizontal_vps[:, :2] / assumed.horizontal_vps[:, 2:], 640, 480),
+                               vps_px, atol=1e-9)
+    # the dataset's FoV target is that one, also for a record that still has the assumed size
+    _draw_scene(tmp_path / "a.jpg", camera.CameraGeometry(640, 480, np.radians(pitch), np.radians(roll), want_vfov))
+    (stale,) = F.load_official_list(tmp_path / "l.csv", image_size=(640, 640))
+    sample = CalibrationDataset([stale], DatasetOptions(input_size=(64, 64), num_lines=16))[0]
+    assert float(sample["fovy"]) == pytest.approx(want_vfov, abs=1e-6)
+
+
+def test_a_target_given_for_one_size_is_not_moved_to_another():
+    rec = F.ImageRecord(None, "x", zenith_vp=np.array([0.0, -1.0, 0.0]), width=640, height=640)
+    rec.with_size(640, 640)  # the same size: fine
+    with pytest.raises(ValueError, match="zenith_vp given for 640x640; cannot move to 640x480"):
+        rec.with_size(640, 480)

@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import camera
 from ..imageio import IMAGE_SUFFIXES, is_image_path, read_rgb  # noqa: F401 (IMAGE_SUFFIXES: part of this module's API)
+from ..imageio import image_size as image_size_of
 
 
 class DatasetFormatError(ValueError):
@@ -217,6 +218,7 @@ class ImageRecord:
     image: np.ndarray | None = field(default=None, repr=False)
     meta: dict = field(default_factory=dict, repr=False)
     horizon_nonorthogonal: np.ndarray | None = None
+    _derived: set = field(default_factory=set, repr=False, compare=False)  # targets with_size computed
 
     def load_image(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB: ``image`` if set, else read from ``image_path`` at full size
@@ -253,36 +255,63 @@ class ImageRecord:
         return frozenset(out)
 
     def with_size(self, width: int, height: int) -> "ImageRecord":
-        """Fill in the image size and everything that needs it. Returns self."""
-        self.width, self.height = int(width), int(height)
-        if self.focal_px is not None and self.vfov is None:
-            self.vfov = float(camera.vfov_from_focal_px(self.focal_px, height))
+        """Set the image size and every target that depends on it. Returns self.
+
+        Targets this method derived (the FoV from ``focal_px``; the zenith VP and horizon from
+        pitch, roll and FoV; what ``pixel_gt`` converts to) are derived again for a new size, so
+        none is left from an earlier (e.g. assumed) size. A size-dependent target given directly
+        (normalized ``zenith_vp``, ``horizon``, ``horizontal_vps``, ``K_n``) belongs to the size the
+        record already had: changing that size raises ValueError instead of keeping it stale."""
+        width, height = int(width), int(height)
+        self._derived = set(self._derived)  # copies (dataclasses.replace) must not share it
+        if self.width is not None and (self.width, self.height) != (width, height):
+            given = [n for n in _SIZE_DEPENDENT if getattr(self, n) is not None and n not in self._derived]
+            if given:
+                raise ValueError(f"{self.name or self.image_path}: {', '.join(given)} given for {self.width}x{self.height}; "
+                                 f"cannot move to {width}x{height}")
+            for n in self._derived:
+                setattr(self, n, None)
+            self._derived = set()
+        self.width, self.height = width, height
+
+        def derive(name: str, value) -> None:
+            setattr(self, name, value)
+            self._derived.add(name)
+
+        if self.focal_px is not None and (self.vfov is None or "vfov" in self._derived):
+            derive("vfov", float(camera.vfov_from_focal_px(self.focal_px, height)))
         if self.pitch is not None and self.roll is not None and self.vfov is not None and self.zenith_vp is None:
             cam = camera.CameraGeometry(self.width, self.height, self.pitch, self.roll, self.vfov)
-            self.zenith_vp, self.horizon = cam.zenith_vp, cam.horizon
+            derive("zenith_vp", cam.zenith_vp)
+            if self.horizon is None:
+                derive("horizon", cam.horizon)
         if self.up is None and self.pitch is not None and self.roll is not None:
-            self.up = camera.up_from_pitch_roll(self.pitch, self.roll)
-        elif self.up is None and self.zenith_vp is not None and self.vfov is not None:
-            self.up = camera.up_from_zenith_vp(self.zenith_vp, camera.focal_normalized_from_vfov(self.vfov, width, height))
+            self.up = camera.up_from_pitch_roll(self.pitch, self.roll)  # the same at every size
+        elif (self.up is None or "up" in self._derived) and self.zenith_vp is not None and self.vfov is not None:
+            derive("up", camera.up_from_zenith_vp(self.zenith_vp, camera.focal_normalized_from_vfov(self.vfov, width, height)))
         gt = self.pixel_gt
         if self.horizon is None and "horizon_line_px" in gt:
-            self.horizon = camera.homogeneous_lines_px_to_normalized(gt["horizon_line_px"], width, height)
+            derive("horizon", camera.homogeneous_lines_px_to_normalized(gt["horizon_line_px"], width, height))
         if self.horizon is None and "horizon_centred_px" in gt:
             pts = np.asarray(gt["horizon_centred_px"], float) + np.array([width / 2.0, height / 2.0])
-            self.horizon = camera.horizon_from_border_points_px(pts, width, height)
+            derive("horizon", camera.horizon_from_border_points_px(pts, width, height))
         if self.horizontal_vps is None and "horizontal_vps_px" in gt:
             pts = camera.pixels_to_normalized(np.asarray(gt["horizontal_vps_px"], float).reshape(-1, 2), width, height)
-            self.horizontal_vps = camera.unit(np.concatenate([pts, np.ones((len(pts), 1))], axis=1))
+            derive("horizontal_vps", camera.unit(np.concatenate([pts, np.ones((len(pts), 1))], axis=1)))
         return self
 
 
-def load_official_list(list_csv: str | Path, root: str | Path | None = None, image_size: tuple[int, int] | None = (640, 640)) -> list[ImageRecord]:
+_SIZE_DEPENDENT = ("zenith_vp", "horizon", "horizontal_vps", "K_n", "horizon_nonorthogonal")  # normalized: tied to a size
+
+
+def load_official_list(list_csv: str | Path, root: str | Path | None = None, image_size: tuple[int, int] | None = None) -> list[ImageRecord]:
     """An official GSV/SUN360 list (or a builder folder's CSV) -> records.
 
     Paths in the CSV are relative to ``root`` (default: the CSV's folder). The official lists do
-    not store the image size; GSV and SUN360 test images are 640x640, the default. With
-    ``image_size=None`` the size is filled in when the image is read (``with_size``). Pitch and
-    roll are degrees in the file, radians here; the pseudo VPs are pixels of the listed image.
+    not store the image size: it is read from each image's header (``imageio.image_size``, no
+    decoding), or from ``image_size`` (W, H) when the caller knows it; where neither is known
+    (a missing file) it is filled in when the image is read (``with_size``). Pitch and roll are
+    degrees in the file, radians here; the pseudo VPs are pixels of the listed image.
     """
     root = Path(root) if root is not None else Path(list_csv).parent
     out = []
@@ -291,7 +320,8 @@ def load_official_list(list_csv: str | Path, root: str | Path | None = None, ima
             root / row.image, row.image, pitch=float(np.radians(row.pitch_deg)), roll=float(np.radians(row.roll_deg)),
             focal_px=row.focal_px, line_file=(root / row.line_file) if row.line_file.strip() else None, pixel_gt={"horizontal_vps_px": row.pseudo_vps_px},
         )
-        out.append(rec.with_size(*image_size) if image_size is not None else rec)
+        size = image_size if image_size is not None else image_size_of(rec.image_path)
+        out.append(rec.with_size(*size) if size is not None else rec)
     return out
 
 
