@@ -12,6 +12,8 @@ from .jsonable import json_ready
 from .model.configs import ModelConfig, get_config
 
 PRECISIONS = ("fp32", "bf16")
+# Network fields that are the run's data settings: one value drives both (TrainConfig.model_config).
+DATA_DRIVEN_MODEL_FIELDS = {"input_size": "input_size", "max_lines": "num_lines"}
 
 
 class TrainError(ValueError):
@@ -96,7 +98,8 @@ class TrainConfig:
 
     def model_config(self) -> ModelConfig:
         """The network: the preset, with the input size and line slots of this run (so inference
-        on the checkpoint prepares images the same way), then ``model_overrides``."""
+        on the checkpoint prepares images the same way), then ``model_overrides`` (which may not
+        set those two: :data:`DATA_DRIVEN_MODEL_FIELDS`)."""
         return get_config(self.model, **{"input_size": tuple(self.input_size), "max_lines": self.num_lines,
                                          **self.model_overrides})
 
@@ -180,6 +183,9 @@ def apply_overrides(cfg: TrainConfig, overrides) -> TrainConfig:
         key = raw_key.strip().replace("-", "_")
         if key.startswith("model."):
             name = key[len("model."):]
+            if name in DATA_DRIVEN_MODEL_FIELDS:
+                raise TrainError(f"{key}: set {DATA_DRIVEN_MODEL_FIELDS[name]} instead (the data pipeline and the "
+                                 "network both use it, and the checkpoint records it for inference)")
             if name not in model_fields:
                 raise TrainError(f"unknown model field {name!r}; choose from {', '.join(model_fields)}")
             like = getattr(ModelConfig(), name)
@@ -207,6 +213,9 @@ def config_from_dict(d: dict) -> TrainConfig:
 
 def validate(cfg: TrainConfig) -> None:
     """Raise :class:`TrainError` (one line) for a config that cannot run."""
+    both = sorted(set(cfg.model_overrides) & set(DATA_DRIVEN_MODEL_FIELDS))
+    if both:  # e.g. a hand-edited config.json: the network and the data would disagree
+        raise TrainError(f"model.{both[0]}: set {DATA_DRIVEN_MODEL_FIELDS[both[0]]} instead (one value for the data and the network)")
     try:
         cfg.model_config()
     except (ValueError, TypeError) as err:

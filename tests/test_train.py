@@ -6,6 +6,7 @@ saved, hooks receive their documented payloads, backbone weights are found witho
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -389,3 +390,29 @@ def test_resume_refuses_another_epoch_size(reference, tmp_path):
     with pytest.raises(T.TrainError, match="epoch_size 12 differs from the run's 8"):
         T.train(cfg, resume=out, echo=None)
 
+
+
+def test_a_checkpoint_runs_at_the_input_it_was_trained_on(tmp_path):
+    """One input contract: the run's input_size and num_lines drive the data AND the network, the
+    checkpoint carries them, and inference on it prepares images that way; the network-only
+    spelling (model.input_size / model.max_lines) is refused with one line."""
+    from ctrlc_core.calibrate import build_calibrator
+    from ctrlc_core.demo_scene import load_demo_scene
+
+    for bad in (["model.input_size=128,96"], ["model.max_lines=8"]):
+        with pytest.raises(T.TrainError, match=r"set (input_size|num_lines) instead") as info:
+            tiny(tmp_path / "x", *bad)
+        assert "\n" not in str(info.value)
+    r = T.train(tiny(tmp_path / "run", "input_size=64,64", "num_lines=32", "max_steps=1", "val_size=0",
+                     "preview_every=0"), echo=None)
+    assert r.status == "max_steps"
+    calibrator, _ = build_calibrator(str(tmp_path / "run" / "last.pth"))
+    assert calibrator.options.input_size == (64, 64) and calibrator.options.num_lines == 32
+    prepared = calibrator.prepare(load_demo_scene().image)
+    assert prepared.pixels.shape == (3, 64, 64) and prepared.lines.shape == (32, 3)
+    # the data pipeline of that run used the same settings
+    cfg = T.load_resume_config(tmp_path / "run")
+    assert cfg.dataset_options().input_size == (64, 64) and cfg.dataset_options().num_lines == 32
+    bad_saved = dataclasses.replace(cfg, model_overrides={**cfg.model_overrides, "max_lines": 8})
+    with pytest.raises(T.TrainError, match="model.max_lines: set num_lines instead"):
+        T.validate(bad_saved)
