@@ -831,8 +831,8 @@ class Trainer:
             set_rng_state(states[self.ddp.rank])
         elif self.main:
             self.log.note(f"resume: {len(states)} saved RNG states for {self.ddp.world} ranks; RNG streams restart from the seed")
-        if self.step_in_epoch >= self.steps_per_epoch:
-            self.epoch, self.step_in_epoch = self.epoch + 1, 0
+        # stopped on an epoch's last step (Ctrl-C, max_steps): the run loop ends that epoch first
+        # (its validation, best.pth, the epoch checkpoint), as the uninterrupted run did
         if self.main:
             self.log.write("resume", checkpoint=str(path), step=self.step, epoch=self.epoch, step_in_epoch=self.step_in_epoch)
 
@@ -937,6 +937,8 @@ class Trainer:
         try:
             if self.step == 0:
                 self._validate(full=True)  # the untrained network: where the curves start
+            if self.step_in_epoch >= self.steps_per_epoch:  # resumed where an epoch had just ended
+                self._end_epoch()
             while self.epoch < cfg.epochs and status == "done":
                 self.sampler.set_epoch(self.epoch, skip=self.step_in_epoch * self.data.per_rank)
                 bar = _bar(cfg, self.main, self.steps_per_epoch, self.step_in_epoch, self.epoch)
@@ -968,10 +970,7 @@ class Trainer:
                     bar.close()
                 if status != "done":
                     break
-                self.epoch, self.step_in_epoch = self.epoch + 1, 0
-                if self.epoch % cfg.val_every == 0 or self.epoch == cfg.epochs:
-                    self._validate(full=True)
-                self._save("epoch")
+                self._end_epoch()
             if status != "done":
                 if window["stats"]:
                     self._log_window(window, None)
@@ -986,6 +985,13 @@ class Trainer:
             self.data.close()
             self.log.close()
         return TrainResult(status, self.step, self.epoch, self.out, self.last if self.main else None, dict(self.metrics))
+
+    def _end_epoch(self) -> None:
+        """The next epoch starts: validation where due (and best.pth), the epoch checkpoint."""
+        self.epoch, self.step_in_epoch = self.epoch + 1, 0
+        if self.epoch % self.cfg.val_every == 0 or self.epoch == self.cfg.epochs:
+            self._validate(full=True)
+        self._save("epoch")
 
     def _log_window(self, window: dict, bar) -> None:
         stats = torch.stack(window["stats"]).mean(0)

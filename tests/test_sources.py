@@ -128,3 +128,13 @@ def test_a_list_retry_takes_the_next_record(tmp_path):
     with pytest.warns(UserWarning, match="skipped r0"):
         sample = ds[(0, index)]
     assert sample["sample_id"] == "r1"  # the next record of the list
+
+
+def test_seed_streams_of_different_lengths_are_independent():
+    """SeedSequence pads with zeros: without the length in the hash, the crop ORDER of an epoch
+    (seed, tag, epoch) and its first crop (seed, tag, epoch, 0) drew from one stream."""
+    from ctrlc_core.data.sources import _CROP, _seed
+
+    assert np.random.SeedSequence([7, 3, 2]).generate_state(1)[0] == np.random.SeedSequence([7, 3, 2, 0]).generate_state(1)[0]
+    seeds = {_seed(0, _CROP, e, *rest) for e in range(4) for rest in ((), (0,), (0, 0), (1,))}
+    assert len(seeds) == 16

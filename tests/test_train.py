@@ -416,3 +416,28 @@ def test_a_checkpoint_runs_at_the_input_it_was_trained_on(tmp_path):
     bad_saved = dataclasses.replace(cfg, model_overrides={**cfg.model_overrides, "max_lines": 8})
     with pytest.raises(T.TrainError, match="model.max_lines: set num_lines instead"):
         T.validate(bad_saved)
+
+
+def test_a_run_stopped_on_an_epochs_last_step_validates_that_epoch_after_resume(reference, tmp_path):
+    """Ctrl-C during step 4, the last of epoch 0: the checkpoint says step_in_epoch == steps per
+    epoch. The resumed run must end that epoch as the uninterrupted one did: the full validation
+    at step 4 (and best.pth), then epoch 1, to the same weights."""
+    ref_out, ref_rec, _ = reference
+
+    class CtrlCAtStep3:
+        def on_step(self, info):
+            if info.step == 3:  # read by step 4's train_step: the run stops after step 4
+                os.kill(os.getpid(), signal.SIGINT)
+
+    out = tmp_path / "run"
+    r = T.train(tiny(out), hooks=[CtrlCAtStep3()], echo=None)
+    assert (r.status, r.step) == ("interrupted", 4)
+    ckpt = read_checkpoint(out / "last.pth")
+    assert (ckpt["epoch"], ckpt["step_in_epoch"]) == (0, 4)
+    assert not (out / "best.pth").exists()  # epoch 0's validation did not run yet
+    rec = Recorder()
+    r = T.train(T.load_resume_config(out), hooks=[rec], resume=out, echo=None)
+    assert r.step == 8 and (out / "best.pth").exists()
+    full = [(e.step, e.epoch) for e in rec.evals if e.full]
+    assert full == [(e.step, e.epoch) for e in ref_rec.evals if e.full and e.step >= 4] == [(4, 1), (8, 2)]
+    assert _max_diff(_state(ref_out / "last.pth"), _state(out / "last.pth")) <= 1e-6

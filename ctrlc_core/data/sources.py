@@ -230,8 +230,11 @@ def make_source(spec: SourceSpec, options: SourceOptions):
 
 
 def _seed(*parts: int) -> int:
-    """One 63-bit seed from a tuple of non-negative ints (numpy's SeedSequence hashing)."""
-    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(2, np.uint64)[0] >> np.uint64(1))
+    """One 63-bit seed from a tuple of non-negative ints (numpy's SeedSequence hashing). The
+    number of parts is hashed too: SeedSequence pads its entropy with zeros, so ``(s, tag, e)``
+    and ``(s, tag, e, 0)`` would otherwise be the same stream."""
+    entropy = [int(p) for p in parts] + [len(parts)]
+    return int(np.random.SeedSequence(entropy).generate_state(2, np.uint64)[0] >> np.uint64(1))
 
 
 class MixedDataset(Dataset):
