@@ -88,8 +88,9 @@ def _get(pred, key):
     return v
 
 
-def image_errors(pred, rec: EvalRecord) -> dict:
-    """The per-image errors of one prediction against one record (NaN where either side lacks it)."""
+def image_errors(pred, rec: EvalRecord, line_labels: bool = True) -> dict:
+    """The per-image errors of one prediction against one record (NaN where either side lacks it);
+    with ``line_labels`` also its line classes against labels from the record's truth."""
     nan = float("nan")
     out = dict.fromkeys(ERROR_KEYS, nan)
     zvp, hor, vfov = _get(pred, "zenith_vp"), _get(pred, "horizon"), _get(pred, "vfov")
@@ -118,7 +119,8 @@ def image_errors(pred, rec: EvalRecord) -> dict:
         out["roll_error_deg"] = float(M.angle_errors_deg(roll, rec.roll))
     if vfov is not None and rec.vfov is not None:
         out["fov_error_deg"] = float(M.angle_errors_deg(vfov, rec.vfov))
-    out.update(line_label_counts(pred, rec))
+    if line_labels:
+        out.update(line_label_counts(pred, rec))
     return out
 
 
@@ -156,8 +158,10 @@ class EvalResult:
         return np.array([r.get(key, np.nan) for r in self.rows], dtype=np.float64)
 
 
-def summarize(rows: list) -> dict:
-    """Summary of per-image rows (module docstring). Uses only the finite values of each column."""
+def summarize(rows: list, intervals: bool = True) -> dict:
+    """Summary of per-image rows (module docstring). Uses only the finite values of each column.
+    ``intervals=False`` leaves out the bootstrap intervals of the AUCs (NaN)."""
+    interval = M.horizon_auc_interval if intervals else (lambda e: (float("nan"), float("nan")))
     col = lambda k: np.array([r.get(k, np.nan) for r in rows], dtype=np.float64)
     out: dict = {"n": len(rows)}
     for k in ERROR_KEYS + ("time_s",):
@@ -165,13 +169,13 @@ def summarize(rows: list) -> dict:
     hor = col("horizon_error")
     hor = hor[np.isfinite(hor)]
     out["horizon_auc"] = M.horizon_auc(hor) if len(hor) else float("nan")
-    out["horizon_auc_interval"] = M.horizon_auc_interval(hor)
+    out["horizon_auc_interval"] = interval(hor)
     alt = col("horizon_error_nonorthogonal")
     alt = alt[np.isfinite(alt)]
     if len(alt):  # the second ground-truth horizon (York Urban, definition (b)), beside the first
         out["horizon_error_nonorthogonal"] = M.mean_median(alt)
         out["horizon_auc_nonorthogonal"] = M.horizon_auc(alt)
-        out["horizon_auc_nonorthogonal_interval"] = M.horizon_auc_interval(alt)
+        out["horizon_auc_nonorthogonal_interval"] = interval(alt)
     for k in ("up_error_deg", "pitch_error_deg", "roll_error_deg", "fov_error_deg"):
         e = col(k)
         e = e[np.isfinite(e)]
@@ -185,19 +189,22 @@ def summarize(rows: list) -> dict:
     return out
 
 
-def evaluate_predictions(predictions: list, records: list, times: list | None = None) -> EvalResult:
-    """Score precomputed predictions (one per record, same order)."""
+def evaluate_predictions(predictions: list, records: list, times: list | None = None, line_labels: bool = True,
+                         intervals: bool = True) -> EvalResult:
+    """Score precomputed predictions (one per record, same order). ``line_labels=False`` skips the
+    line classes (labels from the truth: the costly part), ``intervals=False`` the bootstrap
+    intervals; training's validation needs neither (it has its samples' labels)."""
     if len(predictions) != len(records):
         raise ValueError(f"{len(predictions)} predictions for {len(records)} records")
     rows = []
     for i, (pred, rec) in enumerate(zip(predictions, records)):
-        row = {"name": rec.name, **image_errors(pred, rec)}
+        row = {"name": rec.name, **image_errors(pred, rec, line_labels)}
         row["time_s"] = float(times[i]) if times is not None else float("nan")
         row["status"] = _get(pred, "status")
         if "refinement" in (_get(pred, "extras") or {}):  # the refinement ran: did it change the answer?
             row["refined"] = bool(_get(pred, "refined"))
         rows.append(row)
-    return EvalResult(rows, summarize(rows))
+    return EvalResult(rows, summarize(rows, intervals))
 
 
 def evaluate(method: Callable, records: list, repeats: int = 1) -> EvalResult:

@@ -109,6 +109,17 @@ def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
     return float(np.trapezoid(y, x) / max_error)
 
 
+def _horizon_aucs(errors: np.ndarray, max_error: float) -> np.ndarray:
+    """:func:`horizon_auc` of each row of (R, n) errors at once -> (R,) (the bootstrap's inner
+    loop, vectorised: the trapezoids of the sorted, clipped errors with y = i/n, then the last
+    step to ``max_error`` at y = 1)."""
+    e = np.sort(np.minimum(errors, max_error), axis=1)
+    n = e.shape[1]
+    y = np.arange(1, n + 1) / n
+    area = ((e[:, 1:] - e[:, :-1]) * (y[1:] + y[:-1]) / 2.0).sum(axis=1) + (max_error - e[:, -1])
+    return area / max_error
+
+
 def horizon_auc_interval(errors: np.ndarray, level: float = 0.95, resamples: int = 2000, seed: int = 0,
                          max_error: float = 0.25) -> tuple[float, float]:
     """Percentile bootstrap interval of ``horizon_auc`` over the images: how much the AUC of this
@@ -127,7 +138,7 @@ def horizon_auc_interval(errors: np.ndarray, level: float = 0.95, resamples: int
     chunk = max(1, 2_000_000 // n)  # bounded memory for the index draws
     for start in range(0, resamples, chunk):
         draws = rng.integers(0, n, size=(min(chunk, resamples - start), n))
-        aucs[start:start + len(draws)] = [horizon_auc(e[d], max_error) for d in draws]
+        aucs[start:start + len(draws)] = _horizon_aucs(e[draws], max_error)
     tail = 100.0 * (1.0 - level) / 2.0
     low, high = np.percentile(aucs, [tail, 100.0 - tail])
     return float(low), float(high)

@@ -473,7 +473,8 @@ def validate_model(model: CTRLC, val: _ValSet, cfg: TrainConfig, device: torch.d
     metrics: dict = {"n": len(per_sample)}
     for layer in range(n_layers):
         preds = [_calibration(a, layer, s) for a, s in zip(per_sample, samples)]
-        summary = evaluate_predictions(preds, records).summary
+        # line accuracy comes from the samples' own labels below, intervals are not logged
+        summary = evaluate_predictions(preds, records, line_labels=False, intervals=False).summary
         metrics[f"layer{layer}/horizon_auc"] = summary["horizon_auc"]
         metrics[f"layer{layer}/up_error_deg_median"] = summary["up_error_deg"]["median"]
     if per_sample:

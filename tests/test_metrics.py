@@ -101,3 +101,14 @@ def test_line_classification_accuracy_hand_case():
 def test_matched_direction_errors_still_one_to_one():
     truth = np.eye(3)
     assert np.allclose(M.matched_direction_errors_deg(truth[[2, 0]], truth), 0.0)
+
+
+def test_the_bootstrap_interval_is_the_percentiles_of_resampled_aucs():
+    """The vectorised bootstrap against its definition: the same index draws, each resample's
+    horizon_auc one by one, then the percentiles."""
+    e = np.abs(np.random.default_rng(4).normal(0, 0.1, 37))
+    e[3] = 0.4  # beyond max_error: clipped
+    draws = np.random.default_rng(9).integers(0, len(e), size=(300, len(e)))
+    aucs = [M.horizon_auc(e[d]) for d in draws]
+    want = np.percentile(aucs, [2.5, 97.5])
+    np.testing.assert_allclose(M.horizon_auc_interval(e, resamples=300, seed=9), want, atol=1e-12)

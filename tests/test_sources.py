@@ -4,6 +4,8 @@ determinism per (seed, epoch, index), rank shares."""
 from __future__ import annotations
 
 import cv2
+import inspect
+
 import numpy as np
 import pytest
 
@@ -130,11 +132,38 @@ def test_a_list_retry_takes_the_next_record(tmp_path):
     assert sample["sample_id"] == "r1"  # the next record of the list
 
 
-def test_seed_streams_of_different_lengths_are_independent():
-    """SeedSequence pads with zeros: without the length in the hash, the crop ORDER of an epoch
-    (seed, tag, epoch) and its first crop (seed, tag, epoch, 0) drew from one stream."""
-    from ctrlc_core.data.sources import _CROP, _seed
+
+def test_the_seed_streams_of_the_sources_are_distinct():
+    """SeedSequence pads with zeros, so (seed, tag, e) and (seed, tag, e, 0) are ONE stream: the
+    crop order of an epoch and its first crop drew from the same numbers. Each stream has its
+    own tag now; the streams the sources draw from (the call patterns in sources.py) differ."""
+    from ctrlc_core.data import sources as S
 
     assert np.random.SeedSequence([7, 3, 2]).generate_state(1)[0] == np.random.SeedSequence([7, 3, 2, 0]).generate_state(1)[0]
-    seeds = {_seed(0, _CROP, e, *rest) for e in range(4) for rest in ((), (0,), (0, 0), (1,))}
-    assert len(seeds) == 16
+    seed, seeds = 0, []
+    for e in range(3):
+        seeds += [S._seed(seed, S._CROP_ORDER, e), S._seed(seed, S._PLAN, e)]
+        seeds += [S._seed(seed, S._CROP, e, d) for d in range(3)] + [S._seed(seed, S._SCENE, e, d) for d in range(3)]
+        seeds += [S._seed(seed, S._PLAN, e, n) for n in range(1, 4)]  # a list's order: never 0 records
+        seeds += [S._seed(seed, S._LINES, e, i, k) for i in range(2) for k in range(2)]
+    seeds += [S._seed(seed, S._VAL_CROP, k) for k in range(3)] + [S._seed(seed, S._VAL_SCENE, k) for k in range(3)]
+    seeds.append(S._seed(seed, S._SPLIT))
+    assert len(set(seeds)) == len(seeds)
+    src = inspect.getsource(S)
+    assert "_seed(self.options.seed, _CROP, epoch))" not in src  # the old shared stream
+
+
+def test_the_panorama_cache_is_bounded_by_bytes(pano_folder):
+    src = S.PanoramaSource(pano_folder, S.SourceOptions(crop_sizes=((48, 32),), val_fraction=0.2, seed=3))
+    one = src._pano(src.train[0]).padded.nbytes
+    src.cache_bytes = int(2.5 * one)  # room for two
+    for p in src.train[:5]:
+        src._pano(p)
+    assert list(src._cache) == src.train[3:5] and src.cached_bytes() <= src.cache_bytes
+    src._pano(src.train[3])  # a hit moves it to the back: the least recently used goes first
+    src._pano(src.train[0])
+    assert list(src._cache) == [src.train[3], src.train[0]]
+    src.cache_bytes = 1  # smaller than one panorama: the one asked for still stays
+    assert src._pano(src.train[1]) is src._cache[src.train[1]] and len(src._cache) == 1
+    crop = src.crop(src.train[2], np.random.default_rng(0))  # and crops still come out
+    assert crop.image.shape == (32, 48, 3)

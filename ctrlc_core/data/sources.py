@@ -24,6 +24,7 @@ the panorama and camera, or the record's name).
 from __future__ import annotations
 
 import itertools
+from collections import OrderedDict
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +41,8 @@ from .synthetic import CameraRanges, render_scene
 
 SOURCE_KINDS = ("synthetic", "panos", "list")
 # Seed-stream tags, so that no two uses of the run seed draw the same numbers.
-_PLAN, _SCENE, _VAL_SCENE, _CROP, _VAL_CROP, _LINES, _SPLIT = range(7)
+_PLAN, _SCENE, _VAL_SCENE, _CROP, _VAL_CROP, _LINES, _SPLIT, _CROP_ORDER = range(8)
+PANORAMA_CACHE_BYTES = 512 * 2**20  # prepared panoramas kept per process (each DataLoader worker has its own)
 
 
 class SourceError(ValueError):
@@ -153,15 +155,24 @@ class PanoramaSource:
         if not self.val or not self.train:  # tiny folders: one panorama each way
             self.train, self.val = usable[:-1], usable[-1:]
         self.name = f"panos:{self.folder}"
-        self._cache: dict[Path, EquirectPanorama] = {}
+        self.cache_bytes = PANORAMA_CACHE_BYTES
+        self._cache: OrderedDict[Path, EquirectPanorama] = OrderedDict()  # least recently used first
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_cache": {}}  # each DataLoader worker loads what it crops
+        return {**self.__dict__, "_cache": OrderedDict()}  # each DataLoader worker loads what it crops
+
+    def cached_bytes(self) -> int:
+        return sum(p.padded.nbytes for p in self._cache.values())
 
     def _pano(self, path: Path) -> EquirectPanorama:
-        if path not in self._cache:
-            self._cache[path] = EquirectPanorama(read_panorama(path))
-        return self._cache[path]
+        """The prepared panorama, from a cache of at most ``cache_bytes`` per process (least
+        recently used out first; the one asked for always stays)."""
+        pano = self._cache.pop(path, None) or EquirectPanorama(read_panorama(path))
+        self._cache[path] = pano
+        total = self.cached_bytes()
+        while total > self.cache_bytes and len(self._cache) > 1:
+            total -= self._cache.popitem(last=False)[1].padded.nbytes
+        return pano
 
     def crop(self, path: Path, rng: np.random.Generator) -> ImageRecord:
         """One crop of panorama ``path`` with a camera drawn from ``rng`` (``sample_view`` over the
@@ -173,7 +184,7 @@ class PanoramaSource:
         return record_from_camera(name, geo, image=image, panorama=path.name)
 
     def train_record(self, epoch: int, draw: int) -> ImageRecord:
-        order = np.random.default_rng(_seed(self.options.seed, _CROP, epoch)).permutation(len(self.train))
+        order = np.random.default_rng(_seed(self.options.seed, _CROP_ORDER, epoch)).permutation(len(self.train))
         pano = self.train[order[draw % len(self.train)]]
         return self.crop(pano, np.random.default_rng(_seed(self.options.seed, _CROP, epoch, draw)))
 
@@ -230,11 +241,12 @@ def make_source(spec: SourceSpec, options: SourceOptions):
 
 
 def _seed(*parts: int) -> int:
-    """One 63-bit seed from a tuple of non-negative ints (numpy's SeedSequence hashing). The
-    number of parts is hashed too: SeedSequence pads its entropy with zeros, so ``(s, tag, e)``
-    and ``(s, tag, e, 0)`` would otherwise be the same stream."""
-    entropy = [int(p) for p in parts] + [len(parts)]
-    return int(np.random.SeedSequence(entropy).generate_state(2, np.uint64)[0] >> np.uint64(1))
+    """One 63-bit seed from a tuple of non-negative ints (numpy's SeedSequence hashing).
+    SeedSequence pads its entropy with zeros, so ``(s, tag, e)`` and ``(s, tag, e, 0)`` are the
+    same stream: every tag is used with ONE number of parts (``tests/test_sources.py`` checks the
+    streams the sources draw from are distinct). The hashing itself stays as it was, so that the
+    panorama split and the data of earlier runs do not move."""
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(2, np.uint64)[0] >> np.uint64(1))
 
 
 class MixedDataset(Dataset):
