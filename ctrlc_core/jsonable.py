@@ -33,14 +33,17 @@ def json_ready(x):
 
 
 def read_jsonl(path: str | PathLike) -> list[dict]:
-    """The objects of a JSON Lines file, in order; blank lines and a line that does not parse (the
-    torn last line of a process killed mid-write) are left out. Raises OSError."""
-    rows = []
+    """The objects of a JSON Lines file, in order; blank lines are skipped, and so is a LAST line
+    that does not parse (torn: a process killed mid-write). A bad line before the last one is
+    damage, not a torn write: ValueError naming ``path:line``. Raises OSError."""
     with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            if line.strip():
-                try:
-                    rows.append(json.loads(line))
-                except json.JSONDecodeError:
-                    continue
+        lines = [(n, line) for n, line in enumerate(fh, 1) if line.strip()]
+    rows = []
+    for k, (n, line) in enumerate(lines):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as err:
+            if k == len(lines) - 1:
+                break
+            raise ValueError(f"{path}:{n}: not a JSON object ({err.msg})") from None
     return rows

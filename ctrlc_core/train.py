@@ -338,10 +338,24 @@ class _Dist:
             dist.destroy_process_group()
 
 
+def _drop_torn_tail(path: Path) -> None:
+    """A log whose writer was killed mid-line ends without a newline: cut that torn line off
+    before appending, so that it never ends up inside the log (``read_jsonl`` refuses that)."""
+    try:
+        with open(path, "rb+") as fh:
+            data = fh.read()
+            if data and not data.endswith(b"\n"):
+                fh.truncate(data.rfind(b"\n") + 1)
+    except FileNotFoundError:
+        pass
+
+
 class _Log:
     """Rank 0's JSONL log (appends; one object per line, flushed) and one-line notes."""
 
     def __init__(self, path: Path | None, echo):
+        if path is not None:
+            _drop_torn_tail(path)
         self.fh = open(path, "a", encoding="utf-8") if path is not None else None
         self.echo = echo
 

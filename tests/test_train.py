@@ -441,3 +441,17 @@ def test_a_run_stopped_on_an_epochs_last_step_validates_that_epoch_after_resume(
     full = [(e.step, e.epoch) for e in rec.evals if e.full]
     assert full == [(e.step, e.epoch) for e in ref_rec.evals if e.full and e.step >= 4] == [(4, 1), (8, 2)]
     assert _max_diff(_state(ref_out / "last.pth"), _state(out / "last.pth")) <= 1e-6
+
+
+def test_a_damaged_log_line_before_the_last_is_an_error_not_skipped(tmp_path):
+    from ctrlc_core.jsonable import read_jsonl
+
+    log = tmp_path / "log.jsonl"
+    log.write_text('{"kind": "train", "step": 1}\n{"kind": "tra\n{"kind": "train", "step": 3}\n\n')
+    with pytest.raises(ValueError, match=r"log.jsonl:2: not a JSON object"):
+        read_jsonl(log)
+    log.write_text('{"kind": "train", "step": 1}\n\n{"kind": "train", "step": 2, "lo')  # torn last line
+    assert read_jsonl(log) == [{"kind": "train", "step": 1}]
+    # a resumed run appends after cutting the torn line off: it never ends up inside the log
+    T._Log(log, None).write("note", message="resumed")
+    assert [r["kind"] for r in read_jsonl(log)] == ["train", "note"]
