@@ -254,7 +254,11 @@ def pitch_roll_from_up(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     The exact inverse of ``up_from_pitch_roll`` for every up vector, upside-down cameras
     (|roll| > 90°) included: ``cos(pitch) >= 0`` fixes the sign of the roll. At pitch ±90° (up
-    along the optical axis) the roll is undefined and returned as 0.
+    along the optical axis) the roll is undefined and returned as 0. The paths through a zenith
+    VP or a horizon (``pitch_roll_from_zenith_vp``, ``pitch_roll_from_horizon``) are NOT exact
+    beyond |roll| = 90°: a VP or line fixes the up direction only up to sign, and ``orient_up``
+    picks the sign of an upright camera, so there a roll r comes back as r -/+ 180° with the
+    pitch's sign flipped.
     """
     up = unit(up)
     horizontal = np.hypot(up[..., 0], up[..., 1])
@@ -316,12 +320,14 @@ def vp_directions(points: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def pitch_roll_from_zenith_vp(zenith_vp: np.ndarray, vfov: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted zenith VP (normalized, homogeneous) plus vertical FoV (rad) -> (pitch, roll)."""
+    """Predicted zenith VP (normalized, homogeneous) plus vertical FoV (rad) -> (pitch, roll).
+    Exact for |roll| < 90° (the up vector's sign comes from ``orient_up``; see ``pitch_roll_from_up``)."""
     return pitch_roll_from_up(up_from_zenith_vp(zenith_vp, focal_normalized_from_vfov(vfov, width, height)))
 
 
 def pitch_roll_from_horizon(horizon: np.ndarray, vfov: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
-    """Horizon line (normalized) plus vertical FoV (rad) -> (pitch, roll)."""
+    """Horizon line (normalized) plus vertical FoV (rad) -> (pitch, roll).
+    Exact for |roll| < 90° (the up vector's sign comes from ``orient_up``; see ``pitch_roll_from_up``)."""
     return pitch_roll_from_up(up_from_horizon(horizon, focal_normalized_from_vfov(vfov, width, height)))
 
 

@@ -288,3 +288,16 @@ def test_vp_to_pixels_broadcasts_like_one_vp_at_a_time():
         else:
             assert np.isnan(p).all()
             np.testing.assert_allclose(d, v[:2] / max(np.linalg.norm(v[:2]), 1e-12), atol=1e-12)
+
+
+@pytest.mark.parametrize("roll_deg", [120.0, -135.0])
+def test_vp_paths_fold_upside_down_cameras_as_documented(roll_deg):
+    """Beyond |roll| = 90 deg the zenith-VP and horizon paths return the upright camera with the
+    same VP: roll -/+ 180 deg, pitch negated (pitch_roll_from_up itself stays exact)."""
+    pitch, f = np.radians(10.0), 1.5
+    up = camera.up_from_pitch_roll(pitch, np.radians(roll_deg))
+    assert np.allclose(np.degrees(camera.pitch_roll_from_up(up)), [10.0, roll_deg])
+    folded = [-10.0, roll_deg - 180.0 if roll_deg > 0 else roll_deg + 180.0]
+    for got in (camera.pitch_roll_from_up(camera.up_from_zenith_vp(camera.zenith_vp_from_up(up, f), f)),
+                camera.pitch_roll_from_up(camera.up_from_horizon(camera.horizon_from_up(up, f), f))):
+        assert np.allclose(np.degrees(got), folded)
