@@ -12,7 +12,6 @@ others are still built); 1 when no crop could be made. See
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -98,7 +97,6 @@ def main(argv=None) -> int:
     finally:
         for bar in bars.values():
             bar.close()
-    (args.out_dir / "build_report.json").write_text(json.dumps(report.as_dict(), indent=1))
     used = len(report.panoramas)
     print(f"wrote {report.crops} crops from {used} panoramas to {report.out_dir} "
           f"(train {report.rows['train']}, val {report.rows['val']}, test {report.rows['test']})")

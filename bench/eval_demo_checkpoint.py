@@ -5,9 +5,12 @@ Urban.
     .venv/bin/python bench/eval_demo_checkpoint.py [--checkpoint weights/ctrlc-cpu-small-demo.pth] \\
         [--out out/eval-demo] [--crops-per-pano 10] [--seed 2024] [--card] [--update-docs] [--interim]
 
-* Panorama crops: the panoramas the run held out, with EXACTLY the training split
-  (``data.sources.PanoramaSource`` with the run's folder, ``val_fraction`` and ``seed`` from the
-  training config stored in the checkpoint, or ``--run-config``). Each gets ``--crops-per-pano``
+* Panorama crops: the panoramas the run held out: the split rebuilt by ``data.sources.PanoramaSource``
+  from the run's folder, ``val_fraction``, ``seed`` and ``split`` (training config stored in the
+  checkpoint, or ``--run-config``), checked against the held-out names the checkpoint records
+  (runs since they are recorded; a difference is said and only recorded names validate). A run
+  from before that (the shipped demo) cannot be checked, and its "shuffle" split moves when the
+  folder changes: with panoramas added since the run, some "held-out" ones were trained on. Each gets ``--crops-per-pano``
   crops (``PanoramaSource.crop``: pitch -30..40°, roll ±20°, vertical FoV 40-80°, yaw uniform,
   640x640 or 640x480), camera stream ``default_rng([seed, panorama index, k])``, fixed. Pseudo
   horizontal VPs (``benchmark_builder.pseudo_vps``, as the builder and the training labels) give
@@ -53,7 +56,7 @@ from ctrlc_core.model.card import file_sha256, read_card, write_card  # noqa: E4
 from ctrlc_core.model.checkpoint import CheckpointLoadError, checkpoint_provenance, shipped_checkpoint  # noqa: E402
 from ctrlc_core.preprocess import PreprocessOptions  # noqa: E402
 from ctrlc_core.refine import DEFAULT_REFINE  # noqa: E402
-from ctrlc_core.train import TrainError, config_from_dict  # noqa: E402
+from ctrlc_core.train import TrainError, config_from_dict, held_out_difference  # noqa: E402
 
 DOCS = REPO / "docs" / "BENCHMARKS.md"
 BEGIN, END = "<!-- demo-checkpoint:begin -->", "<!-- demo-checkpoint:end -->"
@@ -87,16 +90,40 @@ def train_config_of(checkpoint: Path, run_config: Path | None):
         raise BadInput(str(err)) from None
 
 
-def held_out_source(cfg, panoramas: Path | None) -> PanoramaSource:
-    """The run's panorama source (its split); ``panoramas`` overrides the folder."""
+def recorded_held_out(checkpoint: Path) -> dict | None:
+    """The held-out panoramas a checkpoint recorded (exported: its provenance), or None."""
+    prov = checkpoint_provenance(checkpoint) or {}
+    if prov.get("held_out") is not None:
+        return prov["held_out"]
+    from ctrlc_core.model.official import read_checkpoint
+
+    return read_checkpoint(checkpoint).get("held_out")
+
+
+def held_out_source(cfg, panoramas: Path | None, recorded: dict | None = None) -> PanoramaSource:
+    """The run's panorama source (its split); ``panoramas`` overrides the folder. ``recorded``:
+    the held-out names the checkpoint recorded (runs since the hash split): the split rebuilt
+    here is checked against them, what differs is said, and only recorded names validate."""
     specs = [parse_source(s) for s in cfg.data]
     folder = panoramas or next((Path(s.path) for s in specs if s.kind == "panos"), None)
     if folder is None:
         folder = shared_data_dir() / "panoramas"
     try:
-        return PanoramaSource(folder, cfg.source_options())
+        source = PanoramaSource(folder, cfg.source_options())
     except SourceError as err:
         raise BadInput(str(err)) from None
+    if recorded:
+        names = {n for names in recorded.values() for n in names}
+        problem = held_out_difference({source.name: sorted(names)}, {source.name: [p.name for p in source.val]})
+        if problem:
+            print(f"note: {problem}; evaluating on the recorded held-out panoramas found in {folder}", file=sys.stderr)
+            source.val = [p for p in source.train + source.val if p.name in names]
+            if not source.val:
+                raise BadInput(f"none of the run's held-out panoramas is in {folder}")
+    else:
+        print("note: the checkpoint records no held-out panoramas (a run before they were recorded): "
+              f"the split is rebuilt from its config ({cfg.split}, seed {cfg.seed}) and cannot be checked", file=sys.stderr)
+    return source
 
 
 def panorama_records(source: PanoramaSource, per_pano: int, seed: int) -> list:
@@ -169,7 +196,7 @@ def main(argv=None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         cfg = train_config_of(Path(ckpt), args.run_config)
         network, _ = build_calibrator(ckpt, "network")
-        source = held_out_source(cfg, args.panoramas)
+        source = held_out_source(cfg, args.panoramas, recorded_held_out(Path(ckpt)))
         yud = args.yud or shared_data_dir() / "yud_train" / "gt.csv"
         data = {}
         data["panorama crops"] = panorama_records(source, args.crops_per_pano, args.seed)

@@ -66,7 +66,8 @@ from . import metrics as M
 from .calibration import Calibration
 from .data.dataset import CalibrationDataset, SampleError, collate
 from .data.formats import DatasetFormatError
-from .data.sources import EpochSampler, MixedDataset, RecordSource, SourceError, make_source, parse_source
+from .data.sources import (EpochSampler, MixedDataset, PanoramaSource, RecordSource, SourceError, make_source, parse_source,
+                           validation_overlap)
 from .evaluate import evaluate_predictions
 from .jsonable import json_ready, read_jsonl
 from .losses import CTRLCCriterion, LossWeights
@@ -406,6 +407,29 @@ def threading_main() -> bool:
 # ---------------------------------------------------------------------------------------------
 # Validation
 # ---------------------------------------------------------------------------------------------
+
+
+def held_out_panoramas(sources: list) -> dict:
+    """{source name: the file names it holds out for validation} of the panorama sources."""
+    return {s.name: [p.name for p in s.val] for s in sources if isinstance(s, PanoramaSource)}
+
+
+def held_out_difference(saved: dict | None, now: dict) -> str | None:
+    """One line on how the held-out panoramas ``now`` differ from a run's ``saved`` ones (None
+    when they agree, or when the run recorded none: runs made before this record)."""
+    if saved is None:
+        return None
+    parts = []
+    for name in sorted(set(saved) | set(now)):
+        before, after = set(saved.get(name, ())), set(now.get(name, ()))
+        if before != after:
+            added, gone = sorted(after - before), sorted(before - after)
+            parts.append(f"{name}: " + "; ".join(x for x in (f"now also {', '.join(added)}" if added else "",
+                                                              f"no longer {', '.join(gone)}" if gone else "") if x))
+    if not parts:
+        return None
+    return ("the held-out panoramas differ from the run's (its validation would not be the same images, and some "
+            "would have been trained on): " + " | ".join(parts))
 
 
 @dataclass
@@ -774,10 +798,14 @@ class Trainer:
         self.sources, self.dataset, self.sampler, self.loader = (self.data.sources, self.data.dataset, self.data.sampler,
                                                                  self.data.loader)
         self.steps_per_epoch, epoch_size = self.data.steps_per_epoch, self.data.epoch_size
+        self.held_out = held_out_panoramas(self.sources)
         try:
             self.val_lists = [RecordSource(parse_source(s).path, cfg.source_options()) for s in cfg.val]
         except SourceError as err:
             raise TrainError(str(err)) from None
+        problem = validation_overlap(self.sources, self.val_lists)
+        if problem:  # a run must not validate on its own training data
+            raise TrainError(problem)
 
         # Model: the same init on every rank (DDP broadcasts rank 0's anyway); then per-rank RNG.
         torch.manual_seed(cfg.seed)
@@ -808,7 +836,8 @@ class Trainer:
         self.val = build_val_set(cfg, self.sources, self.val_lists, self.log) if self.main else None
         if self.main:
             self.log.note(f"validation: {len(self.val.samples)} samples" if self.val.samples else "validation: none (val_size=0 or no held-out source)")
-            info = dict(config=cfg.to_dict(), world_size=ddp.world, device=str(ddp.device), precision=self.precision,
+            info = dict(config=cfg.to_dict(), held_out=self.held_out, world_size=ddp.world, device=str(ddp.device),
+                        precision=self.precision,
                         torch=torch.__version__,
                         steps_per_epoch=self.steps_per_epoch, epoch_size=epoch_size, resumed_from=str(resume) if resume else None)
             (self.out / "config.json").write_text(json.dumps(json_ready(info), indent=2, allow_nan=False) + "\n")
@@ -839,6 +868,9 @@ class Trainer:
         self.scheduler.load_state_dict(sched)
         for group, base, fn in zip(self.optimizer.param_groups, self.scheduler.base_lrs, self.scheduler.lr_lambdas):
             group["initial_lr"], group["lr"] = base, base * fn(self.scheduler.last_epoch)
+        problem = held_out_difference(ckpt.get("held_out"), self.held_out)
+        if problem:
+            raise TrainError(f"--resume {path}: {problem}")
         self.epoch, self.step_in_epoch, self.step = int(ckpt["epoch"]), int(ckpt["step_in_epoch"]), int(ckpt["step"])
         self.best, self.metrics = float(ckpt.get("best", -math.inf)), dict(ckpt.get("metrics", {}))
         states = ckpt.get("rng") or []
@@ -859,7 +891,7 @@ class Trainer:
         save_checkpoint(self.model, self.last, train_config=self.cfg.to_dict(), optimizer=self.optimizer.state_dict(),
                         scheduler=self.scheduler.state_dict(), epoch=self.epoch, step_in_epoch=self.step_in_epoch,
                         step=self.step, rng=states, best=self.best, metrics=json_ready(self.metrics),
-                        world_size=self.ddp.world)
+                        world_size=self.ddp.world, held_out=self.held_out)
         self._announce(self.last, reason)
         return self.last
 

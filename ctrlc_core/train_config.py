@@ -35,7 +35,9 @@ class TrainConfig:
         samples per source (0: no validation).
     epoch_size: samples per epoch; 0 = the total size of the finite sources (an error if all
         sources are infinite). input_size, num_lines: network input (``DatasetOptions``).
-    synthetic_size, crop_sizes, protocol, val_fraction: how sources make images (``SourceOptions``).
+    synthetic_size, crop_sizes, protocol, val_fraction, split: how sources make images and hold
+        panoramas out (``SourceOptions``; split "hash" by (seed, file name), "shuffle" the older
+        split that runs saved without this field keep).
     lr, lr_backbone, weight_decay: AdamW; lr_drop: epochs at which the lr is multiplied by
         lr_gamma (StepLR / MultiStepLR); warmup_steps: linear warm-up; clip_max_norm: gradient
         clipping (0: none). loss_*: loss weights (``losses.LossWeights``); aux_loss: on every layer.
@@ -63,6 +65,7 @@ class TrainConfig:
     crop_sizes: tuple = ((640, 640), (640, 480))
     protocol: str = "gsv"
     val_fraction: float = 0.15
+    split: str = "hash"
     batch_size: int = 48
     epochs: int = 30
     lr: float = 1e-4
@@ -120,7 +123,7 @@ class TrainConfig:
         from .data.sources import SourceOptions
 
         return SourceOptions(tuple(self.synthetic_size), tuple(tuple(s) for s in self.crop_sizes), self.protocol,
-                             self.val_fraction, self.seed)
+                             self.val_fraction, self.seed, self.split)
 
     def to_dict(self) -> dict:
         return json_ready(dataclasses.asdict(self))
@@ -208,6 +211,7 @@ def config_from_dict(d: dict) -> TrainConfig:
     if unknown:
         raise TrainError(f"saved training config has unknown fields: {', '.join(unknown)}")
     tup = lambda v: tuple(tup(x) for x in v) if isinstance(v, list) else v  # noqa: E731
+    d = {"split": "shuffle", **d}  # a run saved before the hash split keeps the split it trained with
     return TrainConfig(**{k: (tup(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
@@ -227,6 +231,7 @@ def validate(cfg: TrainConfig) -> None:
               (cfg.log_every >= 1 and cfg.val_every >= 1, "log_every and val_every must be >= 1"),
               (len(cfg.input_size) == 2 and min(cfg.input_size) >= 32, "input_size must be W,H of at least 32 px"),
               (0.0 < cfg.val_fraction < 1.0, "val_fraction must lie in (0, 1)"),
+              (cfg.split in ("hash", "shuffle"), "split must be hash or shuffle"),
               (0 <= cfg.preview_samples <= 8, "preview_samples must lie in 0..8"),
               (cfg.lr > 0 and cfg.lr_backbone >= 0 and cfg.weight_decay >= 0 and cfg.clip_max_norm >= 0, "lrs, weight decay and clip must be >= 0"),
               (len(cfg.data) > 0, "give at least one data source")]

@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -131,7 +132,10 @@ def test_split_is_by_panorama_and_deterministic(built, pano_dir, tmp_path):
         for row in _rows(out / f"gsv_{split}.csv"):
             pano = row[0].split("/")[1]
             assert split_of.setdefault(pano, split) == split  # never two splits for one panorama
-    assert sorted(report.rows.values()) == [2, 2, 2]  # 3 panoramas over 3 splits
+    # each panorama's split is the hash split of its name alone (computed here independently)
+    assert report.panoramas == B.hash_splits(sorted(report.panoramas), (0.34, 0.33, 0.33), report.settings["seed"])
+    assert {p: s for p, s in split_of.items()} == {Path(n).stem: s for n, s in report.panoramas.items()}
+    assert sum(report.rows.values()) == 6
     again = B.build_benchmark(pano_dir, tmp_path / "again", crops_per_pano=2, size=(128, 128), split=(0.34, 0.33, 0.33),
                               seed=3, write_lines=True)
     for split in B.SPLITS:
@@ -185,3 +189,14 @@ def test_real_panoramas(panorama_dir, tmp_path):
         (picked / name).symlink_to(panorama_dir / name)
     report = B.build_benchmark(picked, tmp_path / "out", crops_per_pano=1, size=(128, 128))
     assert not report.skipped and report.crops + report.rejected_views == 2
+
+
+def test_the_hash_split_moves_only_the_file_added_or_removed():
+    names = [f"pano_{i:03d}.jpg" for i in range(60)]
+    base = B.hash_splits(names, (0.8, 0.1, 0.1), seed=0)
+    for changed in (["aaa_first.jpg"] + names, names[1:], names[:30] + names[31:] + ["zzz.jpg"]):
+        again = B.hash_splits(changed, (0.8, 0.1, 0.1), seed=0)
+        assert all(again[n] == base[n] for n in changed if n in base)  # nobody else moves
+    counts = {s: list(base.values()).count(s) for s in B.SPLITS}
+    assert 36 <= counts["train"] <= 56 and counts["val"] >= 1 and counts["test"] >= 1  # the fractions, on average
+    assert B.hash_splits(names, (0.8, 0.1, 0.1), seed=1) != base  # the seed matters

@@ -3,12 +3,15 @@ determinism per (seed, epoch, index), rank shares."""
 
 from __future__ import annotations
 
-import cv2
+import dataclasses
 import inspect
+import shutil
 
+import cv2
 import numpy as np
 import pytest
 
+from ctrlc_core.data import benchmark_builder as B
 from ctrlc_core.data import sources as S
 from ctrlc_core.data.dataset import DatasetOptions
 from ctrlc_core.data.panorama import EquirectPanorama
@@ -45,8 +48,13 @@ def test_panoramas_split_by_panorama(pano_folder):
     src = S.PanoramaSource(pano_folder, opt)
     train = {p.name for p in src.train}
     val = {p.name for p in src.val}
-    assert len(train) == 8 and len(val) == 2 and not train & val
+    names = [f"p{i}.png" for i in range(10)]
+    assert val == {n for n, s in B.hash_splits(names, (0.8, 0.2, 0.0), 3).items() if s == "val"}  # by (seed, name)
+    assert train == set(names) - val and val and train
     assert [p for p, _ in src.skipped] == [str(pano_folder / "square.png")]
+    legacy = S.PanoramaSource(pano_folder, dataclasses.replace(opt, split="shuffle"))  # runs made before the hash split
+    assert {p.name for p in legacy.val} == {n for n, s in B.assign_splits(names, (0.8, 0.2, 0.0), S._seed(3, S._SPLIT)).items()
+                                            if s == "val"}
     # training crops only from training panoramas, validation crops only from held-out ones
     assert {src.train_record(e, j).meta["panorama"] for e in range(2) for j in range(16)} == train
     assert {r.meta["panorama"] for r in src.val_records(6)} == val
@@ -167,3 +175,20 @@ def test_the_panorama_cache_is_bounded_by_bytes(pano_folder):
     assert src._pano(src.train[1]) is src._cache[src.train[1]] and len(src._cache) == 1
     crop = src.crop(src.train[2], np.random.default_rng(0))  # and crops still come out
     assert crop.image.shape == (32, 48, 3)
+
+
+def test_adding_or_removing_a_panorama_moves_only_that_one(pano_folder, tmp_path):
+    """The issue's case: a file that sorts first, or one removed, must not move the others."""
+    opt = S.SourceOptions(crop_sizes=((48, 32),), val_fraction=0.2, seed=3)
+    base = S.PanoramaSource(pano_folder, opt)
+    split_of = lambda src: {p.name: ("val" if p in src.val else "train") for p in src.train + src.val}  # noqa: E731
+    folder = tmp_path / "panos"
+    shutil.copytree(pano_folder, folder)
+    cv2.imwrite(str(folder / "a_first.png"), np.full((64, 128, 3), 90, np.uint8))
+    grown = split_of(S.PanoramaSource(folder, opt))
+    (folder / "a_first.png").unlink()
+    (folder / "p4.png").unlink()
+    shrunk = split_of(S.PanoramaSource(folder, opt))
+    before = split_of(base)
+    assert all(grown[n] == s for n, s in before.items()) and "a_first.png" in grown
+    assert all(shrunk[n] == before[n] for n in shrunk) and "p4.png" not in shrunk

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -455,3 +456,49 @@ def test_a_damaged_log_line_before_the_last_is_an_error_not_skipped(tmp_path):
     # a resumed run appends after cutting the torn line off: it never ends up inside the log
     T._Log(log, None).write("note", message="resumed")
     assert [r["kind"] for r in read_jsonl(log)] == ["train", "note"]
+
+
+def _panos(folder, n=6):
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        img = rng.integers(0, 255, (64, 128, 3), dtype=np.uint8)
+        cv2.line(img, (0, 32), (127, 32), (255, 255, 255), 2)
+        cv2.imwrite(str(folder / f"p{i}.png"), img)
+    return folder
+
+
+def test_the_held_out_panoramas_are_recorded_and_a_resume_checks_them(tmp_path):
+    panos = _panos(tmp_path / "panos")
+    out = tmp_path / "run"
+    cfg = tiny(out, f"data=panos:{panos}:1", "val_fraction=0.34", "max_steps=1", "val_size=2", "preview_every=0",
+               "synthetic_size=96x72", "crop_sizes=48x32")
+    T.train(cfg, echo=None)
+    info = json.loads((out / "config.json").read_text())
+    src = S.PanoramaSource(panos, cfg.source_options())
+    want = {src.name: [p.name for p in src.val]}
+    assert info["held_out"] == want and read_checkpoint(out / "last.pth")["held_out"] == want
+    (panos / want[src.name][0]).unlink()  # a held-out panorama gone: the run's validation is not what it was
+    with pytest.raises(T.TrainError, match=r"held-out panoramas differ from the run's.*no longer " + want[src.name][0]):
+        T.train(T.apply_overrides(T.load_resume_config(out), ["max_steps=2"]), resume=out, echo=None)
+
+
+def test_a_val_list_that_overlaps_the_training_data_is_refused(tmp_path):
+    from ctrlc_core.data import benchmark_builder as B
+
+    from test_benchmark_builder import room_pano
+
+    panos = tmp_path / "panos"
+    panos.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(panos / f"room{k}.jpg"), room_pano(512, 256, seed=k)[..., ::-1])
+    bench = tmp_path / "bench"
+    report = B.build_benchmark(panos, bench, crops_per_pano=1, size=(96, 96), split=(1.0, 0.0, 0.0))
+    assert report.rows["train"] >= 1
+    listed = bench / "gsv_train.csv"
+    common = ["max_steps=1", "val_size=2", "preview_every=0", "crop_sizes=48x32"]
+    with pytest.raises(T.TrainError, match="shares .* image"):  # the same list twice
+        T.train(tiny(tmp_path / "a", f"data=list:{listed}:1", f"val=list:{listed}", *common), echo=None)
+    with pytest.raises(T.TrainError, match="trains on"):  # crops of panoramas that the panos: source trains on
+        T.train(tiny(tmp_path / "b", f"data=panos:{panos}:1", f"val=list:{listed}", "val_fraction=0.01", *common),
+                echo=None)

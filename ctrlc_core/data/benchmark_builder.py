@@ -25,6 +25,8 @@ that the CSV holds the exact ground truth of the image.
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -103,8 +105,25 @@ def split_counts(n: int, fractions) -> tuple[int, ...]:
     return tuple(int(c) for c in counts)
 
 
+def hash_fraction(name: str, seed: int) -> float:
+    """A number in [0, 1) fixed by (seed, file name) alone: where ``name`` falls in a split."""
+    digest = hashlib.sha256(f"{int(seed)}\0{name}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") / 2.0**64
+
+
+def hash_splits(names: list[str], fractions, seed: int) -> dict:
+    """name -> "train" / "val" / "test" by :func:`hash_fraction` against the cumulative
+    ``fractions``: each name's split depends on (seed, name) only, so adding or removing a file
+    moves that file alone (the counts follow the fractions on average, not exactly)."""
+    f = np.asarray(fractions, dtype=np.float64)
+    bounds = np.cumsum(f / f.sum())
+    return {n: SPLITS[min(int(np.searchsorted(bounds, hash_fraction(n, seed), side="right")), len(SPLITS) - 1)]
+            for n in names}
+
+
 def assign_splits(names: list[str], fractions, seed: int) -> dict:
-    """name -> "train" / "val" / "test", a seeded shuffle cut by ``split_counts``."""
+    """name -> "train" / "val" / "test", a seeded shuffle cut by ``split_counts`` (the split of runs
+    made before :func:`hash_splits`; a file added or removed moves others: kept for those runs)."""
     order = np.random.default_rng([seed, 1]).permutation(len(names))
     counts = split_counts(len(names), fractions)
     bounds = np.cumsum((0,) + counts)
@@ -177,7 +196,8 @@ def build_benchmark(
     params = read_param_list(param_list) if param_list is not None else None
     width, height = (int(v) for v in size)
     out_dir = Path(out_dir)
-    settings = dict(protocol=protocol, crops_per_pano=crops_per_pano, size=[width, height], split=list(split), seed=seed,
+    settings = dict(pano_dir=str(Path(pano_dir).resolve()), protocol=protocol, crops_per_pano=crops_per_pano,
+                    size=[width, height], split=list(split), split_method="hash", seed=seed,
                     write_lines=write_lines, param_list=None if param_list is None else str(param_list), max_tries=max_tries)
     report = BuildReport(out_dir, settings)
     report_progress = progress or (lambda *a: None)
@@ -190,7 +210,7 @@ def build_benchmark(
         except PanoramaError as err:
             report.skipped.append((str(path), str(err)))
         report_progress("check", i + 1, len(candidates), report)
-    splits = assign_splits([p.name for p in panos], split, seed)  # among the usable panoramas only
+    splits = hash_splits([p.name for p in panos], split, seed)  # (seed, name) alone: stable when files come and go
     rows: dict[str, list] = {s: [] for s in SPLITS}
     out_dir.mkdir(parents=True, exist_ok=True)
 
@@ -230,4 +250,6 @@ def build_benchmark(
         with open(report.csv_paths[s], "w", newline="") as fh:
             csv.writer(fh).writerows(rows[s])
         report.rows[s] = len(rows[s])
+    # beside the lists: what they were made from (training refuses to validate on the panoramas it trains on)
+    (out_dir / "build_report.json").write_text(json.dumps(report.as_dict(), indent=1))
     return report

@@ -24,6 +24,7 @@ the panorama and camera, or the record's name).
 from __future__ import annotations
 
 import itertools
+import json
 from collections import OrderedDict
 import warnings
 from dataclasses import dataclass
@@ -33,7 +34,8 @@ import numpy as np
 from torch.utils.data import Dataset, DistributedSampler, Sampler
 
 from ..evaluate import record_from_camera
-from .benchmark_builder import PROTOCOLS, PanoramaError, assign_splits, list_panoramas, read_panorama, sample_view, split_counts
+from .benchmark_builder import (PROTOCOLS, PanoramaError, assign_splits, hash_fraction, hash_splits, list_panoramas,
+                                read_panorama, sample_view, split_counts)
 from .dataset import CalibrationDataset, DatasetOptions, SampleError
 from .formats import DatasetFormatError, ImageRecord, load_records
 from .panorama import EquirectPanorama
@@ -89,13 +91,17 @@ def parse_source(text: str) -> SourceSpec:
 class SourceOptions:
     """How sources make images. synthetic_size (W, H) of rendered scenes; crop_sizes: (W, H)
     choices for panorama crops; protocol: camera ranges (``PROTOCOLS``); val_fraction: share of
-    the panoramas held out for validation; seed: of the split, the cameras and the scenes."""
+    the panoramas held out for validation; seed: of the split, the cameras and the scenes;
+    split: how panoramas are held out, "hash" (``benchmark_builder.hash_splits``: each file by
+    (seed, name), stable when files are added or removed) or "shuffle" (the older split, which
+    runs made before it keep)."""
 
     synthetic_size: tuple[int, int] = (512, 512)
     crop_sizes: tuple[tuple[int, int], ...] = ((640, 640), (640, 480))
     protocol: str = "gsv"
     val_fraction: float = 0.15
     seed: int = 0
+    split: str = "hash"  # "hash" (by seed and file name) or "shuffle" (runs made before it)
 
     @property
     def ranges(self) -> CameraRanges:
@@ -148,12 +154,20 @@ class PanoramaSource:
                 self.skipped.append((str(path), str(err)))
         if len(usable) < 2:
             raise SourceError(f"panos:{folder}: {len(usable)} usable 2:1 panorama(s); need at least 2 (one to train, one to validate)")
-        split = assign_splits([p.name for p in usable], (1.0 - options.val_fraction, options.val_fraction, 0.0),
-                              _seed(options.seed, _SPLIT))
-        self.train = [p for p in usable if split[p.name] == "train"]
-        self.val = [p for p in usable if split[p.name] == "val"]
-        if not self.val or not self.train:  # tiny folders: one panorama each way
-            self.train, self.val = usable[:-1], usable[-1:]
+        fractions = (1.0 - options.val_fraction, options.val_fraction, 0.0)
+        if options.split == "hash":  # by (seed, name): a file added or removed moves that file alone
+            split = hash_splits([p.name for p in usable], fractions, options.seed)
+            self.train = [p for p in usable if split[p.name] == "train"]
+            self.val = [p for p in usable if split[p.name] == "val"]
+            if not self.val or not self.train:  # small folders: the highest hash validates, the rest trains
+                by_hash = sorted(usable, key=lambda p: hash_fraction(p.name, options.seed))
+                self.train, self.val = sorted(by_hash[:-1]), by_hash[-1:]
+        else:  # "shuffle": the split of runs made before the hash split (their configs say nothing)
+            split = assign_splits([p.name for p in usable], fractions, _seed(options.seed, _SPLIT))
+            self.train = [p for p in usable if split[p.name] == "train"]
+            self.val = [p for p in usable if split[p.name] == "val"]
+            if not self.val or not self.train:  # tiny folders: one panorama each way
+                self.train, self.val = usable[:-1], usable[-1:]
         self.name = f"panos:{self.folder}"
         self.cache_bytes = PANORAMA_CACHE_BYTES
         self._cache: OrderedDict[Path, EquirectPanorama] = OrderedDict()  # least recently used first
@@ -238,6 +252,37 @@ def make_source(spec: SourceSpec, options: SourceOptions):
     if spec.kind == "panos":
         return PanoramaSource(spec.path, options)
     return RecordSource(spec.path, options)
+
+
+def validation_overlap(train_sources: list, val_sources: list) -> str | None:
+    """One line on how ``val_sources`` (lists) would validate on training data, or None: a list
+    that shares images with a training list, or a benchmark-builder list (its
+    ``build_report.json`` names the panorama folder) with crops of panoramas that a ``panos:``
+    source of the training data trains on."""
+    def key(path) -> str:
+        return str(Path(path).resolve())
+
+    train_images = {key(r.image_path) for s in train_sources if isinstance(s, RecordSource)
+                    for r in s.records if r.image_path is not None}
+    train_panos = {key(s.folder): {p.stem for p in s.train} for s in train_sources if isinstance(s, PanoramaSource)}
+    for v in val_sources:
+        shared = sorted(str(r.image_path) for r in v.records if r.image_path is not None and key(r.image_path) in train_images)
+        if shared:
+            return (f"--val {v.path} shares {len(shared)} image(s) with the training lists (e.g. {shared[0]}): "
+                    "it would validate on training images")
+        report = Path(v.path).parent / "build_report.json"
+        try:
+            pano_dir = json.loads(report.read_text()).get("pano_dir") if report.is_file() else None
+        except (OSError, ValueError):
+            pano_dir = None
+        trained = train_panos.get(key(pano_dir)) if pano_dir else None
+        if trained:
+            used = {Path(r.name).parent.name for r in v.records}  # builder rows: images/<panorama>/<crop>.jpg
+            both = sorted(used & trained)
+            if both:
+                return (f"--val {v.path} holds crops of {len(both)} panorama(s) that panos:{pano_dir} trains on "
+                        f"(e.g. {both[0]}): it would validate on training panoramas")
+    return None
 
 
 def _seed(*parts: int) -> int:

@@ -249,7 +249,8 @@ def export_checkpoint(source: str | PathLike, out: str | PathLike, fp16: bool = 
              for k, v in model.state_dict().items()}
     prov = {"source": src.name, "exported": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "torch": str(torch.__version__), "step": obj.get("step"), "epoch": obj.get("epoch"),
-            "train_config": obj.get("train_config"), "val_metrics": obj.get("metrics"), **dict(provenance or {})}
+            "train_config": obj.get("train_config"), "val_metrics": obj.get("metrics"),
+            "held_out": obj.get("held_out"), **dict(provenance or {})}
     payload = {"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(model.config), "model": state,
                "weights_dtype": str(dtype).removeprefix("torch."), "provenance": json_ready(prov)}
     out = Path(out)
