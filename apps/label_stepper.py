@@ -1,5 +1,6 @@
 """Step through label generation (paper §3.3, Fig. 3) in Rerun, one stage per tick of the
-``stage`` timeline.
+``stage`` timeline. The trace shown is the one training labels the image with
+(``CalibrationDataset.label_trace``: the dataset's segments, line sample, seed and focal).
 
     python -m apps.label_stepper                          # the embedded demo scene (saves out/label_stepper.rrd)
     python -m apps.label_stepper --synthetic 7            # a rendered scene (true VPs known)
@@ -22,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+
+import numpy as np
 from pathlib import Path
 
 from tqdm import tqdm
@@ -59,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     ds.add_argument("--frames", type=int, default=20, help="how many images of --dataset (default 20)")
     ds.add_argument("--start", type=int, default=0, help="first image (or seed) of --dataset")
     tr = p.add_argument_group("label generation")
-    tr.add_argument("--num-lines", type=int, default=L.DEFAULT_NUM_SAMPLES, help="length-weighted sample size (0: every LSD segment)")
+    tr.add_argument("--num-lines", type=int, default=L.DEFAULT_NUM_SAMPLES,
+                    help="line slots of the network input (default 512); the trace uses every segment, as training does")
     tr.add_argument("--num-pairs", type=int, default=LB.DEFAULT_NUM_PAIRS)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--last-stage", type=int, default=rerun_labels.NUM_STAGES, choices=range(1, rerun_labels.NUM_STAGES + 1),
@@ -80,8 +84,8 @@ def plan(args) -> tuple[str, int, object]:
         raise ValueError(f"choose one input: {' and '.join(chosen)} given")
     if args.gt is not None and args.image is None:
         raise ValueError("--gt needs an IMAGE")
-    if args.num_pairs < 1 or args.num_lines < 0:
-        raise ValueError("--num-pairs must be >= 1 and --num-lines >= 0")
+    if args.num_pairs < 1 or args.num_lines < 1:
+        raise ValueError("--num-pairs and --num-lines must be >= 1")
     if args.dataset is not None:
         return inputs.dataset_frames(args.dataset, args.frames, args.start, size, args.seed)
     if args.synthetic is not None:
@@ -102,15 +106,20 @@ def plan(args) -> tuple[str, int, object]:
 
 
 def label(frame: inputs.Frame, args) -> tuple[LB.PseudoVPTrace, rerun_labels.LabelScene]:
-    """LSD, length-weighted sampling and the trace, as in training."""
-    ls = L.extract_lines(frame.image)
-    lsd_count = len(ls)
-    if args.num_lines > 0 and len(ls):
-        _, mask, index = L.sample_segments(ls.segments, args.num_lines, seed=args.seed)
-        ls = ls.subset(index[mask])
-    rec = frame.record
-    trace = LB.trace_labels(ls.lines, ls.lengths, rec.zenith_vp, rec.horizon, num_pairs=args.num_pairs, seed=args.seed,
-                            segments=ls.segments)
+    """The trace training labels this image with: the dataset's LSD segments, line sample, seed
+    and focal (``CalibrationDataset.label_trace`` with the generator ``ds[0]`` would use)."""
+    import dataclasses
+
+    from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions, SampleError
+
+    rec = dataclasses.replace(frame.record, image=frame.image)
+    options = DatasetOptions(num_lines=args.num_lines, pseudo_vp_pairs=args.num_pairs)
+    try:
+        prepared, trace = CalibrationDataset([rec], options, seed=args.seed).label_trace(rec, np.random.default_rng([args.seed, 0]))
+    except SampleError:  # no segment at all: an empty trace (every stage says so)
+        trace = LB.pseudo_vp_trace(np.zeros((0, 4)), rec.zenith_vp, rec.horizon, num_pairs=args.num_pairs, seed=args.seed)
+        prepared = None
+    lsd_count = 0 if prepared is None else len(prepared.segments_px)
     truth = "ground truth" if frame.is_truth else f"**{frame.truth}**"
     header = f"# {rec.name}\n\n{frame.source}, {rec.width}x{rec.height}\n\nhorizon and zenith VP: {truth}"
     scene = rerun_labels.LabelScene(frame.image, rec.zenith_vp, rec.horizon, frame.K_n, frame.up, frame.focal_px,

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import camera
+from . import lines as L
 
 POSITIVE_THRESHOLD = float(np.sin(np.radians(2.0)))  # δ0: d <= δ0 -> label 1
 NEGATIVE_THRESHOLD = float(np.sin(np.radians(5.0)))  # δ1: d >= δ1 -> label 0
@@ -232,6 +233,17 @@ def _best_column(support: np.ndarray, lengths: np.ndarray, dist: np.ndarray, inl
         return int(tied[0])
     residual = lengths @ np.where(inliers[:, tied], dist[:, tied], 0.0)
     return int(tied[np.argmin(residual)])
+
+
+def pseudo_vp_trace(segments_n: np.ndarray, zenith_vp: np.ndarray, horizon: np.ndarray, focal_n: float | None = None,
+                    num_pairs: int = DEFAULT_NUM_PAIRS, seed: int | np.random.Generator | None = 0) -> PseudoVPTrace:
+    """THE label pipeline of training, the benchmark builder and the label stepper: the pseudo
+    horizontal VPs of one image traced on ALL its segments (``segments_n`` (N, 4) normalized, not
+    the line slots' resample), with its focal (``focal_n``: the angular horizon test) where known.
+    ``seed``: the image's generator (the dataset's, after its line sampling)."""
+    segments_n = np.asarray(segments_n, dtype=np.float64).reshape(-1, 4)
+    return trace_labels(L.segments_to_lines(segments_n), L.segment_lengths(segments_n), zenith_vp, horizon,
+                        num_pairs=num_pairs, seed=seed, focal_n=focal_n, segments=segments_n)
 
 
 def trace_labels(

@@ -240,6 +240,7 @@ def test_mixed_batch_of_full_and_horizon_only_records(tmp_path):
     assert batch["zvp"].shape == (2, 3) and batch["has_zvp"].tolist() == [True, False]
     assert batch["has_hl"].tolist() == [True, True] and batch["has_fovy"].tolist() == [True, False]
     assert torch.all(batch["zvp"][1] == 0) and np.all(batch["vline_labels"][1].numpy() == -1)
+    torch.manual_seed(0)  # not whatever the tests before left in the global generator
     model = build_model("official-tiny").eval()
     with torch.no_grad():
         out = model(batch["image"], batch["lines"], batch["line_mask"])
@@ -251,7 +252,8 @@ def test_mixed_batch_of_full_and_horizon_only_records(tmp_path):
     assert all(torch.isfinite(v) for v in terms.values())
     for name in ("loss_zvp", "loss_fovy", "loss_vline_ce", "loss_hline_ce"):  # only the full record counts
         assert float(terms[name]) == pytest.approx(float(terms_a[name]), rel=1e-5), name
-    assert float(terms["loss_hl"]) == pytest.approx((float(terms_a["loss_hl"]) + float(terms_b["loss_hl"])) / 2, rel=1e-5)
+    # a batch of two and two batches of one round differently in float32 (~1e-5 of the loss)
+    assert float(terms["loss_hl"]) == pytest.approx((float(terms_a["loss_hl"]) + float(terms_b["loss_hl"])) / 2, rel=1e-4)
     assert "loss_zvp" not in terms_b and "loss_hl" in terms_b  # a horizon-only batch has no zenith term
 
 

@@ -16,11 +16,21 @@ from rrd import entities, latest_at, logged_at, read_rows, rgba, static, times
 SEG = "/image/segments"
 
 
-def _trace_like_the_app(image, zenith_vp, horizon, seed=0):
-    ls = L.extract_lines(image)
-    _, mask, index = L.sample_segments(ls.segments, 512, seed=seed)
-    ls = ls.subset(index[mask])
-    return ls, LB.trace_labels(ls.lines, ls.lengths, zenith_vp, horizon, seed=seed)
+def _trace_like_training(image, zenith_vp, horizon, focal_n, seed=0):
+    """What training labels the image with, from the core's primitives: the dataset's LSD
+    segments (all of them), its generator default_rng([seed, 0]) after the 512-slot sample, the
+    trace with the image's focal."""
+    from ctrlc_core.data.dataset import DatasetOptions
+    from ctrlc_core.imageio import as_loaded_image
+    from ctrlc_core.preprocess import detect_segments, preprocess
+
+    opt = DatasetOptions()
+    loaded = as_loaded_image(image, opt.max_side)
+    rng = np.random.default_rng([seed, 0])
+    p = preprocess(loaded, opt, rng=rng, segments_px=detect_segments(loaded, opt))
+    segs = L.normalize_segments(p.segments_px, loaded.width, loaded.height)
+    return segs, LB.trace_labels(L.segments_to_lines(segs), L.segment_lengths(segs), zenith_vp, horizon, seed=rng,
+                                 focal_n=focal_n)
 
 
 def _pixels(points_n, w, h):
@@ -58,8 +68,8 @@ def test_stages_show_the_cores_trace(demo_run):
     out, rows = demo_run
     scene = load_demo_scene()
     w, h = scene.camera.width, scene.camera.height
-    ls, tr = _trace_like_the_app(scene.image, scene.camera.zenith_vp, scene.camera.horizon)
-    want = _pixels(ls.segments.reshape(-1, 2, 2), w, h)
+    segs, tr = _trace_like_training(scene.image, scene.camera.zenith_vp, scene.camera.horizon, scene.camera.focal_n)
+    want = _pixels(segs.reshape(-1, 2, 2), w, h)
     for stage in range(1, 10):  # one batched LineStrips2D at every stage, with the trace's segments
         strips = latest_at(rows, SEG, "LineStrips2D:strips", "stage", stage)
         assert strips is not None and len(strips) == len(tr.lines)
@@ -123,7 +133,7 @@ def test_dataset_mode_logs_frames_and_vp_errors_against_the_truth(tmp_path):
     assert times(rows, "stage") == set(range(1, 10)) | set(range(11, 20))
     for f, seed in enumerate((3, 4)):
         sc = render_scene(seed=seed, width=320, height=240)
-        _, tr = _trace_like_the_app(sc.image, sc.zenith_vp, sc.horizon)
+        _, tr = _trace_like_training(sc.image, sc.zenith_vp, sc.horizon, sc.camera.focal_n)
         k_inv = np.linalg.inv(np.diag([sc.camera.focal_n, sc.camera.focal_n, 1.0]))
         got = [r.data["Scalars:scalars"][0] for r in rows if r.entity == "/metrics/vp1_error_deg" and r.times.get("frame") == f]
         assert len(got) == 1
@@ -217,3 +227,31 @@ def test_save_and_png_into_missing_folders_create_them_and_say_so(tmp_path, caps
     err = capsys.readouterr().err.splitlines()
     assert f"created folder {tmp_path / 'rec'} for --save" in err
     assert f"created folder {tmp_path / 'pics'} for --png" in err
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_the_stepper_traces_what_training_labels_with(yud_dir, seed):
+    """York Urban images as a training source without horizontal VPs (a panorama crop's case):
+    the stepper's pseudo VPs and labels are those of the dataset's own sample for that image and
+    seed (CalibrationDataset[0]: its segments, its 512-slot sample, its generator, its focal)."""
+    import argparse
+    import dataclasses
+
+    from apps import inputs
+    from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions
+    from ctrlc_core.data.formats import load_york_urban
+
+    args = argparse.Namespace(num_lines=512, num_pairs=LB.DEFAULT_NUM_PAIRS, seed=seed)
+    for rec in load_york_urban(yud_dir / "gt.csv")[:3]:
+        frame = inputs.gt_frame(rec.image_path, yud_dir / "gt.csv")
+        frame.record.horizontal_vps = None  # trace them, as for a source without true VPs
+        trace, _ = label_stepper.label(frame, args)
+        train_rec = dataclasses.replace(frame.record, image=frame.image, _derived=set())
+        sample = CalibrationDataset([train_rec], DatasetOptions(), seed=seed)[0]
+        k = int(sample["num_hvps"])
+        assert k == min(2, len(trace.horizontal_vps))
+        np.testing.assert_allclose(sample["hvps"][:k].numpy(), np.asarray(trace.horizontal_vps)[:k], atol=1e-6)
+        mask = sample["line_mask"].numpy()
+        lines = sample["lines"].numpy().astype(np.float64)[mask]
+        want = LB.label_against_any(lines, trace.horizontal_vps)  # the slots' labels from the stepper's VPs
+        assert np.array_equal(sample["hline_labels"].numpy()[mask], want)

@@ -152,7 +152,7 @@ def pseudo_vps(image_rgb: np.ndarray, geo: camera.CameraGeometry, rng: np.random
     """LSD segments (N, 4) px and the pseudo horizontal VPs (k, 3) normalized of one view, with
     the trace's status string."""
     ls = L.extract_lines(image_rgb)
-    trace = LB.trace_labels(ls.lines, ls.lengths, geo.zenith_vp, geo.horizon, seed=rng, focal_n=geo.focal_n)
+    trace = LB.pseudo_vp_trace(ls.segments, geo.zenith_vp, geo.horizon, focal_n=geo.focal_n, seed=rng)  # training's pipeline
     return ls.segments_px, trace.horizontal_vps, trace.status
 
 

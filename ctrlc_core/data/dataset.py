@@ -94,9 +94,9 @@ class CalibrationDataset(Dataset):
         """The sample of record ``index``, its line sampling seeded by (dataset seed, index)."""
         return self.load_record(self.records[index], np.random.default_rng([self.seed, index]), index)
 
-    def load_record(self, rec: ImageRecord, rng: np.random.Generator, index: int = -1) -> dict:
-        """The sample of any record (e.g. one made on the fly by ``data.sources``), its line
-        sampling and pseudo VPs drawn from ``rng``; ``index`` is stored as the sample's index."""
+    def _prepare(self, rec: ImageRecord, rng: np.random.Generator):
+        """The record's image, its segments and the line sample drawn from ``rng`` -> (loaded,
+        Prepared, all segments normalized (M, 4))."""
         opt = self.options
         try:
             loaded = as_loaded_image(rec.image if rec.image is not None else rec.image_path, opt.max_side)
@@ -109,7 +109,27 @@ class CalibrationDataset(Dataset):
         if len(segs_px) == 0:
             raise SampleError(f"{rec.image_path or rec.name}: no line segments of at least {opt.min_length_px:g} px")
         p = preprocess(loaded, opt, rng=rng, segments_px=segs_px)
-        all_segs = L.normalize_segments(p.segments_px, w, h)
+        return loaded, p, L.normalize_segments(p.segments_px, w, h)
+
+    def _trace(self, rec: ImageRecord, all_segs: np.ndarray, rng: np.random.Generator) -> LB.PseudoVPTrace:
+        """The pseudo-VP trace training labels with (``labels.pseudo_vp_trace`` on all segments)."""
+        return LB.pseudo_vp_trace(all_segs, rec.zenith_vp, rec.horizon, focal_n=_focal_n(rec),
+                                  num_pairs=self.options.pseudo_vp_pairs, seed=rng)
+
+    def label_trace(self, rec: ImageRecord, rng: np.random.Generator) -> tuple:
+        """What :meth:`load_record` labels a record without horizontal VPs with, for the same
+        ``rng``: -> (Prepared (the line slots), PseudoVPTrace). The label stepper shows this, so
+        its stages are training's (the same segments, sample, seed and focal)."""
+        if rec.zenith_vp is None or rec.horizon is None:
+            raise ValueError(f"{rec.name or rec.image_path}: no zenith VP and horizon to label with")
+        _, p, all_segs = self._prepare(rec, rng)
+        return p, self._trace(rec, all_segs, rng)
+
+    def load_record(self, rec: ImageRecord, rng: np.random.Generator, index: int = -1) -> dict:
+        """The sample of any record (e.g. one made on the fly by ``data.sources``), its line
+        sampling and pseudo VPs drawn from ``rng``; ``index`` is stored as the sample's index."""
+        loaded, p, all_segs = self._prepare(rec, rng)
+        w, h = loaded.width, loaded.height
         sampled = np.where(p.mask[:, None], all_segs[np.maximum(p.index, 0)], 0.0)
         sample = {
             "image": torch.from_numpy(p.pixels),
@@ -135,12 +155,10 @@ class CalibrationDataset(Dataset):
         zenith_labels = np.full(n, LB.IGNORE, np.int8)
         horizontal_labels = np.full(n, LB.IGNORE, np.int8)
         if rec.zenith_vp is not None and rec.horizon is not None:
-            focal_n = None if rec.focal_px is None else rec.focal_px * camera.normalization_scale(rec.width, rec.height)
+            focal_n = _focal_n(rec)
             hvps = rec.horizontal_vps
             if hvps is None or len(hvps) == 0:
-                trace = LB.trace_labels(L.segments_to_lines(all_segs), L.segment_lengths(all_segs), rec.zenith_vp, rec.horizon,
-                                        num_pairs=self.options.pseudo_vp_pairs, seed=rng)
-                hvps = trace.horizontal_vps
+                hvps = self._trace(rec, all_segs, rng).horizontal_vps
             zenith_labels[mask] = LB.convergence_labels(lines[mask], rec.zenith_vp)[:, 0]
             horizontal_labels[mask] = LB.label_against_any(lines[mask], hvps)
             hvps2 = np.zeros((2, 3))
@@ -164,6 +182,15 @@ class CalibrationDataset(Dataset):
         out["vline_labels"] = torch.from_numpy(zenith_labels)
         out["hline_labels"] = torch.from_numpy(horizontal_labels)
         return out
+
+
+def _focal_n(rec: ImageRecord) -> float | None:
+    """The record's normalized focal: its focal in pixels, else its FoV; None without either."""
+    if rec.focal_px is not None:
+        return float(rec.focal_px * camera.normalization_scale(rec.width, rec.height))
+    if rec.vfov is not None:
+        return float(camera.focal_normalized_from_vfov(rec.vfov, rec.width, rec.height))
+    return None
 
 
 def collate(samples: list[dict]) -> dict:
