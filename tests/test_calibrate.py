@@ -16,7 +16,6 @@ from ctrlc_core import calibrate as C
 from ctrlc_core import imageio as IO
 from ctrlc_core import preprocess as P
 from ctrlc_core.model import checkpoint as CK
-from ctrlc_core import camera
 from ctrlc_core import lines as L
 from ctrlc_core.demo_scene import load_demo_scene
 from ctrlc_core.fastpath import FusedResNetBody, prepare_for_inference
@@ -261,15 +260,23 @@ def _check_fields(cal: C.Calibration, w: int, h: int):
     assert cal.horizon_px.shape == (2, 2)
     assert cal.horizon_px[0, 0] == 0 and cal.horizon_px[1, 0] == w
     assert np.all(np.isfinite(cal.horizon_px))
-    # pitch and roll come from the zenith VP and the FoV, through camera.py
-    pitch, roll = camera.pitch_roll_from_zenith_vp(cal.zenith_vp, cal.vfov, w, h)
-    assert math.degrees(pitch) == pytest.approx(cal.pitch_deg, abs=1e-9)
-    assert math.degrees(roll) == pytest.approx(cal.roll_deg, abs=1e-9)
-    # the horizon pixels are those of the horizon line
-    np.testing.assert_allclose(cal.horizon_px, camera.horizon_border_points_px(cal.horizon, w, h))
+    # independent oracles, the convention written out here (not camera.py): normalized = (px - centre) * s
+    # with s = 2 / min(W, H); focal f = (H / 2) / tan(vfov / 2) * s; up ∝ (v_x / f, v_y / f, v_z), pointing
+    # up in the image (up_y < 0); pitch = atan2(up_z, |up_xy|) (positive looks up), roll = atan2(-up_x, -up_y)
+    s = 2.0 / min(w, h)
+    f = (h / 2.0) / math.tan(math.radians(cal.vfov_deg) / 2.0) * s
+    v = cal.zenith_vp
+    up = np.array([v[0] / f, v[1] / f, v[2]])
+    up = -up if up[1] > 0 else up
+    assert math.degrees(math.atan2(up[2], math.hypot(up[0], up[1]))) == pytest.approx(cal.pitch_deg, abs=1e-7)
+    assert math.degrees(math.atan2(-up[0], -up[1])) == pytest.approx(cal.roll_deg, abs=1e-7)
+    # the horizon pixels lie on the horizon line a x + b y + c = 0 (normalized), at x = 0 and x = W
+    a, b, c = cal.horizon
+    for x_px, y_px in cal.horizon_px:
+        x_n = (x_px - w / 2.0) * s
+        assert y_px == pytest.approx(-(a * x_n + c) / b / s + h / 2.0, abs=1e-6)
     if cal.zenith_vp_px is not None:
-        v = cal.zenith_vp
-        np.testing.assert_allclose(cal.zenith_vp_px, camera.normalized_to_pixels(v[:2] / v[2], w, h))
+        np.testing.assert_allclose(cal.zenith_vp_px, np.asarray(v[:2]) / v[2] / s + np.array([w / 2.0, h / 2.0]), atol=1e-6)
     n = len(cal.segments_px)
     assert cal.segments_px.shape == (n, 4)
     for arr in (cal.vline_scores, cal.hline_scores, cal.vline_labels, cal.hline_labels):

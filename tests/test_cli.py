@@ -199,3 +199,27 @@ def test_missing_output_folders_are_created_and_said_so(files, tmp_path, capsys)
     rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--method", "classical", "--json", str(tmp_path / "file" / "o.jsonl")])
     err = [l for l in capsys.readouterr().err.splitlines() if l.strip()]
     assert rc == 2 and len(err) == 1 and "cannot create folder" in err[0]
+
+
+def test_cli_overlay_draws_the_horizon_where_the_json_puts_it(files, tmp_path):
+    """Positions, not "something was drawn": along the JSON's horizon (its two border points,
+    interpolated here) the overlay has the horizon colour; 40 px above it, it does not."""
+    from ctrlc_viz import colors
+
+    out = tmp_path / "o.jsonl"
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--method", "classical", "--overlay", str(tmp_path / "ov"),
+                   "--json", str(out), "--no-progress"])
+    assert rc == 0
+    (rec,) = _records(out)
+    img = cv2.imread(str(tmp_path / "ov" / "a.png"))[:, :, ::-1].astype(int)
+    (x0, y0), (x1, y1) = rec["horizon_px"]
+    want = np.array(colors.HORIZON)
+    hits = misses = 0
+    for x in np.linspace(0.25, 0.75, 9) * rec["width"]:
+        y = y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+        assert 45 < y < rec["height"] - 5, "the demo scene's horizon is inside the image"
+        xi, yi = int(round(x)), int(round(y))
+        near = img[yi - 2:yi + 3, xi - 1:xi + 2].reshape(-1, 3)
+        hits += int((np.abs(near - want).max(axis=1) <= 40).any())
+        misses += int((np.abs(img[yi - 40, xi] - want).max() <= 40))
+    assert hits == 9 and misses <= 1  # (a segment of another colour may cross 40 px above)

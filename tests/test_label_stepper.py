@@ -171,6 +171,19 @@ def test_york_urban_image_with_its_gt(yud_dir, tmp_path):
     assert "/image/horizon/gt" in entities(rows)
     true = np.array(logged_at(rows, "/image/vps/true", "Points2D:labels", "stage", 6))
     assert len(true) == 2
+    # where the GT horizon is, from gt.csv by the database's own projection (its README): a direction
+    # (X, Y, Z) in its y-up camera frame images at (cx + f X / Z, cy - f Y / Z), so the plane
+    # orthogonal to the zenith d images as v = cy + (d_x (u - cx) + d_z f) / d_y
+    import csv
+
+    with open(yud_dir / "gt.csv", newline="") as fh:
+        row = next(r for r in csv.DictReader(fh) if r["name"] == rec.image_path.stem)
+    f, cx, cy = (float(row[k]) for k in ("focal_px", "cx", "cy"))
+    dx, dy, dz = (float(row[f"zenith_{k}"]) for k in "xyz")
+    strip = latest_at(rows, "/image/horizon/gt", "LineStrips2D:strips", "stage", 9)
+    points = np.array(strip).reshape(-1, 2)
+    assert len(points) >= 2 and np.ptp(points[:, 0]) > 300  # across the image
+    np.testing.assert_allclose(points[:, 1], cy + (dx * (points[:, 0] - cx) + dz * f) / dy, atol=0.5)
 
 
 @pytest.mark.parametrize("argv,message", [
