@@ -115,10 +115,13 @@ def truncation_problem(path: str | Path, head: bytes | None = None, tail: bytes 
 
 
 def image_size(path: str | Path) -> tuple[int, int] | None:
-    """(width, height) from the file header without decoding, or None if unknown."""
+    """(width, height) from the file header without decoding, as the image reads (an EXIF
+    orientation that turns it by 90 degrees swaps them), or None if unknown."""
     try:
         with _pillow_open(Path(path)) as im:
-            return im.size
+            w, h = im.size
+            turned = im.getexif().get(0x0112, 1) in (5, 6, 7, 8)  # Orientation: transposed / rotated 90
+            return (h, w) if turned else (w, h)
     except Exception:
         return None
 

@@ -35,7 +35,8 @@ def json_ready(x):
 def read_jsonl(path: str | PathLike) -> list[dict]:
     """The objects of a JSON Lines file, in order; blank lines are skipped, and so is a LAST line
     that does not parse (torn: a process killed mid-write). A bad line before the last one is
-    damage, not a torn write: ValueError naming ``path:line``. Raises OSError."""
+    damage: ValueError naming ``path:line``, unless it is a torn write continued by the next
+    record on the same line (older resumed logs), whose record is kept. Raises OSError."""
     with open(path, encoding="utf-8") as fh:
         lines = [(n, line) for n, line in enumerate(fh, 1) if line.strip()]
     rows = []
@@ -45,5 +46,20 @@ def read_jsonl(path: str | PathLike) -> list[dict]:
         except json.JSONDecodeError as err:
             if k == len(lines) - 1:
                 break
-            raise ValueError(f"{path}:{n}: not a JSON object ({err.msg})") from None
+            joined = _after_torn_write(line)
+            if joined is None:
+                raise ValueError(f"{path}:{n}: not a JSON object ({err.msg})") from None
+            rows.append(joined)
     return rows
+
+
+def _after_torn_write(line: str):
+    """A torn write that the next write continued on the same line (logs resumed before their
+    writers cut torn tails): the whole object at the end of the line, or None."""
+    start = line.rfind('{"kind"')
+    while start > 0:
+        try:
+            return json.loads(line[start:])
+        except json.JSONDecodeError:
+            start = line.rfind('{"kind"', 0, start)
+    return None

@@ -410,8 +410,9 @@ def threading_main() -> bool:
 
 
 def held_out_panoramas(sources: list) -> dict:
-    """{source name: the file names it holds out for validation} of the panorama sources."""
-    return {s.name: [p.name for p in s.val] for s in sources if isinstance(s, PanoramaSource)}
+    """{"panos:<resolved folder>": the file names it holds out for validation} of the panorama
+    sources (the folder resolved, so that another spelling of it is the same source)."""
+    return {f"panos:{Path(s.folder).resolve()}": [p.name for p in s.val] for s in sources if isinstance(s, PanoramaSource)}
 
 
 def held_out_difference(saved: dict | None, now: dict) -> str | None:
@@ -823,6 +824,7 @@ class Trainer:
         np.random.seed((cfg.seed + ddp.rank) % 2**32)
         random.seed(cfg.seed + ddp.rank)
         self.epoch, self.step_in_epoch, self.step, self.best, self.metrics = 0, 0, 0, -math.inf, {}
+        self.last_val_step = -1  # the step of the last full validation (a resume does not repeat it)
         n_layers = cfg.model_config().dec_layers if cfg.aux_loss else 1
         self.term_names = [f"{t}{'' if i == n_layers - 1 else f'_{i}'}" for i in range(n_layers) for t in TERM_NAMES]
         if resume is not None:
@@ -873,6 +875,11 @@ class Trainer:
             raise TrainError(f"--resume {path}: {problem}")
         self.epoch, self.step_in_epoch, self.step = int(ckpt["epoch"]), int(ckpt["step_in_epoch"]), int(ckpt["step"])
         self.best, self.metrics = float(ckpt.get("best", -math.inf)), dict(ckpt.get("metrics", {}))
+        self.last_val_step = int(ckpt.get("last_val_step", -1))
+        if ckpt.get("held_out") is None and self.main:
+            self.log.note("resume: a run saved before held-out panoramas and data streams were recorded; its crop "
+                          "order and traced labels follow today's code, so it will not reach the weights it would have "
+                          "reached without the pause")
         states = ckpt.get("rng") or []
         if len(states) == self.ddp.world:
             set_rng_state(states[self.ddp.rank])
@@ -891,7 +898,7 @@ class Trainer:
         save_checkpoint(self.model, self.last, train_config=self.cfg.to_dict(), optimizer=self.optimizer.state_dict(),
                         scheduler=self.scheduler.state_dict(), epoch=self.epoch, step_in_epoch=self.step_in_epoch,
                         step=self.step, rng=states, best=self.best, metrics=json_ready(self.metrics),
-                        world_size=self.ddp.world, held_out=self.held_out)
+                        world_size=self.ddp.world, held_out=self.held_out, last_val_step=self.last_val_step)
         self._announce(self.last, reason)
         return self.last
 
@@ -908,14 +915,14 @@ class Trainer:
             metrics, per_sample = validate_model(self.model, self.val, self.cfg, self.ddp.device, self.criterion, limit,
                                                  precision=self.precision)
             if full:
-                self.metrics = metrics
+                self.metrics, self.last_val_step = metrics, self.step
                 self.log.write("eval", step=self.step, epoch=self.epoch, **{f"val/{k}": v for k, v in metrics.items()})
                 self._echo_eval()
                 if self.step > 0 and np.isfinite(metrics.get("horizon_auc", np.nan)) and metrics["horizon_auc"] > self.best:
                     self.best = metrics["horizon_auc"]
                     best = self.out / "best.pth"
                     save_checkpoint(self.model, best, train_config=self.cfg.to_dict(), step=self.step, epoch=self.epoch,
-                                    metrics=json_ready(metrics))
+                                    metrics=json_ready(metrics), held_out=self.held_out)
                     self._announce(best, "best")
             info = EvalInfo(self.step, self.epoch, full, metrics, previews(self.val, per_sample, self.cfg.preview_samples))
             if self.previews is not None:
@@ -1036,7 +1043,8 @@ class Trainer:
     def _end_epoch(self) -> None:
         """The next epoch starts: validation where due (and best.pth), the epoch checkpoint."""
         self.epoch, self.step_in_epoch = self.epoch + 1, 0
-        if self.epoch % self.cfg.val_every == 0 or self.epoch == self.cfg.epochs:
+        due = self.epoch % self.cfg.val_every == 0 or self.epoch == self.cfg.epochs
+        if due and self.last_val_step != self.step:  # a stop at this step (max_steps) validated already
             self._validate(full=True)
         self._save("epoch")
 

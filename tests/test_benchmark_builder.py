@@ -200,3 +200,14 @@ def test_the_hash_split_moves_only_the_file_added_or_removed():
     counts = {s: list(base.values()).count(s) for s in B.SPLITS}
     assert 36 <= counts["train"] <= 56 and counts["val"] >= 1 and counts["test"] >= 1  # the fractions, on average
     assert B.hash_splits(names, (0.8, 0.1, 0.1), seed=1) != base  # the seed matters
+
+
+def test_every_split_with_a_share_gets_a_panorama():
+    """Pure hashing can leave the 10 % splits of a small folder empty; each one with a share gets
+    a panorama whenever there are enough files (counted here, not by the split's own code)."""
+    for seed in range(20):
+        for n in (3, 5, 10, 20):
+            names = [f"p{i}.jpg" for i in range(n)]
+            got = B.hash_splits(names, (0.8, 0.1, 0.1), seed)
+            assert sorted(got) == sorted(names) and all(list(got.values()).count(s) >= 1 for s in B.SPLITS), (seed, n)
+    assert set(B.hash_splits(["a.jpg", "b.jpg"], (0.5, 0.5, 0.0), 0).values()) == {"train", "val"}

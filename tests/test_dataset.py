@@ -292,3 +292,11 @@ def test_a_target_given_for_one_size_is_not_moved_to_another():
     rec.with_size(640, 640)  # the same size: fine
     with pytest.raises(ValueError, match="zenith_vp given for 640x640; cannot move to 640x480"):
         rec.with_size(640, 480)
+
+
+def test_a_target_set_by_hand_after_with_size_is_given_not_derived(tmp_path):
+    (tmp_path / "l.csv").write_text("a.jpg,,0,5,-3,600,10,300,600,310\n")
+    (rec,) = F.load_official_list(tmp_path / "l.csv", image_size=(640, 640))
+    rec.zenith_vp = np.array([0.0, -1.0, 0.0])  # e.g. an estimate put in by hand
+    with pytest.raises(F.DatasetFormatError, match="zenith_vp given for 640x640"):
+        rec.with_size(640, 480)

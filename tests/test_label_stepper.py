@@ -259,7 +259,7 @@ def test_the_stepper_traces_what_training_labels_with(yud_dir, seed):
         frame = inputs.gt_frame(rec.image_path, yud_dir / "gt.csv")
         frame.record.horizontal_vps = None  # trace them, as for a source without true VPs
         trace, _ = label_stepper.label(frame, args)
-        train_rec = dataclasses.replace(frame.record, image=frame.image, _derived=set())
+        train_rec = dataclasses.replace(frame.record, image=frame.image, _derived={})
         sample = CalibrationDataset([train_rec], DatasetOptions(), seed=seed)[0]
         k = int(sample["num_hvps"])
         assert k == min(2, len(trace.horizontal_vps))

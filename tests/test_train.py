@@ -451,6 +451,9 @@ def test_a_damaged_log_line_before_the_last_is_an_error_not_skipped(tmp_path):
     log.write_text('{"kind": "train", "step": 1}\n{"kind": "tra\n{"kind": "train", "step": 3}\n\n')
     with pytest.raises(ValueError, match=r"log.jsonl:2: not a JSON object"):
         read_jsonl(log)
+    # an older resumed log: the torn write and the next record on one line; the record is kept
+    log.write_text('{"kind": "train", "step": 1}\n{"kind": "tra{"kind": "note", "message": "x"}\n{"kind": "train", "step": 3}\n')
+    assert [r["kind"] for r in read_jsonl(log)] == ["train", "note", "train"]
     log.write_text('{"kind": "train", "step": 1}\n\n{"kind": "train", "step": 2, "lo')  # torn last line
     assert read_jsonl(log) == [{"kind": "train", "step": 1}]
     # a resumed run appends after cutting the torn line off: it never ends up inside the log
@@ -476,10 +479,10 @@ def test_the_held_out_panoramas_are_recorded_and_a_resume_checks_them(tmp_path):
     T.train(cfg, echo=None)
     info = json.loads((out / "config.json").read_text())
     src = S.PanoramaSource(panos, cfg.source_options())
-    want = {src.name: [p.name for p in src.val]}
+    want = {f"panos:{panos.resolve()}": [p.name for p in src.val]}
     assert info["held_out"] == want and read_checkpoint(out / "last.pth")["held_out"] == want
-    (panos / want[src.name][0]).unlink()  # a held-out panorama gone: the run's validation is not what it was
-    with pytest.raises(T.TrainError, match=r"held-out panoramas differ from the run's.*no longer " + want[src.name][0]):
+    (panos / src.val[0].name).unlink()  # a held-out panorama gone: the run's validation is not what it was
+    with pytest.raises(T.TrainError, match=r"held-out panoramas differ from the run's.*no longer " + src.val[0].name):
         T.train(T.apply_overrides(T.load_resume_config(out), ["max_steps=2"]), resume=out, echo=None)
 
 
@@ -502,3 +505,14 @@ def test_a_val_list_that_overlaps_the_training_data_is_refused(tmp_path):
     with pytest.raises(T.TrainError, match="trains on"):  # crops of panoramas that the panos: source trains on
         T.train(tiny(tmp_path / "b", f"data=panos:{panos}:1", f"val=list:{listed}", "val_fraction=0.01", *common),
                 echo=None)
+
+
+def test_a_max_steps_stop_on_an_epochs_last_step_is_not_validated_twice(reference, tmp_path):
+    _, ref_rec, _ = reference
+    out = tmp_path / "run"
+    first, second = Recorder(), Recorder()
+    r = T.train(tiny(out, "max_steps=4"), hooks=[first], echo=None)  # stops on epoch 0's last step, validates there
+    assert (r.status, r.step) == ("max_steps", 4)
+    T.train(T.apply_overrides(T.load_resume_config(out), ["max_steps=0"]), hooks=[second], resume=out, echo=None)
+    steps = [e.step for e in first.evals + second.evals if e.full]
+    assert steps == [e.step for e in ref_rec.evals if e.full] == [0, 4, 8]

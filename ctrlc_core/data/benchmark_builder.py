@@ -12,7 +12,8 @@ Panoramas, not crops, are split into train/val/test. The output folder holds
   pitch [deg], roll [deg], focal [px], then the two pseudo horizontal VPs x0, y0, x1, y1 in
   pixels. Paths are relative to the output folder, so ``formats.load_official_list`` reads it;
 and returns a :class:`BuildReport` (the settings, each panorama's split, the skipped files and
-why), which ``apps/build_benchmark.py`` writes as ``build_report.json``; progress goes to an
+why), also written as ``build_report.json`` beside the lists (with the panorama folder, so that
+training can refuse to validate on panoramas it trains on); progress goes to an
 optional callback, so this module prints nothing.
 
 The pseudo VPs come from LSD on the written JPEG and ``labels.trace_labels`` with the exact GT
@@ -114,11 +115,25 @@ def hash_fraction(name: str, seed: int) -> float:
 def hash_splits(names: list[str], fractions, seed: int) -> dict:
     """name -> "train" / "val" / "test" by :func:`hash_fraction` against the cumulative
     ``fractions``: each name's split depends on (seed, name) only, so adding or removing a file
-    moves that file alone (the counts follow the fractions on average, not exactly)."""
+    moves that file alone (the counts follow the fractions on average, not exactly). Every split
+    with a positive fraction gets at least one name where there are enough names (for that, a
+    small set can move one more file when it changes)."""
     f = np.asarray(fractions, dtype=np.float64)
     bounds = np.cumsum(f / f.sum())
-    return {n: SPLITS[min(int(np.searchsorted(bounds, hash_fraction(n, seed), side="right")), len(SPLITS) - 1)]
-            for n in names}
+    u = {n: hash_fraction(n, seed) for n in names}
+    out = {n: SPLITS[min(int(np.searchsorted(bounds, u[n], side="right")), len(SPLITS) - 1)] for n in names}
+    # a split with a share but no name (few files): the name hashing nearest its band moves there
+    # from a split that keeps at least one; only such small sets lose the one-file-moves property
+    lows = np.concatenate([[0.0], bounds[:-1]])
+    for k in np.flatnonzero(f > 0):
+        if SPLITS[k] in out.values():
+            continue
+        counts = {s: list(out.values()).count(s) for s in SPLITS}
+        donors = [n for n in names if counts[out[n]] > 1]
+        if donors:
+            mid = (lows[k] + bounds[k]) / 2.0
+            out[min(donors, key=lambda n: (abs(u[n] - mid), n))] = SPLITS[k]
+    return out
 
 
 def assign_splits(names: list[str], fractions, seed: int) -> dict:

@@ -218,7 +218,11 @@ class ImageRecord:
     image: np.ndarray | None = field(default=None, repr=False)
     meta: dict = field(default_factory=dict, repr=False)
     horizon_nonorthogonal: np.ndarray | None = None
-    _derived: set = field(default_factory=set, repr=False, compare=False)  # targets with_size computed
+    _derived: dict = field(default_factory=dict, repr=False, compare=False)  # name -> the value with_size computed
+
+    def _is_derived(self, name: str) -> bool:
+        """Whether ``name`` still holds the value :meth:`with_size` computed (not one set since)."""
+        return name in self._derived and getattr(self, name) is self._derived[name]
 
     def load_image(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB: ``image`` if set, else read from ``image_path`` at full size
@@ -263,22 +267,23 @@ class ImageRecord:
         (normalized ``zenith_vp``, ``horizon``, ``horizontal_vps``, ``K_n``) belongs to the size the
         record already had: changing that size raises ValueError instead of keeping it stale."""
         width, height = int(width), int(height)
-        self._derived = set(self._derived)  # copies (dataclasses.replace) must not share it
+        self._derived = dict(self._derived)  # copies (dataclasses.replace) must not share it
         if self.width is not None and (self.width, self.height) != (width, height):
-            given = [n for n in _SIZE_DEPENDENT if getattr(self, n) is not None and n not in self._derived]
+            given = [n for n in _SIZE_DEPENDENT if getattr(self, n) is not None and not self._is_derived(n)]
             if given:
-                raise ValueError(f"{self.name or self.image_path}: {', '.join(given)} given for {self.width}x{self.height}; "
-                                 f"cannot move to {width}x{height}")
-            for n in self._derived:
-                setattr(self, n, None)
-            self._derived = set()
+                raise DatasetFormatError(f"{self.name or self.image_path}: {', '.join(given)} given for "
+                                         f"{self.width}x{self.height}; cannot move to {width}x{height}")
+            for n in list(self._derived):
+                if self._is_derived(n):
+                    setattr(self, n, None)
+            self._derived = {}
         self.width, self.height = width, height
 
         def derive(name: str, value) -> None:
             setattr(self, name, value)
-            self._derived.add(name)
+            self._derived[name] = value  # the very object: a value set later by hand is not "derived"
 
-        if self.focal_px is not None and (self.vfov is None or "vfov" in self._derived):
+        if self.focal_px is not None and (self.vfov is None or self._is_derived("vfov")):
             derive("vfov", float(camera.vfov_from_focal_px(self.focal_px, height)))
         if self.pitch is not None and self.roll is not None and self.vfov is not None and self.zenith_vp is None:
             cam = camera.CameraGeometry(self.width, self.height, self.pitch, self.roll, self.vfov)
@@ -287,7 +292,7 @@ class ImageRecord:
                 derive("horizon", cam.horizon)
         if self.up is None and self.pitch is not None and self.roll is not None:
             self.up = camera.up_from_pitch_roll(self.pitch, self.roll)  # the same at every size
-        elif (self.up is None or "up" in self._derived) and self.zenith_vp is not None and self.vfov is not None:
+        elif (self.up is None or self._is_derived("up")) and self.zenith_vp is not None and self.vfov is not None:
             derive("up", camera.up_from_zenith_vp(self.zenith_vp, camera.focal_normalized_from_vfov(self.vfov, width, height)))
         gt = self.pixel_gt
         if self.horizon is None and "horizon_line_px" in gt:
@@ -474,8 +479,9 @@ def detect_format(path: str | Path) -> str:
 
 def load_records(path: str | Path, fmt: str = "auto", root: str | Path | None = None) -> tuple[str, list[ImageRecord]]:
     """Any ground-truth file or folder -> (format, records). York Urban records are complete;
-    records of the other formats learn their image size (and the ground truth that needs it)
-    when the image is read (:meth:`ImageRecord.with_size`). ``root``: folder the paths of an
+    official lists read each image's size from its header; records of the other formats learn
+    their image size (and the ground truth that needs it) when the image is read
+    (:meth:`ImageRecord.with_size`, which derives every size-dependent target again). ``root``: folder the paths of an
     official list or an HLW csv are relative to. Raises :class:`DatasetFormatError`."""
     path = Path(path)
     if not path.exists():

@@ -8,10 +8,11 @@ Sources (``--data KIND[:PATH][:WEIGHT]`` on the command line, :func:`parse_sourc
   seed stream the training never draws from.
 * ``panos:DIR[:W]``: a folder of equirectangular panoramas cropped on the fly with random
   cameras (the ranges of ``benchmark_builder.PROTOCOLS``, yaw uniform) at one of
-  ``crop_sizes``. Split BY PANORAMA (``benchmark_builder.assign_splits``): training crops come
-  only from the training panoramas, validation crops only from the held-out ones. Pseudo
-  horizontal VPs are traced from the crop's segments (``labels.trace_labels``), as for the
-  official lists.
+  ``crop_sizes``. Split BY PANORAMA (``benchmark_builder.hash_splits``: each file by (seed,
+  name); ``SourceOptions.split="shuffle"`` keeps the older ``assign_splits`` of runs saved before
+  it): training crops come only from the training panoramas, validation crops only from the
+  held-out ones. Pseudo horizontal VPs are traced from all the crop's segments
+  (``labels.pseudo_vp_trace``), as for the official lists.
 * ``list:PATH[:W]``: any ground-truth file or folder ``formats.load_records`` reads (official
   GSV/SUN360 lists, a benchmark-builder CSV, York Urban, HLW, ECD); finite, cycled. Validation
   from a list only when given with ``--val list:PATH``.
@@ -272,9 +273,10 @@ def validation_overlap(train_sources: list, val_sources: list) -> str | None:
                     "it would validate on training images")
         report = Path(v.path).parent / "build_report.json"
         try:
-            pano_dir = json.loads(report.read_text()).get("pano_dir") if report.is_file() else None
+            info = json.loads(report.read_text()) if report.is_file() else None
         except (OSError, ValueError):
-            pano_dir = None
+            info = None
+        pano_dir = info.get("pano_dir") if isinstance(info, dict) else None
         trained = train_panos.get(key(pano_dir)) if pano_dir else None
         if trained:
             used = {Path(r.name).parent.name for r in v.records}  # builder rows: images/<panorama>/<crop>.jpg
@@ -288,8 +290,9 @@ def validation_overlap(train_sources: list, val_sources: list) -> str | None:
 def _seed(*parts: int) -> int:
     """One 63-bit seed from a tuple of non-negative ints (numpy's SeedSequence hashing).
     SeedSequence pads its entropy with zeros, so ``(s, tag, e)`` and ``(s, tag, e, 0)`` are the
-    same stream: every tag is used with ONE number of parts (``tests/test_sources.py`` checks the
-    streams the sources draw from are distinct). The hashing itself stays as it was, so that the
+    same stream: a tag used with two numbers of parts must never have a trailing 0 in the longer
+    one (``_PLAN``: a list's order appends its length, never 0; ``tests/test_sources.py`` checks
+    that the streams the sources draw from are distinct). The hashing itself stays as it was, so that the
     panorama split and the data of earlier runs do not move."""
     return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(2, np.uint64)[0] >> np.uint64(1))
 
