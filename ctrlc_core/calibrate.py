@@ -15,7 +15,6 @@ This module does not import torch: the network route's names (``Calibrator``, ``
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from . import lines as L
 from .calibration import Calibration, KnownFocal, calibration_from_geometry
 from .imageio import ImageError, LoadedImage, as_loaded_image, load_image
 from .jsonable import json_ready
+from .lazy import lazy_exports
 from .model.configs import ModelConfig
 from .preprocess import PreprocessOptions, detect_segments
 from .refine import RefineParams
@@ -39,15 +39,9 @@ if TYPE_CHECKING:
 METHODS = ("network", "classical")
 
 # Names of the network route, imported (with torch) on first use.
-_LAZY = {"Calibrator": "network_calibrator", "FeatureGrid": "network_calibrator", "Inspection": "network_calibrator",
-         "model_options": "network_calibrator", "FEW_LINES": "network_calibrator",
-         "CheckpointLoadError": "model.checkpoint"}
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __package__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, __package__, {
+    "Calibrator": "network_calibrator", "FeatureGrid": "network_calibrator", "Inspection": "network_calibrator",
+    "model_options": "network_calibrator", "FEW_LINES": "network_calibrator", "CheckpointLoadError": "model.checkpoint"})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -278,7 +272,3 @@ __all__ = [
     "Inspection", "KnownFocal", "METHODS", "PathResult", "RefineParams", "UprightCalibrator", "build_calibrator",
     "calibrate_paths", "classical_calibrate", "model_options",
 ]  # Calibrator, CheckpointLoadError, FeatureGrid, Inspection, model_options: imported (with torch) on first use
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))

@@ -9,19 +9,13 @@ names import torch on first use, so reading a config or building a command line 
 
 from __future__ import annotations
 
-import importlib
-
+from ..lazy import lazy_exports
 from .configs import ModelConfig, config_names, get_config
 
-_LAZY = {"CTRLC": "ctrlc", "CTRLCOutput": "ctrlc", "build_model": "ctrlc", "structure_tensor": "ctrlc",
-         "CheckpointError": "official", "build_model_from_official_checkpoint": "official",
-         "load_official_state_dict": "official"}
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __package__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, __package__, {
+    "CTRLC": "ctrlc", "CTRLCOutput": "ctrlc", "build_model": "ctrlc", "structure_tensor": "ctrlc",
+    "CheckpointError": "official", "build_model_from_official_checkpoint": "official",
+    "load_official_state_dict": "official"})
 
 
 __all__ = [
