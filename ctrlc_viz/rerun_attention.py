@@ -84,8 +84,10 @@ def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) 
     elif truth is None:
         lines.append("- no ground truth for this image (pass --gt FILE)")
     seg = ins.slot_segment
-    lines.append("- line tokens shown (top-k by score): " + ", ".join(
-        f"slot {s} (segment {seg[s]}: v {ins.layers['vline'][layer, s]:.2f}, h {ins.layers['hline'][layer, s]:.2f})" for s in slots))
+    shown = ", ".join(f"slot {s} (segment {seg[s]}: v {ins.layers['vline'][layer, s]:.2f}, h {ins.layers['hline'][layer, s]:.2f})"
+                      for s in slots)
+    lines.append("- line tokens shown (top-k by score): " + (shown or "none: no line segment was found, the answer comes "
+                                                             "from the image alone (status no_lines)"))
     lines.append(f"- heat maps: each scaled to its own range (min to max); grid {ins.grid.shape[0]}x{ins.grid.shape[1]}, "
                  f"cell {ins.grid.cell_size_px[0]:.1f}x{ins.grid.cell_size_px[1]:.1f} px")
     return "\n".join(lines) + "\n"

@@ -17,7 +17,7 @@ from ctrlc_core.model import CTRLC, get_config
 from ctrlc_core.model import checkpoint as CK
 from ctrlc_core.preprocess import PreprocessOptions
 from ctrlc_viz.viser_scene import as_camera
-from rrd import entities, read_rows
+from rrd import entities, logged_at, read_rows
 
 
 def _flat(h=480, w=640):
@@ -93,7 +93,9 @@ def test_cli_calibrate_and_evaluate_flat_images(files, tmp_path, capsys):
 def test_inspector_and_stepper_on_a_flat_image(files, tmp_path):
     assert attention_inspector.main([str(files / "flat.png"), "--checkpoint", str(files / "tiny.pt"),
                                      "--save", str(tmp_path / "a.rrd")]) == 0
-    assert "/image" in entities(read_rows(tmp_path / "a.rrd"))
+    rows = read_rows(tmp_path / "a.rrd")
+    assert "/image" in entities(rows)
+    assert "none: no line segment was found" in logged_at(rows, "/text", "TextDocument:text", "layer", 0)[0]
     assert label_stepper.main([str(files / "flat.png"), "--checkpoint", str(files / "tiny.pt"),
                                "--save", str(tmp_path / "s.rrd")]) == 0
     assert {"/image", "/image/horizon/estimate", "/image/zenith/estimate"} <= entities(read_rows(tmp_path / "s.rrd"))
