@@ -105,8 +105,19 @@ def shoot_rerun(png: Path, settle_s: float = 45.0, viewport=(1600, 1000)):
     return visit
 
 
+_LAYOUT_JS = """() => {
+  const box = (el) => { const b = el.getBoundingClientRect(); return {x: b.x, y: b.y, width: b.width, height: b.height}; };
+  const area = (b) => b.width * b.height;
+  const canvases = [...document.querySelectorAll('canvas')].map(box).sort((a, b) => area(b) - area(a));
+  const panels = [...document.querySelectorAll('.mantine-Paper-root')].map(box).sort((a, b) => area(b) - area(a));
+  return {canvas: canvases[0] || null, panel: panels[0] || null};
+}"""
+
+
 def shoot_viser(png: Path, settle_s: float = 6.0, viewport=(1500, 950)):
-    """The viser view during a run (sample 1 picked) -> the page visit and the view's state."""
+    """The viser view during a run (sample 1 picked) -> the page visit and the view's state.
+    ``visit.result`` holds the page boxes (x, y, width, height in CSS pixels) of the 3-D canvas
+    and of the GUI panel over it: ``{"canvas": ..., "panel": ...}``."""
     from ctrlc_viz.viser_train import ViserTrainView
 
     view = ViserTrainView(port=0)
@@ -121,7 +132,8 @@ def shoot_viser(png: Path, settle_s: float = 6.0, viewport=(1500, 950)):
                 clients.append(view.num_clients())  # while the page is open
                 return ready(page)
 
-            visit = open_page(view.url, screenshot=png, until=until, timeout_s=180, viewport=viewport)
+            visit = open_page(view.url, screenshot=png, until=until, timeout_s=180, viewport=viewport,
+                              inspect=lambda page: page.evaluate(_LAYOUT_JS))
             visit.clients = clients[-1]
     finally:
         view.close()

@@ -130,3 +130,28 @@ def viser_ready(num_clients, settle_s: float):
         return True
 
     return ready
+
+
+HUES = {"orange": (8, 20), "yellow": (21, 35), "green": (60, 85), "blue": (95, 125)}  # OpenCV hue (0-180)
+
+
+def hue_fractions(image_bgr) -> dict:
+    """Fractions of strongly coloured pixels (saturation > 100, value > 80, OpenCV scales) of a
+    BGR image: ``colourful`` over all hues, then one per named hue range of ``HUES``."""
+    import cv2
+    import numpy as np
+
+    hsv = cv2.cvtColor(np.ascontiguousarray(image_bgr), cv2.COLOR_BGR2HSV).astype(np.int16)
+    strong = (hsv[..., 1] > 100) & (hsv[..., 2] > 80)
+    out = {"colourful": float(strong.mean())}
+    for name, (lo, hi) in HUES.items():
+        out[name] = float((strong & (hsv[..., 0] >= lo) & (hsv[..., 0] <= hi)).mean())
+    return out
+
+
+def decode_png(png: bytes):
+    """PNG bytes -> BGR uint8 image."""
+    import cv2
+    import numpy as np
+
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)

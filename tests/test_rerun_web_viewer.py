@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from apps import label_stepper
-from browser import non_blank_fraction, open_page, require_chromium
+from browser import decode_png, hue_fractions, non_blank_fraction, open_page, require_chromium
 from ctrlc_viz.rerun_sinks import LoopbackViewer
 
 
@@ -49,14 +49,17 @@ def test_web_viewer_renders_the_stepper_recording_on_loopback(tmp_path):
     def rendered(page) -> bool:
         if not page.evaluate("document.getElementById('the_canvas_id')?.classList.contains('visible') === true"):
             return False
-        shot = page.screenshot(timeout=120_000)
-        ready["colourful"] = colourful_fraction(shot)
-        return ready["colourful"] > 0.02  # the scene's sky and facades are on screen
+        shot = decode_png(page.screenshot(timeout=120_000))
+        h, w = shot.shape[:2]
+        # the stepper's default blueprint: the image view fills the upper left, above the time panel
+        ready["image view"] = hue_fractions(shot[int(0.05 * h):int(0.72 * h), :int(0.58 * w)])
+        return ready["image view"]["blue"] > 0.03  # the scene's sky, drawn in the image view
 
     with LoopbackViewer(tmp_path / "labels.rrd") as viewer:
         assert listening_hosts(viewer.web_port) == {"127.0.0.1"} and listening_hosts(viewer.grpc_port) == {"127.0.0.1"}
         visit = open_page(viewer.url, screenshot=tmp_path / "viewer.png", until=rendered, timeout_s=300)
     assert non_blank_fraction(visit.screenshot) > 0.05
+    assert ready["image view"]["colourful"] > 0.05, ready  # the facades and the coloured segments
     assert visit.page_errors == []
     outside = [u for u in visit.requests if not _loopback(u)]
     # the web viewer asks for fonts, release notes and telemetry; the CSP refuses every one
