@@ -513,7 +513,10 @@ def run_train(args) -> int:
             return EXIT_BAD_INPUT
         overrides.append(tuple(item.split("=", 1)))
     try:
-        base = load_resume_config(args.resume) if args.resume else RECIPES[args.config]
+        notes = []
+        base = load_resume_config(args.resume, notes) if args.resume else RECIPES[args.config]
+        for note in notes:
+            say(f"ctrlc train: {note}")
         changes = dict(overrides)
         if args.data:
             changes["data"] = tuple(args.data)

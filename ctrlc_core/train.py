@@ -565,8 +565,9 @@ def resume_path(path: str | os.PathLike) -> Path:
     return p / "last.pth" if p.is_dir() else p
 
 
-def load_resume_config(path: str | os.PathLike) -> TrainConfig:
-    """The training config saved in a checkpoint (``train_config``); raises TrainError."""
+def load_resume_config(path: str | os.PathLike, notes: list | None = None) -> TrainConfig:
+    """The training config saved in a checkpoint (``train_config``), brought up to date by
+    :func:`config_from_dict` (its one-line notes appended to ``notes``); raises TrainError."""
     p = resume_path(path)
     if not p.is_file():
         raise TrainError(f"--resume {path}: no checkpoint at {p}")
@@ -576,7 +577,7 @@ def load_resume_config(path: str | os.PathLike) -> TrainConfig:
         raise TrainError(f"--resume {p}: not a readable checkpoint ({type(err).__name__})") from None
     if not isinstance(ckpt, dict) or "train_config" not in ckpt or "optimizer" not in ckpt:
         raise TrainError(f"--resume {p}: not a training checkpoint of ctrlc train (no optimizer state)")
-    return config_from_dict(ckpt["train_config"])
+    return config_from_dict(ckpt["train_config"], notes)
 
 
 

@@ -204,14 +204,27 @@ def apply_overrides(cfg: TrainConfig, overrides) -> TrainConfig:
     return out
 
 
-def config_from_dict(d: dict) -> TrainConfig:
-    """The inverse of ``TrainConfig.to_dict`` (lists back to tuples)."""
+def config_from_dict(d: dict, notes: list | None = None) -> TrainConfig:
+    """The inverse of ``TrainConfig.to_dict`` (lists back to tuples). Configs saved by earlier
+    versions are brought up to date, with one line per change appended to ``notes``: no ``split``
+    means the shuffle split they trained with, and a model override of a data-driven field
+    (:data:`DATA_DRIVEN_MODEL_FIELDS`, once allowed) becomes the run's own value, since the
+    saved network was built with it; the data pipeline then follows the network."""
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(d) - fields)
     if unknown:
         raise TrainError(f"saved training config has unknown fields: {', '.join(unknown)}")
     tup = lambda v: tuple(tup(x) for x in v) if isinstance(v, list) else v  # noqa: E731
     d = {"split": "shuffle", **d}  # a run saved before the hash split keeps the split it trained with
+    model_overrides = dict(d.get("model_overrides") or {})
+    for name, field in DATA_DRIVEN_MODEL_FIELDS.items():
+        if name in model_overrides:
+            value = model_overrides.pop(name)
+            if notes is not None and tup(value) != tup(d.get(field)):
+                shown = lambda v: "x".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v)  # noqa: E731
+                notes.append(f"the saved config set model.{name}={shown(value)}, from before one value drove the "
+                             f"network and the data: {field} is now {shown(value)} for both (the data used {shown(d.get(field))})")
+            d = {**d, field: value, "model_overrides": model_overrides}
     return TrainConfig(**{k: (tup(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 

@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -419,6 +420,28 @@ def test_a_checkpoint_runs_at_the_input_it_was_trained_on(tmp_path):
         T.validate(bad_saved)
 
 
+def test_a_run_saved_with_a_network_only_input_override_resumes_at_the_networks_size(tmp_path):
+    """Runs saved before the one input contract could set model.input_size / model.max_lines: the
+    network was built with those, so a resume takes them for the data too, and says so."""
+    out = tmp_path / "run"
+    assert T.train(tiny(out, "max_steps=1", "val_size=0", "preview_every=0"), echo=None).step == 1
+    ckpt = read_checkpoint(out / "last.pth")
+    old = dict(ckpt["train_config"], input_size=[96, 80], num_lines=16,  # what such a run's data used
+               model_overrides={"input_size": [64, 64], "max_lines": 32})  # what its network was built with
+    torch.save({**ckpt, "train_config": old}, out / "last.pth")
+    notes = []
+    cfg = T.load_resume_config(out, notes)
+    assert (cfg.input_size, cfg.num_lines, cfg.model_overrides) == ((64, 64), 32, {})
+    assert len(notes) == 2 and "model.input_size=64x64" in notes[0] and "the data used 96x80" in notes[0]
+    r = T.train(T.apply_overrides(cfg, ["max_steps=2"]), resume=out, echo=None)
+    assert r.step == 2
+    torch.save({**read_checkpoint(out / "last.pth"), "train_config": old}, out / "last.pth")
+    code = subprocess.run([sys.executable, "-m", "apps.cli", "train", "--resume", str(out), "--set", "max_steps=3"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert code.returncode == 0, code.stderr
+    assert "ctrlc train: the saved config set model.max_lines=32" in code.stderr
+
+
 def test_a_run_stopped_on_an_epochs_last_step_validates_that_epoch_after_resume(reference, tmp_path):
     """Ctrl-C during step 4, the last of epoch 0: the checkpoint says step_in_epoch == steps per
     epoch. The resumed run must end that epoch as the uninterrupted one did: the full validation
@@ -505,6 +528,22 @@ def test_a_val_list_that_overlaps_the_training_data_is_refused(tmp_path):
     with pytest.raises(T.TrainError, match="trains on"):  # crops of panoramas that the panos: source trains on
         T.train(tiny(tmp_path / "b", f"data=panos:{panos}:1", f"val=list:{listed}", "val_fraction=0.01", *common),
                 echo=None)
+    other = tmp_path / "bench2"  # a second build of the same folder: other crops, the same panoramas
+    B.build_benchmark(panos, other, crops_per_pano=1, size=(96, 96), split=(1.0, 0.0, 0.0), seed=7)
+    with pytest.raises(T.TrainError, match=f"list:{listed} trains on"):
+        T.train(tiny(tmp_path / "c", f"data=list:{listed}:1", f"val=list:{other / 'gsv_train.csv'}", *common), echo=None)
+    assert {Path(r.name).parent.name for r in S.RecordSource(listed, S.SourceOptions()).records} == {"room0", "room1", "room2"}
+    with pytest.raises(T.TrainError, match="holds out for validation"):  # the list trains on the held-out panorama
+        T.train(tiny(tmp_path / "d", f"data=panos:{panos}:1,list:{listed}:1", "val_fraction=0.01", *common),
+                echo=None)
+    elsewhere = tmp_path / "panos2"  # builder crops of another folder validate a panos: run
+    elsewhere.mkdir()
+    for k in range(2):
+        cv2.imwrite(str(elsewhere / f"hall{k}.jpg"), room_pano(512, 256, seed=10 + k)[..., ::-1])
+    B.build_benchmark(elsewhere, tmp_path / "bench3", crops_per_pano=1, size=(96, 96), split=(1.0, 0.0, 0.0))
+    r = T.train(tiny(tmp_path / "e", f"data=panos:{panos}:1", f"val=list:{tmp_path / 'bench3' / 'gsv_train.csv'}",
+                     "val_fraction=0.01", *common), echo=None)
+    assert r.step == 1
 
 
 def test_a_max_steps_stop_on_an_epochs_last_step_is_not_validated_twice(reference, tmp_path):

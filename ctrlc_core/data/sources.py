@@ -255,34 +255,58 @@ def make_source(spec: SourceSpec, options: SourceOptions):
     return RecordSource(spec.path, options)
 
 
+def _built_panoramas(source: RecordSource) -> tuple[str, set] | None:
+    """(resolved panorama folder, panorama names) of a benchmark-builder list (its
+    ``build_report.json`` names the folder; rows are ``images/<panorama>/<crop>.jpg``), or None."""
+    report = Path(source.path).parent / "build_report.json"
+    try:
+        info = json.loads(report.read_text()) if report.is_file() else None
+    except (OSError, ValueError):
+        return None
+    pano_dir = info.get("pano_dir") if isinstance(info, dict) else None
+    if not pano_dir:
+        return None
+    return str(Path(pano_dir).resolve()), {Path(r.name).parent.name for r in source.records if r.name}
+
+
 def validation_overlap(train_sources: list, val_sources: list) -> str | None:
-    """One line on how ``val_sources`` (lists) would validate on training data, or None: a list
-    that shares images with a training list, or a benchmark-builder list (its
-    ``build_report.json`` names the panorama folder) with crops of panoramas that a ``panos:``
-    source of the training data trains on."""
+    """One line on how a run would validate on training data, or None. ``val_sources`` are the
+    ``--val`` lists; caught:
+
+    - a val list that shares images with a training list;
+    - a val list of builder crops of panoramas that a training ``panos:`` source trains on, or
+      that a training builder list of the same folder crops;
+    - a training builder list with crops of panoramas that a ``panos:`` source of the same folder
+      holds out for validation.
+    """
     def key(path) -> str:
         return str(Path(path).resolve())
 
-    train_images = {key(r.image_path) for s in train_sources if isinstance(s, RecordSource)
-                    for r in s.records if r.image_path is not None}
-    train_panos = {key(s.folder): {p.stem for p in s.train} for s in train_sources if isinstance(s, PanoramaSource)}
+    train_lists = [s for s in train_sources if isinstance(s, RecordSource)]
+    panoramas = {key(s.folder): s for s in train_sources if isinstance(s, PanoramaSource)}
+    built = [(s, b) for s in train_lists if (b := _built_panoramas(s)) is not None]
+    for s, (folder, used) in built:
+        if folder in panoramas:
+            both = sorted(used & {p.stem for p in panoramas[folder].val})
+            if both:
+                return (f"--data list:{s.path} holds crops of {len(both)} panorama(s) that panos:{folder} holds out "
+                        f"for validation (e.g. {both[0]}): it would validate on training panoramas")
+    train_images = {key(r.image_path) for s in train_lists for r in s.records if r.image_path is not None}
     for v in val_sources:
         shared = sorted(str(r.image_path) for r in v.records if r.image_path is not None and key(r.image_path) in train_images)
         if shared:
             return (f"--val {v.path} shares {len(shared)} image(s) with the training lists (e.g. {shared[0]}): "
                     "it would validate on training images")
-        report = Path(v.path).parent / "build_report.json"
-        try:
-            info = json.loads(report.read_text()) if report.is_file() else None
-        except (OSError, ValueError):
-            info = None
-        pano_dir = info.get("pano_dir") if isinstance(info, dict) else None
-        trained = train_panos.get(key(pano_dir)) if pano_dir else None
-        if trained:
-            used = {Path(r.name).parent.name for r in v.records}  # builder rows: images/<panorama>/<crop>.jpg
-            both = sorted(used & trained)
+        mine = _built_panoramas(v)
+        if mine is None:
+            continue
+        folder, used = mine
+        trained = [(f"panos:{folder}", {p.stem for p in panoramas[folder].train})] if folder in panoramas else []
+        trained += [(f"list:{s.path}", names) for s, (f, names) in built if f == folder]
+        for name, names in trained:
+            both = sorted(used & names)
             if both:
-                return (f"--val {v.path} holds crops of {len(both)} panorama(s) that panos:{pano_dir} trains on "
+                return (f"--val {v.path} holds crops of {len(both)} panorama(s) that {name} trains on "
                         f"(e.g. {both[0]}): it would validate on training panoramas")
     return None
 
