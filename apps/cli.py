@@ -464,7 +464,7 @@ _TRAIN_OWN_FLAGS = ("model_overrides", "data", "val", "out")
 def add_train(sub) -> None:
     import dataclasses
 
-    from ctrlc_core.train_config import RECIPES, TrainConfig
+    from ctrlc_core.train.config import RECIPES, TrainConfig
 
     p = sub.add_parser("train", help="train a CTRL-C network (one CPU, one GPU, or N GPUs under torchrun)",
                        description="Train CTRL-C: a recipe (--config), data sources mixed with weights, every "
@@ -487,7 +487,7 @@ def add_train(sub) -> None:
     from apps import train_views
 
     train_views.add_view_args(p)
-    group = p.add_argument_group("recipe fields (see ctrlc_core/train.py TrainConfig; defaults from --config)")
+    group = p.add_argument_group("recipe fields (see ctrlc_core/train/config.py TrainConfig; defaults from --config)")
     for f in dataclasses.fields(TrainConfig):
         if f.name not in _TRAIN_OWN_FLAGS:
             group.add_argument(f"--{f.name.replace('_', '-')}", dest=f"field_{f.name}", metavar="V", default=None)

@@ -212,7 +212,7 @@ def _is_panorama_folder(path: Path) -> bool:
 
 def _panorama_frames(path: Path, frames: int, start: int, size: tuple[int, int], seed: int):
     from ctrlc_core.data.panorama import EquirectPanorama
-    from ctrlc_core.data.synthetic import sample_camera
+    from ctrlc_core.data.splits import sample_camera
 
     panos = [p for p in sorted(path.iterdir()) if is_image_path(p)][start:start + frames]
     if not panos:

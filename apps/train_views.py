@@ -1,7 +1,7 @@
 """The live views of ``ctrlc train``: ``--rerun`` (the training monitor, with Rerun's sink flags)
 and ``--viser`` (the camera pairs), attached to a run or, with ``--replay RUN_DIR``, to a
 finished one. Thin: the views are ``ctrlc_viz.rerun_train.RerunTrainView`` and
-``ctrlc_viz.viser_train.ViserTrainView``; the replay is ``ctrlc_core.preview_store.replay``.
+``ctrlc_viz.viser_train.ViserTrainView``; the replay is ``ctrlc_core.train.previews.replay``.
 
     ctrlc train ... --rerun                     # saves OUT/live.rrd (prints how to open it)
     ctrlc train ... --rerun --serve             # web viewer on 127.0.0.1, live; kept open after the run (Ctrl-C)
@@ -173,15 +173,15 @@ def unused_path(path: Path) -> Path:
 
 
 def run_replay(args, say) -> int:
-    """``--replay RUN_DIR``: feed the run's hook calls (``preview_store.replay``) to the views."""
-    from ctrlc_core import preview_store
+    """``--replay RUN_DIR``: feed the run's hook calls (``train.previews.replay``) to the views."""
+    from ctrlc_core.train import previews
 
     if not wants_views(args):
         say("ctrlc train: --replay needs --rerun and/or --viser")
         return 2
     run_dir = Path(args.replay)
     try:
-        calls = preview_store.replay(run_dir)
+        calls = previews.replay(run_dir)
     except (FileNotFoundError, OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
         say(f"ctrlc train: --replay {run_dir}: {err}")
         return 2

@@ -31,6 +31,7 @@ import torch
 
 from _common import machine, shared_data_dir
 from ctrlc_core import train as T
+from ctrlc_core.train.distributed import Distributed
 
 
 def main() -> int:
@@ -61,7 +62,7 @@ def main() -> int:
           f"data {', '.join(cfg.data)}")
     results = {}
     try:
-        ddp = T._Dist(cfg.device)
+        ddp = Distributed(cfg.device)
         trainer = T.Trainer(cfg, ddp) if only & {"step", "loader"} else None
         if trainer is not None:
             batches = T.epoch_batches(trainer.loader)

@@ -25,6 +25,12 @@ CHILD = r"""
 import json, statistics, sys, time
 import torch
 from ctrlc_core import train as T
+try:  # the package layout (ctrlc_core/train/), or the single train.py of older revisions
+    from ctrlc_core.train import validation as F
+    from ctrlc_core.data.sources import make_source, parse_source
+    FORWARD = "forward"
+except ImportError:
+    F, FORWARD, make_source, parse_source = T, "_forward", T.make_source, T.parse_source
 from ctrlc_core.losses import CTRLCCriterion
 from ctrlc_core.model import build_model
 val_size, repeats = int(sys.argv[1]), int(sys.argv[2])
@@ -32,7 +38,7 @@ cfg = T.apply_overrides(T.RECIPES["cpu-small"], [f"val_size={val_size}", "num_wo
 torch.set_num_threads(max(1, cfg.threads))
 class Log:
     def note(self, message): pass
-sources = [T.make_source(T.parse_source(s), cfg.source_options()) for s in cfg.data]
+sources = [make_source(parse_source(s), cfg.source_options()) for s in cfg.data]
 val = T.build_val_set(cfg, sources, [], Log())
 torch.manual_seed(0)
 model = build_model(cfg.model_config()).eval()
@@ -41,20 +47,20 @@ dev = torch.device("cpu")
 def forward_only():
     with torch.no_grad():
         for _, batch in val.batches(max(1, cfg.batch_size)):
-            T._forward(model, batch, "fp32", dev)
+            getattr(F, FORWARD)(model, batch, "fp32", dev)
 T.validate_model(model, val, cfg, dev, crit)
 forward_only()
 passes, fwd, rest = [], [], []
-real_forward = T._forward
+real_forward = getattr(F, FORWARD)
 with torch.no_grad():
     cached = [real_forward(model, batch, "fp32", dev) for _, batch in val.batches(max(1, cfg.batch_size))]
 for _ in range(repeats):
     t = time.perf_counter(); T.validate_model(model, val, cfg, dev, crit); passes.append(time.perf_counter() - t)
     t = time.perf_counter(); forward_only(); fwd.append(time.perf_counter() - t)
     outs = iter(cached)  # the same pass with the forwards already done: what the metrics cost
-    T._forward = lambda *a, **k: next(outs)
+    setattr(F, FORWARD, lambda *a, **k: next(outs))
     t = time.perf_counter(); T.validate_model(model, val, cfg, dev, crit); rest.append(time.perf_counter() - t)
-    T._forward = real_forward
+    setattr(F, FORWARD, real_forward)
 print(json.dumps({"n": len(val.samples), "layers": cfg.model_config().dec_layers, "pass_s": statistics.median(passes),
                   "forward_s": statistics.median(fwd), "rest_s": statistics.median(rest), "passes": passes}))
 """

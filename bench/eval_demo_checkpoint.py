@@ -56,7 +56,8 @@ from ctrlc_core.model.card import file_sha256, read_card, write_card  # noqa: E4
 from ctrlc_core.model.checkpoint import CheckpointLoadError, checkpoint_provenance, shipped_checkpoint  # noqa: E402
 from ctrlc_core.preprocess import PreprocessOptions  # noqa: E402
 from ctrlc_core.refine import DEFAULT_REFINE  # noqa: E402
-from ctrlc_core.train import TrainError, config_from_dict, held_out_difference  # noqa: E402
+from ctrlc_core.data.splits import held_out_difference  # noqa: E402
+from ctrlc_core.train import TrainError, config_from_dict  # noqa: E402
 
 DOCS = REPO / "docs" / "BENCHMARKS.md"
 BEGIN, END = "<!-- demo-checkpoint:begin -->", "<!-- demo-checkpoint:end -->"

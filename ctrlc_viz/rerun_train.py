@@ -13,7 +13,7 @@ small functions below to the active recording (``rerun_sinks.setup``):
   classes: final-layer scores above 0.5), at the pass's step.
 
 Entity paths: :mod:`ctrlc_viz.rerun_paths`; layout: ``blueprints.training_blueprint``. Geometry
-comes from ``ctrlc_core`` (``camera`` through ``rerun_log``, ``preview_store.sample_errors``).
+comes from ``ctrlc_core`` (``camera`` through ``rerun_log``, ``train.previews.sample_errors``).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import re
 import numpy as np
 import rerun as rr
 
-from ctrlc_core.preview_store import sample_errors
+from ctrlc_core.train.previews import sample_errors
 
 from . import colors
 from . import rerun_log as RL

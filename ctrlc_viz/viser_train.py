@@ -3,7 +3,7 @@
 :class:`ViserTrainView` owns the viser server (as ``camera_viewer.CameraViewer`` does): a row of
 up to 8 :class:`~ctrlc_viz.viser_scene.CameraScene` pairs, one per fixed validation sample, the
 ground truth and the network's current prediction side by side; a GUI panel with the step
-counter (and the updates dropped), the errors of every sample (``preview_store.sample_errors``),
+counter (and the updates dropped), the errors of every sample (``train.previews.sample_errors``),
 a slider over the run's evaluations so far ("Follow the run" shows each new one), a sample picker
 and the picked sample's image with both horizons and zenith directions (``camera_overlay``).
 Clicking a sample's frustum picks it too. Images are shared with the engine, never copied.
@@ -22,7 +22,7 @@ import threading
 
 import numpy as np
 
-from ctrlc_core.preview_store import sample_errors
+from ctrlc_core.train.previews import sample_errors
 
 from .camera_overlay import camera_pair_overlay
 from .camera_viewer import ServedPage, start_server, stop_server

@@ -11,6 +11,7 @@ import pytest
 from apps import build_benchmark as app
 from ctrlc_core import camera
 from ctrlc_core.data import benchmark_builder as B
+from ctrlc_core.data import splits as SP
 from ctrlc_core.data import panorama as P
 from ctrlc_core.data.formats import load_official_list, read_line_file
 
@@ -78,7 +79,7 @@ def test_official_csv_format_and_exact_ground_truth(built):
     out, report = built
     assert report.crops == 6 and report.rejected_views == 0
     all_rows = []
-    for split in B.SPLITS:
+    for split in SP.SPLITS:
         rows = _rows(out / f"gsv_{split}.csv")
         assert len(rows) == report.rows[split]
         all_rows += rows
@@ -108,7 +109,7 @@ def test_pseudo_vps_are_the_room_axes(pano_dir):
     errors, turned = [], []
     c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
     for _ in range(8):
-        fov, pitch, roll, yaw = B.sample_view(rng, B.PROTOCOLS["gsv"])
+        fov, pitch, roll, yaw = SP.sample_view(rng, SP.PROTOCOLS["gsv"])
         view, geo = P.perspective_from_equirect(pano, 160, 128, np.radians(fov), np.radians(pitch), np.radians(roll), yaw)
         _, hvps, status = B.pseudo_vps(view, geo, rng)
         if status != "ok":
@@ -128,21 +129,21 @@ def test_pseudo_vps_are_the_room_axes(pano_dir):
 def test_split_is_by_panorama_and_deterministic(built, pano_dir, tmp_path):
     out, report = built
     split_of = {}
-    for split in B.SPLITS:
+    for split in SP.SPLITS:
         for row in _rows(out / f"gsv_{split}.csv"):
             pano = row[0].split("/")[1]
             assert split_of.setdefault(pano, split) == split  # never two splits for one panorama
     # each panorama's split is the hash split of its name alone (computed here independently)
-    assert report.panoramas == B.hash_splits(sorted(report.panoramas), (0.34, 0.33, 0.33), report.settings["seed"])
+    assert report.panoramas == SP.hash_splits(sorted(report.panoramas), (0.34, 0.33, 0.33), report.settings["seed"])
     assert {p: s for p, s in split_of.items()} == {Path(n).stem: s for n, s in report.panoramas.items()}
     assert sum(report.rows.values()) == 6
     again = B.build_benchmark(pano_dir, tmp_path / "again", crops_per_pano=2, size=(128, 128), split=(0.34, 0.33, 0.33),
                               seed=3, write_lines=True)
-    for split in B.SPLITS:
+    for split in SP.SPLITS:
         assert _rows(tmp_path / "again" / f"gsv_{split}.csv") == _rows(out / f"gsv_{split}.csv")
     other = B.build_benchmark(pano_dir, tmp_path / "other", crops_per_pano=2, size=(128, 128), seed=4)
-    assert sum((_rows(tmp_path / "other" / f"gsv_{s}.csv") for s in B.SPLITS), []) != sum((_rows(out / f"gsv_{s}.csv") for s in B.SPLITS), [])
-    assert all(row[1] == "" for s in B.SPLITS for row in _rows(tmp_path / "other" / f"gsv_{s}.csv"))  # no line files asked
+    assert sum((_rows(tmp_path / "other" / f"gsv_{s}.csv") for s in SP.SPLITS), []) != sum((_rows(out / f"gsv_{s}.csv") for s in SP.SPLITS), [])
+    assert all(row[1] == "" for s in SP.SPLITS for row in _rows(tmp_path / "other" / f"gsv_{s}.csv"))  # no line files asked
 
 
 def test_param_list_and_sun360(pano_dir, tmp_path):
@@ -150,12 +151,12 @@ def test_param_list_and_sun360(pano_dir, tmp_path):
     plist.write_text("a.jpg,a_line.csv,64.0,-8,3,512.1,1,2,3,4\nb.jpg,b_line.csv,72.0,10,-14,440.4,1,2,3,4\n")
     out = tmp_path / "p"
     B.build_benchmark(pano_dir, out, crops_per_pano=2, size=(96, 96), param_list=plist)
-    got = {tuple(map(float, r[2:5])) for s in B.SPLITS for r in _rows(out / f"gsv_{s}.csv")}
+    got = {tuple(map(float, r[2:5])) for s in SP.SPLITS for r in _rows(out / f"gsv_{s}.csv")}
     assert got and got <= {(64.0, -8.0, 3.0), (72.0, 10.0, -14.0)}
     rng = np.random.default_rng(0)
-    fovs = [B.sample_view(rng, B.PROTOCOLS["sun360"])[0] for _ in range(400)]
+    fovs = [SP.sample_view(rng, SP.PROTOCOLS["sun360"])[0] for _ in range(400)]
     assert 80 < max(fovs) <= 90 and min(fovs) >= 40
-    assert B.split_counts(3, (0.8, 0.1, 0.1)) == (3, 0, 0) and sum(B.split_counts(7, (0.8, 0.1, 0.1))) == 7
+    assert SP.split_counts(3, (0.8, 0.1, 0.1)) == (3, 0, 0) and sum(SP.split_counts(7, (0.8, 0.1, 0.1))) == 7
 
 
 def test_command_line(pano_dir, tmp_path, capsys):
@@ -193,13 +194,13 @@ def test_real_panoramas(panorama_dir, tmp_path):
 
 def test_the_hash_split_moves_only_the_file_added_or_removed():
     names = [f"pano_{i:03d}.jpg" for i in range(60)]
-    base = B.hash_splits(names, (0.8, 0.1, 0.1), seed=0)
+    base = SP.hash_splits(names, (0.8, 0.1, 0.1), seed=0)
     for changed in (["aaa_first.jpg"] + names, names[1:], names[:30] + names[31:] + ["zzz.jpg"]):
-        again = B.hash_splits(changed, (0.8, 0.1, 0.1), seed=0)
+        again = SP.hash_splits(changed, (0.8, 0.1, 0.1), seed=0)
         assert all(again[n] == base[n] for n in changed if n in base)  # nobody else moves
-    counts = {s: list(base.values()).count(s) for s in B.SPLITS}
+    counts = {s: list(base.values()).count(s) for s in SP.SPLITS}
     assert 36 <= counts["train"] <= 56 and counts["val"] >= 1 and counts["test"] >= 1  # the fractions, on average
-    assert B.hash_splits(names, (0.8, 0.1, 0.1), seed=1) != base  # the seed matters
+    assert SP.hash_splits(names, (0.8, 0.1, 0.1), seed=1) != base  # the seed matters
 
 
 def test_every_split_with_a_share_gets_a_panorama():
@@ -208,6 +209,6 @@ def test_every_split_with_a_share_gets_a_panorama():
     for seed in range(20):
         for n in (3, 5, 10, 20):
             names = [f"p{i}.jpg" for i in range(n)]
-            got = B.hash_splits(names, (0.8, 0.1, 0.1), seed)
-            assert sorted(got) == sorted(names) and all(list(got.values()).count(s) >= 1 for s in B.SPLITS), (seed, n)
-    assert set(B.hash_splits(["a.jpg", "b.jpg"], (0.5, 0.5, 0.0), 0).values()) == {"train", "val"}
+            got = SP.hash_splits(names, (0.8, 0.1, 0.1), seed)
+            assert sorted(got) == sorted(names) and all(list(got.values()).count(s) >= 1 for s in SP.SPLITS), (seed, n)
+    assert set(SP.hash_splits(["a.jpg", "b.jpg"], (0.5, 0.5, 0.0), 0).values()) == {"train", "val"}

@@ -1,4 +1,4 @@
-"""The validation previews on disk (ctrlc_core.preview_store): what the hooks were given is what
+"""The validation previews on disk (ctrlc_core.train.previews): what the hooks were given is what
 load_evals reads back, and replay() repeats the engine's hook calls from the run folder."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ctrlc_core import metrics as M
-from ctrlc_core import preview_store as PS
+from ctrlc_core.train import previews as PS
 from ctrlc_core import train as T
 from test_train import Recorder, tiny
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from ctrlc_core.data import benchmark_builder as B
+from ctrlc_core.data import splits as SP
 from ctrlc_core.data import sources as S
 from ctrlc_core.data.dataset import DatasetOptions
 from ctrlc_core.data.panorama import EquirectPanorama
@@ -49,11 +50,11 @@ def test_panoramas_split_by_panorama(pano_folder):
     train = {p.name for p in src.train}
     val = {p.name for p in src.val}
     names = [f"p{i}.png" for i in range(10)]
-    assert val == {n for n, s in B.hash_splits(names, (0.8, 0.2, 0.0), 3).items() if s == "val"}  # by (seed, name)
+    assert val == {n for n, s in SP.hash_splits(names, (0.8, 0.2, 0.0), 3).items() if s == "val"}  # by (seed, name)
     assert train == set(names) - val and val and train
     assert [p for p, _ in src.skipped] == [str(pano_folder / "square.png")]
     legacy = S.PanoramaSource(pano_folder, dataclasses.replace(opt, split="shuffle"))  # runs made before the hash split
-    assert {p.name for p in legacy.val} == {n for n, s in B.assign_splits(names, (0.8, 0.2, 0.0), S._seed(3, S._SPLIT)).items()
+    assert {p.name for p in legacy.val} == {n for n, s in SP.assign_splits(names, (0.8, 0.2, 0.0), S._seed(3, S._SPLIT)).items()
                                             if s == "val"}
     # training crops only from training panoramas, validation crops only from held-out ones
     assert {src.train_record(e, j).meta["panorama"] for e in range(2) for j in range(16)} == train

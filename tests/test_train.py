@@ -23,11 +23,13 @@ import torch
 
 from ctrlc_core import metrics as M
 from ctrlc_core import train as T
+from ctrlc_core.train import engine
+from ctrlc_core.train.run_folder import RunLog
 from ctrlc_core.model import get_config
 from ctrlc_core.data import sources as S
-from ctrlc_core.data.dataset import collate
+from ctrlc_core.data.dataset import CalibrationDataset, collate
 from ctrlc_core.data.synthetic import render_scene
-from ctrlc_core.losses import CTRLCCriterion
+from ctrlc_core.losses import CTRLCCriterion, LossWeights
 from ctrlc_core.model import build_model
 from ctrlc_core.model.checkpoint import load_model
 from ctrlc_core.model.official import read_checkpoint
@@ -84,7 +86,7 @@ def reference(tmp_path_factory):
 def _val_batch(cfg):
     """The run's validation samples, rebuilt independently of the engine's validation pass."""
     src = S.SyntheticSource(cfg.source_options())
-    return [T.CalibrationDataset([], cfg.dataset_options()).load_record(r, np.random.default_rng([cfg.seed, 99, k]), k)
+    return [CalibrationDataset([], cfg.dataset_options()).load_record(r, np.random.default_rng([cfg.seed, 99, k]), k)
             for k, r in enumerate(src.val_records(cfg.val_size))]
 
 
@@ -134,7 +136,7 @@ def test_config_is_saved_with_the_run_and_overrides_parse(reference, tmp_path):
     p = T.RECIPES["paper"]
     assert (p.lr, p.lr_backbone, p.weight_decay, p.batch_size, p.epochs, p.lr_drop, p.lr_gamma, p.clip_max_norm) == \
         (1e-4, 1e-4, 1e-4, 48, 30, (20,), 0.1, 0.1)
-    assert p.loss_weights() == T.LossWeights() and p.aux_loss and p.model_config() == get_config("paper")
+    assert p.loss_weights() == LossWeights() and p.aux_loss and p.model_config() == get_config("paper")
     for bad in (["nope=1"], ["lr=fast"], ["model.nope=1"], ["precision=fp8"], ["input_size=12"], ["data=folder:/x"]):
         with pytest.raises(T.TrainError):
             T.apply_overrides(T.RECIPES["paper"], bad)
@@ -268,7 +270,7 @@ def test_non_finite_loss_stops_naming_the_samples(tmp_path, monkeypatch):
                     return total * float("nan"), terms
             return total, terms
 
-    monkeypatch.setattr(T, "CTRLCCriterion", Poisoned)
+    monkeypatch.setattr(engine, "CTRLCCriterion", Poisoned)
     cfg = tiny(tmp_path / "nan", "checkpoint_every=2", "val_size=0", "preview_every=0")
     with pytest.raises(T.NonFiniteLossError) as err:
         T.train(cfg, echo=None)
@@ -480,7 +482,7 @@ def test_a_damaged_log_line_before_the_last_is_an_error_not_skipped(tmp_path):
     log.write_text('{"kind": "train", "step": 1}\n\n{"kind": "train", "step": 2, "lo')  # torn last line
     assert read_jsonl(log) == [{"kind": "train", "step": 1}]
     # a resumed run appends after cutting the torn line off: it never ends up inside the log
-    T._Log(log, None).write("note", message="resumed")
+    RunLog(log, None).write("note", message="resumed")
     assert [r["kind"] for r in read_jsonl(log)] == ["train", "note"]
 
 

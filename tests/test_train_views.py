@@ -153,7 +153,7 @@ def test_viser_scene_holds_the_predictions_and_training_needs_no_client(tmp_path
             assert gt @ p.camera.up == pytest.approx([0, 1, 0], abs=1e-5)
             assert scene.nodes["prediction"].frustum.fov == pytest.approx(np.radians(p.calibration.vfov_deg))
         errors = view.errors.content
-        from ctrlc_core.preview_store import sample_errors
+        from ctrlc_core.train.previews import sample_errors
 
         for k, p in enumerate(last.samples):
             e = sample_errors(p)

@@ -159,7 +159,7 @@ def test_viser_redraws_hold_the_view_lock(monkeypatch):
 def test_replay_of_a_corrupt_preview_is_one_line(tmp_path, monkeypatch, capsys):
     import zipfile
 
-    from ctrlc_core import preview_store
+    from ctrlc_core.train import previews as preview_store
 
     def corrupt(run_dir):
         raise zipfile.BadZipFile("File is not a zip file")

@@ -26,7 +26,6 @@ that the CSV holds the exact ground truth of the image.
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,13 +40,8 @@ from .. import lines as L
 from ..imageio import ImageError, is_image_path, read_rgb
 from .formats import read_official_list, write_line_file
 from .panorama import EquirectPanorama
-from .synthetic import CameraRanges
+from .splits import PROTOCOLS, SPLITS, hash_splits, sample_view
 
-PROTOCOLS = {
-    "gsv": CameraRanges(vfov_deg=(40.0, 80.0), pitch_deg=(-30.0, 40.0), roll_deg=(-20.0, 20.0)),
-    "sun360": CameraRanges(vfov_deg=(40.0, 90.0), pitch_deg=(-30.0, 40.0), roll_deg=(-20.0, 20.0)),
-}
-SPLITS = ("train", "val", "test")
 MIN_SEGMENTS = 11  # the official loader asserts more than 10 segments
 
 
@@ -96,71 +90,12 @@ def read_panorama(path: str | Path) -> np.ndarray:
     return rgb
 
 
-def split_counts(n: int, fractions) -> tuple[int, ...]:
-    """Split n items by fractions (largest remainder), so the counts always sum to n."""
-    f = np.asarray(fractions, float)
-    raw = f / f.sum() * n
-    counts = np.floor(raw).astype(int)
-    for i in np.argsort(-(raw - counts), kind="stable")[: n - counts.sum()]:
-        counts[i] += 1
-    return tuple(int(c) for c in counts)
-
-
-def hash_fraction(name: str, seed: int) -> float:
-    """A number in [0, 1) fixed by (seed, file name) alone: where ``name`` falls in a split."""
-    digest = hashlib.sha256(f"{int(seed)}\0{name}".encode()).digest()
-    return int.from_bytes(digest[:8], "big") / 2.0**64
-
-
-def hash_splits(names: list[str], fractions, seed: int) -> dict:
-    """name -> "train" / "val" / "test" by :func:`hash_fraction` against the cumulative
-    ``fractions``: each name's split depends on (seed, name) only, so adding or removing a file
-    moves that file alone (the counts follow the fractions on average, not exactly). Every split
-    with a positive fraction gets at least one name where there are enough names (for that, a
-    small set can move one more file when it changes)."""
-    f = np.asarray(fractions, dtype=np.float64)
-    bounds = np.cumsum(f / f.sum())
-    u = {n: hash_fraction(n, seed) for n in names}
-    out = {n: SPLITS[min(int(np.searchsorted(bounds, u[n], side="right")), len(SPLITS) - 1)] for n in names}
-    # a split with a share but no name (few files): the name hashing nearest its band moves there
-    # from a split that keeps at least one; only such small sets lose the one-file-moves property
-    lows = np.concatenate([[0.0], bounds[:-1]])
-    for k in np.flatnonzero(f > 0):
-        if SPLITS[k] in out.values():
-            continue
-        counts = {s: list(out.values()).count(s) for s in SPLITS}
-        donors = [n for n in names if counts[out[n]] > 1]
-        if donors:
-            mid = (lows[k] + bounds[k]) / 2.0
-            out[min(donors, key=lambda n: (abs(u[n] - mid), n))] = SPLITS[k]
-    return out
-
-
-def assign_splits(names: list[str], fractions, seed: int) -> dict:
-    """name -> "train" / "val" / "test", a seeded shuffle cut by ``split_counts`` (the split of runs
-    made before :func:`hash_splits`; a file added or removed moves others: kept for those runs)."""
-    order = np.random.default_rng([seed, 1]).permutation(len(names))
-    counts = split_counts(len(names), fractions)
-    bounds = np.cumsum((0,) + counts)
-    return {names[i]: SPLITS[int(np.searchsorted(bounds, k, side="right") - 1)] for k, i in enumerate(order)}
-
-
 def read_param_list(path: str | Path) -> np.ndarray:
     """(N, 3) (FoV, pitch, roll) in degrees from an official list CSV such as the GSV test list."""
     rows = read_official_list(path)
     if not rows:
         raise ValueError(f"{path}: no rows")
     return np.array([[r.vfov_deg, r.pitch_deg, r.roll_deg] for r in rows], float)
-
-
-def sample_view(rng: np.random.Generator, ranges: CameraRanges, params: np.ndarray | None = None) -> tuple[float, float, float, float]:
-    """(vfov_deg, pitch_deg, roll_deg, yaw rad): from ``params`` rows when given, else uniform over
-    ``ranges`` and rounded to 0.01°; yaw uniform in [-pi, pi)."""
-    if params is not None:
-        fov, pitch, roll = params[rng.integers(len(params))]
-    else:
-        fov, pitch, roll = (round(float(rng.uniform(*r)), 2) for r in (ranges.vfov_deg, ranges.pitch_deg, ranges.roll_deg))
-    return float(fov), float(pitch), float(roll), float(rng.uniform(-np.pi, np.pi))
 
 
 def pseudo_vps(image_rgb: np.ndarray, geo: camera.CameraGeometry, rng: np.random.Generator):

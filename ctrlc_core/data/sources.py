@@ -25,7 +25,6 @@ the panorama and camera, or the record's name).
 from __future__ import annotations
 
 import itertools
-import json
 from collections import OrderedDict
 import warnings
 from dataclasses import dataclass
@@ -35,12 +34,12 @@ import numpy as np
 from torch.utils.data import Dataset, DistributedSampler, Sampler
 
 from ..evaluate import record_from_camera
-from .benchmark_builder import (PROTOCOLS, PanoramaError, assign_splits, hash_fraction, hash_splits, list_panoramas,
-                                read_panorama, sample_view, split_counts)
+from .benchmark_builder import PanoramaError, list_panoramas, read_panorama
 from .dataset import CalibrationDataset, DatasetOptions, SampleError
 from .formats import DatasetFormatError, ImageRecord, load_records
 from .panorama import EquirectPanorama
-from .synthetic import CameraRanges, render_scene
+from .splits import PROTOCOLS, CameraRanges, assign_splits, hash_fraction, hash_splits, sample_view, split_counts
+from .synthetic import render_scene
 
 SOURCE_KINDS = ("synthetic", "panos", "list")
 # Seed-stream tags, so that no two uses of the run seed draw the same numbers.
@@ -112,6 +111,7 @@ class SourceOptions:
 class SyntheticSource:
     """Rendered scenes; draw ``(epoch, i)`` renders scene seed ``[seed, epoch, i]`` hashed."""
 
+    kind = "synthetic"  # SOURCE_KINDS
     finite = False
 
     def __init__(self, options: SourceOptions):
@@ -139,6 +139,7 @@ class SyntheticSource:
 class PanoramaSource:
     """Random-camera crops of a panorama folder, split by panorama (module docstring)."""
 
+    kind = "panos"  # SOURCE_KINDS
     finite = False
 
     def __init__(self, folder: str | Path, options: SourceOptions):
@@ -216,6 +217,7 @@ class PanoramaSource:
 class RecordSource:
     """A finite list of records (``formats.load_records``), cycled in a fresh order per epoch."""
 
+    kind = "list"  # SOURCE_KINDS
     finite = True
 
     def __init__(self, path: str | Path, options: SourceOptions):
@@ -253,62 +255,6 @@ def make_source(spec: SourceSpec, options: SourceOptions):
     if spec.kind == "panos":
         return PanoramaSource(spec.path, options)
     return RecordSource(spec.path, options)
-
-
-def _built_panoramas(source: RecordSource) -> tuple[str, set] | None:
-    """(resolved panorama folder, panorama names) of a benchmark-builder list (its
-    ``build_report.json`` names the folder; rows are ``images/<panorama>/<crop>.jpg``), or None."""
-    report = Path(source.path).parent / "build_report.json"
-    try:
-        info = json.loads(report.read_text()) if report.is_file() else None
-    except (OSError, ValueError):
-        return None
-    pano_dir = info.get("pano_dir") if isinstance(info, dict) else None
-    if not pano_dir:
-        return None
-    return str(Path(pano_dir).resolve()), {Path(r.name).parent.name for r in source.records if r.name}
-
-
-def validation_overlap(train_sources: list, val_sources: list) -> str | None:
-    """One line on how a run would validate on training data, or None. ``val_sources`` are the
-    ``--val`` lists; caught:
-
-    - a val list that shares images with a training list;
-    - a val list of builder crops of panoramas that a training ``panos:`` source trains on, or
-      that a training builder list of the same folder crops;
-    - a training builder list with crops of panoramas that a ``panos:`` source of the same folder
-      holds out for validation.
-    """
-    def key(path) -> str:
-        return str(Path(path).resolve())
-
-    train_lists = [s for s in train_sources if isinstance(s, RecordSource)]
-    panoramas = {key(s.folder): s for s in train_sources if isinstance(s, PanoramaSource)}
-    built = [(s, b) for s in train_lists if (b := _built_panoramas(s)) is not None]
-    for s, (folder, used) in built:
-        if folder in panoramas:
-            both = sorted(used & {p.stem for p in panoramas[folder].val})
-            if both:
-                return (f"--data list:{s.path} holds crops of {len(both)} panorama(s) that panos:{folder} holds out "
-                        f"for validation (e.g. {both[0]}): it would validate on training panoramas")
-    train_images = {key(r.image_path) for s in train_lists for r in s.records if r.image_path is not None}
-    for v in val_sources:
-        shared = sorted(str(r.image_path) for r in v.records if r.image_path is not None and key(r.image_path) in train_images)
-        if shared:
-            return (f"--val {v.path} shares {len(shared)} image(s) with the training lists (e.g. {shared[0]}): "
-                    "it would validate on training images")
-        mine = _built_panoramas(v)
-        if mine is None:
-            continue
-        folder, used = mine
-        trained = [(f"panos:{folder}", {p.stem for p in panoramas[folder].train})] if folder in panoramas else []
-        trained += [(f"list:{s.path}", names) for s, (f, names) in built if f == folder]
-        for name, names in trained:
-            both = sorted(used & names)
-            if both:
-                return (f"--val {v.path} holds crops of {len(both)} panorama(s) that {name} trains on "
-                        f"(e.g. {both[0]}): it would validate on training panoramas")
-    return None
 
 
 def _seed(*parts: int) -> int:

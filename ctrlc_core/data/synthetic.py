@@ -28,23 +28,12 @@ import numpy as np
 
 from .. import camera
 from .raster import GROUND_ID, Canvas, clip_polygon, visible_edges
+from .splits import GSV_RANGES, CameraRanges, sample_camera
 
 VERTICAL, AXIS_X, AXIS_Z, NO_VP = 0, 1, 2, -1
 UP = np.array([0.0, -1.0, 0.0])  # world up (y points down)
 _BAND, _FRAME, _GLASS, _SHOP, _DOOR = 0, 1, 2, 5, 6  # facade rectangle groups (glass: 2, 3, 4), in drawing order
 EX, EZ = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
-
-
-@dataclass(frozen=True)
-class CameraRanges:
-    """Uniform sampling ranges in degrees (the GSV protocol by default)."""
-
-    vfov_deg: tuple[float, float] = (40.0, 80.0)
-    pitch_deg: tuple[float, float] = (-30.0, 40.0)
-    roll_deg: tuple[float, float] = (-20.0, 20.0)
-
-
-GSV_RANGES = CameraRanges()
 
 
 @dataclass(frozen=True)
@@ -640,15 +629,6 @@ def _facade_style(rng, height) -> dict:
 # ---------------------------------------------------------------------------------------------
 # Public API
 # ---------------------------------------------------------------------------------------------
-
-
-def sample_camera(rng: np.random.Generator, ranges: CameraRanges = GSV_RANGES) -> tuple[float, float, float, float]:
-    """(pitch, roll, yaw, vfov) in radians: uniform over ``ranges``, yaw uniform in [-pi, pi)."""
-    vfov = np.radians(rng.uniform(*ranges.vfov_deg))
-    pitch = np.radians(rng.uniform(*ranges.pitch_deg))
-    roll = np.radians(rng.uniform(*ranges.roll_deg))
-    yaw = rng.uniform(-np.pi, np.pi)
-    return float(pitch), float(roll), float(yaw), float(vfov)
 
 
 def render_scene(

@@ -21,7 +21,8 @@ from .. import camera
 from ..imageio import load_image
 from .formats import DatasetFormatError, load_york_urban
 from .panorama import EquirectPanorama
-from .synthetic import render_scene, sample_camera
+from .splits import sample_camera
+from .synthetic import render_scene
 
 VIEW_WIDTH, VIEW_HEIGHT = 640, 480  # the size of regenerated views
 PANORAMA_INITIAL_VFOV = np.radians(60.0)

@@ -1,6 +1,8 @@
-"""What a training run depends on: :class:`TrainConfig`, the recipes (:data:`RECIPES`) and
-``KEY=VALUE`` overrides (:func:`apply_overrides`). Plain Python: ``ctrlc train --help`` builds its
-flags from these fields without importing torch; the engine is ``train.py``.
+"""What a training run depends on: :class:`TrainConfig`, the recipes (:data:`RECIPES`),
+``KEY=VALUE`` overrides (:func:`apply_overrides`), saved configs read back
+(:func:`config_from_dict`) and the command line that gives a config (:func:`train_command`, for
+model cards). Plain Python: ``ctrlc train --help`` builds its flags from these fields without
+importing torch; the engine is ``engine.py``.
 """
 
 from __future__ import annotations
@@ -8,8 +10,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from .jsonable import json_ready
-from .model.configs import ModelConfig, get_config
+from ..jsonable import json_ready
+from ..model.configs import ModelConfig, get_config
 
 PRECISIONS = ("fp32", "bf16")
 # Network fields that are the run's data settings: one value drives both (TrainConfig.model_config).
@@ -46,7 +48,7 @@ class TrainConfig:
     out: run folder; log_every, checkpoint_every (0: epoch ends only), preview_every (0: never;
         ``on_eval`` with the preview samples only) in steps; val_every in epochs;
         preview_samples: how many validation samples hooks see (at most 8); save_previews: write
-        them at every evaluation to ``<out>/previews/`` (``preview_store``: what ``--replay``
+        them at every evaluation to ``<out>/previews/`` (``previews.py``: what ``--replay``
         shows); max_steps,
         max_minutes: stop early (and save) after this many steps / minutes (0: no limit);
         progress: the tqdm bar.
@@ -108,19 +110,19 @@ class TrainConfig:
 
     def loss_weights(self):
         """-> ``losses.LossWeights`` (imports torch)."""
-        from .losses import LossWeights
+        from ..losses import LossWeights
 
         return LossWeights(self.loss_zvp, self.loss_fovy, self.loss_hl, self.loss_vline, self.loss_hline, self.loss_consistency)
 
     def dataset_options(self):
         """-> ``data.dataset.DatasetOptions`` (imports torch)."""
-        from .data.dataset import DatasetOptions
+        from ..data.dataset import DatasetOptions
 
         return DatasetOptions(input_size=tuple(self.input_size), num_lines=self.num_lines, on_error="raise")
 
     def source_options(self):
         """-> ``data.sources.SourceOptions`` (imports torch)."""
-        from .data.sources import SourceOptions
+        from ..data.sources import SourceOptions
 
         return SourceOptions(tuple(self.synthetic_size), tuple(tuple(s) for s in self.crop_sizes), self.protocol,
                              self.val_fraction, self.seed, self.split)
@@ -217,14 +219,14 @@ def config_from_dict(d: dict, notes: list | None = None) -> TrainConfig:
     tup = lambda v: tuple(tup(x) for x in v) if isinstance(v, list) else v  # noqa: E731
     d = {"split": "shuffle", **d}  # a run saved before the hash split keeps the split it trained with
     model_overrides = dict(d.get("model_overrides") or {})
-    for name, field in DATA_DRIVEN_MODEL_FIELDS.items():
+    for name, run_field in DATA_DRIVEN_MODEL_FIELDS.items():
         if name in model_overrides:
             value = model_overrides.pop(name)
-            if notes is not None and tup(value) != tup(d.get(field)):
+            if notes is not None and tup(value) != tup(d.get(run_field)):
                 shown = lambda v: "x".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v)  # noqa: E731
                 notes.append(f"the saved config set model.{name}={shown(value)}, from before one value drove the "
-                             f"network and the data: {field} is now {shown(value)} for both (the data used {shown(d.get(field))})")
-            d = {**d, field: value, "model_overrides": model_overrides}
+                             f"network and the data: {run_field} is now {shown(value)} for both (the data used {shown(d.get(run_field))})")
+            d = {**d, run_field: value, "model_overrides": model_overrides}
     return TrainConfig(**{k: (tup(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
@@ -251,7 +253,7 @@ def validate(cfg: TrainConfig) -> None:
     for ok, message in checks:
         if not ok:
             raise TrainError(message)
-    from .data.sources import SourceError, parse_source
+    from ..data.sources import SourceError, parse_source
 
     try:
         specs = [parse_source(spec) for spec in tuple(cfg.data) + tuple(cfg.val)]
@@ -261,4 +263,46 @@ def validate(cfg: TrainConfig) -> None:
         raise TrainError("val sources are lists (val=list:PATH); held-out panoramas and synthetic scenes come from data")
 
 
-__all__ = ["PRECISIONS", "RECIPES", "TrainConfig", "TrainError", "apply_overrides", "config_from_dict", "validate"]
+
+def _flag_value(key: str, value) -> str:
+    """A TrainConfig value as ``ctrlc train`` parses it back (``_parse_value``)."""
+    if key in ("input_size", "synthetic_size"):
+        return "x".join(str(v) for v in value)
+    if key == "crop_sizes":
+        return ",".join("x".join(str(v) for v in s) for s in value)
+    if isinstance(value, (tuple, list)):
+        return ",".join(str(v) for v in value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def train_command(train_config: dict, recipe: str | None = None) -> str:
+    """The ``ctrlc train`` command line that gives ``train_config`` (a ``TrainConfig.to_dict``):
+    ``--config RECIPE`` (default: the recipe named like the config's model, else ``paper``), each
+    ``--data`` / ``--val``, ``--out``, then ``--FIELD VALUE`` for every field that differs from the
+    recipe and ``--set model.K=V`` for the model overrides (``progress`` left out: display only)."""
+    import shlex
+
+    cfg = config_from_dict(dict(train_config))
+    recipe = recipe or (cfg.model if cfg.model in RECIPES else "paper")
+    base = RECIPES[recipe]
+    parts = ["ctrlc", "train", "--config", recipe]
+    for spec in cfg.data:
+        parts += ["--data", spec]
+    for spec in cfg.val:
+        parts += ["--val", spec]
+    parts += ["--out", cfg.out]
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in ("data", "val", "out", "progress", "model_overrides"):
+            continue
+        ours, theirs = getattr(cfg, f.name), getattr(base, f.name)
+        if ours != theirs:
+            parts += [f"--{f.name.replace('_', '-')}", _flag_value(f.name, ours)]
+    for k, v in sorted(cfg.model_overrides.items()):
+        parts += ["--set", f"model.{k}={_flag_value(k, v)}"]
+    return shlex.join(parts)
+
+
+__all__ = ["DATA_DRIVEN_MODEL_FIELDS", "PRECISIONS", "RECIPES", "TrainConfig", "TrainError", "apply_overrides", "config_from_dict",
+           "train_command", "validate"]

@@ -31,10 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import camera
-from . import metrics as M
-from .calibration import Calibration, calibration_from_geometry
-from .jsonable import json_ready, read_jsonl
+from .. import camera
+from .. import metrics as M
+from ..calibration import Calibration, calibration_from_geometry
+from ..jsonable import json_ready
+from .events import EvalInfo, SamplePreview
+from .run_folder import read_log, step_infos
 
 FOLDER = "previews"
 SAMPLES = "samples.npz"
@@ -123,8 +125,6 @@ def _maybe(v: np.ndarray):
 def load_evals(run_dir) -> list:
     """Every stored evaluation of ``run_dir`` as ``EvalInfo`` (ordered by step, previews before
     the full evaluation of the same step). [] when the run stored none."""
-    from .train import EvalInfo, SamplePreview
-
     folder = Path(run_dir) / FOLDER
     if not (folder / SAMPLES).is_file():
         return []
@@ -155,35 +155,11 @@ def load_evals(run_dir) -> list:
     return out
 
 
-def read_log(run_dir) -> list[dict]:
-    """The rows of ``RUN_DIR/log.jsonl`` (a torn last line is left out)."""
-    return read_jsonl(Path(run_dir) / "log.jsonl")
-
-
-def step_infos(rows: list[dict]) -> list:
-    """The ``StepInfo`` of every "train" row of a log (terms: the ``loss_*`` fields)."""
-    from .train import StepInfo
-
-    start = next((r for r in rows if r.get("kind") == "start"), {})
-    out = []
-    for r in rows:
-        if r.get("kind") != "train":
-            continue
-        terms = {k: float(v) for k, v in r.items() if k.startswith("loss_")}
-        lrs = {k: float(r[k]) for k in ("lr", "lr_backbone") if k in r}
-        out.append(StepInfo(int(r["step"]), int(r["epoch"]), int(r.get("step_in_epoch", 0)), int(start.get("steps_per_epoch", 0)),
-                            float(r["loss"]), terms, lrs, float(r.get("images_per_s", math.nan)),
-                            float(r.get("data_wait", math.nan)), int(start.get("world_size", 1))))
-    return out
-
-
 def replay(run_dir) -> list[tuple[str, object]]:
     """A finished (or running) run as the hook calls the engine made: [("on_step", StepInfo) |
     ("on_eval", EvalInfo)], in the engine's order (at one step: the step, the preview, the full
     evaluation). Full evaluations without stored previews (older runs) come from the log, with
     no samples. Raises FileNotFoundError (one line) when ``run_dir`` has no log."""
-    from .train import EvalInfo
-
     run_dir = Path(run_dir)
     if not (run_dir / "log.jsonl").is_file():
         raise FileNotFoundError(f"{run_dir}: no log.jsonl (not a ctrlc train run folder)")
