@@ -29,6 +29,7 @@ import torch
 from tqdm import tqdm
 
 from ctrlc_core.calibrate import Calibrator, CheckpointLoadError
+from ctrlc_core.data import records
 from ctrlc_core.imageio import ImageError
 from ctrlc_core.model import CTRLC
 from ctrlc_core.model.checkpoint import load_model, shipped_checkpoint, shipped_note
@@ -106,7 +107,7 @@ def load_frames(args) -> list:
     if args.top_k < 1:
         raise ValueError("--top-k must be at least 1")
     if not args.images:
-        frame = inputs.demo_frame()
+        frame = records.demo_frame()
         return [lambda: frame]
     missing = [str(p) for p in args.images if not p.is_file()]
     if missing:
@@ -115,7 +116,7 @@ def load_frames(args) -> list:
         from ctrlc_core.data.formats import load_records
 
         load_records(args.gt)  # a bad GT file fails here, once
-        return [lambda p=p: inputs.gt_frame(p, args.gt) for p in args.images]
+        return [lambda p=p: records.gt_frame(p, args.gt) for p in args.images]
     return [lambda p=p: inputs.image_frame(p) for p in args.images]
 
 

@@ -347,6 +347,7 @@ def run_evaluate(args) -> int:
     from tqdm import tqdm
 
     from ctrlc_core import evaluate as E
+    from ctrlc_core import report
     from ctrlc_core.data.formats import DatasetFormatError, load_records
     from ctrlc_core.jsonable import json_ready
 
@@ -403,9 +404,9 @@ def run_evaluate(args) -> int:
     if not run.results:
         error("ctrlc evaluate: no image could be evaluated")
         return EXIT_BAD_INPUT
-    _print_summary(run.results[primary].summary, primary, fmt, len(records), failed)
+    print("\n".join(report.summary_lines(run.results[primary].summary, primary, fmt, len(records), failed)))
     print()
-    print(E.format_tables({k: r.summary for k, r in run.results.items()},
+    print(report.format_tables({k: r.summary for k, r in run.results.items()},
                           {k: [r.summary for r in rs] for k, rs in run.layer_results.items()}))
     try:
         if args.csv:
@@ -424,33 +425,6 @@ def run_evaluate(args) -> int:
         error(f"ctrlc evaluate: --curve: {err}")
         return EXIT_BAD_INPUT
     return EXIT_BAD_INPUT if failed else EXIT_OK
-
-
-def _print_summary(s: dict, method: str, fmt: str, n_items: int, failed: int) -> None:
-    import numpy as np
-
-    def mm(key: str) -> str:
-        v = s[key]
-        return "n/a" if not np.isfinite(v["median"]) else f"mean {v['mean']:.2f}, median {v['median']:.2f}"
-
-    print(f"method: {method}, data: {fmt}, images: {s['n']} scored, {failed} failed of {n_items}")
-    if np.isfinite(s["horizon_auc"]):
-        lo, hi = s["horizon_auc_interval"]
-        interval = f" (95% bootstrap over the images: {lo * 100:.1f} to {hi * 100:.1f}%)" if np.isfinite(lo) else ""
-        which = " (a) plane orthogonal to the gt.csv zenith" if "horizon_auc_nonorthogonal" in s else ""
-        print(f"horizon AUC{which}: {s['horizon_auc'] * 100:.2f}%{interval}   horizon error (/H): {mm('horizon_error')}")
-    if np.isfinite(s.get("horizon_auc_nonorthogonal", np.nan)):  # York Urban's second ground-truth horizon
-        lo, hi = s["horizon_auc_nonorthogonal_interval"]
-        interval = f" (95% bootstrap over the images: {lo * 100:.1f} to {hi * 100:.1f}%)" if np.isfinite(lo) else ""
-        print(f"horizon AUC (b) line through the gt_nonorthogonal.csv horizontal VPs: {s['horizon_auc_nonorthogonal'] * 100:.2f}%{interval}   "
-              f"horizon error (/H): {mm('horizon_error_nonorthogonal')}")
-    for key, name in (("up_error_deg", "up"), ("zenith_error_deg", "zenith"), ("pitch_error_deg", "pitch"),
-                      ("roll_error_deg", "roll"), ("fov_error_deg", "FoV")):
-        if np.isfinite(s[key]["median"]):
-            auc = s.get(key.replace("_error_deg", "_auc")) or {}
-            auc_txt = ("   AUC@1/5/10: " + " / ".join(f"{v * 100:.1f}" for v in auc.values())) if auc else ""
-            print(f"{name} error (deg): {mm(key)}{auc_txt}")
-    print(f"time per image: median {s['time_s']['median'] * 1e3:.1f} ms   status: {s['status']}")
 
 
 # ---------------------------------------------------------------------------------------------

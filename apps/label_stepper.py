@@ -32,6 +32,7 @@ from tqdm import tqdm
 from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
 from ctrlc_core.calibrate import CheckpointLoadError, build_calibrator
+from ctrlc_core.data import records
 from ctrlc_core.imageio import ImageError
 from ctrlc_viz import blueprints, outputs, overlay, rerun_labels, rerun_sinks
 
@@ -89,7 +90,7 @@ def plan(args) -> tuple[str, int, object]:
     if args.dataset is not None:
         return inputs.dataset_frames(args.dataset, args.frames, args.start, size, args.seed)
     if args.synthetic is not None:
-        frame = inputs.synthetic_frame(args.synthetic, size)
+        frame = records.synthetic_frame(args.synthetic, size)
     elif args.panorama is not None:
         deg = dict(pitch_deg=args.pitch_deg or 0.0, roll_deg=args.roll_deg or 0.0, vfov_deg=args.vfov_deg or 60.0)
         frame = inputs.panorama_frame(args.panorama, size, yaw_deg=args.yaw_deg, **deg)
@@ -97,15 +98,15 @@ def plan(args) -> tuple[str, int, object]:
         if not args.image.is_file():
             raise ValueError(f"image not found: {args.image}")
         if args.gt is not None:
-            frame = inputs.gt_frame(args.image, args.gt)
+            frame = records.gt_frame(args.image, args.gt)
         else:
             frame = inputs.image_frame(args.image, args.pitch_deg, args.roll_deg, args.vfov_deg)
     else:
-        frame = inputs.demo_frame()
+        frame = records.demo_frame()
     return frame.source, 1, iter([lambda: frame])
 
 
-def label(frame: inputs.Frame, args) -> tuple[LB.PseudoVPTrace, rerun_labels.LabelScene]:
+def label(frame: records.Frame, args) -> tuple[LB.PseudoVPTrace, rerun_labels.LabelScene]:
     """The trace training labels this image with: the dataset's LSD segments, line sample, seed
     and focal (``CalibrationDataset.label_trace`` with the generator ``ds[0]`` would use)."""
     import dataclasses
@@ -202,7 +203,7 @@ def _load(loader, calibrator, notes, dataset: bool, skipped: list):
         skipped.append(str(err))
         return None
     if not frame.has_geometry:
-        frame = inputs.estimate(frame, calibrator, notes)
+        frame = records.with_estimate(frame, calibrator, notes)
     return frame
 
 

@@ -32,7 +32,7 @@ from _common import machine, shared_data_dir  # noqa: E402
 from ctrlc_core.calibrate import build_calibrator  # noqa: E402
 from ctrlc_core.data import view_sources  # noqa: E402
 from ctrlc_core.data.view_sources import FixedImageSource  # noqa: E402
-from ctrlc_core.demo_scene import load_demo_scene  # noqa: E402
+from ctrlc_core.data.demo_scene import load_demo_scene  # noqa: E402
 from ctrlc_viz.camera_viewer import CameraViewer  # noqa: E402
 from ctrlc_viz.viser_gui import PITCH_RANGE_DEG, ROLL_RANGE_DEG, VFOV_RANGE_DEG  # noqa: E402
 

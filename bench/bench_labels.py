@@ -28,7 +28,7 @@ def load_inputs():
         rec = read_york_urban_csv(gt)[0]
         image = cv2.imread(str(rec.image_path))[:, :, ::-1]
         return rec.name, image, rec.zenith_vp, rec.horizon
-    from ctrlc_core.demo_scene import load_demo_scene
+    from ctrlc_core.data.demo_scene import load_demo_scene
 
     scene = load_demo_scene()
     return "demo scene", scene.image, scene.camera.zenith_vp, scene.camera.horizon

@@ -20,7 +20,7 @@ def main() -> None:
         images = [cv2.imread(str(r.image_path))[:, :, ::-1] for r in read_york_urban_csv(gt)]
         source = f"{len(images)} York Urban images"
     else:
-        from ctrlc_core.demo_scene import load_demo_scene
+        from ctrlc_core.data.demo_scene import load_demo_scene
 
         images = [cv2.resize(load_demo_scene().image, (640, 480))]
         source = "the demo scene resized"

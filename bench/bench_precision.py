@@ -33,7 +33,7 @@ def child(model_name: str, repeats: int, eager: bool) -> dict:
     import torch
 
     from ctrlc_core.calibrate import Calibrator
-    from ctrlc_core.demo_scene import load_demo_scene
+    from ctrlc_core.data.demo_scene import load_demo_scene
     from ctrlc_core.model import CTRLC
     from ctrlc_core.model.checkpoint import load_model, shipped_checkpoint
     from ctrlc_core.precision import bf16_support

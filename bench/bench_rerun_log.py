@@ -30,7 +30,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _common import machine  # noqa: E402
 
-from apps import inputs  # noqa: E402
+from ctrlc_core.data import records  # noqa: E402
 from ctrlc_core import labels as LB  # noqa: E402
 from ctrlc_core import lines as L  # noqa: E402
 from ctrlc_core.calibrate import Calibrator  # noqa: E402
@@ -41,7 +41,7 @@ from ctrlc_viz import rerun_paths as P  # noqa: E402
 
 
 def prepare():
-    frame = inputs.demo_frame()
+    frame = records.demo_frame()
     ls = L.extract_lines(frame.image)
     _, mask, index = L.sample_segments(ls.segments, 512, seed=0)
     ls = ls.subset(index[mask])

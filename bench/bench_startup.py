@@ -48,7 +48,7 @@ def main() -> int:
     sys.path.insert(0, str(REPO))
     import cv2
 
-    from ctrlc_core.demo_scene import load_demo_scene
+    from ctrlc_core.data.demo_scene import load_demo_scene
 
     img = Path(tempfile.mkdtemp(prefix="ctrlc_startup_")) / "scene_640x480.png"
     cv2.imwrite(str(img), load_demo_scene().image[:, :, ::-1])

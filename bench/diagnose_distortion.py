@@ -50,6 +50,7 @@ from eval_classical import panorama_records  # noqa: E402
 from ctrlc_core import camera  # noqa: E402
 from ctrlc_core import classical as C  # noqa: E402
 from ctrlc_core import evaluate as E  # noqa: E402
+from ctrlc_core import report  # noqa: E402
 from ctrlc_core import lines as L  # noqa: E402
 from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core.data.formats import read_york_urban_csv  # noqa: E402
@@ -205,7 +206,7 @@ def main() -> None:
         print(f"| {s['name']} | {quartiles(s['diff'])} | {quartiles(s['lam'])} |")
     print()
     lam_yud = float(np.nanmedian(sets[0]["lam"]))
-    header = E.TABLE_HEADER.replace("| method |", "| images, segments undistorted by |")
+    header = report.TABLE_HEADER.replace("| method |", "| images, segments undistorted by |")
     print(header.replace("ms / image (median)", "ms / image (median, estimate_from_lines only)"))
     results = {}
     for s in sets:
@@ -216,7 +217,7 @@ def main() -> None:
         for label, lams in choices:
             res, _ = evaluate_undistorted(s, lams, args.seed)
             results[(s["name"], label)] = res
-            print(E.format_summary(f"{s['name']}: {label}", res.summary))
+            print(report.format_summary(f"{s['name']}: {label}", res.summary))
     print()
     for (name, label), res in results.items():
         lo, hi = res.summary["horizon_auc_interval"]
@@ -238,14 +239,14 @@ def main() -> None:
 
 def print_extended(sets: list, lam_yud: float, e0: np.ndarray, seed: int) -> None:
     yud = sets[0]
-    row = lambda label, res: print(E.format_summary(f"York Urban: {label}", res.summary))  # noqa: E731
+    row = lambda label, res: print(report.format_summary(f"York Urban: {label}", res.summary))  # noqa: E731
     print()
-    print(E.TABLE_HEADER.replace("| method |", "| York Urban variant |"))
+    print(report.TABLE_HEADER.replace("| method |", "| York Urban variant |"))
     for s in sets:
         for gate in (1.05, 1.10, 1.20):
             lams = np.where(np.nan_to_num(s["gain"]) >= gate, np.nan_to_num(s["lam"]), 0.0)
             res, _ = evaluate_undistorted(s, lams, seed)
-            print(E.format_summary(f"{s['name']}: own λ where the fit cost falls ≥ {(gate - 1) * 100:.0f}%", res.summary))
+            print(report.format_summary(f"{s['name']}: own λ where the fit cost falls ≥ {(gate - 1) * 100:.0f}%", res.summary))
     for lam in (-0.003, -0.0056, -0.008, -0.01, -0.013):
         row(f"fixed λ = {lam:+.4f}", evaluate_undistorted(yud, np.full(len(yud["lam"]), lam), seed)[0])
     for k1 in (0.06, 0.07, 0.08, 0.12, 0.16, 0.3):

@@ -33,8 +33,10 @@ from _common import machine, shared_data_dir  # noqa: E402
 
 from ctrlc_core import classical as C  # noqa: E402
 from ctrlc_core import evaluate as E  # noqa: E402
+from ctrlc_core import report  # noqa: E402
 from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core.data.formats import read_york_urban_csv  # noqa: E402
+from ctrlc_core.data.records import record_from_camera  # noqa: E402
 
 GSV = dict(vfov_deg=(40.0, 80.0), pitch_deg=(-30.0, 40.0), roll_deg=(-20.0, 20.0))
 
@@ -60,7 +62,7 @@ def panorama_records(pano_dir: Path, views: int, seed: int, width: int = 640, he
             vfov, pitch, roll = (np.radians(rng.uniform(*GSV[key])) for key in ("vfov_deg", "pitch_deg", "roll_deg"))
             yaw = rng.uniform(-np.pi, np.pi)
             img, geo = perspective_from_equirect(pano, width, height, vfov, pitch, roll, yaw)
-            out.setdefault(row["scene"], []).append(E.record_from_camera(f"{row['file']}#{k}", geo, np.ascontiguousarray(img), yaw=yaw))
+            out.setdefault(row["scene"], []).append(record_from_camera(f"{row['file']}#{k}", geo, np.ascontiguousarray(img), yaw=yaw))
     return out
 
 
@@ -98,9 +100,9 @@ def main() -> None:
     print(f"classical estimator (ctrlc_core.classical, defaults, seed {args.seed}); {datetime.datetime.now():%Y-%m-%d %H:%M}")
     print(f"machine: {machine()}")
     print()
-    print(E.TABLE_HEADER.replace("| method |", "| data |").replace("horizon AUC %", "horizon AUC % (a)"))
+    print(report.TABLE_HEADER.replace("| method |", "| data |").replace("horizon AUC %", "horizon AUC % (a)"))
     for name, res in results.items():
-        print(E.format_summary(name, res.summary))
+        print(report.format_summary(name, res.summary))
     print()
     for name, res in results.items():
         s = res.summary

@@ -22,7 +22,7 @@ Urban.
   FoV = the mean of the training protocol's FoV range: horizon through the image centre).
 
 Writes into ``--out``: ``report.md`` (machine, date, load, command, the tables of
-``evaluate.format_tables`` per data set incl. the per-decoder-layer table, the goals), ``results.json``
+``report.format_tables`` per data set incl. the per-decoder-layer table, the goals), ``results.json``
 (every summary, per-image rows), ``horizon_curves_<data>.png`` (``ctrlc_viz.curves``).
 ``--card`` adds the headline metrics to the model card beside the checkpoint (``weights/*.json`` /
 ``.md``); ``--update-docs`` replaces the "Demo checkpoint" section of docs/BENCHMARKS.md (between its
@@ -47,8 +47,11 @@ sys.path.insert(1, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 from _common import REPO, machine, shared_data_dir  # noqa: E402
 
 from ctrlc_core import evaluate as E  # noqa: E402
+from ctrlc_core import report as R  # noqa: E402
 from ctrlc_core.calibrate import ClassicalCalibrator, UprightCalibrator, build_calibrator  # noqa: E402
-from ctrlc_core.data.benchmark_builder import PROTOCOLS, pseudo_vps  # noqa: E402
+from ctrlc_core.data.benchmark_builder import pseudo_vps  # noqa: E402
+from ctrlc_core.data.records import camera_of  # noqa: E402
+from ctrlc_core.data.splits import PROTOCOLS  # noqa: E402
 from ctrlc_core.data.formats import DatasetFormatError, load_records  # noqa: E402
 from ctrlc_core.data.sources import PanoramaSource, SourceError, parse_source  # noqa: E402
 from ctrlc_core.jsonable import json_ready  # noqa: E402
@@ -134,18 +137,12 @@ def panorama_records(source: PanoramaSource, per_pano: int, seed: int) -> list:
         for k in range(per_pano):
             rng = np.random.default_rng([seed, i, k])
             rec = source.crop(path, rng)
-            geo = _geometry(rec)
+            geo = camera_of(rec)
             _, hvps, status = pseudo_vps(rec.image, geo, rng)
             if status == "ok" and len(hvps):
                 rec.horizontal_vps = np.asarray(hvps)
             records.append(rec)
     return records
-
-
-def _geometry(rec):
-    from ctrlc_core import camera
-
-    return camera.CameraGeometry(rec.width, rec.height, rec.pitch, rec.roll, rec.vfov)
 
 
 def _stat(s: dict, key) -> float:
@@ -237,7 +234,7 @@ def main(argv=None) -> int:
             results[name]["goals"] = goal_lines(summaries)
         else:
             what = f"{len(run.records)} images of {yud} (true VPs and principal point)"
-        sections.append((name, what, E.format_tables(summaries, layers), results[name].get("goals")))
+        sections.append((name, what, R.format_tables(summaries, layers), results[name].get("goals")))
 
     sha = file_sha256(ckpt)
     date = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")

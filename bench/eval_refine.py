@@ -19,7 +19,7 @@ horizontal VPs: positive 0.9, negative 0.1, ignored 0.5), each label flipped wit
 on real segments, whatever the current checkpoint is. The segments are the network route's:
 LSD, then 512 length-weighted slots, each distinct segment once.
 
-Prints the machine, then one markdown table per run (``evaluate.format_tables``).
+Prints the machine, then one markdown table per run (``report.format_tables``).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from _common import machine  # noqa: E402
 
 from ctrlc_core import camera  # noqa: E402
 from ctrlc_core import evaluate as E  # noqa: E402
+from ctrlc_core import report  # noqa: E402
 from ctrlc_core import labels as LB  # noqa: E402
 from ctrlc_core import lines as L  # noqa: E402
 from ctrlc_core.calibration import calibration_from_geometry  # noqa: E402
@@ -116,7 +117,7 @@ def main() -> None:
     run = E.run_methods(records, [E.EvalMethod(calibrator, variants)])
     print(f"{datetime.date.today()}, {machine()}")
     print(f"{Path(args.data).name} ({fmt}), {len(run.records)} images, {len(run.errors)} left out; {what}\n")
-    print(E.format_tables({k: r.summary for k, r in run.results.items()}))
+    print(report.format_tables({k: r.summary for k, r in run.results.items()}))
     if args.curve:
         from ctrlc_viz.curves import save_horizon_curves
 

@@ -37,7 +37,7 @@ not run).
 Several methods at once (``run_methods``): each :class:`EvalMethod` is a calibrator run once per
 image, scored as it is and/or after ``refine.refine_calibration`` (network alone against network
 + refinement from the same forward), optionally at every decoder layer (the paper's Table 5).
-``format_tables`` prints the paper-style tables, ``csv_rows`` the per-image errors.
+``csv_rows`` gives the per-image errors; ``report.py`` turns the summaries into tables and lines.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ from . import labels as LB
 from . import lines as L
 from . import metrics as M
 from .data.formats import ImageRecord, records_from_york_urban  # noqa: F401 (part of this module's API)
+from .data.records import sized_record
 
 ERROR_KEYS = ("horizon_error", "up_error_deg", "zenith_error_deg", "pitch_error_deg", "roll_error_deg", "fov_error_deg")
 LINE_CLASSES = ("vline", "hline")  # vertical (zenith) and horizontal line classes
@@ -61,24 +62,6 @@ CONFUSION = ("tp", "fp", "tn", "fn")
 
 
 EvalRecord = ImageRecord  # the ground truth of one image; one record type for loading and evaluation
-
-
-def record_from_camera(name: str, geo: camera.CameraGeometry, image: np.ndarray | None = None, **meta) -> ImageRecord:
-    """A record with exact ground truth from a ``CameraGeometry`` (synthetic or panorama crops)."""
-    return ImageRecord(name=name, width=geo.width, height=geo.height, zenith_vp=geo.zenith_vp, horizon=geo.horizon,
-                       vfov=geo.vfov, focal_px=geo.focal_px, pitch=geo.pitch, roll=geo.roll, up=geo.up, image=image,
-                       meta=dict(meta))
-
-
-def record_from_image_record(rec: ImageRecord, image: np.ndarray | None = None) -> ImageRecord:
-    """A loader's record, ready to score: its size must be known (``with_size``), which also fills
-    in the true up vector. The principal point is the image centre unless ``K_n`` says otherwise."""
-    if rec.width is None or rec.height is None:
-        raise ValueError(f"{rec.image_path}: image size unknown (call with_size first)")
-    rec.with_size(rec.width, rec.height)
-    if image is not None:
-        rec.image = image
-    return rec
 
 
 def _get(pred, key):
@@ -224,22 +207,6 @@ def evaluate(method: Callable, records: list, repeats: int = 1) -> EvalResult:
     return evaluate_predictions(preds, records, times)
 
 
-def format_summary(name: str, s: dict) -> str:
-    """One table row: horizon AUC, up / zenith / pitch / roll / FoV mean and median, ms per image."""
-    mm = lambda k: f"{s[k]['mean']:.2f} / {s[k]['median']:.2f}"
-    return (f"| {name} | {s['n']} | {s['horizon_auc'] * 100:.2f} | {mm('up_error_deg')} | {mm('zenith_error_deg')} | "
-            f"{mm('pitch_error_deg')} | {mm('roll_error_deg')} | {mm('fov_error_deg')} | {s['time_s']['median'] * 1000:.1f} |")
-
-
-TABLE_HEADER = ("| method | n | horizon AUC % | up ° mean / median | zenith ° mean / median | pitch ° | roll ° | FoV ° | ms / image (median) |\n"
-                "|---|---|---|---|---|---|---|---|---|")
-
-
-# ---------------------------------------------------------------------------------------------
-# Several methods over one set of records: network alone, + refinement, per layer, classical
-# ---------------------------------------------------------------------------------------------
-
-
 @dataclass
 class EvalMethod:
     """A calibrator to run on every image (``calibrate.Calibrator`` or ``ClassicalCalibrator``:
@@ -293,7 +260,7 @@ def run_methods(records: Iterable, methods: list, progress: Callable | None = No
     for rec in records:
         try:
             loaded = as_loaded_image(rec.image_path if rec.image is None else rec.image, max_side)
-            rec = record_from_image_record(rec.with_size(loaded.width, loaded.height))
+            rec = sized_record(rec.with_size(loaded.width, loaded.height))
             got = {}
             for m in methods:
                 t = time.perf_counter()
@@ -333,54 +300,6 @@ def run_methods(records: Iterable, methods: list, progress: Callable | None = No
         n_layers = min(len(x) for x in per_image)
         run.layer_results[label] = [evaluate_predictions([x[k] for x in per_image], run.records) for k in range(n_layers)]
     return run
-
-
-def _mm(s: dict, key: str, scale: float = 1.0) -> str:
-    v = s[key]
-    if not np.isfinite(v["median"]):
-        return "–"
-    return f"{v['mean'] * scale:.2f} / {v['median'] * scale:.2f}"
-
-
-def _pct(x: float) -> str:
-    return f"{x * 100:.2f}" if np.isfinite(x) else "–"
-
-
-def _aucs(s: dict, key: str) -> str:
-    a = s.get(key) or {}
-    return " / ".join(f"{v * 100:.1f}" for v in a.values()) if a else "–"
-
-
-ACCURACY_HEADER = ("| method | n | up ° mean / median | pitch ° | roll ° | FoV ° | horizon AUC % | "
-                   "vertical lines acc % | horizontal lines acc % | refined |\n|---|---|---|---|---|---|---|---|---|---|")
-AUC_HEADER = ("| method | up AUC@1/5/10° % | pitch AUC@1/5/10° % | roll AUC@1/5/10° % | FoV AUC@1/5/10° % |\n"
-              "|---|---|---|---|---|")
-
-
-def accuracy_row(label: str, s: dict) -> str:
-    """One row of the paper-style accuracy table (``ACCURACY_HEADER``) from a summary."""
-    refined = "–" if s.get("refined") is None else f"{s['refined']} of {s['n']}"
-    return (f"| {label} | {s['n']} | {_mm(s, 'up_error_deg')} | {_mm(s, 'pitch_error_deg')} | {_mm(s, 'roll_error_deg')} | "
-            f"{_mm(s, 'fov_error_deg')} | {_pct(s['horizon_auc'])} | {_pct(s['vline_classification']['accuracy'])} | "
-            f"{_pct(s['hline_classification']['accuracy'])} | {refined} |")
-
-
-def auc_row(label: str, s: dict) -> str:
-    """One row of the GeoCalib-style AUC table (``AUC_HEADER``) from a summary."""
-    return f"| {label} | {_aucs(s, 'up_auc')} | {_aucs(s, 'pitch_auc')} | {_aucs(s, 'roll_auc')} | {_aucs(s, 'fov_auc')} |"
-
-
-def format_tables(summaries: dict, layer_summaries: dict | None = None) -> str:
-    """Markdown tables for label -> summary: the paper-style accuracy table (up, pitch, roll, FoV
-    mean / median in degrees, horizon AUC, line-classification accuracy, images refined), the
-    AUC@1/5/10° table and, for label -> [summary per decoder layer], the per-layer table (the
-    paper's Table 5: layer 1 is the first decoder layer)."""
-    parts = [ACCURACY_HEADER] + [accuracy_row(k, s) for k, s in summaries.items()]
-    parts += ["", AUC_HEADER] + [auc_row(k, s) for k, s in summaries.items()]
-    for label, layers in (layer_summaries or {}).items():
-        parts += ["", f"per decoder layer, {label}:", ACCURACY_HEADER.replace("| method |", "| layer |")]
-        parts += [accuracy_row(str(k + 1), s) for k, s in enumerate(layers)]
-    return "\n".join(parts)
 
 
 CSV_COLUMNS = ("method", "name") + ERROR_KEYS + ("time_s", "status", "refined") + tuple(

@@ -50,7 +50,7 @@ def test_inspector_with_an_official_checkpoint(tiny_checkpoint, tmp_path, capsys
     text = logged_at(rows, "/text", "TextDocument:text", "layer", 0)[0]
     assert text.startswith(f"checkpoint: `{tiny_checkpoint}`")
     # the layer predictions are Calibrator.inspect's
-    from apps import inputs
+    from ctrlc_core.data import records as inputs
 
     frame = inputs.demo_frame()
     ins = Calibrator(model, options=PreprocessOptions(num_lines=model.config.max_lines)).inspect(frame.image)

@@ -17,7 +17,7 @@ from ctrlc_core import imageio as IO
 from ctrlc_core import preprocess as P
 from ctrlc_core.model import checkpoint as CK
 from ctrlc_core import lines as L
-from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.data.demo_scene import load_demo_scene
 from ctrlc_core.fastpath import FusedResNetBody, prepare_for_inference
 from ctrlc_core.model import CTRLC, get_config
 from ctrlc_core.model.backbone import FrozenBatchNorm2d

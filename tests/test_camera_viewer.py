@@ -18,7 +18,7 @@ from ctrlc_core import camera
 from ctrlc_core.calibrate import build_calibrator
 from ctrlc_core.data.synthetic import render_scene
 from ctrlc_core.data.view_sources import FixedImageSource, SyntheticSource
-from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.data.demo_scene import load_demo_scene
 from ctrlc_core.imageio import LoadedImage
 from ctrlc_viz import colors, viser_scene
 from ctrlc_viz.camera_viewer import CameraViewer, start_server, stop_server

@@ -197,7 +197,7 @@ def test_handles_nan_and_degenerate_segments():
 
 
 def test_estimate_on_the_embedded_demo_image():
-    from ctrlc_core.demo_scene import load_demo_scene
+    from ctrlc_core.data.demo_scene import load_demo_scene
 
     demo = load_demo_scene()
     est = C.estimate(demo.image, seed=0)

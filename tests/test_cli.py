@@ -11,7 +11,7 @@ import torch
 
 from apps import cli
 from ctrlc_core.model import checkpoint as CK
-from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.data.demo_scene import load_demo_scene
 from ctrlc_core.model import CTRLC, get_config
 
 from conftest import bf16_missing_reason

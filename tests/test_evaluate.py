@@ -5,8 +5,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from ctrlc_core.data.records import record_from_camera
 from ctrlc_core import camera
 from ctrlc_core import evaluate as E
+from ctrlc_core import report
 
 
 def prediction(geo: camera.CameraGeometry, **kw):
@@ -17,7 +19,7 @@ def prediction(geo: camera.CameraGeometry, **kw):
 
 def test_exact_prediction_has_zero_errors_and_perturbations_show_up():
     geo = camera.CameraGeometry.from_degrees(640, 480, 10.0, -5.0, 60.0)
-    rec = E.record_from_camera("a", geo)
+    rec = record_from_camera("a", geo)
     errs = E.image_errors(prediction(geo), rec)
     for k in E.ERROR_KEYS:
         assert errs[k] == pytest.approx(0.0, abs=1e-6), k
@@ -33,7 +35,7 @@ def test_exact_prediction_has_zero_errors_and_perturbations_show_up():
 
 def test_missing_fields_give_nan_and_summary_uses_what_exists():
     geo = camera.CameraGeometry.from_degrees(640, 480, 0.0, 3.0, 50.0)
-    recs = [E.record_from_camera("a", geo), E.record_from_camera("b", geo)]
+    recs = [record_from_camera("a", geo), record_from_camera("b", geo)]
     preds = [prediction(geo), SimpleNamespace(horizon=geo.horizon, zenith_vp=None, vfov=None, pitch=None, roll=None, status="x")]
     res = E.evaluate_predictions(preds, recs, times=[0.01, 0.03])
     assert np.isnan(res.rows[1]["up_error_deg"]) and res.rows[1]["horizon_error"] == pytest.approx(0.0, abs=1e-9)
@@ -56,9 +58,9 @@ def test_evaluate_times_the_method_and_passes_the_image():
         seen.append(image.shape)
         return prediction(geo)
 
-    res = E.evaluate(method, [E.record_from_camera("a", geo, img)])
+    res = E.evaluate(method, [record_from_camera("a", geo, img)])
     assert seen == [(48, 64, 3)] and res.rows[0]["time_s"] >= 0 and res.summary["horizon_auc"] == pytest.approx(1.0)
-    assert "| x | 1 |" in E.format_summary("x", res.summary)
+    assert "| x | 1 |" in report.format_summary("x", res.summary)
 
 
 def test_york_urban_records_use_the_true_principal_point(yud_dir):
@@ -86,7 +88,7 @@ def _hand_fixture():
     """Four upright 640x480 cameras (pitch 0, roll 0, FoV 60°) and four predictions: exact,
     pitch +2°, roll +4°, FoV 70°. The first prediction also classifies four segments."""
     truth = camera.CameraGeometry.from_degrees(640, 480, 0.0, 0.0, 60.0)
-    recs = [E.record_from_camera(n, truth) for n in "abcd"]
+    recs = [record_from_camera(n, truth) for n in "abcd"]
     recs[0].horizontal_vps = np.array([[1.0, 0.0, 0.0]])  # the horizontal VP at infinity along x
     cams = [truth, camera.CameraGeometry.from_degrees(640, 480, 2.0, 0.0, 60.0),
             camera.CameraGeometry.from_degrees(640, 480, 0.0, 4.0, 60.0), camera.CameraGeometry.from_degrees(640, 480, 0.0, 0.0, 70.0)]
@@ -132,7 +134,7 @@ def test_hand_checked_metrics_on_four_images():
 def test_tables_and_csv_rows_show_the_hand_numbers():
     preds, recs = _hand_fixture()
     s = E.evaluate_predictions(preds, recs).summary
-    text = E.format_tables({"m": s}, {"m": [s, s]})
+    text = report.format_tables({"m": s}, {"m": [s, s]})
     row = next(l for l in text.splitlines() if l.startswith("| m |"))
     assert "| 1.50 / 1.00 | 0.50 / 0.00 | 1.00 / 0.00 | 2.50 / 0.00 | 94.64 | 33.33 | 75.00 | – |" in row
     assert "| m | 50.0 / 80.0 / 90.0 | 75.0 / 95.0 / 97.5 | 75.0 / 90.0 / 95.0 | 75.0 / 75.0 / 87.5 |" in text
@@ -179,8 +181,8 @@ def test_run_methods_scores_every_variant_on_the_same_images():
 
     truth = camera.CameraGeometry.from_degrees(64, 48, 0.0, 0.0, 60.0)
     cams = {1: camera.CameraGeometry.from_degrees(64, 48, 2.0, 0.0, 60.0), 2: truth}
-    recs = [E.record_from_camera(f"r{k}", truth, np.full((48, 64, 3), k, np.uint8)) for k in (1, 2)]
-    recs.append(E.record_from_camera("tiny", truth, np.full((4, 4, 3), 2, np.uint8)))  # too small: left out
+    recs = [record_from_camera(f"r{k}", truth, np.full((48, 64, 3), k, np.uint8)) for k in (1, 2)]
+    recs.append(record_from_camera("tiny", truth, np.full((4, 4, 3), 2, np.uint8)))  # too small: left out
     net = _LookupCalibrator(cams)
     other = _LookupCalibrator({1: truth, 2: truth})
     seen = []
@@ -202,9 +204,9 @@ def test_run_methods_scores_every_variant_on_the_same_images():
 def test_second_ground_truth_horizon_is_scored_only_where_a_record_has_one():
     geo = camera.CameraGeometry.from_degrees(640, 480, 5.0, 2.0, 50.0)
     shifted = camera.CameraGeometry.from_degrees(640, 480, 6.0, 2.0, 50.0)
-    with_b = E.record_from_camera("a", geo)
+    with_b = record_from_camera("a", geo)
     with_b.horizon_nonorthogonal = shifted.horizon
-    plain = E.record_from_camera("b", geo)
+    plain = record_from_camera("b", geo)
     res = E.evaluate_predictions([prediction(geo), prediction(geo)], [with_b, plain])
     # by hand: the vertical gap between the two horizons at the borders, over the height
     gap = np.abs(camera.horizon_border_points_px(shifted.horizon, 640, 480)[:, 1]

@@ -113,7 +113,7 @@ def test_inspect_gives_every_layer_and_the_official_attention(tiny, precision):
 def test_inspect_runs_on_an_image_file(tiny, tmp_path):
     import cv2
 
-    from ctrlc_core.demo_scene import load_demo_scene
+    from ctrlc_core.data.demo_scene import load_demo_scene
 
     model, _ = tiny
     scene = load_demo_scene()

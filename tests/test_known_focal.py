@@ -17,7 +17,7 @@ from ctrlc_core import calibrate as C
 from ctrlc_core import camera
 from ctrlc_core import imageio as IO
 from ctrlc_core.calibration import KnownFocal, calibration_from_geometry, with_known_focal
-from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.data.demo_scene import load_demo_scene
 from ctrlc_core.model import CTRLC, get_config
 
 

@@ -9,7 +9,7 @@ import pytest
 from apps import label_stepper
 from ctrlc_core import labels as LB
 from ctrlc_core import lines as L
-from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.data.demo_scene import load_demo_scene
 from ctrlc_viz import colors
 from rrd import entities, latest_at, logged_at, read_rows, rgba, static, times
 
@@ -250,7 +250,7 @@ def test_the_stepper_traces_what_training_labels_with(yud_dir, seed):
     import argparse
     import dataclasses
 
-    from apps import inputs
+    from ctrlc_core.data import records as inputs
     from ctrlc_core.data.dataset import CalibrationDataset, DatasetOptions
     from ctrlc_core.data.formats import load_york_urban
 

@@ -22,7 +22,7 @@ import torch
 
 from ctrlc_core import calibrate as C
 from ctrlc_core import precision as PR
-from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.data.demo_scene import load_demo_scene
 from ctrlc_core.model import CTRLC, get_config
 from ctrlc_core.model import checkpoint as CK
 

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from apps import cli
+from ctrlc_core.data.records import record_from_camera
 from ctrlc_core import camera
 from ctrlc_core import evaluate as E
 from ctrlc_core.calibrate import Calibrator, ClassicalCalibrator, UprightCalibrator, build_calibrator
@@ -53,7 +54,7 @@ def test_shipped_file_is_small_and_loads_strictly(shipped):
 
 def _scenes(n=8):
     """Rendered streets with exact ground truth (seeds the training streams do not draw as such)."""
-    return [E.record_from_camera(f"s{seed}", sc.camera, image=sc.image)
+    return [record_from_camera(f"s{seed}", sc.camera, image=sc.image)
             for seed, sc in ((s, render_scene(s, 320, 240)) for s in range(9100, 9100 + n))]
 
 

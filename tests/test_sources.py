@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ctrlc_core.data import benchmark_builder as B
+from ctrlc_core.data.records import record_from_camera
 from ctrlc_core.data import splits as SP
 from ctrlc_core.data import sources as S
 from ctrlc_core.data.dataset import DatasetOptions
@@ -118,11 +118,10 @@ class _ListLike:
     finite, name = True, "list:stub"
 
     def __init__(self, tmp_path):
-        from ctrlc_core import evaluate as E
 
         scenes = [render_scene(s, 96, 72) for s in range(3)]
-        good = [E.record_from_camera(f"r{i + 1}", sc.camera, image=sc.image) for i, sc in enumerate(scenes)]
-        bad = E.record_from_camera("r0", scenes[0].camera)
+        good = [record_from_camera(f"r{i + 1}", sc.camera, image=sc.image) for i, sc in enumerate(scenes)]
+        bad = record_from_camera("r0", scenes[0].camera)
         bad.image_path = tmp_path / "missing.png"
         self.records = [bad, *good]
 

@@ -12,7 +12,7 @@ import sys
 import cv2
 import pytest
 
-from ctrlc_core.demo_scene import load_demo_scene
+from ctrlc_core.data.demo_scene import load_demo_scene
 
 from conftest import REPO
 

@@ -401,7 +401,7 @@ def test_a_checkpoint_runs_at_the_input_it_was_trained_on(tmp_path):
     checkpoint carries them, and inference on it prepares images that way; the network-only
     spelling (model.input_size / model.max_lines) is refused with one line."""
     from ctrlc_core.calibrate import build_calibrator
-    from ctrlc_core.demo_scene import load_demo_scene
+    from ctrlc_core.data.demo_scene import load_demo_scene
 
     for bad in (["model.input_size=128,96"], ["model.max_lines=8"]):
         with pytest.raises(T.TrainError, match=r"set (input_size|num_lines) instead") as info:

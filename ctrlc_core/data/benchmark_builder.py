@@ -37,16 +37,12 @@ import numpy as np
 from .. import camera
 from .. import labels as LB
 from .. import lines as L
-from ..imageio import ImageError, is_image_path, read_rgb
 from .formats import read_official_list, write_line_file
 from .panorama import EquirectPanorama
+from .records import PanoramaError, list_panoramas, read_panorama  # noqa: F401 (PanoramaError: what a build skips)
 from .splits import PROTOCOLS, SPLITS, hash_splits, sample_view
 
 MIN_SEGMENTS = 11  # the official loader asserts more than 10 segments
-
-
-class PanoramaError(ValueError):
-    """A panorama file that cannot be used; the message says why."""
 
 
 @dataclass
@@ -70,24 +66,6 @@ class BuildReport:
         """JSON-ready: the settings, rows per split, rejected views, panorama splits, skipped files."""
         return dict(**self.settings, rows=self.rows, rejected_views=self.rejected_views, panoramas=self.panoramas,
                     skipped=[{"path": p, "reason": r} for p, r in self.skipped])
-
-
-def list_panoramas(pano_dir: str | Path) -> list[Path]:
-    """Image files directly inside ``pano_dir``, sorted by name."""
-    return sorted(p for p in Path(pano_dir).iterdir() if p.is_file() and is_image_path(p))
-
-
-def read_panorama(path: str | Path) -> np.ndarray:
-    """A 2:1 equirectangular image file -> (Hp, Wp, 3) uint8 RGB at full size; raises
-    PanoramaError (the reason, without the path)."""
-    try:
-        rgb = read_rgb(path, min_side=8)
-    except ImageError as err:
-        raise PanoramaError(str(err).removeprefix(f"{Path(path)}: ")) from err
-    h, w = rgb.shape[:2]
-    if abs(w - 2 * h) > 1:
-        raise PanoramaError(f"not a 2:1 equirectangular image ({w}x{h})")
-    return rgb
 
 
 def read_param_list(path: str | Path) -> np.ndarray:

@@ -33,13 +33,11 @@ from pathlib import Path
 import numpy as np
 from torch.utils.data import Dataset, DistributedSampler, Sampler
 
-from ..evaluate import record_from_camera
-from .benchmark_builder import PanoramaError, list_panoramas, read_panorama
 from .dataset import CalibrationDataset, DatasetOptions, SampleError
 from .formats import DatasetFormatError, ImageRecord, load_records
 from .panorama import EquirectPanorama
+from .records import PanoramaError, list_panoramas, panorama_crop_record, read_panorama, synthetic_record
 from .splits import PROTOCOLS, CameraRanges, assign_splits, hash_fraction, hash_splits, sample_view, split_counts
-from .synthetic import render_scene
 
 SOURCE_KINDS = ("synthetic", "panos", "list")
 # Seed-stream tags, so that no two uses of the run seed draw the same numbers.
@@ -119,11 +117,7 @@ class SyntheticSource:
         self.name = "synthetic"
 
     def _scene(self, seed: int) -> ImageRecord:
-        w, h = self.options.synthetic_size
-        sc = render_scene(seed, w, h, ranges=self.options.ranges)
-        rec = record_from_camera(f"synthetic:{seed}", sc.camera, image=sc.image)
-        rec.horizontal_vps = np.asarray(sc.horizontal_vps)
-        return rec
+        return synthetic_record(seed, self.options.synthetic_size, ranges=self.options.ranges, name=f"synthetic:{seed}")
 
     def train_record(self, epoch: int, draw: int) -> ImageRecord:
         return self._scene(_seed(self.options.seed, _SCENE, epoch, draw))
@@ -195,9 +189,9 @@ class PanoramaSource:
         protocol's ranges, then one of ``crop_sizes``): a record with exact ground truth."""
         fov, pitch, roll, yaw = sample_view(rng, self.options.ranges)
         w, h = self.options.crop_sizes[int(rng.integers(len(self.options.crop_sizes)))]
-        image, geo = self._pano(path).view(w, h, np.radians(fov), np.radians(pitch), np.radians(roll), yaw)
         name = f"pano:{path.name}:{w}x{h}:fov={fov:g}:pitch={pitch:g}:roll={roll:g}:yaw={np.degrees(yaw):.2f}"
-        return record_from_camera(name, geo, image=image, panorama=path.name)
+        return panorama_crop_record(self._pano(path), (w, h), np.radians(fov), np.radians(pitch), np.radians(roll), yaw,
+                                    name, panorama=path.name)
 
     def train_record(self, epoch: int, draw: int) -> ImageRecord:
         order = np.random.default_rng(_seed(self.options.seed, _CROP_ORDER, epoch)).permutation(len(self.train))

@@ -6,7 +6,8 @@ re-cropped), so that the ground truth is exactly the camera asked for. Both kind
 ``view(pitch, roll, vfov, yaw) -> View``; ``regenerates`` says which kind it is and ``initial``
 is the source's own camera (its ground truth, or None for an image without one).
 
-Loaders raise ``ValueError`` subclasses with one-line messages (``imageio.ImageError`` for images,
+The loaders take their records from ``records.py`` and raise its one-line ``ValueError``
+subclasses (``imageio.ImageError`` for images, ``records.PanoramaError``,
 ``formats.DatasetFormatError`` for record files).
 """
 
@@ -19,7 +20,7 @@ import numpy as np
 
 from .. import camera
 from ..imageio import load_image
-from .formats import DatasetFormatError, load_york_urban
+from .records import camera_of, load_panorama, york_urban_record
 from .panorama import EquirectPanorama
 from .splits import sample_camera
 from .synthetic import render_scene
@@ -127,22 +128,13 @@ def york_urban_source(gt_csv: str | Path, index: int) -> FixedImageSource:
 
     York Urban's principal point is not the image centre, while this project's camera (and
     CTRL-C's) puts it there. The GT camera is drawn with the centre, as evaluation scores pitch,
-    roll and FoV; ``note`` says how far its horizon lies from the exact one (true K).
+    roll and FoV (``records.camera_of``); ``note`` says how far its horizon lies from the exact
+    one (true K).
     """
-    try:
-        records = load_york_urban(gt_csv)
-    except OSError as err:
-        raise DatasetFormatError(f"{gt_csv}: {err.strerror or err}") from err
-    except (KeyError, ValueError) as err:
-        raise DatasetFormatError(f"{gt_csv}: not a York Urban gt.csv ({err})") from err
-    if not records:
-        raise DatasetFormatError(f"{gt_csv}: no records")
-    if not 0 <= index < len(records):
-        raise DatasetFormatError(f"{gt_csv}: index {index} out of range (0..{len(records) - 1})")
-    rec = records[index]
+    rec = york_urban_record(gt_csv, index)
     loaded = load_image(rec.image_path)
     width, height = rec.width, rec.height
-    gt = camera.CameraGeometry(width, height, float(rec.pitch), float(rec.roll), float(rec.vfov))
+    gt = camera_of(rec)
     exact = camera.horizon_border_points_px(rec.horizon, width, height)
     shift = float(np.abs(exact - gt.horizon_px)[:, 1].max())
     cx, cy = camera.normalized_to_pixels(rec.K_n[:2, 2], width, height)
@@ -152,9 +144,5 @@ def york_urban_source(gt_csv: str | Path, index: int) -> FixedImageSource:
 
 
 def panorama_source(path: str | Path, width: int = VIEW_WIDTH, height: int = VIEW_HEIGHT) -> PanoramaSource:
-    """A gravity-aligned equirectangular panorama file (2:1)."""
-    loaded = load_image(path, max_side=None)
-    ratio = loaded.width / loaded.height
-    if abs(ratio / 2.0 - 1.0) > PANORAMA_ASPECT_TOLERANCE:
-        raise DatasetFormatError(f"{path}: not an equirectangular panorama ({loaded.width}x{loaded.height} px, expected 2:1)")
-    return PanoramaSource(f"panorama {Path(path).name}", EquirectPanorama(loaded.rgb), width, height)
+    """A gravity-aligned equirectangular panorama file (2:1 within ``PANORAMA_ASPECT_TOLERANCE``)."""
+    return PanoramaSource(f"panorama {Path(path).name}", load_panorama(path, PANORAMA_ASPECT_TOLERANCE), width, height)

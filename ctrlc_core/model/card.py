@@ -17,6 +17,7 @@ from os import PathLike
 from pathlib import Path
 
 from ..jsonable import json_ready
+from ..report import validation_line
 
 WHAT_IT_IS = (
     "A small CTRL-C network (the `cpu-small` preset: ResNet-18 backbone, hidden 128, 3+3 transformer layers, "
@@ -117,10 +118,7 @@ def card_markdown(card: dict) -> str:
                   f"- final training losses (last logged window, last decoder layer): total {_fmt(fin.get('loss'), '.3f')}, "
                   + ", ".join(f"{k.removeprefix('loss_')} {v:.3f}" for k, v in fin.items() if k.startswith("loss_")),
                   *[f"- {what} validation (step {v.get('step')}, {v.get('n')} crops of held-out panoramas + synthetic "
-                    f"scenes): horizon AUC {_fmt(v.get('horizon_auc'), '.1f', 100)} %, up median "
-                    f"{_fmt(v.get('up_error_deg_median'))}°, FoV median {_fmt(v.get('fov_error_deg_median'))}°, "
-                    f"vertical / horizontal line accuracy {_fmt(v.get('vline_accuracy'), '.1f', 100)} / "
-                    f"{_fmt(v.get('hline_accuracy'), '.1f', 100)} %"
+                    f"scenes): {validation_line(v, lines=True)}"
                     for what, v in (("best", t.get("best_val")), ("last", t.get("last_val"))) if v]]
         lines += [f"- note: {n}" for n in t.get("notes", [])]
         lines.append("")

@@ -33,6 +33,7 @@ from ..model import CTRLC, build_model
 from ..model.checkpoint import save_checkpoint
 from ..model.official import read_checkpoint
 from ..precision import PrecisionError, resolve_precision
+from ..report import validation_line
 from .config import TrainConfig, TrainError, validate
 from .distributed import Distributed
 from .events import CheckpointInfo, EvalInfo, StepInfo, TrainResult
@@ -345,9 +346,7 @@ class Trainer:
     def _echo_eval(self) -> None:
         m = self.metrics
         if self.log.echo is not None and "horizon_auc" in m:
-            self.log.echo(f"epoch {self.epoch} step {self.step}: val horizon AUC {m['horizon_auc'] * 100:.1f}%, "
-                          f"up {m['up_error_deg_median']:.2f} deg, FoV {m['fov_error_deg_median']:.2f} deg (medians), "
-                          f"loss {m['loss']:.3f}")
+            self.log.echo(f"epoch {self.epoch} step {self.step}: val {validation_line(m)}")
 
     # -- the loop ------------------------------------------------------------------------------
 

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import camera
-from .. import metrics as M
 from ..calibration import Calibration, calibration_from_geometry
+from ..data.formats import ImageRecord
 from ..jsonable import json_ready
 from .events import EvalInfo, SamplePreview
 from .run_folder import read_log, step_infos
@@ -52,20 +52,19 @@ def preview_calibration(layers: dict, layer: int, width: int, height: int, sampl
 
 
 def sample_errors(sample) -> dict:
-    """Errors of a ``SamplePreview``'s final prediction against its ground truth (what exists):
-    ``up_error_deg``, ``pitch_error_deg``, ``roll_error_deg``, ``fov_error_deg`` (need the GT
-    camera) and ``horizon_error`` (fraction of the image height; needs the GT horizon)."""
-    cal, out = sample.calibration, {}
-    if sample.camera is not None:
-        g = sample.camera
-        out["up_error_deg"] = float(M.up_direction_errors_deg(np.asarray(cal.up)[None], g.up[None])[0])
-        out["pitch_error_deg"] = float(M.angle_errors_deg(np.radians([cal.pitch_deg]), np.array([g.pitch]))[0])
-        out["roll_error_deg"] = float(M.angle_errors_deg(np.radians([cal.roll_deg]), np.array([g.roll]))[0])
-        out["fov_error_deg"] = abs(cal.vfov_deg - math.degrees(g.vfov))
-    if sample.horizon is not None:
-        out["horizon_error"] = float(M.horizon_errors(np.asarray(cal.horizon)[None], np.asarray(sample.horizon)[None],
-                                                      sample.width, sample.height)[0])
-    return out
+    """Errors of a ``SamplePreview``'s final prediction against its ground truth, as ``ctrlc
+    evaluate`` computes them (``evaluate.image_errors``), only those its truth allows:
+    ``up_error_deg``, ``zenith_error_deg``, ``pitch_error_deg``, ``roll_error_deg``,
+    ``fov_error_deg`` (need the GT camera) and ``horizon_error`` (fraction of the image height;
+    needs the GT horizon)."""
+    from ..evaluate import image_errors
+
+    g = sample.camera
+    truth = ImageRecord(name=sample.sample_id, width=sample.width, height=sample.height, horizon=sample.horizon)
+    if g is not None:
+        truth.pitch, truth.roll, truth.vfov, truth.up, truth.zenith_vp = g.pitch, g.roll, g.vfov, g.up, g.zenith_vp
+    errors = image_errors(sample.calibration, truth, line_labels=False)
+    return {k: v for k, v in errors.items() if math.isfinite(v)}
 
 
 def _write_npz(path: Path, **arrays) -> None:

@@ -14,9 +14,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import camera
+from .. import camera
 
-ASSET_DIR = Path(__file__).resolve().parent / "assets"
+ASSET_DIR = Path(__file__).resolve().parents[1] / "assets"  # ctrlc_core/assets (package data)
 DEMO_SEED = 2
 DEMO_CAMERA = dict(width=640, height=480, pitch_deg=8.0, roll_deg=-4.0, vfov_deg=58.0, yaw_deg=40.0)
 
@@ -42,7 +42,7 @@ def load_demo_scene(asset_dir: Path = ASSET_DIR) -> DemoScene:
 
 def write_demo_scene(asset_dir: Path = ASSET_DIR) -> Path:
     """Render the demo scene and write its PNG and JSON ground truth."""
-    from .data.synthetic import render_scene
+    from .synthetic import render_scene
 
     c = DEMO_CAMERA
     scene = render_scene(
