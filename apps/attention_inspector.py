@@ -38,6 +38,7 @@ from ctrlc_core.preprocess import PreprocessOptions
 from ctrlc_viz import blueprints, rerun_attention, rerun_sinks
 
 from . import inputs
+from .flags import cli_text
 from .signals import run_stoppable
 
 APP_ID = "ctrlc_attention_inspector"
@@ -132,7 +133,7 @@ def run(args) -> int:
         slots = parse_slots(args.line_slots, calibrator.config.max_lines)
         first = loaders[0]()  # a bad first image fails before anything is written
     except (ValueError, ImageError, CheckpointLoadError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {cli_text(err)}", file=sys.stderr)
         return 2
     cfg = calibrator.config
     top_k = len(slots) if slots else args.top_k
@@ -141,12 +142,12 @@ def run(args) -> int:
     try:
         sink = rerun_sinks.setup(args, APP_ID, blueprint, DEFAULT_SAVE)
     except OSError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {cli_text(err)}", file=sys.stderr)
         return 2
     if first_line == UNTRAINED:
         print("note: running the UNTRAINED network (random weights)" + ("" if args.untrained else "; no --checkpoint and no shipped weights"))
     elif args.checkpoint is None:
-        print(f"note: {shipped_note(shipped_checkpoint())}" + ("; --config ignored (the shipped weights have their own)" if args.config else ""))
+        print(f"note: {cli_text(shipped_note(shipped_checkpoint()))}" + ("; --config ignored (the shipped weights have their own)" if args.config else ""))
     many = len(loaders) > 1
     skipped = 0
     for f, loader in enumerate(tqdm(loaders, desc="images", unit="image", disable=not many)):
@@ -154,7 +155,7 @@ def run(args) -> int:
             frame = first if f == 0 else loader()
             ins = calibrator.inspect(frame.image)
         except (ImageError, ValueError) as err:
-            print(f"skipped: {err}", file=sys.stderr)
+            print(f"skipped: {cli_text(err)}", file=sys.stderr)
             skipped += 1
             continue
         truth = frame.record if frame.is_truth else None

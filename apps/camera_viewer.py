@@ -24,6 +24,8 @@ import socket
 import sys
 import time
 
+from apps.flags import cli_text
+
 EXIT_BAD_INPUT = 2
 
 
@@ -154,6 +156,7 @@ def _run(args) -> int:
 
         try:
             calibrator, notes = build_calibrator(args.checkpoint)
+            notes = [cli_text(n) for n in notes]
         except (ValueError, OSError, CheckpointLoadError) as err:
             return _bad_input(err)
         for note in notes:
@@ -174,7 +177,7 @@ def _run(args) -> int:
 
 
 def _bad_input(err) -> int:
-    print(f"camera_viewer: error: {' '.join(str(err).split())}", file=sys.stderr)
+    print(f"camera_viewer: error: {' '.join(cli_text(err).split())}", file=sys.stderr)
     return EXIT_BAD_INPUT
 
 

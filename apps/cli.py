@@ -27,6 +27,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from .flags import cli_text
+
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 
@@ -41,7 +43,7 @@ def command(add_parser: Callable) -> Callable:
 
 def error(msg: str) -> None:
     """One line on stderr (without breaking a progress bar)."""
-    msg = " ".join(str(msg).split())
+    msg = " ".join(cli_text(msg).split())
     try:
         from tqdm import tqdm
 

@@ -37,6 +37,7 @@ from ctrlc_core.imageio import ImageError
 from ctrlc_viz import blueprints, outputs, overlay, rerun_labels, rerun_sinks
 
 from . import inputs
+from .flags import cli_text
 from .signals import run_stoppable
 
 APP_ID = "ctrlc_label_stepper"
@@ -137,8 +138,9 @@ def run(args) -> int:
     try:
         description, count, loaders = plan(args)
         calibrator, notes = build_calibrator(args.checkpoint) if args.checkpoint or args.dataset or args.image else (None, [])
+        notes = [cli_text(n) for n in notes]
     except (ValueError, ImageError, CheckpointLoadError) as err:  # DatasetFormatError is a ValueError
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {cli_text(err)}", file=sys.stderr)
         return 2
     dataset = args.dataset is not None
     loaders = iter(loaders)
@@ -151,7 +153,7 @@ def run(args) -> int:
         print("error: no usable image", file=sys.stderr)
         return 2
     except (ValueError, ImageError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {cli_text(err)}", file=sys.stderr)
         return 2
     blueprint = blueprints.label_stepper_blueprint(first.record.width, first.record.height, dataset=dataset)
     try:
@@ -159,7 +161,7 @@ def run(args) -> int:
             outputs.prepare_output(args.png, "--png")
         sink = rerun_sinks.setup(args, APP_ID, blueprint, DEFAULT_SAVE)
     except OSError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {cli_text(err)}", file=sys.stderr)
         return 2
     print(f"input: {description}")
     frames = _chain(first, loaders, calibrator, notes, dataset, skipped)
@@ -183,7 +185,7 @@ def run(args) -> int:
                                                              trace, frame.record.horizon, frame.record.zenith_vp, frame.is_truth))
             print(f"wrote {args.png}")
         except OSError as err:  # the recording is still finished (and served)
-            print(f"error: {err}", file=sys.stderr)
+            print(f"error: {cli_text(err)}", file=sys.stderr)
             png_failed = True
     if skipped:
         print(f"{len(skipped)} of {count} images skipped (exit code 2)", file=sys.stderr)
@@ -199,7 +201,7 @@ def _load(loader, calibrator, notes, dataset: bool, skipped: list):
     except (ImageError, ValueError) as err:
         if not dataset:
             raise
-        print(f"skipped: {err}", file=sys.stderr)
+        print(f"skipped: {cli_text(err)}", file=sys.stderr)
         skipped.append(str(err))
         return None
     if not frame.has_geometry:

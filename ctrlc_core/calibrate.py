@@ -164,23 +164,23 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
             checkpoint, method = str(shipped), "network"
             notes.append(_shipped.shipped_note(shipped))
             if config is not None:
-                notes.append("--config applies to a --checkpoint; the shipped weights use their own config")
+                notes.append("`config` applies to a `checkpoint`; the shipped weights use their own config")
                 config = None
         elif method == "network":
-            raise ValueError(f"--method network needs --checkpoint PATH (the shipped demo weights "
+            raise ValueError(f"`method=network` needs `checkpoint=PATH` (the shipped demo weights "
                              f"weights/{_shipped.SHIPPED_CHECKPOINT_NAME} are not in this install)")
         else:
             method = "classical"
-            notes.append("no trained weights given (--checkpoint) and no shipped demo weights found; "
+            notes.append("no trained weights given (`checkpoint`) and no shipped demo weights found; "
                          "using the classical line-based estimator")
     elif method is None:
         method = "network"
     options = options or PreprocessOptions()
     if method == "classical":
         if checkpoint:
-            notes.append(f"--method classical: ignoring --checkpoint {checkpoint}")
-        ignored = [f"--{k} {v}" for k, v, default in (("device", device, "cpu"), ("precision", precision, "fp32")) if v != default]
-        ignored += ["--refine"] if refine else []
+            notes.append(f"`method=classical`: ignoring `checkpoint={checkpoint}`")
+        ignored = [f"`{k}={v}`" for k, v, default in (("device", device, "cpu"), ("precision", precision, "fp32")) if v != default]
+        ignored += ["`refine`"] if refine else []
         if ignored:
             notes.append(f"{' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
         return ClassicalCalibrator(options, focal=focal), notes
@@ -190,7 +190,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     from .network_calibrator import Calibrator, model_options
 
     if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda requested but CUDA is not available")
+        raise ValueError("`device=cuda` requested but CUDA is not available")
     model, _ = load_model(checkpoint, config)
     options = model_options(model.config, options)
     calibrator = Calibrator(model, device=device, precision=precision, checkpoint=checkpoint, options=options,

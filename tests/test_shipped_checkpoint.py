@@ -83,7 +83,7 @@ def test_no_checkpoint_means_the_shipped_network(shipped, monkeypatch):
     assert CK.shipped_checkpoint() is None
     cal, notes = build_calibrator()
     assert isinstance(cal, ClassicalCalibrator) and "no trained weights" in notes[0]
-    with pytest.raises(ValueError, match="--checkpoint"):
+    with pytest.raises(ValueError, match="`checkpoint=PATH`"):  # the parameter; the CLI spells it --checkpoint
         build_calibrator(method="network")
 
 

@@ -557,3 +557,32 @@ def test_a_max_steps_stop_on_an_epochs_last_step_is_not_validated_twice(referenc
     T.train(T.apply_overrides(T.load_resume_config(out), ["max_steps=0"]), hooks=[second], resume=out, echo=None)
     steps = [e.step for e in first.evals + second.evals if e.full]
     assert steps == [e.step for e in ref_rec.evals if e.full] == [0, 4, 8]
+
+
+def test_train_command_gives_back_the_config_for_every_field_type():
+    """The flags are parsed by each field's annotated type (sizes, size lists, int and str lists,
+    optional strings, bools): ``train_command`` writes a config so that parsing it gives it back."""
+    import shlex
+
+    cfg = T.apply_overrides(T.RECIPES["cpu-small"], [
+        "input_size=96x64", "crop_sizes=64x48,80x60", "lr_drop=3,5", "data=synthetic:1,list:/tmp/x.csv:2",
+        "val=list:/tmp/v.csv", "backbone_weights=/tmp/r18.pth", "aux_loss=false", "lr=2e-4", "model.dropout=0.05",
+        "protocol=sun360", "out=out/x"])
+    parts = shlex.split(T.train_command(cfg.to_dict(), "cpu-small"))
+    assert parts[:4] == ["ctrlc", "train", "--config", "cpu-small"]
+    data, val, changes, sets, rest = [], [], {}, [], parts[4:]
+    for flag, value in zip(rest[::2], rest[1::2]):
+        if flag == "--data":
+            data.append(value)
+        elif flag == "--val":
+            val.append(value)
+        elif flag == "--set":
+            sets.append(value)
+        else:
+            changes[flag[2:]] = value
+    back = T.apply_overrides(T.apply_overrides(T.RECIPES["cpu-small"], {**changes, "data": tuple(data), "val": tuple(val)}), sets)
+    assert back == cfg
+    assert (back.input_size, back.crop_sizes, back.lr_drop) == ((96, 64), ((64, 48), (80, 60)), (3, 5))
+    for bad, message in (("input_size=96", "expected WxH"), ("lr_drop=a", "invalid literal"), ("aux_loss=maybe", "true or false")):
+        with pytest.raises(T.TrainError, match=message):
+            T.apply_overrides(T.RECIPES["cpu-small"], [bad])

@@ -170,13 +170,13 @@ def validation_overlap(train_sources: list, val_sources: list) -> str | None:
         if folder in panoramas:
             both = sorted(used & {p.stem for p in panoramas[folder].val})
             if both:
-                return (f"--data list:{s.path} holds crops of {len(both)} panorama(s) that panos:{folder} holds out "
+                return (f"`data=list:{s.path}` holds crops of {len(both)} panorama(s) that panos:{folder} holds out "
                         f"for validation (e.g. {both[0]}): it would validate on training panoramas")
     train_images = {key(r.image_path) for s in train_lists for r in s.records if r.image_path is not None}
     for v in val_sources:
         shared = sorted(str(r.image_path) for r in v.records if r.image_path is not None and key(r.image_path) in train_images)
         if shared:
-            return (f"--val {v.path} shares {len(shared)} image(s) with the training lists (e.g. {shared[0]}): "
+            return (f"`val={v.path}` shares {len(shared)} image(s) with the training lists (e.g. {shared[0]}): "
                     "it would validate on training images")
         mine = _built_panoramas(v)
         if mine is None:
@@ -187,7 +187,7 @@ def validation_overlap(train_sources: list, val_sources: list) -> str | None:
         for name, names in trained:
             both = sorted(used & names)
             if both:
-                return (f"--val {v.path} holds crops of {len(both)} panorama(s) that {name} trains on "
+                return (f"`val={v.path}` holds crops of {len(both)} panorama(s) that {name} trains on "
                         f"(e.g. {both[0]}): it would validate on training panoramas")
     return None
 

@@ -243,7 +243,7 @@ def export_checkpoint(source: str | PathLike, out: str | PathLike, fp16: bool = 
     obj = read_checkpoint(src)
     if obj.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointLoadError(f"{src}: not a checkpoint of this project (format {obj.get('format')!r}); "
-                                  "official checkpoints load as they are with --checkpoint")
+                                  "official checkpoints load as they are with `checkpoint`")
     dtype = torch.float16 if fp16 else torch.float32
     state = {k: (v.detach().to(dtype) if v.is_floating_point() else v.detach()).contiguous().clone()
              for k, v in model.state_dict().items()}

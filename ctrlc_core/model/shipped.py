@@ -45,9 +45,9 @@ def shipped_note(path: str | PathLike) -> str:
         backbone = [n for n in notes if n.startswith("backbone")]
         if backbone:
             init = " from random init" if "random init" in backbone[0] else " from ImageNet backbone weights"
-    return (f"no --checkpoint: using the shipped demo weights {Path(path).name} (a small cpu-small network trained on a "
+    return (f"no `checkpoint`: using the shipped demo weights {Path(path).name} (a small cpu-small network trained on a "
             f"2-core CPU{init}, on synthetic scenes and a few dozen panoramas; far from paper accuracy: "
-            "--checkpoint for official weights, --method classical for the line-based estimator)")
+            "`checkpoint` for official weights, `method=classical` for the line-based estimator)")
 
 
 __all__ = ["SHIPPED_CHECKPOINT_NAME", "SHIPPED_ENV", "WEIGHTS_DIR", "shipped_checkpoint", "shipped_note"]

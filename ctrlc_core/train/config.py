@@ -57,14 +57,14 @@ class TrainConfig:
     model: str = "paper"
     model_overrides: dict = field(default_factory=dict)
     backbone_weights: str | None = None
-    data: tuple = ("synthetic:1",)
-    val: tuple = ()
+    data: tuple[str, ...] = ("synthetic:1",)
+    val: tuple[str, ...] = ()
     val_size: int = 48
     epoch_size: int = 10_000
-    input_size: tuple = (512, 512)
+    input_size: tuple[int, int] = (512, 512)
     num_lines: int = 512
-    synthetic_size: tuple = (640, 480)
-    crop_sizes: tuple = ((640, 640), (640, 480))
+    synthetic_size: tuple[int, int] = (640, 480)
+    crop_sizes: tuple[tuple[int, int], ...] = ((640, 640), (640, 480))
     protocol: str = "gsv"
     val_fraction: float = 0.15
     split: str = "hash"
@@ -73,7 +73,7 @@ class TrainConfig:
     lr: float = 1e-4
     lr_backbone: float = 1e-4
     weight_decay: float = 1e-4
-    lr_drop: tuple = (20,)
+    lr_drop: tuple[int, ...] = (20,)
     lr_gamma: float = 0.1
     warmup_steps: int = 0
     clip_max_norm: float = 0.1
@@ -144,37 +144,57 @@ RECIPES = {
 }
 
 
-def _parse_value(text: str, like, key: str):
-    """``text`` -> a value of the type of ``like`` (the field's default)."""
+def _size(text: str) -> tuple[int, int]:
+    items = [v for v in text.replace(",", "x").split("x") if v.strip()]
+    if len(items) != 2:
+        raise ValueError("expected WxH")
+    return int(items[0]), int(items[1])
+
+
+def _parse_value(text: str, kind: str, key: str):
+    """``text`` -> a value of the field's annotated type ``kind`` (:func:`field_types`): bool,
+    int, float, str, ``str | None`` (``none`` or empty: None), ``tuple[int, int]`` (``WxH``),
+    ``tuple[tuple[int, int], ...]`` (``WxH,WxH``), ``tuple[int, ...]`` / ``tuple[str, ...]``
+    (comma-separated). Raises :class:`TrainError` (one line)."""
     t = text.strip()
+    items = [v.strip() for v in t.split(",") if v.strip()]
     try:
-        if isinstance(like, bool):
+        if kind == "bool":
             if t.lower() in ("1", "true", "yes", "on"):
                 return True
             if t.lower() in ("0", "false", "no", "off"):
                 return False
             raise ValueError("expected true or false")
-        if isinstance(like, int):
-            return int(t)
-        if isinstance(like, float):
-            return float(t)
-        if isinstance(like, tuple):
-            items = [s.strip() for s in t.split(",") if s.strip()]
-            if key in ("input_size", "synthetic_size"):
-                items = [s for s in t.replace(",", "x").split("x") if s]
-                if len(items) != 2:
-                    raise ValueError("expected WxH")
-                return tuple(int(s) for s in items)
-            if key == "crop_sizes":
-                return tuple(tuple(int(v) for v in s.split("x")) for s in items)
-            if key == "lr_drop":
-                return tuple(int(s) for s in items)
-            return tuple(items)
+        parse = {"int": int, "float": float, "str": lambda v: v,
+                 "str | None": lambda v: None if v.lower() in ("", "none") else v,
+                 "tuple[int, int]": _size,
+                 "tuple[tuple[int, int], ...]": lambda v: tuple(_size(x) for x in items),
+                 "tuple[int, ...]": lambda v: tuple(int(x) for x in items),
+                 "tuple[str, ...]": lambda v: tuple(items)}.get(kind)
+        if parse is None:
+            raise TrainError(f"{key}: cannot be set from the command line")
+        return parse(t)
     except ValueError as err:
         raise TrainError(f"{key}={text}: {err}") from None
-    if like is None or isinstance(like, str):
-        return None if t.lower() in ("", "none") else t
-    raise TrainError(f"{key}: cannot be set from the command line")
+
+
+def format_value(value, kind: str) -> str:
+    """A value as :func:`_parse_value` reads it back (the inverse, for command lines)."""
+    if kind == "tuple[int, int]":
+        return "x".join(str(v) for v in value)
+    if kind == "tuple[tuple[int, int], ...]":
+        return ",".join("x".join(str(v) for v in s) for s in value)
+    if isinstance(value, (tuple, list)):
+        return ",".join(str(v) for v in value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return "none" if value is None else str(value)
+
+
+def field_types(cls) -> dict[str, str]:
+    """field name -> its annotation as written (``from __future__ import annotations`` keeps
+    them as strings): what the parser dispatches on."""
+    return {f.name: str(f.type) for f in dataclasses.fields(cls)}
 
 
 def apply_overrides(cfg: TrainConfig, overrides) -> TrainConfig:
@@ -193,11 +213,9 @@ def apply_overrides(cfg: TrainConfig, overrides) -> TrainConfig:
                                  "network both use it, and the checkpoint records it for inference)")
             if name not in model_fields:
                 raise TrainError(f"unknown model field {name!r}; choose from {', '.join(model_fields)}")
-            like = getattr(ModelConfig(), name)
-            model_changes[name] = _parse_value(value, like, key) if isinstance(value, str) else value
+            model_changes[name] = _parse_value(value, field_types(ModelConfig)[name], key) if isinstance(value, str) else value
         elif key in fields and key != "model_overrides":
-            like = getattr(cfg, key)
-            changes[key] = _parse_value(value, like, key) if isinstance(value, str) else value
+            changes[key] = _parse_value(value, field_types(TrainConfig)[key], key) if isinstance(value, str) else value
         else:
             raise TrainError(f"unknown training field {raw_key!r}; choose from {', '.join(k for k in fields if k != 'model_overrides')} "
                              "or model.<field>")
@@ -264,19 +282,6 @@ def validate(cfg: TrainConfig) -> None:
 
 
 
-def _flag_value(key: str, value) -> str:
-    """A TrainConfig value as ``ctrlc train`` parses it back (``_parse_value``)."""
-    if key in ("input_size", "synthetic_size"):
-        return "x".join(str(v) for v in value)
-    if key == "crop_sizes":
-        return ",".join("x".join(str(v) for v in s) for s in value)
-    if isinstance(value, (tuple, list)):
-        return ",".join(str(v) for v in value)
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return str(value)
-
-
 def train_command(train_config: dict, recipe: str | None = None) -> str:
     """The ``ctrlc train`` command line that gives ``train_config`` (a ``TrainConfig.to_dict``):
     ``--config RECIPE`` (default: the recipe named like the config's model, else ``paper``), each
@@ -298,9 +303,9 @@ def train_command(train_config: dict, recipe: str | None = None) -> str:
             continue
         ours, theirs = getattr(cfg, f.name), getattr(base, f.name)
         if ours != theirs:
-            parts += [f"--{f.name.replace('_', '-')}", _flag_value(f.name, ours)]
+            parts += [f"--{f.name.replace('_', '-')}", format_value(ours, str(f.type))]
     for k, v in sorted(cfg.model_overrides.items()):
-        parts += ["--set", f"model.{k}={_flag_value(k, v)}"]
+        parts += ["--set", f"model.{k}={format_value(v, field_types(ModelConfig)[k])}"]
     return shlex.join(parts)
 
 

@@ -70,12 +70,12 @@ def resolve_backbone_weights(cfg: TrainConfig) -> tuple[str | None, str]:
     if cfg.backbone_weights:
         p = Path(cfg.backbone_weights)
         if not p.is_file():
-            raise TrainError(f"--backbone-weights {p}: file not found")
+            raise TrainError(f"`backbone_weights={p}`: file not found")
         return str(p), f"backbone {backbone}: ImageNet weights from {p}"
     cached = Path(torch.hub.get_dir()) / "checkpoints" / standard_backbone_file(backbone)
     if cached.is_file():
         return str(cached), f"backbone {backbone}: ImageNet weights from torchvision's cache {cached}"
-    return None, (f"backbone {backbone}: random init (no --backbone-weights, and no {cached.name} in "
+    return None, (f"backbone {backbone}: random init (no `backbone_weights`, and no {cached.name} in "
                   f"{cached.parent}); nothing is downloaded")
 
 
@@ -190,7 +190,7 @@ class Trainer:
         problem = None
         if self.main:  # rank 0 owns the folder; every rank learns its verdict
             if resume is None and self.last.exists():
-                problem = f"{self.out} already holds a run (last.pth); resume it (--resume {self.out}) or choose another --out"
+                problem = f"{self.out} already holds a run (last.pth); resume it (`resume={self.out}`) or choose another `out`"
             else:
                 try:
                     self.out.mkdir(parents=True, exist_ok=True)
@@ -264,20 +264,20 @@ class Trainer:
         try:
             ckpt = read_checkpoint(path)
         except Exception as err:
-            raise TrainError(f"--resume {path}: not a readable checkpoint ({type(err).__name__})") from None
+            raise TrainError(f"`resume={path}`: not a readable checkpoint ({type(err).__name__})") from None
         if "optimizer" not in ckpt:
-            raise TrainError(f"--resume {path}: not a training checkpoint (no optimizer state)")
+            raise TrainError(f"`resume={path}`: not a training checkpoint (no optimizer state)")
         saved = ckpt.get("train_config") or {}
         for key in ("epoch_size", "batch_size"):  # the position in the data and the schedule depends on them
             if key in saved and saved[key] != getattr(self.cfg, key):
-                raise TrainError(f"--resume {path}: {key} {getattr(self.cfg, key)} differs from the run's {saved[key]}; "
+                raise TrainError(f"`resume={path}`: {key} {getattr(self.cfg, key)} differs from the run's {saved[key]}; "
                                  "a resumed run keeps it (start a new run to change it)")
         self.model.load_state_dict(ckpt["model"], strict=True)
         self.optimizer.load_state_dict(ckpt["optimizer"])
         for group in self.optimizer.param_groups:  # the saved groups carry the old run's value
             group["weight_decay"] = self.cfg.weight_decay
         # the schedule itself (lr, drops, warm-up) comes from THIS run's config, so that a resume
-        # can change it (--lr-drop, --epochs); only the position in it is restored
+        # can change it (lr_drop, epochs); only the position in it is restored
         sched = {k: v for k, v in ckpt["scheduler"].items() if k != "base_lrs"}
         sched["lr_lambdas"] = [None] * len(self.scheduler.lr_lambdas)
         self.scheduler.load_state_dict(sched)
@@ -285,7 +285,7 @@ class Trainer:
             group["initial_lr"], group["lr"] = base, base * fn(self.scheduler.last_epoch)
         problem = held_out_difference(ckpt.get("held_out"), self.held_out)
         if problem:
-            raise TrainError(f"--resume {path}: {problem}")
+            raise TrainError(f"`resume={path}`: {problem}")
         self.epoch, self.step_in_epoch, self.step = int(ckpt["epoch"]), int(ckpt["step_in_epoch"]), int(ckpt["step"])
         self.best, self.metrics = float(ckpt.get("best", -math.inf)), dict(ckpt.get("metrics", {}))
         self.last_val_step = int(ckpt.get("last_val_step", -1))

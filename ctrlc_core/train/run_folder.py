@@ -92,15 +92,15 @@ def load_resume_config(path: str | os.PathLike, notes: list | None = None) -> Tr
     :func:`config_from_dict` (its one-line notes appended to ``notes``); raises TrainError."""
     p = resume_path(path)
     if not p.is_file():
-        raise TrainError(f"--resume {path}: no checkpoint at {p}")
+        raise TrainError(f"`resume={path}`: no checkpoint at {p}")
     from ..model.official import read_checkpoint  # torch
 
     try:
         ckpt = read_checkpoint(p)
     except Exception as err:
-        raise TrainError(f"--resume {p}: not a readable checkpoint ({type(err).__name__})") from None
+        raise TrainError(f"`resume={p}`: not a readable checkpoint ({type(err).__name__})") from None
     if not isinstance(ckpt, dict) or "train_config" not in ckpt or "optimizer" not in ckpt:
-        raise TrainError(f"--resume {p}: not a training checkpoint of ctrlc train (no optimizer state)")
+        raise TrainError(f"`resume={p}`: not a training checkpoint of ctrlc train (no optimizer state)")
     return config_from_dict(ckpt["train_config"], notes)
 
 
