@@ -88,3 +88,22 @@ def test_the_core_never_imports_a_viewer_and_light_modules_stay_light():
     assert {n: v for n, v in viewers.items() if v} == {}
     for light in ("ctrlc_core.train.config", "ctrlc_core.train.events", "ctrlc_core.report", "ctrlc_core.data.splits"):
         assert "torch" not in _third_party(mods[light]), light
+
+
+def test_one_label_pipeline():
+    """The dataset, the benchmark builder and the stepper label through ``labels.pseudo_vp_trace``;
+    nothing outside labels.py calls the lower-level ``trace_labels`` (benchmarks of it aside)."""
+    callers = []
+    for folder in ("ctrlc_core", "ctrlc_viz", "apps"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            if path == CORE / "labels.py":
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Call):
+                    name = getattr(node.func, "attr", None) or getattr(node.func, "id", None)
+                    if name == "trace_labels":
+                        callers.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert callers == []
+    users = {p.relative_to(ROOT).as_posix() for p in [CORE / "data" / "dataset.py", CORE / "data" / "benchmark_builder.py",
+                                                      ROOT / "apps" / "label_stepper.py"] if "pseudo_vp_trace(" in p.read_text()}
+    assert users == {"ctrlc_core/data/dataset.py", "ctrlc_core/data/benchmark_builder.py", "apps/label_stepper.py"}
