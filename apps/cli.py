@@ -1,6 +1,6 @@
 """The ``ctrlc`` command.
 
-    ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method network|classical] [--refine]
+    ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method auto|network|classical] [--refine]
                              [--json PATH|-] [--overlay DIR] [--device cpu|cuda] [--precision fp32|bf16]
                              [--focal-px F | --vfov-deg V | --exif]
     ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--refine]
@@ -91,8 +91,10 @@ def add_calibrate(sub) -> None:
     p.add_argument("--checkpoint", metavar="PATH", help="trained weights (this project's or an official CTRL-C checkpoint)")
     p.add_argument("--config", choices=config_names(), default=None,
                    help="model architecture (default: from the checkpoint, else paper)")
-    p.add_argument("--method", choices=("network", "classical"), default=None,
-                   help="default: network with --checkpoint, classical without")
+    p.add_argument("--method", choices=("auto", "network", "classical"), default="auto",
+                   help="auto (default): the classical estimator, the network (--checkpoint, else the shipped demo "
+                        "weights) where it finds too few segments; network: the network alone; classical: the "
+                        "line-based estimator alone")
     p.add_argument("--json", metavar="PATH", help="write JSON Lines (one object per image; - for stdout)")
     p.add_argument("--lines", action="store_true", help="include per-line segments, scores and labels in the JSON")
     p.add_argument("--overlay", metavar="DIR", help="write one PNG overlay per image into DIR")
@@ -246,8 +248,10 @@ def add_evaluate(sub) -> None:
                                               "build-benchmark folder's CSV), an HLW csv, or an ECD folder")
     p.add_argument("--format", choices=DATA_FORMATS, default="auto")
     p.add_argument("--root", metavar="DIR", help="folder the paths of an official list or HLW csv are relative to")
-    p.add_argument("--method", choices=("network", "classical"), default=None,
-                   help="default: network with --checkpoint, classical without")
+    p.add_argument("--method", choices=("auto", "network", "classical"), default="auto",
+                   help="auto (default): the classical estimator, the network (--checkpoint, else the shipped demo "
+                        "weights) where it finds too few segments; network: the network alone; classical: the "
+                        "line-based estimator alone")
     p.add_argument("--checkpoint", metavar="PATH")
     p.add_argument("--config", choices=config_names(), default=None)
     p.add_argument("--refine", action="store_true",
@@ -291,7 +295,7 @@ def _evaluation_methods(args, primary):
 
     network = primary.method == "network"
     if args.refine and not network:
-        error("ctrlc evaluate: --refine applies to the network only; ignored by the classical estimator")
+        error("ctrlc evaluate: --refine applies to --method network only; ignored")
     if args.layers and not network and not any(c.startswith("network:") for c in args.compare):
         error("ctrlc evaluate: --layers applies to the network only; ignored")
     base = primary.method

@@ -36,7 +36,7 @@ from .refine import RefineParams
 if TYPE_CHECKING:
     from .network_calibrator import Calibrator
 
-METHODS = ("network", "classical")
+METHODS = ("auto", "network", "classical")
 
 # Names of the network route, imported (with torch) on first use.
 __getattr__, __dir__ = lazy_exports(__name__, __package__, {
@@ -50,7 +50,8 @@ __getattr__, __dir__ = lazy_exports(__name__, __package__, {
 
 
 def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None = None,
-                        focal: KnownFocal | None = None) -> Calibration:
+                        focal: KnownFocal | None = None, params: "classical.ClassicalParams | None" = None,
+                        segments_px: np.ndarray | None = None) -> Calibration:
     """The weight-free estimator of ``ctrlc_core.classical`` on the same segments as the network
     route (LSD on the working copy, original pixel coordinates) -> :class:`Calibration` with
     ``method="classical"``. Every detected segment is reported; its labels are the estimator's
@@ -58,13 +59,15 @@ def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None 
     own pitch, roll and focal (same convention) are reported, with its ``confidence``; ``extras``
     hold its status, messages and evidence (``classical_*``). ``focal`` (:class:`KnownFocal`):
     the estimator is given the focal and solves only for the rotation (``focal_source`` "given" /
-    "exif"; an EXIF without a usable focal falls back to estimation, ``extras["focal_note"]``)."""
+    "exif"; an EXIF without a usable focal falls back to estimation, ``extras["focal_note"]``).
+    ``params``: the estimator's ``ClassicalParams`` (default: the documented ones);
+    ``segments_px`` (M, 4): the image's LSD segments when already detected with ``options``."""
     options = options or PreprocessOptions()
     loaded = as_loaded_image(image, options.max_side)
-    segs_px = detect_segments(loaded, options)
+    segs_px = detect_segments(loaded, options) if segments_px is None else np.asarray(segments_px, np.float64).reshape(-1, 4)
     focal_px, source, note = focal.resolve(loaded.width, loaded.height, loaded.path) if focal is not None else (None, "estimated", "")
     est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed,
-                                        focal_px=focal_px)
+                                        focal_px=focal_px, params=params or classical.DEFAULT_PARAMS)
     v = (est.assignment == classical.ZENITH).astype(np.int8)
     h = (est.assignment > 0).astype(np.int8)
     extras = {"num_segments_detected": int(len(segs_px)), "classical_status": est.status,
@@ -140,41 +143,28 @@ class UprightCalibrator:
 def build_calibrator(checkpoint: str | PathLike | None = None, method: str | None = None,
                      config: str | ModelConfig | None = None, device: str = "cpu", precision: str = "fp32",
                      options: PreprocessOptions | None = None,
-                     refine: bool | RefineParams = False, focal: KnownFocal | None = None) -> tuple[Calibrator | ClassicalCalibrator, list[str]]:
-    """The calibration route ``ctrlc calibrate`` takes: the network with ``checkpoint``; without
-    one (and ``method`` None or ``"network"``) the network with the shipped demo weights
-    (``model.shipped.shipped_checkpoint``, a note says so), else, where that file is absent, the
-    classical estimator; ``method="classical"`` is always the classical estimator. -> (calibrator, notes): ``notes`` are one-line remarks for the user
-    (e.g. that no weights were given). ``options`` default to ``PreprocessOptions()``; the network route
-    takes the input size and line slots of the model (:func:`model_options`). ``refine``: the network's
-    line-score refinement (:class:`Calibrator`); the classical estimator has its own and ignores it
-    (with a note). ``focal``: a :class:`KnownFocal` for either route.
+                     refine: bool | RefineParams = False, focal: KnownFocal | None = None) -> tuple:
+    """The calibration route ``ctrlc calibrate`` takes -> (calibrator, notes); ``notes`` are
+    one-line remarks for the user (parameters in backticks).
 
-    Raises ValueError (one line) for an impossible request (``method="network"`` without any weights,
-    CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
+    ``method``: ``"auto"`` (the default, ``None``): the classical estimator, with the network
+    answering where the classical estimator finds too few segments (``auto.AutoCalibrator``; the
+    network refines its answer); ``"network"``: the network alone; ``"classical"``: the
+    classical estimator alone. The network is ``checkpoint``, else the shipped demo weights
+    (``model.shipped.shipped_checkpoint``, a note says so); without either, ``auto`` is the
+    classical estimator (a note says so) and ``network`` an error. ``options`` default to
+    ``PreprocessOptions()``; a network takes the input size and line slots of its model
+    (:func:`model_options`). ``refine``: the network route's line-score refinement (auto's network
+    always refines; the classical estimator has its own). ``focal``: a :class:`KnownFocal` for
+    every route.
+
+    Raises ValueError (one line) for an impossible request (``method="network"`` without any
+    weights, CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
     """
     notes: list[str] = []
-    if method not in (None,) + METHODS:
+    method = method or "auto"
+    if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if not checkpoint and method in (None, "network"):
-        from .model import shipped as _shipped  # no torch until a network answers
-
-        shipped = _shipped.shipped_checkpoint()
-        if shipped is not None:
-            checkpoint, method = str(shipped), "network"
-            notes.append(_shipped.shipped_note(shipped))
-            if config is not None:
-                notes.append("`config` applies to a `checkpoint`; the shipped weights use their own config")
-                config = None
-        elif method == "network":
-            raise ValueError(f"`method=network` needs `checkpoint=PATH` (the shipped demo weights "
-                             f"weights/{_shipped.SHIPPED_CHECKPOINT_NAME} are not in this install)")
-        else:
-            method = "classical"
-            notes.append("no trained weights given (`checkpoint`) and no shipped demo weights found; "
-                         "using the classical line-based estimator")
-    elif method is None:
-        method = "network"
     options = options or PreprocessOptions()
     if method == "classical":
         if checkpoint:
@@ -184,18 +174,47 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
         if ignored:
             notes.append(f"{' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
         return ClassicalCalibrator(options, focal=focal), notes
-    import torch
+    from .auto import AutoCalibrator
 
-    from .model.checkpoint import load_model
-    from .network_calibrator import Calibrator, model_options
+    shipped_default = not checkpoint
+    if not checkpoint:
+        from .model import shipped as _shipped  # no torch until a network answers
 
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("`device=cuda` requested but CUDA is not available")
-    model, _ = load_model(checkpoint, config)
-    options = model_options(model.config, options)
-    calibrator = Calibrator(model, device=device, precision=precision, checkpoint=checkpoint, options=options,
-                            copy_model=False, refine=refine, focal=focal)
-    return calibrator, notes + calibrator.notes
+        shipped = _shipped.shipped_checkpoint()
+        if shipped is not None:
+            checkpoint = str(shipped)
+            notes.append(_shipped.shipped_note(shipped) if method == "network" else
+                         f"auto: the classical estimator answers, the shipped demo network {shipped.name} where it finds "
+                         "too few segments (`checkpoint` for other weights)")
+            if config is not None:
+                notes.append("`config` applies to a `checkpoint`; the shipped weights use their own config")
+                config = None
+        elif method == "network":
+            raise ValueError(f"`method=network` needs `checkpoint=PATH` (the shipped demo weights "
+                             f"weights/{_shipped.SHIPPED_CHECKPOINT_NAME} are not in this install)")
+        else:
+            notes.append("auto: no network weights given (`checkpoint`) and no shipped demo weights found; "
+                         "the classical estimator answers alone")
+            return AutoCalibrator(None, options, focal=focal), notes
+    def network(route_refine):
+        import torch
+
+        from .model.checkpoint import load_model
+        from .network_calibrator import Calibrator, model_options
+
+        if device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("`device=cuda` requested but CUDA is not available")
+        model, _ = load_model(checkpoint, config)
+        return Calibrator(model, device=device, precision=precision, checkpoint=checkpoint,
+                          options=model_options(model.config, options), copy_model=False, refine=route_refine, focal=focal)
+
+    if method == "network":
+        calibrator = network(refine)
+        return calibrator, notes + calibrator.notes
+    if shipped_default:  # loaded when an image first needs it: the classical answers need no torch
+        return AutoCalibrator(lambda: network(refine or True), options, focal=focal, checkpoint=str(checkpoint)), notes
+    calibrator = network(refine or True)  # weights the user named: checked now
+    return AutoCalibrator(calibrator, options, focal=focal), notes + calibrator.notes
 
 
 # ---------------------------------------------------------------------------------------------

@@ -350,11 +350,13 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
                      cal.width, cal.height, params)
     extras = {k: v for k, v in cal.extras.items() if k not in _DERIVED_EXTRAS}
     extras["refinement"] = r.as_dict()
-    return calibration_from_geometry(
+    out = calibration_from_geometry(
         r.zenith_vp, r.horizon, r.vfov, cal.width, cal.height, segments_px=cal.segments_px,
         vline_scores=cal.vline_scores, hline_scores=cal.hline_scores, vline_labels=cal.vline_labels,
         hline_labels=cal.hline_labels, method=cal.method, checkpoint=cal.checkpoint, precision=cal.precision,
         image=cal.image, extras=extras, refined=r.refined)
+    out.confidence = cal.confidence  # the same line scores support it
+    return out
 
 
 __all__ = ["DEFAULT_REFINE", "FOV_MODES", "HORIZON_MODES", "RefineParams", "Refinement", "refine_calibration", "refine_fov",

@@ -146,6 +146,18 @@ class ServedPage:
         return len(self.server.get_clients())
 
 
+def route_line(cal) -> str:
+    """Which route answered and how sure it is: ``auto:classical, confidence 0.97 (the classical
+    estimator answered (ok); ...; candidates: classical ok 0.97)``."""
+    conf = f", confidence {cal.confidence:.2f}" if cal.confidence is not None else ""
+    auto = cal.extras.get("auto") if cal.extras else None
+    if not auto:
+        return f"{cal.method}{conf}"
+    cands = ", ".join(f"{k} {c['status']} {c['confidence']:.2f}" if c.get("confidence") is not None else f"{k} {c['status']}"
+                      for k, c in auto["candidates"].items())
+    return f"{cal.method}{conf} ({auto['why']}; candidates: {cands})"
+
+
 class CameraViewer(ServedPage):
     """The viewer. ``source`` is a ``view_sources`` source already loaded, or a ``SourceRequest``
     (default: the synthetic scene of seed 0); ``request`` fills the source panel's fields for a
@@ -167,6 +179,7 @@ class CameraViewer(ServedPage):
         self._lock = threading.Lock()
         self._source = None
         self._estimate: camera.CameraGeometry | None = None  # the calibrator's, for a fixed image
+        self._estimate_text = ""  # its readout line: the estimate and which route gave it
         self._prediction: camera.CameraGeometry | None = None  # the last drawn prediction
         self._frames = 0
         self._frame_cond = threading.Condition()
@@ -253,16 +266,18 @@ class CameraViewer(ServedPage):
         self._worker.submit(job)
 
     def _use_source(self, source) -> None:
-        estimate, problem = None, ""
+        estimate, problem, cal = None, "", None
         if not source.regenerates:
             try:
-                estimate = as_camera(self.calibrator.calibrate(LoadedImage(source.image, source.width, source.height)))
+                cal = self.calibrator.calibrate(LoadedImage(source.image, source.width, source.height))
+                estimate = as_camera(cal)
             except Exception as err:  # noqa: BLE001 - shown in the GUI; the sliders start at the GT or at rest
                 problem = f"the calibrator failed on this image: {' '.join(str(err).split())}"
         if self._stopping:  # the server is gone
             return
         with self._lock:
             self._source, self._estimate, self._prediction = source, estimate, None
+            self._estimate_text = self._estimate_line(estimate, cal)
         self.sliders.set_mode(source.regenerates, source.initial is not None, estimate is not None or source.regenerates)
         method = getattr(self.calibrator, "method", "calibrator")
         if source.regenerates:
@@ -290,20 +305,21 @@ class CameraViewer(ServedPage):
         view = source.view(pitch, roll, vfov, yaw)
         if not source.regenerates:
             prediction = camera.CameraGeometry(view.width, view.height, pitch, roll, vfov)
-            self._show(view, prediction, view.gt, [self._estimate_line(estimate)])
+            self._show(view, prediction, view.gt, [self._estimate_text])
             return
         self._show(view, None, view.gt, pending=calibrate)
         if calibrate and not self._worker.superseded(token):
             cal = self.calibrator.calibrate(LoadedImage(view.image, view.width, view.height))
             if not self._worker.superseded(token):
-                self._show(view, as_camera(cal), view.gt)
+                self._show(view, as_camera(cal), view.gt, [route_line(cal)])
 
-    def _estimate_line(self, estimate) -> str:
+    def _estimate_line(self, estimate, cal=None) -> str:
         if estimate is None:
             return ""
         method = getattr(self.calibrator, "method", "calibrator")
-        return (f"{method} estimate: pitch {np.degrees(estimate.pitch):+.2f}°, roll "
+        text = (f"{method} estimate: pitch {np.degrees(estimate.pitch):+.2f}°, roll "
                 f"{np.degrees(estimate.roll):+.2f}°, vertical FoV {np.degrees(estimate.vfov):.2f}°")
+        return text + (f"; {route_line(cal)}" if cal is not None else "")
 
     def _display_copy(self, image):
         """The image at most ``OVERLAY_MAX_SIDE`` px for the 2-D panel, downscaled once per image."""

@@ -213,15 +213,32 @@ def test_the_network_route_gives_the_prediction(demo, tmp_path):
     torch.manual_seed(0)
     path = tmp_path / "tiny.pt"
     save_checkpoint(build_model("official-tiny").eval(), path)
-    calibrator, notes = build_calibrator(path)  # the route `ctrlc calibrate --checkpoint` takes
+    calibrator, notes = build_calibrator(path, "network")  # the route `ctrlc calibrate --method network --checkpoint` takes
     assert isinstance(calibrator, Calibrator) and notes == []
     viewer = CameraViewer(FixedImageSource("demo", demo.image, W, H, demo.camera), calibrator, port=0)
     try:
         assert viewer.wait_idle()
         est = Calibrator.from_checkpoint(path).calibrate(demo.image)
         assert f"network estimate: pitch {est.pitch_deg:+.2f}°" in viewer.last_readout
+        assert f"network, confidence {est.confidence:.2f}" in viewer.last_readout
         check_camera(viewer.scene, viewer.scene.nodes["prediction"], *np.clip(
             [est.pitch_deg, est.roll_deg, est.vfov_deg], [-60, -45, 20], [60, 45, 120]))
+    finally:
+        viewer.stop()
+
+
+def test_the_readout_says_which_route_auto_took_and_why(demo):
+    from ctrlc_core.auto import AutoCalibrator
+    from ctrlc_core.calibrate import ClassicalCalibrator
+
+    viewer = CameraViewer(FixedImageSource("demo", demo.image, W, H, demo.camera), AutoCalibrator(None), port=0)
+    try:
+        assert viewer.wait_idle()
+        alone = ClassicalCalibrator().calibrate(demo.image)
+        readout = viewer.last_readout
+        assert f"auto estimate: pitch {alone.pitch_deg:+.2f}°" in readout
+        assert f"auto:classical, confidence {alone.confidence:.2f} (the classical estimator answered (ok)" in readout
+        assert f"candidates: classical ok {alone.confidence:.2f}" in readout
     finally:
         viewer.stop()
 

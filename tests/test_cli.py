@@ -49,7 +49,7 @@ def _records(path):
 
 def test_cli_writes_jsonl_with_required_fields(files, tmp_path, capsys):
     out = tmp_path / "out.jsonl"
-    rc = cli.main(["calibrate", str(files / "imgs"), "--checkpoint", str(files / "tiny.pt"), "--json", str(out),
+    rc = cli.main(["calibrate", str(files / "imgs"), "--method", "network", "--checkpoint", str(files / "tiny.pt"), "--json", str(out),
                    "--no-progress"])
     assert rc == 0
     recs = _records(out)
@@ -65,7 +65,7 @@ def test_cli_writes_jsonl_with_required_fields(files, tmp_path, capsys):
 
 
 def test_cli_json_to_stdout_glob_and_lines(files, capsys):
-    rc = cli.main(["calibrate", str(files / "imgs" / "*.jpg"), "--checkpoint", str(files / "tiny.pt"), "--json", "-",
+    rc = cli.main(["calibrate", str(files / "imgs" / "*.jpg"), "--method", "network", "--checkpoint", str(files / "tiny.pt"), "--json", "-",
                    "--lines", "--precision", "bf16"])
     assert rc == 0
     lines = capsys.readouterr().out.strip().splitlines()
@@ -80,7 +80,7 @@ def test_cli_bad_inputs_continue_and_exit_2(files, tmp_path, capsys, batch):
     out = tmp_path / "out.jsonl"
     good = str(files / "imgs" / "a.jpg")
     bad = ["missing.jpg", str(files / "bad" / "truncated.jpg"), str(files / "bad" / "text.jpg"), str(files / "bad" / "tiny.png")]
-    rc = cli.main(["calibrate", bad[0], bad[1], good, bad[2], bad[3], "--checkpoint", str(files / "tiny.pt"),
+    rc = cli.main(["calibrate", bad[0], bad[1], good, bad[2], bad[3], "--method", "network", "--checkpoint", str(files / "tiny.pt"),
                    "--json", str(out), "--no-progress", "--batch-size", str(batch)])
     assert rc == 2
     err = [s for s in capsys.readouterr().err.splitlines() if s.strip()]
@@ -124,7 +124,7 @@ def test_cli_checkpoint_with_invalid_config_is_one_line(files, tmp_path, capsys)
 def test_cli_overlay_that_cannot_be_written_keeps_the_calibration(files, tmp_path, capsys):
     (tmp_path / "ov" / "a.png").mkdir(parents=True)  # a folder where the overlay file should go
     out = tmp_path / "out.jsonl"
-    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--checkpoint", str(files / "tiny.pt"),
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--method", "network", "--checkpoint", str(files / "tiny.pt"),
                    "--overlay", str(tmp_path / "ov"), "--json", str(out)])
     assert rc == 2
     (rec,) = _records(out)  # one line: the calibration and the overlay error
@@ -149,16 +149,16 @@ def test_cli_without_checkpoint_or_shipped_weights_says_so_and_uses_classical(fi
     rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--json", str(out)])
     assert rc == 0
     err = capsys.readouterr().err.splitlines()
-    assert sum("no trained weights" in s for s in err) == 1
+    assert sum("the classical estimator answers alone" in s for s in err) == 1  # auto, without network weights
     (rec,) = _records(out)
-    assert rec["method"] == "classical" and rec["checkpoint"] is None
+    assert rec["method"] == "auto:classical" and rec["checkpoint"] is None
     rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--method", "network"])
     assert rc == 2
     assert "--checkpoint" in capsys.readouterr().err
 
 
 def test_cli_overlay_png(files, tmp_path):
-    rc = cli.main(["calibrate", str(files / "imgs"), "--checkpoint", str(files / "tiny.pt"), "--overlay",
+    rc = cli.main(["calibrate", str(files / "imgs"), "--method", "network", "--checkpoint", str(files / "tiny.pt"), "--overlay",
                    str(tmp_path / "ov"), "--no-progress"])
     assert rc == 0
     a = cv2.imread(str(tmp_path / "ov" / "a.png"))
@@ -190,7 +190,7 @@ def test_adding_a_subcommand_is_one_function(monkeypatch, capsys):
 
 def test_missing_output_folders_are_created_and_said_so(files, tmp_path, capsys):
     """One policy in every app: a missing folder of --json / --overlay is created, one line says so."""
-    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--checkpoint", str(files / "tiny.pt"), "--no-progress",
+    rc = cli.main(["calibrate", str(files / "imgs" / "a.jpg"), "--method", "network", "--checkpoint", str(files / "tiny.pt"), "--no-progress",
                    "--json", str(tmp_path / "new" / "deep" / "out.jsonl"), "--overlay", str(tmp_path / "ov" / "x")])
     err = capsys.readouterr().err.splitlines()
     assert rc == 0 and (tmp_path / "new" / "deep" / "out.jsonl").is_file() and (tmp_path / "ov" / "x" / "a.png").is_file()

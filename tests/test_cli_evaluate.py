@@ -18,8 +18,8 @@ def test_evaluate_classical_on_an_official_list(tmp_path, capsys):
     rc = main(["evaluate", str(lst), "--json", str(tmp_path / "ev.jsonl"), "--no-progress"])
     out = capsys.readouterr()
     assert rc == 0, out.err
-    assert "no trained weights given" in out.err
-    assert "method: classical, data: official, images: 2 scored, 0 failed" in out.out
+    assert "the classical estimator answers alone" in out.err  # auto, the default, without any network weights
+    assert "method: auto, data: official, images: 2 scored, 0 failed" in out.out
     assert "horizon AUC" in out.out and "pitch error" in out.out
     rows = [json.loads(l) for l in (tmp_path / "ev.jsonl").read_text().splitlines()]
     assert len(rows) == 3 and rows[-1]["summary"]["n"] == 2 and rows[0]["name"] == "im0.jpg"
@@ -97,7 +97,7 @@ def test_evaluate_refine_compare_layers_csv_curve_json(tmp_path, capsys, tiny_ch
     lst = _official_folder(tmp_path, n=2, size=(320, 240))
     out = tmp_path / "o"
     out.mkdir()
-    rc = main(["evaluate", str(lst), "--checkpoint", str(tiny_checkpoint), "--refine", "--compare", "classical",
+    rc = main(["evaluate", str(lst), "--method", "network", "--checkpoint", str(tiny_checkpoint), "--refine", "--compare", "classical",
                "--layers", "--csv", str(out / "e.csv"), "--curve", str(out / "c.png"), "--json", str(out / "e.jsonl"),
                "--no-progress"])
     text = capsys.readouterr()
@@ -122,13 +122,13 @@ def test_evaluate_refine_compare_layers_csv_curve_json(tmp_path, capsys, tiny_ch
 
 def test_calibrate_refine_says_whether_it_refined(tmp_path, capsys, tiny_checkpoint):
     lst = _official_folder(tmp_path, n=1, size=(320, 240))
-    rc = main(["calibrate", str(tmp_path / "im0.jpg"), "--checkpoint", str(tiny_checkpoint), "--refine", "--json", "-",
+    rc = main(["calibrate", str(tmp_path / "im0.jpg"), "--method", "network", "--checkpoint", str(tiny_checkpoint), "--refine", "--json", "-",
                "--no-progress"])
     out = capsys.readouterr().out
     rec = json.loads(out.splitlines()[0])
     assert rc == 0 and isinstance(rec["refined"], bool) and set(rec["refinement"]) >= {"zenith_refined", "horizon_refined", "messages"}
     assert rec["refined"] == (rec["refinement"]["zenith_refined"] or rec["refinement"]["horizon_refined"])
-    rc = main(["calibrate", str(tmp_path / "im0.jpg"), "--checkpoint", str(tiny_checkpoint), "--json", "-", "--no-progress"])
+    rc = main(["calibrate", str(tmp_path / "im0.jpg"), "--method", "network", "--checkpoint", str(tiny_checkpoint), "--json", "-", "--no-progress"])
     plain = json.loads(capsys.readouterr().out.splitlines()[0])
     assert rc == 0 and plain["refined"] is False and "refinement" not in plain
     assert lst.exists()
@@ -144,5 +144,5 @@ def test_evaluate_bad_options_are_one_line_exit_2(tmp_path, capsys, extra, msg):
     (tmp_path / "file").write_text("a file where a folder would have to be")
     extra = [a.format(tmp=tmp_path) for a in extra]
     rc = main(["evaluate", str(lst), "--no-progress"] + extra)
-    err = [l for l in capsys.readouterr().err.strip().splitlines() if "no trained weights given" not in l]
+    err = [l for l in capsys.readouterr().err.strip().splitlines() if "the classical estimator answers alone" not in l]
     assert rc == 2 and len(err) == 1 and msg in err[0], err

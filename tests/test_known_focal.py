@@ -96,7 +96,7 @@ def test_network_route_with_a_known_focal(demo):
     model = CTRLC(get_config("official-tiny")).eval()
     free = C.Calibrator(model).calibrate(rgb)
     given = C.Calibrator(model, focal=KnownFocal(vfov_deg=50.0)).calibrate(rgb)
-    assert free.confidence is None and free.focal_source == "estimated"
+    assert 0.0 <= free.confidence <= 1.0 and free.focal_source == "estimated"
     assert given.focal_source == "given" and given.vfov_deg == pytest.approx(50.0)
     assert np.allclose(given.zenith_vp, free.zenith_vp) and np.allclose(given.horizon, free.horizon)
     pitch, roll = camera.pitch_roll_from_zenith_vp(free.zenith_vp, math.radians(50.0), free.width, free.height)

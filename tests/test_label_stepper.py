@@ -156,9 +156,10 @@ def test_plain_image_uses_an_estimate_marked_not_ground_truth(tmp_path):
     assert "NOT ground truth" in logged_at(rows, "/image/horizon/estimate", "LineStrips2D:labels", "stage", 1)[0]
     from ctrlc_core.model.checkpoint import shipped_checkpoint
 
-    if shipped_checkpoint() is not None:  # the estimate is the shipped network's, and the text says so
-        text = logged_at(rows, "/text", "TextDocument:text", "stage", 1)[0]
-        assert "by ctrlc calibrate (network" in text and "shipped demo weights" in text
+    text = logged_at(rows, "/text", "TextDocument:text", "stage", 1)[0]
+    assert "by ctrlc calibrate (auto:classical, confidence" in text and "the classical estimator answered" in text
+    if shipped_checkpoint() is not None:  # auto's network is the shipped one, and the text says so
+        assert "shipped demo network" in text
 
 
 def test_york_urban_image_with_its_gt(yud_dir, tmp_path):

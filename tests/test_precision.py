@@ -76,7 +76,7 @@ def test_a_bad_override_is_one_line_everywhere(monkeypatch, tmp_path, tiny_model
         PR.bf16_support()
     CK.save_checkpoint(tiny_model, tmp_path / "tiny.pt")
     cv2.imwrite(str(tmp_path / "s.png"), scene.image[:, :, ::-1])
-    rc = cli.main(["calibrate", str(tmp_path / "s.png"), "--checkpoint", str(tmp_path / "tiny.pt"), "--precision", "bf16"])
+    rc = cli.main(["calibrate", str(tmp_path / "s.png"), "--method", "network", "--checkpoint", str(tmp_path / "tiny.pt"), "--precision", "bf16"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "CTRLC_BF16" in err[0]
     rc = cli.main(["train", "--config", "cpu-small", "--set", "model=official-tiny", "--precision", "bf16",
@@ -118,7 +118,7 @@ def test_cli_bf16_on_an_avx2_only_cpu_runs_fp32(tmp_path, tiny_model, scene):
     assert probe.stdout.strip() == "False", probe.stdout + probe.stderr  # the cap works: torch sees no bf16
     runs = {}
     for prec in ("bf16", "mixed", "fp32"):
-        r = _run_avx2(["calibrate", str(img), "--checkpoint", str(tmp_path / "tiny.pt"), "--precision", prec,
+        r = _run_avx2(["calibrate", str(img), "--method", "network", "--checkpoint", str(tmp_path / "tiny.pt"), "--precision", prec,
                        "--json", "-", "--no-progress"], tmp_path)
         assert r.returncode == 0, r.stderr
         runs[prec] = (json.loads(r.stdout.strip().splitlines()[-1]), r.stderr)

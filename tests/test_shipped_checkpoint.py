@@ -15,6 +15,7 @@ from apps import cli
 from ctrlc_core.data.records import record_from_camera
 from ctrlc_core import camera
 from ctrlc_core import evaluate as E
+from ctrlc_core.auto import AutoCalibrator
 from ctrlc_core.calibrate import Calibrator, ClassicalCalibrator, UprightCalibrator, build_calibrator
 from ctrlc_core.data.synthetic import render_scene
 from ctrlc_core.model import CTRLC, get_config
@@ -73,16 +74,20 @@ def test_shipped_network_beats_an_upright_camera(shipped):
     assert run.results["network"].summary["up_error_deg"]["mean"] < run.results["upright"].summary["up_error_deg"]["mean"]
 
 
-def test_no_checkpoint_means_the_shipped_network(shipped, monkeypatch):
-    cal, notes = build_calibrator()
-    assert isinstance(cal, Calibrator) and cal.checkpoint == str(shipped)
-    assert len(notes) == 1 and "shipped demo weights" in notes[0] and shipped.name in notes[0]
+def test_no_checkpoint_means_auto_with_the_shipped_network(shipped, monkeypatch):
+    cal, notes = build_calibrator()  # auto: the classical estimator, the shipped network where it finds too few segments
+    assert isinstance(cal, AutoCalibrator) and cal.checkpoint == str(shipped) and cal.has_network
+    assert len(notes) == 1 and "shipped demo network" in notes[0] and shipped.name in notes[0]
+    assert cal._network is None and isinstance(cal.network, Calibrator)  # loaded when first needed
+    assert cal.network.checkpoint == str(shipped) and cal.network.refine is not None
+    net, notes = build_calibrator(method="network")  # the shipped network alone
+    assert isinstance(net, Calibrator) and net.checkpoint == str(shipped) and "shipped demo weights" in notes[0]
     cal, notes = build_calibrator(method="classical")  # stays available
     assert isinstance(cal, ClassicalCalibrator) and notes == []
-    monkeypatch.setenv(CK.SHIPPED_ENV, "none")  # an install without weights/: the classical fallback
+    monkeypatch.setenv(CK.SHIPPED_ENV, "none")  # an install without weights/: auto is the classical estimator
     assert CK.shipped_checkpoint() is None
     cal, notes = build_calibrator()
-    assert isinstance(cal, ClassicalCalibrator) and "no trained weights" in notes[0]
+    assert isinstance(cal, AutoCalibrator) and not cal.has_network and "answers alone" in notes[0]
     with pytest.raises(ValueError, match="`checkpoint=PATH`"):  # the parameter; the CLI spells it --checkpoint
         build_calibrator(method="network")
 

@@ -51,14 +51,20 @@ def test_classical_route_leaves_torch_unimported(image):
 
 
 def test_default_route_without_shipped_weights_leaves_torch_unimported(image):
-    """An install without weights/ (a wheel): the default answers with the classical estimator,
-    and finding that out must not import torch."""
+    """An install without weights/ (a wheel): auto answers with the classical estimator, and
+    finding that out must not import torch."""
     rc, loaded, out = _loaded_after(["calibrate", str(image), "--json", "-"], CTRLC_SHIPPED_WEIGHTS="none")
-    assert rc == 0 and json.loads(out.splitlines()[-1])["method"] == "classical"
+    assert rc == 0 and json.loads(out.splitlines()[-1])["method"] == "auto:classical"
+    assert loaded == set()
+
+
+def test_auto_with_the_shipped_weights_loads_no_torch_where_the_classical_estimator_answers(image):
+    rc, loaded, out = _loaded_after(["calibrate", str(image), "--json", "-"])
+    assert rc == 0 and json.loads(out.splitlines()[-1])["method"] == "auto:classical"
     assert loaded == set()
 
 
 def test_network_route_imports_torch_without_torchvision_or_dynamo(image):
-    rc, loaded, out = _loaded_after(["calibrate", str(image), "--json", "-"])
+    rc, loaded, out = _loaded_after(["calibrate", str(image), "--method", "network", "--json", "-"])
     assert rc == 0 and json.loads(out.splitlines()[-1])["method"] == "network"
     assert "torch" in loaded and not {"torchvision", "torch._dynamo", "rerun"} & loaded

@@ -71,16 +71,16 @@ def test_network_answers_flat_and_nearly_flat_images(tiny_model, monkeypatch, pr
 
 
 def test_cli_calibrate_and_evaluate_flat_images(files, tmp_path, capsys):
-    rc = cli.main(["calibrate", str(files / "flat.png"), str(files / "two.png"), "--checkpoint", str(files / "tiny.pt"),
+    rc = cli.main(["calibrate", str(files / "flat.png"), str(files / "two.png"), "--method", "network", "--checkpoint", str(files / "tiny.pt"),
                    "--refine", "--json", "-", "--no-progress"])
     assert rc == 0
     recs = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert [r["status"] for r in recs] == ["no_lines", "few_lines"] and recs[0]["num_lines"] == 0
-    rc = cli.main(["calibrate", str(files / "flat.png"), "--checkpoint", str(files / "tiny.pt"), "--no-progress"])
+    rc = cli.main(["calibrate", str(files / "flat.png"), "--method", "network", "--checkpoint", str(files / "tiny.pt"), "--no-progress"])
     assert rc == 0 and "no_lines" in capsys.readouterr().out
     gt = tmp_path / "gt.csv"  # an HLW list: a level horizon through the centre of each image
     gt.write_text("".join(f"{files / n},-320,0,320,0\n" for n in ("flat.png", "two.png")))
-    rc = cli.main(["evaluate", str(gt), "--format", "hlw", "--checkpoint", str(files / "tiny.pt"), "--json",
+    rc = cli.main(["evaluate", str(gt), "--format", "hlw", "--method", "network", "--checkpoint", str(files / "tiny.pt"), "--json",
                    str(tmp_path / "e.json"), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 0, err

@@ -270,6 +270,10 @@ def with_estimate(frame: Frame, calibrator, notes: list[str]) -> Frame:
     rec.pitch, rec.roll, rec.focal_px, rec.up = cal.pitch, cal.roll, cal.focal_px, cal.up
     rec.K_n = None
     how = cal.method + (f", {cal.checkpoint}" if cal.checkpoint else "")
+    if cal.confidence is not None:
+        how += f", confidence {cal.confidence:.2f}"
+    if (cal.extras or {}).get("auto"):
+        how += f": {cal.extras['auto']['why']}"
     frame.truth = f"estimate by ctrlc calibrate ({how}), NOT ground truth"
     if notes:
         frame.truth += f"; {'; '.join(notes)}"
