@@ -121,6 +121,20 @@ def load_frames(args) -> list:
     return [lambda p=p: inputs.image_frame(p) for p in args.images]
 
 
+def auto_line(image) -> str:
+    """What ``ctrlc calibrate``'s default (auto) answers for this image, and why."""
+    from ctrlc_core.auto import choose
+    from ctrlc_core.calibrate import ClassicalCalibrator
+
+    classical = ClassicalCalibrator().calibrate(image)
+    state = f"{classical.status}, confidence {classical.confidence:.2f}"
+    if choose(classical.status, True) == "network":
+        return (f"ctrlc calibrate (auto, the default) answers this image with the network: the classical estimator "
+                f"finds too few segments ({state})")
+    return (f"ctrlc calibrate (auto, the default) answers this image with the classical estimator ({state}); "
+            "the network shown here answers only where that one finds too few segments")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     return run_stoppable(run, args)  # --serve's wait ends with Ctrl-C by design, inside run
@@ -162,7 +176,8 @@ def run(args) -> int:
         image = frame.image
         if image.shape[1] != ins.grid.image_size[0] or image.shape[0] != ins.grid.image_size[1]:
             image = cv2.resize(image, ins.grid.image_size, interpolation=cv2.INTER_LINEAR)
-        header = f"{first_line}\n\n# {frame.record.name}\n\n{frame.source}, {image.shape[1]}x{image.shape[0]}"
+        header = (f"{first_line}\n\n# {frame.record.name}\n\n{frame.source}, {image.shape[1]}x{image.shape[0]}\n\n"
+                  f"{auto_line(frame.image)}")
         errors = rerun_attention.log_inspection(ins, image, header, truth, tick=(lambda l, f=f: FRAME_STRIDE * f + l) if many else (lambda l: l),
                                                 top_k=top_k, chosen_slots=slots, frame=f if many else None)
         cal = ins.calibration

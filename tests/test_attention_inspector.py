@@ -49,6 +49,12 @@ def test_inspector_with_an_official_checkpoint(tiny_checkpoint, tmp_path, capsys
         assert [n for n in t["names"]] == ["head", "query", "y", "x"]
     text = logged_at(rows, "/text", "TextDocument:text", "layer", 0)[0]
     assert text.startswith(f"checkpoint: `{tiny_checkpoint}`")
+    from ctrlc_core.calibrate import ClassicalCalibrator
+    from ctrlc_core.data.demo_scene import load_demo_scene
+
+    alone = ClassicalCalibrator().calibrate(load_demo_scene().image)  # what auto answers on the demo scene
+    assert (f"ctrlc calibrate (auto, the default) answers this image with the classical estimator "
+            f"({alone.status}, confidence {alone.confidence:.2f})") in text
     # the layer predictions are Calibrator.inspect's
     from ctrlc_core.data import records as inputs
 
