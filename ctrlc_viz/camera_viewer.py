@@ -162,7 +162,8 @@ class CameraViewer(ServedPage):
     """The viewer. ``source`` is a ``view_sources`` source already loaded, or a ``SourceRequest``
     (default: the synthetic scene of seed 0); ``request`` fills the source panel's fields for a
     loaded source. ``calibrator`` is anything with ``calibrate(image) -> Calibration`` (default:
-    ``build_calibrator()``: the shipped demo weights, else the classical estimator); ``notes`` are shown in the GUI. ``server``: one
+    ``build_calibrator()``: auto); ``notes`` are shown in the GUI (a core note's `` `parameter` `` in
+    plain words here; the app passes them spelled as its flags). ``server``: one
     already started with :func:`start_server` (else it starts one on ``host``:``port``)."""
 
     def __init__(self, source=None, calibrator=None, notes=(), host: str = "127.0.0.1", port: int = 8080,
@@ -171,6 +172,7 @@ class CameraViewer(ServedPage):
             from ctrlc_core.calibrate import build_calibrator
 
             calibrator, notes = build_calibrator()
+            notes = [n.replace("`", "") for n in notes]
         self.calibrator = calibrator
         self.notes = list(notes)
         self._stopping = False
