@@ -635,6 +635,47 @@ def run_export_checkpoint(args) -> int:
 
 
 @command
+def add_view(sub) -> None:
+    p = sub.add_parser("view", help="serve a saved Rerun recording (.rrd) to the web viewer on 127.0.0.1",
+                       description="Serve a recording saved by the apps (label stepper, attention inspector, ctrlc "
+                                   "train --rerun) to Rerun's web viewer through the loopback-only proxy of --serve: "
+                                   "analytics off, the page's requests to other hosts refused. Prints the URL; "
+                                   "Ctrl-C (or SIGTERM) stops.")
+    p.add_argument("recording", metavar="FILE.rrd", help="a saved recording")
+    p.add_argument("--port", type=int, default=9090, help="the page's port on 127.0.0.1 (default 9090; 0: any free "
+                                                         "port; taken: another free one unless --strict-port)")
+    p.add_argument("--strict-port", action="store_true", help="fail when --port is taken instead of picking another")
+    p.set_defaults(func=run_view)
+
+
+def run_view(args) -> int:
+    from ctrlc_viz.rerun_sinks import LoopbackViewer, free_port, serve_until_stopped
+
+    path = Path(args.recording)
+    if not path.is_file():
+        error(f"ctrlc view: {path}: no such recording")
+        return EXIT_BAD_INPUT
+    with open(path, "rb") as fh:
+        if fh.read(4) != b"RRF2":
+            error(f"ctrlc view: {path}: not a Rerun recording (.rrd)")
+            return EXIT_BAD_INPUT
+    try:
+        port = free_port(args.port)
+    except OSError as err:
+        if args.strict_port:
+            error(f"ctrlc view: {err}")
+            return EXIT_BAD_INPUT
+        port = free_port(0)
+        error(f"ctrlc view: port {args.port} is in use; serving on {port} instead (--strict-port to fail)")
+    try:
+        serve_until_stopped(LoopbackViewer(path, web_port=port))
+    except OSError as err:
+        error(f"ctrlc view: {err}")
+        return EXIT_BAD_INPUT
+    return EXIT_OK
+
+
+@command
 def add_build_benchmark(sub) -> None:
     p = sub.add_parser("build-benchmark", add_help=False, help="perspective benchmark from a panorama folder",
                        description="Same as python -m apps.build_benchmark; see ctrlc build-benchmark --help.")

@@ -210,17 +210,50 @@ def _finish(sink: Sink, args: argparse.Namespace, out) -> None:
     for note in sink.notes:
         print(f"note: {note}", file=out)
     if sink.kind == "save":
-        print(f"wrote {sink.path}\nopen it with: rerun {sink.path}   (Rerun's native viewer; "
-              "`rerun analytics disable` once keeps its analytics off)", file=out)
+        print(f"wrote {sink.path}\n{open_hint(sink.path)}", file=out)
     elif sink.kind == "serve":
-        with (sink.viewer or LoopbackViewer(sink.path, grpc_port=args.port, web_port=args.web_viewer_port)) as viewer:
-            print(f"wrote {sink.path}\nserving on 127.0.0.1 only: open {viewer.url}\n(Ctrl-C stops)", file=out, flush=True)
-            try:
-                while viewer.alive():
-                    time.sleep(0.5)
-                print("the rerun server stopped", file=out)
-            except KeyboardInterrupt:
-                print("stopped", file=out)
+        print(f"wrote {sink.path}", file=out)
+        serve_until_stopped(sink.viewer or LoopbackViewer(sink.path, grpc_port=args.port, web_port=args.web_viewer_port), out)
+
+
+def _command(name: str) -> str:
+    """How to call the console script ``name`` of this environment as the user can type it:
+    its bare name when that is what PATH finds, else its path (relative to the working folder
+    when inside it)."""
+    import shutil
+
+    exe = Path(sys.executable).parent / name
+    found = shutil.which(name)
+    if found and exe.exists() and Path(found).resolve() == exe.resolve():
+        return name
+    if not exe.exists():
+        return name
+    try:
+        return str(exe.absolute().relative_to(Path.cwd()))
+    except ValueError:
+        return str(exe.absolute())
+
+
+def open_hint(path) -> str:
+    """How to look at a saved recording: ``ctrlc view`` serves it to the web viewer on loopback
+    (no display needed); Rerun's native viewer needs one."""
+    return (f"open it with: {_command('ctrlc')} view {path}   (the web viewer on 127.0.0.1; with a display, "
+            f"{_command('rerun')} {path} opens Rerun's native viewer)")
+
+
+def serve_until_stopped(viewer: "LoopbackViewer", out=None) -> None:
+    """Start ``viewer``, print its URL and what to do with it, and serve until Ctrl-C (or a
+    signal acting as one) or until the server dies. Raises OSError when it cannot start."""
+    out = out or sys.stdout
+    with viewer:
+        print(f"serving on 127.0.0.1 only: open {viewer.url}\n"
+              "in a browser on this machine (or through an SSH tunnel to its port); Ctrl-C stops", file=out, flush=True)
+        try:
+            while viewer.alive():
+                time.sleep(0.5)
+            print("the rerun server stopped", file=out)
+        except KeyboardInterrupt:
+            print("stopped", file=out)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -30,7 +30,11 @@ def test_no_sink_flag_saves_the_default_file_and_says_how_to_open_it(tmp_path, m
     assert label_stepper.main(["--synthetic", "3", "--size", "160x120"]) == 0
     out = capsys.readouterr().out
     assert (tmp_path / "out" / "label_stepper.rrd").stat().st_size > 0
-    assert "open it with: rerun out/label_stepper.rrd" in out
+    import re
+    import shutil
+
+    hint = re.search(r"open it with: (\S+) view out/label_stepper.rrd ", out)  # ctrlc view, as this environment calls it
+    assert hint and (shutil.which(hint.group(1)) or Path(hint.group(1)).is_file())
 
 
 def test_spawn_without_a_display_saves_instead(tmp_path, monkeypatch, capsys):

@@ -113,7 +113,7 @@ def test_checkpoints_load_for_inference_at_the_trained_size(reference):
     out, _, _ = reference
     model, _ = load_model(out / "best.pth")
     assert model.config.input_size == (64, 64) and model.config.max_lines == 32
-    calibrator, _ = C.build_calibrator(str(out / "last.pth"))
+    calibrator, _ = C.build_calibrator(str(out / "last.pth"), "network")
     assert calibrator.options.input_size == (64, 64) and calibrator.options.num_lines == 32
     cal = calibrator.calibrate(render_scene(5, 96, 72).image)
     assert np.isfinite(cal.pitch_deg) and cal.method == "network"
@@ -410,8 +410,10 @@ def test_a_checkpoint_runs_at_the_input_it_was_trained_on(tmp_path):
     r = T.train(tiny(tmp_path / "run", "input_size=64,64", "num_lines=32", "max_steps=1", "val_size=0",
                      "preview_every=0"), echo=None)
     assert r.status == "max_steps"
-    calibrator, _ = build_calibrator(str(tmp_path / "run" / "last.pth"))
+    calibrator, _ = build_calibrator(str(tmp_path / "run" / "last.pth"), "network")
     assert calibrator.options.input_size == (64, 64) and calibrator.options.num_lines == 32
+    auto, _ = build_calibrator(str(tmp_path / "run" / "last.pth"))  # the default: auto's network is the same
+    assert auto.network.options.input_size == (64, 64) and auto.network.options.num_lines == 32
     prepared = calibrator.prepare(load_demo_scene().image)
     assert prepared.pixels.shape == (3, 64, 64) and prepared.lines.shape == (32, 3)
     # the data pipeline of that run used the same settings
