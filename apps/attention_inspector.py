@@ -161,7 +161,7 @@ def run(args) -> int:
     if first_line == UNTRAINED:
         print("note: running the UNTRAINED network (random weights)" + ("" if args.untrained else "; no --checkpoint and no shipped weights"))
     elif args.checkpoint is None:
-        print(f"note: {cli_text(shipped_note(shipped_checkpoint()))}" + ("; --config ignored (the shipped weights have their own)" if args.config else ""))
+        print(f"note: {cli_text(shipped_note(shipped_checkpoint(), alternatives=False))}" + ("; --config ignored (the shipped weights have their own)" if args.config else ""))
     many = len(loaders) > 1
     skipped = 0
     for f, loader in enumerate(tqdm(loaders, desc="images", unit="image", disable=not many)):

@@ -444,7 +444,7 @@ _TRAIN_OWN_FLAGS = ("model_overrides", "data", "val", "out")
 def add_train(sub) -> None:
     import dataclasses
 
-    from ctrlc_core.train.config import RECIPES, TrainConfig
+    from ctrlc_core.train.config import FIELD_HELP, RECIPES, TrainConfig, format_value
 
     p = sub.add_parser("train", help="train a CTRL-C network (one CPU, one GPU, or N GPUs under torchrun)",
                        description="Train CTRL-C: a recipe (--config), data sources mixed with weights, every "
@@ -468,9 +468,11 @@ def add_train(sub) -> None:
 
     train_views.add_view_args(p)
     group = p.add_argument_group("recipe fields (see ctrlc_core/train/config.py TrainConfig; defaults from --config)")
+    defaults = RECIPES["cpu-small"]
     for f in dataclasses.fields(TrainConfig):
         if f.name not in _TRAIN_OWN_FLAGS:
-            group.add_argument(f"--{f.name.replace('_', '-')}", dest=f"field_{f.name}", metavar="V", default=None)
+            group.add_argument(f"--{f.name.replace('_', '-')}", dest=f"field_{f.name}", metavar="V", default=None,
+                               help=f"{FIELD_HELP[f.name]} (cpu-small: {format_value(getattr(defaults, f.name), str(f.type))})")
     p.set_defaults(func=run_train)
 
 

@@ -410,7 +410,8 @@ def test_strict_port_on_a_taken_port_exits_2_with_one_line():
     (["--exit-after", "-3"], "positive number of seconds"),
     (["--seed", "-1"], "must be >= 0"),
     (["--index", "2"], "--index needs --yud"),
-    (["--yud", "/no/gt.csv"], "/no/gt.csv"),
+    (["--yud", "/no/gt.csv"], "/no/gt.csv: not found"),
+    (["--yud", str(REPO / "README.md")], "README.md: not a York Urban gt.csv (give the gt.csv file"),  # the path given
     (["--checkpoint", str(REPO / "README.md"), "--port", "0"], "README.md"),
     (["--image", "a.jpg", "--seed", "3"], "not allowed with"),
 ])

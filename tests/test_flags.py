@@ -68,3 +68,16 @@ def test_the_cli_prints_the_flags(monkeypatch, capsys, tmp_path):
     assert cli.main(["calibrate", str(image), "--method", "network", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "--method network needs --checkpoint PATH" in err and "`" not in err
+
+
+def test_every_ctrlc_train_flag_says_what_it_does():
+    import argparse
+
+    parser = cli.build_parser()
+    train = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices["train"]
+    silent = [a.option_strings for a in train._actions if a.option_strings and not (a.help or "").strip()]
+    assert silent == []
+    from ctrlc_core.train.config import FIELD_HELP, TrainConfig
+    import dataclasses
+
+    assert set(FIELD_HELP) == {f.name for f in dataclasses.fields(TrainConfig)}

@@ -247,7 +247,12 @@ def gt_frame(path: Path, gt_file: Path) -> Frame:
 
 def york_urban_record(gt_csv: str | Path, index: int) -> ImageRecord:
     """Record ``index`` (0-based position in the file) of a York Urban ``gt.csv`` (or database
-    root), its image not yet read; raises DatasetFormatError."""
+    root), its image not yet read; raises DatasetFormatError naming the path given."""
+    path = Path(gt_csv)
+    if not path.exists():
+        raise DatasetFormatError(f"{gt_csv}: not found")
+    if path.is_file() and path.suffix.lower() != ".csv":
+        raise DatasetFormatError(f"{gt_csv}: not a York Urban gt.csv (give the gt.csv file or the database's root folder)")
     try:
         records = load_york_urban(gt_csv)
     except OSError as err:

@@ -34,9 +34,11 @@ def shipped_checkpoint() -> Path | None:
     return p if p.is_file() else None
 
 
-def shipped_note(path: str | PathLike) -> str:
+def shipped_note(path: str | PathLike, alternatives: bool = True) -> str:
     """The one-line remark printed when the shipped weights are used because none were given;
-    how the backbone started comes from the model card beside the file (``card.py``) when there is one."""
+    how the backbone started comes from the model card beside the file (``card.py``) when there is one.
+    ``alternatives``: end with the other routes (other weights, the classical estimator); an app
+    without a classical route asks for False."""
     import json
 
     init = ""
@@ -45,9 +47,10 @@ def shipped_note(path: str | PathLike) -> str:
         backbone = [n for n in notes if n.startswith("backbone")]
         if backbone:
             init = " from random init" if "random init" in backbone[0] else " from ImageNet backbone weights"
+    others = ": `checkpoint` for official weights, `method=classical` for the line-based estimator" if alternatives else \
+        ": `checkpoint` for other weights"
     return (f"no `checkpoint`: using the shipped demo weights {Path(path).name} (a small cpu-small network trained on a "
-            f"2-core CPU{init}, on synthetic scenes and a few dozen panoramas; far from paper accuracy: "
-            "`checkpoint` for official weights, `method=classical` for the line-based estimator)")
+            f"2-core CPU{init}, on synthetic scenes and a few dozen panoramas; far from paper accuracy{others})")
 
 
 __all__ = ["SHIPPED_CHECKPOINT_NAME", "SHIPPED_ENV", "WEIGHTS_DIR", "shipped_checkpoint", "shipped_note"]

@@ -131,6 +131,56 @@ class TrainConfig:
         return json_ready(dataclasses.asdict(self))
 
 
+# One line per field: what ``ctrlc train --help`` shows (sizes W x H in pixels; steps are optimizer steps).
+FIELD_HELP = {
+    "model": "network preset: paper, cpu-small or official-tiny",
+    "model_overrides": "network field changes (model.FIELD=VALUE)",
+    "backbone_weights": "a local torchvision ResNet state dict; none: torchvision's cache if the file is there, else random init",
+    "data": "training sources with weights: synthetic[:W], panos:DIR[:W], list:PATH[:W]",
+    "val": "extra validation lists (list:PATH)",
+    "val_size": "validation samples per source (0: no validation)",
+    "epoch_size": "images per epoch over all ranks (0: the size of the finite sources)",
+    "input_size": "network input WxH; the checkpoint runs at it",
+    "num_lines": "line slots per image; the checkpoint runs with them",
+    "synthetic_size": "size WxH of the rendered synthetic scenes",
+    "crop_sizes": "panorama crop sizes WxH,WxH (one drawn per crop)",
+    "protocol": "camera ranges of the panorama crops: gsv or sun360",
+    "val_fraction": "share of the panoramas held out for validation",
+    "split": "how panoramas are held out: hash (by seed and file name) or shuffle (runs before the hash split)",
+    "batch_size": "images per optimizer step over all ranks",
+    "epochs": "epochs to train",
+    "lr": "AdamW learning rate of the transformer and heads",
+    "lr_backbone": "AdamW learning rate of the backbone",
+    "weight_decay": "AdamW weight decay",
+    "lr_drop": "epochs at which the learning rates are multiplied by lr_gamma (comma-separated)",
+    "lr_gamma": "the factor at each lr_drop",
+    "warmup_steps": "linear learning-rate warm-up steps",
+    "clip_max_norm": "gradient clipping norm (0: none)",
+    "loss_zvp": "weight of the zenith VP loss l_z",
+    "loss_fovy": "weight of the FoV loss l_f",
+    "loss_hl": "weight of the horizon loss l_h",
+    "loss_vline": "weight of the vertical line-classification loss l_zc",
+    "loss_hline": "weight of the horizontal line-classification loss l_hc",
+    "loss_consistency": "weight of the zenith / horizon consistency term (not in the paper; 0: off)",
+    "aux_loss": "the losses on every decoder layer (true / false)",
+    "precision": "fp32 or bf16 (autocast; fp32 where the device has no bf16 kernels, and the log says so)",
+    "device": "auto, cpu or cuda",
+    "threads": "torch threads of the training process (0: torch's default)",
+    "num_workers": "DataLoader worker processes",
+    "seed": "seed of the data, the split and the initialisation",
+    "out": "run folder",
+    "log_every": "steps between log lines",
+    "checkpoint_every": "steps between periodic checkpoints (0: at epoch ends only)",
+    "val_every": "epochs between validation passes",
+    "preview_every": "steps between the views' preview evaluations (0: never)",
+    "preview_samples": "validation samples the views and previews show (at most 8)",
+    "save_previews": "store every evaluation's previews in OUT/previews, for replaying the run in the views (true / false)",
+    "max_steps": "stop (and save) after this many steps (0: no limit)",
+    "max_minutes": "stop (and save) after this many minutes (0: no limit)",
+    "progress": "show the progress bar (true / false)",
+}
+
+
 RECIPES = {
     # The official recipe (jwlee-vcl/CTRL-C ctrl-c.yaml): AdamW 1e-4 / 1e-4, wd 1e-4, batch 48,
     # 30 epochs, lr x0.1 at 20, clip 0.1, all five losses on every decoder layer, paper model.
@@ -309,5 +359,5 @@ def train_command(train_config: dict, recipe: str | None = None) -> str:
     return shlex.join(parts)
 
 
-__all__ = ["DATA_DRIVEN_MODEL_FIELDS", "PRECISIONS", "RECIPES", "TrainConfig", "TrainError", "apply_overrides", "config_from_dict",
+__all__ = ["DATA_DRIVEN_MODEL_FIELDS", "FIELD_HELP", "PRECISIONS", "RECIPES", "TrainConfig", "TrainError", "apply_overrides", "config_from_dict",
            "train_command", "validate"]
