@@ -75,6 +75,21 @@ def label_against_any(lines: np.ndarray, points: np.ndarray, positive: float = P
     return classify_distance(point_line_distance(lines, points).min(axis=1), positive, negative)
 
 
+# The stages of one trace as the debugger shows them, numbered 1..9 everywhere (console, timeline, text):
+# the segments and their lines, then the seven steps of §3.3.
+TRACE_STAGES = (
+    "LSD segments",
+    "line equations across the image",
+    "all pairwise candidates",
+    "candidates near the horizon",
+    "support m_i of each candidate",
+    "first VP and its inliers",
+    "lines removed",
+    "second VP and its inliers",
+    "final labels",
+)
+
+
 @dataclass
 class PseudoVPTrace:
     """Every stage of the label pipeline for one image (N lines, K candidates). Plain data.
@@ -142,16 +157,6 @@ class PseudoVPTrace:
     second_inlier_count: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     segments: np.ndarray | None = None
 
-    STAGES = (
-        ("candidates", "1. candidates", "intersections of random line pairs"),
-        ("near_horizon", "2. near the horizon", "candidates within δ of the GT horizon"),
-        ("support", "3. support", "each candidate's inlier lines and summed length m_i"),
-        ("first_vp", "4. first VP", "the candidate with the largest m_i and its inliers"),
-        ("removed", "5. lines removed", "the first VP's inliers, taken out"),
-        ("second_vp", "6. second VP", "the best candidate over the remaining lines"),
-        ("labels", "7. labels", "c^z against the zenith, c^h against the two VPs, ignore mask"),
-    )
-
     @property
     def horizontal_vps(self) -> np.ndarray:
         """(M, 3) the pseudo horizontal VPs found, M in {0, 1, 2}."""
@@ -190,21 +195,23 @@ class PseudoVPTrace:
         return out
 
     def summary(self) -> list[str]:
-        """One line per stage, for printing."""
+        """One line per stage of :data:`TRACE_STAGES`, numbered as the stepper's timeline and text
+        panel number them, then the status; for printing."""
         k = len(self.candidates)
         counts = self.label_counts()
-        lines = [
-            f"lines: {len(self.lines)} ({int(self.valid.sum())} valid)",
-            f"1. candidates: {k} random pairs -> {int(self.candidate_valid.sum())} intersections ({int((self.candidate_at_infinity & self.candidate_valid).sum())} at infinity)",
-            f"2. near the horizon (d <= sin {np.degrees(np.arcsin(self.params['horizon_threshold'])):.1f}°): {int(self.near_horizon.sum())}",
-            f"3. support: best m_i = {self.support.max() if k else 0.0:.3f} ({int(self.inlier_count.max()) if k else 0} inliers)",
-            "4. first VP: " + (f"candidate {self.first_index}, {int(self.first_inliers.sum())} inliers" if self.first_index >= 0 else "none"),
-            f"5. lines removed: {int(self.removed.sum())}",
-            "6. second VP: " + (f"candidate {self.second_index}, {int(self.second_inliers.sum())} inliers" if self.second_index >= 0 else "none"),
-            f"7. labels: zenith {counts['zenith']}, horizontal {counts['horizontal']}",
-            f"status: {self.status}" + (f" ({'; '.join(self.messages)})" if self.messages else ""),
+        details = [
+            f"{len(self.lines)} segments ({int(self.valid.sum())} valid)",
+            f"{int(self.valid.sum())} lines l = p0 x p1",
+            f"{k} random pairs -> {int(self.candidate_valid.sum())} intersections ({int((self.candidate_at_infinity & self.candidate_valid).sum())} at infinity)",
+            f"{int(self.near_horizon.sum())} within d <= sin {np.degrees(np.arcsin(self.params['horizon_threshold'])):.1f}°",
+            f"best m_i = {self.support.max() if k else 0.0:.3f} ({int(self.inlier_count.max()) if k else 0} inliers)",
+            f"candidate {self.first_index}, {int(self.first_inliers.sum())} inliers" if self.first_index >= 0 else "none",
+            f"{int(self.removed.sum())}",
+            f"candidate {self.second_index}, {int(self.second_inliers.sum())} inliers" if self.second_index >= 0 else "none",
+            f"zenith {counts['zenith']}, horizontal {counts['horizontal']}",
         ]
-        return lines
+        lines = [f"{n}. {title}: {detail}" for n, (title, detail) in enumerate(zip(TRACE_STAGES, details), start=1)]
+        return lines + [f"status: {self.status}" + (f" ({'; '.join(self.messages)})" if self.messages else "")]
 
 
 def valid_lines_mask(lines: np.ndarray) -> np.ndarray:

@@ -72,7 +72,8 @@ def top_line_slots(ins, layer: int, k: int, chosen: Sequence[int] | None = None)
 
 def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) -> str:
     cal = ins.layer_calibrations[layer]
-    lines = [header, "", f"## Decoder layer {layer + 1}/{ins.num_layers}", "",
+    last = ins.num_layers - 1
+    lines = [header, "", f"## Decoder layer {layer} of 0–{last}" + (" (the output)" if layer == last else ""), "",
              f"- prediction: pitch {cal.pitch_deg:+.2f}°, roll {cal.roll_deg:+.2f}°, vfov {cal.vfov_deg:.1f}°"]
     if truth is not None and truth.pitch is not None:
         lines.append(f"- ground truth: pitch {np.degrees(truth.pitch):+.2f}°, roll {np.degrees(truth.roll):+.2f}°"

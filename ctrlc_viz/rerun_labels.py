@@ -29,17 +29,7 @@ from . import colors
 from . import rerun_log as RL
 from . import rerun_paths as P
 
-STAGE_TITLES = (
-    "LSD segments",
-    "line equations across the image",
-    "all pairwise candidates",
-    "candidates near the horizon",
-    "support m_i of each candidate",
-    "first VP and its inliers",
-    "lines removed",
-    "second VP and its inliers",
-    "final labels",
-)
+STAGE_TITLES = LB.TRACE_STAGES  # numbered 1..9 on the stage timeline, in the text panel and on the console
 NUM_STAGES = len(STAGE_TITLES)
 NEUTRAL = (225, 225, 225)
 DIM = (110, 110, 110)  # segments behind the candidates, and lines not (yet) assigned

@@ -105,7 +105,9 @@ def test_trace_recovers_the_true_vps_and_labels_lines():
     assert np.all(tr.horizontal_labels[truth == 0] == 0)
     counts = tr.label_counts()
     assert counts["zenith"]["positive"] >= 60 and sum(counts["horizontal"].values()) == len(lines)
-    assert len(tr.summary()) == 9 and len(tr.STAGES) == 7
+    summary = tr.summary()  # one line per stage, numbered as the stepper's timeline, then the status
+    assert len(summary) == len(LB.TRACE_STAGES) + 1 == 10
+    assert [line.split('.')[0] for line in summary[:-1]] == [str(n) for n in range(1, 10)]
 
 
 def test_trace_is_deterministic_per_seed():
