@@ -15,6 +15,8 @@ import rerun.blueprint as rrb
 from . import rerun_paths as P
 from .rerun_log import view_bounds
 
+HORIZON_ERROR = "horizon_error"  # the one unitless error (fraction of the image height)
+
 
 def image_bounds(width: int, height: int) -> rrb.VisualBounds2D:
     x0, y0, x1, y1 = view_bounds(width, height)
@@ -81,7 +83,13 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
         rrb.Horizontal(
             rrb.Tabs(*tabs, active_tab=0),
             rrb.Vertical(rrb.TextDocumentView(name="layer", origin=P.TEXT),
-                         rrb.TimeSeriesView(name="errors per decoder layer", origin=P.METRICS), row_shares=[3, 2]),
+                         # one unit per plot: angles in degrees, the horizon error as a fraction of the height
+                         rrb.TimeSeriesView(name="angle errors per decoder layer (°)", origin=P.METRICS,
+                                            contents=["+ $origin/**", f"- $origin/{HORIZON_ERROR}"],
+                                            plot_legend=rrb.PlotLegend(corner="RightTop")),
+                         rrb.TimeSeriesView(name="horizon error per decoder layer (/ image height)", origin=P.METRICS,
+                                            contents=[f"+ $origin/{HORIZON_ERROR}"], plot_legend=rrb.PlotLegend(visible=False)),
+                         row_shares=[3.2, 1.6, 1.0]),
             column_shares=[3, 1.3],
         ),
         rrb.TimePanel(timeline=P.LAYER, expanded=True),

@@ -157,9 +157,9 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
         colors=[colors.LAYER_PREDICTION] * slots.size, radii=np.full(slots.size, 3.0, np.float32)).partition([k] * n_layers))
     cals = ins.layer_calibrations
     RL.send_horizons(P.horizon_path("pred"), np.array([c.horizon for c in cals]), w, h, ticks, color=colors.LAYER_PREDICTION,
-                     labels=[f"layer {layer + 1} horizon" for layer in range(n_layers)])
+                     labels=[f"layer {layer} horizon" for layer in range(n_layers)])
     RL.send_far_points(P.zenith_path("pred"), np.array([c.zenith_vp for c in cals]), w, h, RL.view_bounds(w, h), ticks,
-                       color=colors.LAYER_PREDICTION, names=[f"layer {layer + 1} zenith" for layer in range(n_layers)])
+                       color=colors.LAYER_PREDICTION, names=[f"layer {layer} zenith" for layer in range(n_layers)])
     for layer in range(n_layers):  # tensors do not batch over time
         rr.set_time(P.LAYER, sequence=ticks.values[layer])
         RL.log_tensor(P.CROSS_TENSOR, ins.attention["dec_cross"][layer, :, :nq], ("head", "query", "y", "x"))

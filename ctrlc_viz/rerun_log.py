@@ -23,8 +23,9 @@ from . import colors
 from . import rerun_paths as P
 
 JPEG_QUALITY = 85
-VIEW_MARGIN = 0.5  # the image view shows the image plus this fraction of its size on every side
+VIEW_MARGIN = 0.15  # the image view shows the image plus this fraction of its size on every side
 SEGMENT_RADIUS = 1.5  # px
+OUTLINE, OUTLINE_WIDTH = (20, 20, 20), 1.0  # the dark rim under segments (px beyond their radius)
 HEAT_ALPHA = 190  # alpha of the hottest cell of a heat map (cold cells are transparent)
 HEAT_COLORMAP = cv2.COLORMAP_INFERNO
 DRAW_ORDER_HEAT = 5.0  # above the image (images default to -10 in 2D views), below lines
@@ -156,10 +157,15 @@ def log_image(image_rgb: np.ndarray, path: str = P.IMAGE, quality: int = JPEG_QU
 
 
 def log_segments(segments_px: np.ndarray, path: str = P.SEGMENTS, class_ids=None, colors_rgb=None,
-                 radius: float = SEGMENT_RADIUS, labels=None) -> None:
+                 radius: float = SEGMENT_RADIUS, labels=None, outline: bool = True) -> None:
     """(N, 4) pixel segments as ONE batched LineStrips2D, coloured by class id (the annotation
-    context) or by explicit (N, 3) colours (or later: :func:`send_segments_style`)."""
+    context) or by explicit (N, 3) colours (or later: :func:`send_segments_style`). ``outline``:
+    a dark, wider copy underneath (``<path>_outline``, sent once), so that any colour reads on
+    light façades and on dark roads alike."""
     strips = np.asarray(segments_px, np.float32).reshape(-1, 2, 2)
+    if outline:
+        rr.log(f"{path}_outline", rr.LineStrips2D(strips, colors=[OUTLINE], radii=radius + OUTLINE_WIDTH,
+                                                  draw_order=DRAW_ORDER_LINES - 0.5))
     rr.log(path, rr.LineStrips2D(strips, class_ids=class_ids, colors=colors_rgb, radii=radius, labels=labels,
                                  draw_order=DRAW_ORDER_LINES))
 

@@ -91,11 +91,23 @@ def test_stages_show_the_cores_trace(demo_run):
     assert (c8 == colors.HORIZONTAL_2).all(axis=1).sum() == tr.second_inliers.sum()
     c7 = rgba(logged_at(rows, SEG, "LineStrips2D:colors", "stage", 7))[:, :3]
     assert (c7 == colors.REJECTED).all(axis=1).sum() == tr.removed.sum()
-    # the VPs where the trace put them (inside the view here), with their coordinates in the label
+    # the VPs where the trace put them, with their coordinates in the label: inside the view exactly,
+    # beyond it on the ray from the image centre towards them, at the view's border, marked off view
+    from ctrlc_viz.rerun_log import VIEW_MARGIN
+
+    x0, y0, x1, y1 = -VIEW_MARGIN * w, -VIEW_MARGIN * h, (1 + VIEW_MARGIN) * w, (1 + VIEW_MARGIN) * h
     for path, vp, stage in (("/image/vps/vp1", tr.first_vp, 6), ("/image/vps/vp2", tr.second_vp, 8)):
         pos = np.array(logged_at(rows, path, "Points2D:positions", "stage", stage))[0]
-        np.testing.assert_allclose(pos, _pixels(vp[:2] / vp[2], w, h), atol=1e-2)
-        assert f"({pos[0]:.0f}, {pos[1]:.0f}) px" in logged_at(rows, path, "Points2D:labels", "stage", stage)[0]
+        true = _pixels(vp[:2] / vp[2], w, h)
+        label = logged_at(rows, path, "Points2D:labels", "stage", stage)[0]
+        assert f"({true[0]:.0f}, {true[1]:.0f}) px" in label
+        if x0 <= true[0] <= x1 and y0 <= true[1] <= y1:
+            np.testing.assert_allclose(pos, true, atol=1e-2)
+        else:
+            centre = np.array([w / 2, h / 2])
+            along = (pos - centre) @ (true - centre) / np.linalg.norm(true - centre) ** 2
+            assert 0 < along < 1 and np.linalg.norm(centre + along * (true - centre) - pos) < 1e-2  # on the ray
+            assert x0 - 1 <= pos[0] <= x1 + 1 and y0 - 1 <= pos[1] <= y1 + 1 and "off view" in label
     # stage 9: the labels as class ids
     ids = np.array(logged_at(rows, SEG, "LineStrips2D:class_ids", "stage", 9))
     assert (ids == colors.VERTICAL_ID).sum() == (tr.zenith_labels == 1).sum()
