@@ -200,12 +200,12 @@ class CameraViewer(ServedPage):
         with gui.add_folder("Camera"):
             self.sliders = CameraSliders(gui, self.request_redraw, self.snap_to_prediction, self.snap_to_gt)
             self.sliders.auto_calibrate.on_update(lambda _: self.request_redraw())
+        with gui.add_folder("Readout"):  # the answer first: above the fold of a 1000 px window
+            self.readout = Readout(gui)
         with gui.add_folder("Image"):
             self.image_panel = ImagePanel(gui)
-        with gui.add_folder("Legend"):
+        with gui.add_folder("Legend", expand_by_default=False):
             self.legend = Legend(gui)
-        with gui.add_folder("Readout"):
-            self.readout = Readout(gui)
         if source is None or isinstance(source, SourceRequest):
             self.load(request)
         else:

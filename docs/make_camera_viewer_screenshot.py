@@ -28,7 +28,7 @@ def main() -> int:
     try:
         viewer.wait_idle()
         visit = open_page(viewer.url, screenshot=args.out, until=viser_ready(viewer.num_clients, SETTLE_S), timeout_s=180,
-                          viewport=(1400, 1050))
+                          viewport=(1400, 1000))  # a 1000 px window: the panel must fit
     finally:
         viewer.stop()
     print(f"wrote {args.out}: {non_blank_fraction(visit.screenshot):.2f} non-blank, page errors {visit.page_errors}")
