@@ -105,13 +105,14 @@ def training_blueprint(num_samples: int, sample_names: Sequence[str] = ()) -> rr
     the line classes (right); the ``step`` timeline selected. Fitted image bounds: the far
     zenith markers are clamped into the image plus a margin, which bounds the fit."""
     names = list(sample_names) + [f"sample {k}" for k in range(len(sample_names), num_samples)]
+    corner = rrb.PlotLegend(corner="RightTop")  # curves fall: the top right stays clear
     scalars = rrb.Vertical(
-        rrb.TimeSeriesView(name="loss: total and terms (final layer)", origin=P.TRAIN_LOSS),
-        rrb.TimeSeriesView(name="loss terms per decoder layer", origin=P.TRAIN_LAYERS),
-        rrb.Horizontal(rrb.TimeSeriesView(name="learning rate", origin=P.TRAIN_LR),
-                       rrb.TimeSeriesView(name="images/s", origin=P.TRAIN_SPEED)),
+        rrb.TimeSeriesView(name="loss: total and terms (final layer)", origin=P.TRAIN_LOSS, plot_legend=corner),
+        rrb.TimeSeriesView(name="loss terms per decoder layer", origin=P.TRAIN_LAYERS, plot_legend=corner),
+        rrb.Horizontal(rrb.TimeSeriesView(name="learning rate", origin=P.TRAIN_LR, plot_legend=rrb.PlotLegend(corner="LeftTop")),
+                       rrb.TimeSeriesView(name="images/s", origin=P.TRAIN_SPEED, plot_legend=rrb.PlotLegend(visible=False))),
         rrb.TimeSeriesView(name="validation (full passes)", origin=P.VAL_METRICS,
-                           contents=["+ $origin/**", "- $origin/layer*/**", "- $origin/n"]),
+                           contents=["+ $origin/**", "- $origin/layer*/**", "- $origin/n"], plot_legend=corner),
         row_shares=[3, 3, 2, 3],
     )
     grid = rrb.Grid(*[image_view(name, None, None, everything=True, origin=P.val_sample_path(k))
