@@ -19,7 +19,7 @@ PREDICTION = (250, 125, 30)  # the predicted (or slider) camera
 HORIZON_PLANE = (110, 160, 235)  # the translucent horizon disc at camera height
 GROUND_GRID = (170, 170, 170)
 GT_MARKER = (255, 255, 255)  # ground-truth markers beside estimates (true VPs; GT horizon and zenith in the inspector)
-LAYER_PREDICTION = (255, 230, 0)  # a decoder layer's prediction (inspector), drawn against GT_MARKER
+LAYER_PREDICTION = (0, 220, 255)  # a decoder layer's prediction (inspector), drawn against GT_MARKER; no heat-map colour (inferno) is cyan
 REJECTED = (90, 90, 90)  # greyed-out items: rejected candidates, removed lines
 
 # Line classes (class ids of the Rerun AnnotationContext; 0 is left unused):

@@ -91,6 +91,8 @@ def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) 
                                                              "from the image alone (status no_lines)"))
     lines.append(f"- heat maps: each scaled to its own range (min to max); grid {ins.grid.shape[0]}x{ins.grid.shape[1]}, "
                  f"cell {ins.grid.cell_size_px[0]:.1f}x{ins.grid.cell_size_px[1]:.1f} px")
+    lines.append("- colours: attention and line scores on the inferno scale (black: low, purple, orange, yellow: high); "
+                 "cyan: this layer's prediction; white: the ground truth")
     return "\n".join(lines) + "\n"
 
 
