@@ -247,7 +247,7 @@ def serve_until_stopped(viewer: "LoopbackViewer", out=None) -> None:
     out = out or sys.stdout
     with viewer:
         print(f"serving on 127.0.0.1 only: open {viewer.url}\n"
-              "in a browser on this machine (or through an SSH tunnel to its port); Ctrl-C stops", file=out, flush=True)
+              "in a browser on this machine, or through an SSH tunnel to its port (Ctrl-C stops)", file=out, flush=True)
         try:
             while viewer.alive():
                 time.sleep(0.5)
