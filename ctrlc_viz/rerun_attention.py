@@ -74,7 +74,9 @@ def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) 
     cal = ins.layer_calibrations[layer]
     last = ins.num_layers - 1
     lines = [header, "", f"## Decoder layer {layer} of 0–{last}" + (" (the output)" if layer == last else ""), "",
-             f"- prediction: pitch {cal.pitch_deg:+.2f}°, roll {cal.roll_deg:+.2f}°, vfov {cal.vfov_deg:.1f}°"]
+             f"- prediction: pitch {cal.pitch_deg:+.2f}°, roll {cal.roll_deg:+.2f}°, vfov {cal.vfov_deg:.1f}°; "
+             + RL.far_point_positions(cal.zenith_vp, cal.width, cal.height, RL.view_bounds(cal.width, cal.height),
+                                      [f"layer {layer} zenith"])[0]]
     if truth is not None and truth.pitch is not None:
         lines.append(f"- ground truth: pitch {np.degrees(truth.pitch):+.2f}°, roll {np.degrees(truth.roll):+.2f}°"
                      + (f", vfov {np.degrees(truth.vfov):.1f}°" if truth.vfov is not None else ""))

@@ -171,7 +171,9 @@ class _Stepper:
         RL.log_segments(self.segments_px)  # the strips once; every stage sends its colours (send_segments_style)
         self.segments(1, _segment_colors(self.n))
         lsd = f"LSD found {s.lsd_count} segments; " if s.lsd_count is not None else ""
-        self.text(1, [f"{lsd}**{self.n}** segments go into the trace ({int(t.valid.sum())} valid lines)",
+        zenith = RL.far_point_positions(s.zenith_vp, s.width, s.height, self.bounds,
+                                        ["zenith VP" if s.is_truth else "zenith VP (estimate)"])
+        self.text(1, [f"{lsd}**{self.n}** segments go into the trace ({int(t.valid.sum())} valid lines)", *zenith,
                       f"horizon and zenith VP: {'ground truth' if s.is_truth else '**an estimate, NOT ground truth**'}"])
 
     def stage_2(self):
@@ -219,15 +221,18 @@ class _Stepper:
         self.candidates(6, colors.REJECTED, 1.2, 0.006)
         if s.true_vps is not None:
             RL.log_far_points(P.TRUE_VPS, s.true_vps, s.width, s.height, self.bounds, colors_rgb=[colors.GT_MARKER], radii=6.0,
-                              names=[f"true VP {i + 1}" for i in range(len(s.true_vps))], show_labels=True)
+                              names=[f"true VP{i + 1}" for i in range(len(s.true_vps))], show_labels=True)
             RL.log_sphere_points(P.SPHERE_TRUE_VPS, s.true_vps, s.K_n, colors_rgb=[colors.GT_MARKER], radii=0.035,
                                  labels=[f"true {i + 1}" for i in range(len(s.true_vps))])
         if t.first_index >= 0:
             self.vp(t.first_index, P.VP1, f"{P.SPHERE_VPS}/vp1", colors.HORIZONTAL_1, "VP1")
             line = f"candidate #{t.first_index}: m = {t.support[t.first_index]:.3f}, **{int(t.first_inliers.sum())}** inlier lines (orange)"
+            where = RL.far_point_positions(t.candidates[t.first_index], s.width, s.height, self.bounds, ["VP1"])
         else:
-            line = "no candidate near the horizon has support: no VP"
-        self.text(6, [line] + ([f"angle to the nearest true VP: {vp_errors_deg(t, s)[0]:.2f}°"] if s.true_vps is not None and t.first_index >= 0 else []))
+            line, where = "no candidate near the horizon has support: no VP", []
+        truths = ([] if s.true_vps is None else
+                  RL.far_point_positions(s.true_vps, s.width, s.height, self.bounds, [f"true VP{i + 1}" for i in range(len(s.true_vps))]))
+        self.text(6, [line, *where, *truths] + ([f"angle to the nearest true VP: {vp_errors_deg(t, s)[0]:.2f}°"] if s.true_vps is not None and t.first_index >= 0 else []))
 
     def stage_7(self):
         t, s = self.t, self.s
@@ -253,11 +258,12 @@ class _Stepper:
             self.vp(t.second_index, P.VP2, f"{P.SPHERE_VPS}/vp2", colors.HORIZONTAL_2, "VP2")
             line = (f"candidate #{t.second_index}: m = {t.second_support[t.second_index]:.3f}, "
                     f"**{int(t.second_inliers.sum())}** inlier lines (green)")
+            where = RL.far_point_positions(t.candidates[t.second_index], s.width, s.height, self.bounds, ["VP2"])
         else:
-            line = "no second VP: " + ("; ".join(t.messages) or "no candidate keeps support")
+            line, where = "no second VP: " + ("; ".join(t.messages) or "no candidate keeps support"), []
         err = vp_errors_deg(t, s)
         extra = [f"angle to the nearest true VP: {err[1]:.2f}°"] if t.second_index >= 0 and len(err) > 1 and np.isfinite(err[1]) else []
-        self.text(8, [line] + extra)
+        self.text(8, [line, *where] + extra)
 
     def stage_9(self):
         t, s = self.t, self.s

@@ -24,6 +24,7 @@ from . import rerun_paths as P
 
 JPEG_QUALITY = 85
 VIEW_MARGIN = 0.15  # the image view shows the image plus this fraction of its size on every side
+LABEL_MARGIN_KEPT = 0.4  # labelled far points sit this far into the margin, their labels inside the view
 SEGMENT_RADIUS = 1.5  # px
 OUTLINE, OUTLINE_WIDTH = (20, 20, 20), 1.0  # the dark rim under segments (px beyond their radius)
 HEAT_ALPHA = 190  # alpha of the hottest cell of a heat map (cold cells are transparent)
@@ -107,11 +108,34 @@ def clamp_to_view(points_px: np.ndarray, directions_px: np.ndarray, width: float
     return np.where(inside[:, None], p, centre + t * towards), ~inside
 
 
+def labelled_bounds(bounds: Sequence[float], width: float, height: float, keep: float = LABEL_MARGIN_KEPT) -> tuple:
+    """Where a labelled far point may sit: ``bounds`` drawn in towards the image, keeping ``keep``
+    of the margin outside it, so that the label centred on the point is not cut at the view's edge."""
+    x0, y0, x1, y1 = bounds
+    return (-keep * -x0, -keep * -y0, width + keep * (x1 - width), height + keep * (y1 - height))
+
+
 def vp_label(name: str, point_px: np.ndarray, direction_px: np.ndarray, clamped: bool) -> str:
-    """``VP1 (1234, -5678) px`` (with ``, off view`` when clamped) or ``VP1 at infinity (dx, dy)``."""
+    """The short on-image label: ``VP1``, ``VP1 (off view)`` or ``VP1 (at infinity)``; where it
+    lies in pixels goes to the text panel (:func:`vp_position`), so labels stay short and apart."""
+    if not np.all(np.isfinite(point_px)):
+        return f"{name} (at infinity)"
+    return name + (" (off view)" if clamped else "")
+
+
+def vp_position(name: str, point_px: np.ndarray, direction_px: np.ndarray, clamped: bool) -> str:
+    """``VP1 at (1234, -5678) px`` (with ``, off view: drawn on the border towards it`` when
+    clamped) or ``VP1 at infinity, direction (dx, dy)``: the text panel's line for a far point."""
     if not np.all(np.isfinite(point_px)):
         return f"{name} at infinity, direction ({direction_px[0]:+.2f}, {direction_px[1]:+.2f})"
-    return f"{name} ({point_px[0]:.0f}, {point_px[1]:.0f}) px" + (", off view" if clamped else "")
+    return f"{name} at ({point_px[0]:.0f}, {point_px[1]:.0f}) px" + (", off view: drawn on the border towards it" if clamped else "")
+
+
+def far_point_positions(points: np.ndarray, width: int, height: int, bounds: Sequence[float], names: Sequence[str]) -> list[str]:
+    """:func:`vp_position` of (M, 3) homogeneous normalized points, clamped as :func:`log_far_points` draws them."""
+    point_px, direction = camera.vp_to_pixels(np.asarray(points, np.float64).reshape(-1, 3), width, height)
+    _, clamped = clamp_to_view(point_px, direction, width, height, labelled_bounds(bounds, width, height))
+    return [vp_position(n, p, d, c) for n, p, d, c in zip(names, point_px, direction, clamped)]
 
 
 def circle_3d(normal: np.ndarray, num: int = 181, radius: float = 1.0) -> np.ndarray:
@@ -192,11 +216,11 @@ def log_line_chords(lines: np.ndarray, width: int, height: int, path: str = P.LI
 def log_far_points(path: str, points: np.ndarray, width: int, height: int, bounds: Sequence[float], colors_rgb=None,
                    radii=3.0, names: Sequence[str] | None = None, show_labels: bool | None = None) -> np.ndarray:
     """(M, 3) homogeneous normalized points (VPs, candidates; may be far away or at infinity) as
-    Points2D, clamped into the view; with ``names``, each label gives the true pixel position.
-    Returns the (M,) clamped mask."""
+    Points2D, clamped into the view; with ``names``, each gets a short label (``vp_label``; the
+    positions for the text panel: :func:`far_point_positions`). Returns the (M,) clamped mask."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
     point_px, direction = camera.vp_to_pixels(points, width, height)
-    pos, clamped = clamp_to_view(point_px, direction, width, height, bounds)
+    pos, clamped = clamp_to_view(point_px, direction, width, height, bounds if names is None else labelled_bounds(bounds, width, height))
     labels = None if names is None else [vp_label(n, p, d, c) for n, p, d, c in zip(names, point_px, direction, clamped)]
     rr.log(path, rr.Points2D(pos.astype(np.float32), colors=colors_rgb, radii=radii, labels=labels, show_labels=show_labels,
                              draw_order=DRAW_ORDER_POINTS))
@@ -345,7 +369,7 @@ def send_far_points(path: str, points: np.ndarray, width: int, height: int, boun
                     color, names: Sequence[str], radius: float = 7.0) -> None:
     """(T, 3) homogeneous points, one per tick, clamped into the view like :func:`log_far_points`."""
     point_px, direction = camera.vp_to_pixels(np.asarray(points, np.float64), width, height)
-    pos, clamped = clamp_to_view(point_px, direction, width, height, bounds)
+    pos, clamped = clamp_to_view(point_px, direction, width, height, labelled_bounds(bounds, width, height))
     t = len(pos)
     rr.send_columns(path, indexes=ticks.columns(), columns=rr.Points2D.columns(
         positions=pos.astype(np.float32), colors=[color] * t, radii=np.full(t, radius, np.float32),

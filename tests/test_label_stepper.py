@@ -93,14 +93,16 @@ def test_stages_show_the_cores_trace(demo_run):
     assert (c7 == colors.REJECTED).all(axis=1).sum() == tr.removed.sum()
     # the VPs where the trace put them, with their coordinates in the label: inside the view exactly,
     # beyond it on the ray from the image centre towards them, at the view's border, marked off view
-    from ctrlc_viz.rerun_log import VIEW_MARGIN
+    from ctrlc_viz.rerun_log import LABEL_MARGIN_KEPT, VIEW_MARGIN
 
-    x0, y0, x1, y1 = -VIEW_MARGIN * w, -VIEW_MARGIN * h, (1 + VIEW_MARGIN) * w, (1 + VIEW_MARGIN) * h
+    m = VIEW_MARGIN * LABEL_MARGIN_KEPT  # labelled points stay this far into the margin, their labels inside the view
+    x0, y0, x1, y1 = -m * w, -m * h, (1 + m) * w, (1 + m) * h
     for path, vp, stage in (("/image/vps/vp1", tr.first_vp, 6), ("/image/vps/vp2", tr.second_vp, 8)):
         pos = np.array(logged_at(rows, path, "Points2D:positions", "stage", stage))[0]
         true = _pixels(vp[:2] / vp[2], w, h)
-        label = logged_at(rows, path, "Points2D:labels", "stage", stage)[0]
-        assert f"({true[0]:.0f}, {true[1]:.0f}) px" in label
+        label = logged_at(rows, path, "Points2D:labels", "stage", stage)[0]  # short; the position is in the text
+        assert label.startswith(path.rsplit("/", 1)[-1].upper())
+        assert f"at ({true[0]:.0f}, {true[1]:.0f}) px" in logged_at(rows, "/text", "TextDocument:text", "stage", stage)[0]
         if x0 <= true[0] <= x1 and y0 <= true[1] <= y1:
             np.testing.assert_allclose(pos, true, atol=1e-2)
         else:
@@ -127,8 +129,9 @@ def test_far_vps_are_clamped_into_the_view_and_keep_their_coordinates(demo_run):
     true_px = _pixels(z[:2] / z[2], w, h)  # about 2800 px above the image: outside the fixed bounds
     pos = np.array(logged_at(rows, "/image/zenith/gt", "Points2D:positions", "stage", 1))[0]
     assert -0.5 * h <= pos[1] <= 1.5 * h and -0.5 * w <= pos[0] <= 1.5 * w
-    assert logged_at(rows, "/image/zenith/gt", "Points2D:labels", "stage", 1)[0] == \
-        f"zenith VP ({true_px[0]:.0f}, {true_px[1]:.0f}) px, off view"
+    assert logged_at(rows, "/image/zenith/gt", "Points2D:labels", "stage", 1)[0] == "zenith VP (off view)"
+    assert (f"zenith VP at ({true_px[0]:.0f}, {true_px[1]:.0f}) px, off view"
+            in logged_at(rows, "/text", "TextDocument:text", "stage", 1)[0])  # where it lies, in the text panel
     # on the ray from the image centre towards the VP
     d_true, d_pos = true_px - [w / 2, h / 2], pos - [w / 2, h / 2]
     assert abs(d_true[0] * d_pos[1] - d_true[1] * d_pos[0]) < 1e-3 * np.linalg.norm(d_true) * np.linalg.norm(d_pos)
