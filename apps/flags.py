@@ -8,13 +8,11 @@ from __future__ import annotations
 import re
 
 _PARAMETER = re.compile(r"`([A-Za-z_][A-Za-z0-9_.]*)(?:=([^`]*))?`")
-# parameters whose flag is not --<name with dashes>
-_FLAGS = {"val_lists": "--val", "model_overrides": "--set model.FIELD=VALUE"}
 
 
 def flag(name: str) -> str:
     """A parameter's flag: ``backbone_weights`` -> ``--backbone-weights``."""
-    return _FLAGS.get(name) or "--" + name.replace("_", "-")
+    return "--" + name.replace("_", "-")
 
 
 def cli_text(message: object) -> str:

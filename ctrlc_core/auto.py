@@ -41,21 +41,20 @@ def _candidate(cal: Calibration) -> dict:
 class AutoCalibrator:
     """The auto route behind the interface of ``Calibrator`` (``options``, ``prepare``,
     ``calibrate_prepared``, ``calibrate``). ``network``: a ``network_calibrator.Calibrator``
-    (build it with ``refine=True``), a function that builds one when first needed (so that the
-    images the classical estimator answers never load torch or the weights), or None: then auto
-    is the classical estimator alone."""
+    (build it with ``refine=True``); or ``make_network``: a function that builds one when an image
+    first needs it (so that the images the classical estimator answers never load torch or the
+    weights); neither: auto is the classical estimator alone."""
 
     method = "auto"
 
     def __init__(self, network=None, options: PreprocessOptions | None = None, focal: KnownFocal | None = None,
-                 network_statuses: Sequence[str] = NETWORK_STATUSES, checkpoint: str | None = None):
-        self._network, self._make_network = (None, network) if callable(network) and not hasattr(network, "calibrate") else (network, None)
+                 network_statuses: Sequence[str] = NETWORK_STATUSES, make_network=None, checkpoint: str | None = None):
+        self._network, self._make_network = network, make_network
         self.options = options or PreprocessOptions()
         self.classical = ClassicalCalibrator(self.options, focal=focal)
         self.focal = focal
         self.network_statuses = tuple(network_statuses)
         self.checkpoint = checkpoint or getattr(network, "checkpoint", None)
-        self.notes: list[str] = []
 
     @property
     def has_network(self) -> bool:

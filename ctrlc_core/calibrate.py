@@ -50,8 +50,7 @@ __getattr__, __dir__ = lazy_exports(__name__, __package__, {
 
 
 def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None = None,
-                        focal: KnownFocal | None = None, params: "classical.ClassicalParams | None" = None,
-                        segments_px: np.ndarray | None = None) -> Calibration:
+                        focal: KnownFocal | None = None, params: "classical.ClassicalParams | None" = None) -> Calibration:
     """The weight-free estimator of ``ctrlc_core.classical`` on the same segments as the network
     route (LSD on the working copy, original pixel coordinates) -> :class:`Calibration` with
     ``method="classical"``. Every detected segment is reported; its labels are the estimator's
@@ -60,11 +59,10 @@ def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None 
     hold its status, messages and evidence (``classical_*``). ``focal`` (:class:`KnownFocal`):
     the estimator is given the focal and solves only for the rotation (``focal_source`` "given" /
     "exif"; an EXIF without a usable focal falls back to estimation, ``extras["focal_note"]``).
-    ``params``: the estimator's ``ClassicalParams`` (default: the documented ones);
-    ``segments_px`` (M, 4): the image's LSD segments when already detected with ``options``."""
+    ``params``: the estimator's ``ClassicalParams`` (default: the documented ones)."""
     options = options or PreprocessOptions()
     loaded = as_loaded_image(image, options.max_side)
-    segs_px = detect_segments(loaded, options) if segments_px is None else np.asarray(segments_px, np.float64).reshape(-1, 4)
+    segs_px = detect_segments(loaded, options)
     focal_px, source, note = focal.resolve(loaded.width, loaded.height, loaded.path) if focal is not None else (None, "estimated", "")
     est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed,
                                         focal_px=focal_px, params=params or classical.DEFAULT_PARAMS)
@@ -156,7 +154,8 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     ``PreprocessOptions()``; a network takes the input size and line slots of its model
     (:func:`model_options`). ``refine``: the network route's line-score refinement (auto's network
     always refines; the classical estimator has its own). ``focal``: a :class:`KnownFocal` for
-    every route.
+    every route. Auto with the shipped weights on the CPU in fp32 loads them when an image first
+    needs the network; weights, a device or a precision the caller names are checked at once.
 
     Raises ValueError (one line) for an impossible request (``method="network"`` without any
     weights, CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.
@@ -211,9 +210,11 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     if method == "network":
         calibrator = network(refine)
         return calibrator, notes + calibrator.notes
-    if shipped_default:  # loaded when an image first needs it: the classical answers need no torch
-        return AutoCalibrator(lambda: network(refine or True), options, focal=focal, checkpoint=str(checkpoint)), notes
-    calibrator = network(refine or True)  # weights the user named: checked now
+    if shipped_default and device == "cpu" and precision == "fp32":  # loaded when an image first needs it:
+        # the classical answers need no torch (weights, a device or a precision the user named are checked now)
+        return AutoCalibrator(options=options, focal=focal, make_network=lambda: network(refine or True),
+                              checkpoint=str(checkpoint)), notes
+    calibrator = network(refine or True)
     return AutoCalibrator(calibrator, options, focal=focal), notes + calibrator.notes
 
 

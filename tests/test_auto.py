@@ -83,3 +83,16 @@ def test_auto_is_the_default_of_ctrlc_calibrate(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(SHIPPED_ENV, "none")  # no weights at all: auto is the classical estimator, and says so
     assert cli.main(["calibrate", str(image), "--json", str(out), "--no-progress"]) == 0
     assert "the classical estimator answers alone" in capsys.readouterr().err
+
+
+def test_what_the_user_names_for_the_network_is_checked_at_once(monkeypatch):
+    """Auto loads the shipped network lazily only with the default device and precision: a device
+    the user names fails now, not at the first image that needs the network."""
+    from ctrlc_core.model.checkpoint import shipped_checkpoint
+
+    if shipped_checkpoint() is None or torch.cuda.is_available():
+        pytest.skip("needs the shipped weights and a machine without CUDA")
+    with pytest.raises(ValueError, match="`device=cuda` requested but CUDA is not available"):
+        C.build_calibrator(device="cuda")
+    lazy, _ = C.build_calibrator()
+    assert lazy._network is None and lazy.has_network  # the default: nothing loaded yet

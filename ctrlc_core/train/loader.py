@@ -41,6 +41,7 @@ def epoch_batches(loader: DataLoader):
 
 
 def make_sources(cfg: TrainConfig) -> list:
+    """The sources of ``cfg.data`` (``data.sources.make_source``); raises :class:`TrainError`."""
     try:
         return [make_source(parse_source(s), cfg.source_options()) for s in cfg.data]
     except SourceError as err:
