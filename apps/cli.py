@@ -6,6 +6,8 @@
     ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--refine]
                         [--compare classical|network:CKPT[+refine]]... [--layers] [--json PATH] [--csv PATH]
                         [--curve PNG]
+    ctrlc colmap DATABASE --image-path DIR [--method auto|classical|network] [--checkpoint PATH]
+                 [--camera-mode auto|per-image|per-folder|single] [--overwrite] [--no-exif] [--report PATH]
     ctrlc build-benchmark PANO_DIR OUT_DIR [options of apps.build_benchmark]
     ctrlc export-checkpoint RUN_DIR_or_PTH OUT.pth [--fp16] [--log PATH] [--run-config PATH] [--no-card] [--train-command TEXT]...
     ctrlc train [--config cpu-small|paper] [--data SPEC]... [--out DIR] [--resume DIR] [--FIELD VALUE | --set FIELD=VALUE]...
@@ -675,6 +677,25 @@ def run_view(args) -> int:
         error(f"ctrlc view: {err}")
         return EXIT_BAD_INPUT
     return EXIT_OK
+
+
+@command
+def add_colmap(sub) -> None:
+    from . import colmap
+
+    p = sub.add_parser("colmap", help="per-image gravity and focal priors into a COLMAP database",
+                       description="Estimate every image of a COLMAP database (or of --image-path, into a new one) and "
+                                   "write its focal as the camera's prior focal length and its gravity as a pose "
+                                   "prior, in COLMAP's camera frame. Existing priors stay unless --overwrite; EXIF "
+                                   "focal wins over estimates. Needs pycolmap: pip install -e '.[colmap]'.")
+    colmap.add_arguments(p)
+    p.set_defaults(func=run_colmap)
+
+
+def run_colmap(args) -> int:
+    from . import colmap
+
+    return colmap.run(args)
 
 
 @command

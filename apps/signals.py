@@ -92,3 +92,31 @@ def run_stoppable(run, *args) -> int:
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
             return interrupt_exit_code()
+
+
+class interrupts_deferred:  # noqa: N801 (used as a context manager)
+    """Ctrl-C, SIGTERM and SIGHUP wait until the block ends (e.g. a database transaction that
+    must not stop half-way), then act: KeyboardInterrupt is raised after the block. Main thread
+    only; elsewhere the block runs as it is."""
+
+    def __init__(self):
+        self.saved: dict = {}
+        self.received: list[int] = []
+
+    def _hold(self, signum, frame) -> None:
+        self.received.append(int(signum))
+
+    def __enter__(self) -> "interrupts_deferred":
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, *STOP_SIGNALS):
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self.saved[sig] = signal.signal(sig, self._hold)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        while self.saved:
+            sig, handler = self.saved.popitem()
+            signal.signal(sig, handler)
+        if self.received and exc[0] is None:
+            _received.extend(s for s in self.received if s != int(signal.SIGINT))
+            raise KeyboardInterrupt

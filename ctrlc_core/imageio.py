@@ -146,15 +146,16 @@ def downscale(rgb: np.ndarray, max_side: int | None) -> np.ndarray:
     return np.ascontiguousarray(rgb)
 
 
-def _load_reduced_with_pillow(path: Path, max_side: int) -> np.ndarray | None:
+def _load_reduced_with_pillow(path: Path, max_side: int, orient: bool = True) -> np.ndarray | None:
     """A large non-JPEG image decoded by Pillow (one full-size buffer, where OpenCV's PNG
     decoder holds two) and box-reduced by an integer factor to a long side >= ``max_side``;
-    EXIF orientation applied as ``cv2.imread`` does. RGB uint8, or None if Pillow cannot."""
+    EXIF orientation applied as ``cv2.imread`` does (unless ``orient`` is False). RGB uint8, or
+    None if Pillow cannot."""
     try:
         from PIL import ImageOps
 
         with _pillow_open(path) as im:
-            if im.getexif().get(0x0112, 1) != 1:  # EXIF orientation (a copy only then)
+            if orient and im.getexif().get(0x0112, 1) != 1:  # EXIF orientation (a copy only then)
                 im = ImageOps.exif_transpose(im)
             if im.mode != "RGB":
                 im = im.convert("RGB")
@@ -170,11 +171,13 @@ _REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMR
                   8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
-def load_image(path: str | PathLike, max_side: int | None = MAX_SIDE_PX, min_side: int = MIN_SIDE_PX) -> LoadedImage:
+def load_image(path: str | PathLike, max_side: int | None = MAX_SIDE_PX, min_side: int = MIN_SIDE_PX,
+               orient: bool = True) -> LoadedImage:
     """Read an image file as RGB uint8 (module docstring for the checks).
 
     ``max_side``: the working copy's long side at most (about) this many pixels; None keeps the
-    full size. Raises :class:`ImageError` with a one-line message that starts with the path.
+    full size. ``orient=False`` keeps the pixel grid as stored, ignoring the EXIF orientation (as
+    COLMAP reads images). Raises :class:`ImageError` with a one-line message that starts with the path.
     """
     p = Path(path)
     if not p.exists():
@@ -193,7 +196,7 @@ def load_image(path: str | PathLike, max_side: int | None = MAX_SIDE_PX, min_sid
     is_jpeg = head.startswith(JPEG_MAGIC)
     big = wh is not None and bool(max_side) and max(wh) > 2 * max_side
     if big and not is_jpeg:
-        rgb = _load_reduced_with_pillow(p, max_side)  # OpenCV's PNG decoder needs ~2x the image
+        rgb = _load_reduced_with_pillow(p, max_side, orient)  # OpenCV's PNG decoder needs ~2x the image
         if rgb is not None:
             w, h = wh if (rgb.shape[1] > rgb.shape[0]) == (wh[0] > wh[1]) else (wh[1], wh[0])
             check_size(int(w), int(h), p, min_side)
@@ -201,6 +204,8 @@ def load_image(path: str | PathLike, max_side: int | None = MAX_SIDE_PX, min_sid
     flag = cv2.IMREAD_COLOR
     if big and is_jpeg:
         flag = _REDUCED_FLAGS[max(r for r in (1, 2, 4, 8) if max(wh) / r >= max_side)]
+    if not orient:
+        flag |= cv2.IMREAD_IGNORE_ORIENTATION
     data = np.fromfile(p, dtype=np.uint8)
     bgr = cv2.imdecode(data, flag)  # EXIF orientation applied, as cv2.imread (official, training)
     del data
@@ -208,7 +213,7 @@ def load_image(path: str | PathLike, max_side: int | None = MAX_SIDE_PX, min_sid
         raise ImageError(f"{p}: not a readable image")
     if bgr.ndim == 2:
         bgr = cv2.cvtColor(bgr, cv2.COLOR_GRAY2BGR)
-    if wh is None or flag == cv2.IMREAD_COLOR:
+    if wh is None or flag & ~cv2.IMREAD_IGNORE_ORIENTATION == cv2.IMREAD_COLOR:
         wh = (bgr.shape[1], bgr.shape[0])
     elif (bgr.shape[1] > bgr.shape[0]) != (wh[0] > wh[1]):  # rotated by its EXIF orientation
         wh = (wh[1], wh[0])

@@ -44,7 +44,9 @@ class SyntheticScene:
     pitch, roll, yaw, vfov in radians; focal_px; zenith_vp (3,) and horizon (3,) normalized
     homogeneous, unit (``camera.py``); horizontal_vps (2, 3) the true VPs of the world x and z
     axes, unit ``K_n R e_x`` and ``K_n R e_z``; edges_px (M, 4) visible straight edges
-    [x0, y0, x1, y1] in pixels; edge_vp_index (M,) int8 in {0, 1, 2, -1} (module docstring).
+    [x0, y0, x1, y1] in pixels; edge_vp_index (M,) int8 in {0, 1, 2, -1} (module docstring);
+    position (3,) the camera centre in world metres: a world point X is ``R (X - position)`` in
+    the camera frame.
     """
 
     image: np.ndarray
@@ -61,6 +63,7 @@ class SyntheticScene:
     edges_px: np.ndarray
     edge_vp_index: np.ndarray
     seed: int
+    position: np.ndarray | None = None
 
     @property
     def height(self) -> int:
@@ -206,8 +209,13 @@ class _Item:
 class _Builder:
     """Lays out and draws one scene. All lengths in metres."""
 
-    def __init__(self, rng: np.random.Generator, canvas: Canvas, clutter: bool, extent_m: float):
+    def __init__(self, rng: np.random.Generator, canvas: Canvas, clutter: bool, extent_m: float,
+                 anchor: np.ndarray | None = None):
         self.rng, self.cv, self.c, self.clutter, self.extent = rng, canvas, canvas.center, clutter, extent_m
+        # what the city holds (blocks, markings, street furniture) is chosen around the anchor, so
+        # cameras at other positions with the same anchor see the same scene
+        self.anchor = canvas.center if anchor is None else np.asarray(anchor, dtype=np.float64)
+        self.anchored = anchor is not None
         self.edges = _Edges()
         self.next_id = GROUND_ID + 1
         self.items: list[_Item] = []
@@ -247,6 +255,8 @@ class _Builder:
         sky_t = np.clip(sin_el, 0.0, 1.0) ** 0.6
         clouds = cv2.resize(rng.uniform(0, 1, (6, 10)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)  # soft blobs
         cloud_a = np.clip((clouds - 0.6) * 2.0, 0, 0.6) * np.clip(sin_el * 6, 0, 1)
+        if self.anchored:  # clouds drawn in image space would move with the camera
+            cloud_a = np.zeros_like(cloud_a)
         haze_a = np.exp(-cam_height / (self.haze_m * np.maximum(-sin_el, np.float32(1e-6))))  # 1 - haze
         mottle = cv2.resize(rng.uniform(0.93, 1.07, (8, 8)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
         hor, zen, asp = (np.asarray(c, np.float32) for c in (self.sky_horizon, self.sky_zenith, self.asphalt))
@@ -263,8 +273,8 @@ class _Builder:
     # --- city layout ------------------------------------------------------------------------
 
     def layout(self, city: dict) -> None:
-        """Sidewalk slabs, road markings and buildings of every block within ``extent``."""
-        rng, c = self.rng, self.c
+        """Sidewalk slabs, road markings and buildings of every block within ``extent`` of the anchor."""
+        rng, c = self.rng, self.anchor
         road, walk, core, period = city["road"], city["walk"], city["core"], city["period"]
         self.road, self.walk, self.period = road, walk, period
         n = np.ceil(self.extent / period).astype(int) + 1
@@ -279,10 +289,15 @@ class _Builder:
         # sidewalks: one slab per block, lighter than the road; their borders are the kerbs
         corners = _ground_rect(*slabs.T)
         polys, src = self.cv.polygons(corners)
-        colors = self.haze(self.walk_color, dist)
+        seen_from = self.c[[0, 2]]
+        view_dist = np.hypot(np.maximum.reduce([slabs[:, 0] - seen_from[0], np.zeros(len(slabs)), seen_from[0] - slabs[:, 1]]),
+                             np.maximum.reduce([slabs[:, 2] - seen_from[1], np.zeros(len(slabs)), seen_from[1] - slabs[:, 3]]))
+        colors = self.haze(self.walk_color, view_dist)
         for poly, k in zip(polys, src):
             self.cv.fill([poly], _color(colors[k]))
         self.edges.add_rects(corners, AXIS_X, AXIS_Z, GROUND_ID, slabs[:, 1] - slabs[:, 0], slabs[:, 3] - slabs[:, 2])
+        if self.anchored:
+            self._road_patches()
         # road markings near the camera, one colour for the whole scene
         style = rng.integers(0, 3)
         near = dist < 140
@@ -412,7 +427,13 @@ class _Builder:
         colors = base * shades[:, None]
         for k in visible:
             batch.add(np.array([[bottom[k], nxt[k], nxt[k] + up, bottom[k] + up]]), self.haze(colors[k], dist))
-        parts = [self._facade_rects(rng, k, float(np.linalg.norm(nxt[k] - bottom[k])), height, st, bottom[k], nxt[k]) for k in visible]
+            if self.anchored:
+                self._weathering(batch, index, k, bottom[k], nxt[k], height, colors[k], dist)
+        # a multi-view scene gives each face its own stream, so that its windows do not depend on
+        # which of the other faces this view sees
+        face_rng = (lambda k: np.random.default_rng([self.style_seed, index, k])) if self.anchored else (lambda k: rng)
+        parts = [self._facade_rects(face_rng(k), k, float(np.linalg.norm(nxt[k] - bottom[k])), height, st, bottom[k], nxt[k])
+                 for k in visible]
         parts = [p for p in parts if p is not None]
         if not parts:
             return
@@ -431,6 +452,33 @@ class _Builder:
             k, g = divmod(int(kk), 8)
             fill = colors[k] * st["ledge_tone"] if g == _BAND else fills[g]
             batch.add(corners[order[lo:hi]], self.haze(_contrast(fill, _luma(colors[k])), dist))
+
+    def _weathering(self, batch, index, k, a, b, height, color, dist) -> None:
+        """Multi-view scenes only: small patches of lighter and darker tone fixed on face k (from
+        corner a to b), so that feature matching finds points that stay put from view to view."""
+        rng = np.random.default_rng([self.style_seed, index, k, 1])
+        width = float(np.linalg.norm(b - a))
+        n = int(np.clip(width * height, 50, 3000))
+        u0, h0 = rng.uniform(0, width, n), rng.uniform(0, height, n)
+        u1, h1 = np.minimum(u0 + rng.uniform(0.1, 0.6, n), width), np.minimum(h0 + rng.uniform(0.1, 0.6, n), height)
+        tone = rng.integers(0, 4, n)
+        axis = camera.unit(b - a)
+        quads = (a + np.stack([u0, u1, u1, u0], 1)[..., None] * axis + np.stack([h0, h0, h1, h1], 1)[..., None] * UP)
+        for t, f in enumerate((0.72, 0.86, 1.14, 1.28)):
+            batch.add(quads[tone == t], self.haze(np.clip(np.asarray(color) * f, 0, 255), dist))
+
+    def _road_patches(self) -> None:
+        """Multi-view scenes only: stains and patches on the camera's road near the anchor."""
+        rng = np.random.default_rng([self.style_seed, 1 << 20])
+        n, half = 1500, self.road / 2 - 0.1
+        x0, z0 = rng.uniform(-half, half, n), self.anchor[2] + rng.uniform(-30.0, 60.0, n)
+        x1, z1 = np.minimum(x0 + rng.uniform(0.1, 0.6, n), half), z0 + rng.uniform(0.1, 0.6, n)
+        quads = _ground_rect(x0, x1, z0, z1)
+        tone = rng.integers(0, 4, n)
+        for t, f in enumerate((0.6, 0.8, 1.25, 1.5)):
+            polys = self.cv.polygons(quads[tone == t])[0]
+            if polys:
+                self.cv.fill(polys, _color(np.clip(self.haze(self.asphalt * f, 15.0), 0, 255)))
 
     def _facade_rects(self, rng, k, width, height, st, a, b):
         """Facade rectangles of side k in facade coordinates (u along the side from its bottom
@@ -484,8 +532,8 @@ class _Builder:
     # --- clutter ----------------------------------------------------------------------------
 
     def street_furniture(self) -> None:
-        """Lamp posts (some with signs) and trees along the kerbs of the camera's road."""
-        rng, c = self.rng, self.c
+        """Lamp posts (some with signs) and trees along the kerbs of the camera's road (near the anchor)."""
+        rng, c = self.rng, self.anchor
         road, walk = self.road, self.walk
         for side in (-1, 1):
             x = side * (road / 2 + 0.6)
@@ -646,6 +694,7 @@ def render_scene(
     min_edge_px: float = 10.0,
     extent_m: float = 240.0,
     edges: bool = True,
+    position: np.ndarray | None = None,
 ) -> SyntheticScene:
     """Render one scene; the same seed always gives the same image and ground truth.
 
@@ -655,6 +704,11 @@ def render_scene(
     noise; edges shorter than ``min_edge_px`` are dropped; ``extent_m`` is the city radius.
     ``edges=False`` skips the visibility test of the ground-truth edges (viewers that only show
     the image): the image and the camera are the same, ``edges_px`` is empty.
+
+    ``position``: the camera centre (3,) in world metres (y down, the ground at y = 0) instead of
+    the sampled one. The city is still laid out around the sampled centre, so renders of one seed
+    from several positions (and angles) are views of ONE scene, as structure-from-motion needs
+    (``multiview.render_views``); the sensor noise differs per view.
     """
     if width < 8 or height < 8:
         raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
@@ -674,10 +728,11 @@ def render_scene(
     road, walk, core = rng.uniform(8.0, 16.0), rng.uniform(2.0, 4.5), rng.uniform(24.0, 70.0, 2)
     city = dict(road=road, walk=walk, core=core, period=core + road + 2 * walk)
     cam_height = rng.uniform(1.5, 2.6)
-    center = np.array([rng.uniform(-1, 1) * (road / 2 - 1.2), -cam_height, rng.uniform(0.0, city["period"][1])])
+    anchor = np.array([rng.uniform(-1, 1) * (road / 2 - 1.2), -cam_height, rng.uniform(0.0, city["period"][1])])
+    center = anchor if position is None else np.asarray(position, dtype=np.float64).reshape(3)
     canvas = Canvas(width, height, K, R, center)
-    builder = _Builder(rng, canvas, clutter, extent_m)
-    builder.background(K, R, cam_height)
+    builder = _Builder(rng, canvas, clutter, extent_m, None if position is None else anchor)
+    builder.background(K, R, float(-center[1]))
     builder.layout(city)
     if clutter:
         builder.street_furniture()
@@ -706,5 +761,5 @@ def render_scene(
     return SyntheticScene(
         image=np.ascontiguousarray(img), K=K, R=R, pitch=pitch, roll=roll, yaw=yaw, vfov=vfov, focal_px=focal_px,
         zenith_vp=geo.zenith_vp, horizon=geo.horizon, horizontal_vps=hvps,
-        edges_px=segs, edge_vp_index=vp[src].astype(np.int8), seed=int(seed),
+        edges_px=segs, edge_vp_index=vp[src].astype(np.int8), seed=int(seed), position=center.copy(),
     )

@@ -1,0 +1,172 @@
+"""``ctrlc colmap DATABASE --image-path DIR``: per-image gravity and focal priors into a COLMAP
+database, estimated from each image alone (see ``ctrlc_core/colmap``).
+
+An existing database is read, every image estimated, and only then are the priors written, in one
+transaction with interrupts held off: a run stopped before the end leaves the database as it
+was. A new database is imported into a temporary file beside DATABASE and renamed at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from .cli import EXIT_BAD_INPUT, EXIT_OK, _setup_calibrator, error
+
+
+def add_arguments(p) -> None:
+    from ctrlc_core.colmap.database import CAMERA_MODES
+    from ctrlc_core.model import config_names
+
+    p.add_argument("database", metavar="DATABASE", help="a COLMAP database (.db); created from --image-path when missing")
+    p.add_argument("--image-path", required=True, metavar="DIR", help="the image folder the database's names are relative to")
+    p.add_argument("--method", choices=("auto", "network", "classical"), default="auto",
+                   help="the estimator, as in ctrlc calibrate (default auto)")
+    p.add_argument("--checkpoint", metavar="PATH", help="network weights (this project's or an official CTRL-C checkpoint)")
+    p.add_argument("--config", choices=config_names(), default=None, help="model architecture of --checkpoint")
+    p.add_argument("--camera-mode", choices=CAMERA_MODES, default=None,
+                   help="how a NEW database shares cameras (default auto, COLMAP's); an existing database keeps its cameras, "
+                        "each camera getting the median focal of its images")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace focal and gravity priors already in the database (default: keep them)")
+    p.add_argument("--no-exif", action="store_true", help="estimate the focal even where the file's EXIF gives one")
+    p.add_argument("--min-confidence", type=float, default=0.0, metavar="C",
+                   help="write no prior for images whose confidence is below C (0..1; default 0: all)")
+    p.add_argument("--report", metavar="PATH", help="write one JSON line per image (gravity, roll, focal, confidence, ...)")
+    p.add_argument("--dry-run", action="store_true", help="estimate and report; write nothing")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--precision", choices=("fp32", "bf16", "mixed"), default="fp32")
+    p.add_argument("--seed", type=int, default=0, help="seed of the line sampling / classical estimator")
+    p.add_argument("--max-side", type=int, default=None, metavar="PX", help="estimate on a copy at most this large (default 2048)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _human(prior) -> str:
+    g = prior.gravity
+    conf = f", confidence {prior.confidence:.2f}" if prior.confidence is not None else ""
+    turned = f", estimated turned {90 * prior.rot90} deg ({prior.orientation_source})" if prior.rot90 else ""
+    return (f"{prior.name}: gravity ({g[0]:+.3f}, {g[1]:+.3f}, {g[2]:+.3f}), roll {prior.roll_deg:+.1f} deg, pitch "
+            f"{prior.pitch_deg:+.1f} deg, focal {prior.focal_px:.1f} px {prior.focal_source} ({prior.method}{conf}{turned})")
+
+
+def _summary(plan, write) -> list[str]:
+    lines = []
+    if write is not None:
+        sources = sorted(set(plan.focal_source.values()))
+        lines.append(f"focal priors written for {len(write.focal_written)} camera(s) ({', '.join(sources) or 'none'}); "
+                     f"gravity priors written for {len(write.gravity_written)} image(s)")
+    if plan.kept_focal or plan.kept_gravity:
+        lines.append(f"kept the priors already there: focal of {len(plan.kept_focal)} camera(s), gravity of "
+                     f"{len(plan.kept_gravity)} image(s) (`overwrite` replaces them)")
+    if plan.low_confidence:
+        lines.append(f"{len(plan.low_confidence)} image(s) under `min_confidence`: no prior written for them")
+    for p in plan.sideways:
+        lines.append(f"sideways: {p.name}: roll {p.roll_deg:+.0f} deg in the stored image; COLMAP's feature extraction "
+                     f"turns it by {p.colmap_rot90} quarter turn(s) counter-clockwise (ComputeRot90FromGravity)")
+    return lines
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    try:
+        from ctrlc_core.colmap import database as D
+        from ctrlc_core.colmap.plan import plan_priors
+
+        D.require_pycolmap()
+    except ImportError as err:
+        error(f"ctrlc colmap: {err}")
+        return EXIT_BAD_INPUT
+    from .signals import interrupts_deferred
+
+    image_dir, db_path = Path(args.image_path), Path(args.database)
+    if not image_dir.is_dir():
+        error(f"ctrlc colmap: --image-path {image_dir}: not a folder")
+        return EXIT_BAD_INPUT
+    if not 0.0 <= args.min_confidence <= 1.0:
+        error(f"ctrlc colmap: --min-confidence must lie in [0, 1], got {args.min_confidence}")
+        return EXIT_BAD_INPUT
+    args.focal_px = args.vfov_deg = None
+    args.exif, args.refine = not args.no_exif, False
+    calibrator = _setup_calibrator(args)
+    if calibrator is None:
+        return EXIT_BAD_INPUT
+    report = None
+    if args.report:
+        from ctrlc_viz.outputs import prepare_output
+
+        try:
+            prepare_output(args.report, "--report")
+            report = open(args.report, "w", encoding="utf-8")
+        except OSError as err:
+            error(f"ctrlc colmap: cannot write {args.report}: {err.strerror or err}")
+            return EXIT_BAD_INPUT
+    fresh = not db_path.exists()
+    work = db_path
+    try:
+        if fresh:
+            if not db_path.parent.is_dir():
+                error(f"ctrlc colmap: {db_path}: its folder does not exist")
+                return EXIT_BAD_INPUT
+            fd, name = tempfile.mkstemp(prefix=f".{db_path.name}.", suffix=".partial", dir=db_path.parent)
+            os.close(fd)
+            os.unlink(name)
+            work = Path(name)
+            D.import_images(work, image_dir, args.camera_mode or "auto")
+        elif args.camera_mode is not None:
+            error(f"ctrlc colmap: {db_path} exists: its cameras are kept (--camera-mode applies to a new database)")
+        try:
+            images = D.read_images(work)
+        except Exception as err:
+            error(f"ctrlc colmap: {db_path}: not a readable COLMAP database ({type(err).__name__}: {err})")
+            return EXIT_BAD_INPUT
+        if not images:
+            error(f"ctrlc colmap: {db_path}: no images" + (f" imported from {image_dir}" if fresh else ""))
+            return EXIT_BAD_INPUT
+        bar = tqdm(total=len(images), desc="colmap priors", unit="img", disable=args.no_progress or len(images) < 2,
+                   file=sys.stderr)
+
+        stdout_open = [True]
+
+        def progress(prior) -> None:
+            bar.update(1)
+            if prior.error:
+                error(f"ctrlc colmap: {prior.error}")
+            elif stdout_open[0]:
+                try:
+                    tqdm.write(_human(prior), file=sys.stdout)
+                except BrokenPipeError:  # e.g. `| head`: the database is still written
+                    stdout_open[0] = False
+            if report is not None:
+                report.write(json.dumps(prior.to_json_dict(), allow_nan=False) + "\n")
+                report.flush()
+
+        try:
+            plan = plan_priors(images, image_dir, calibrator, overwrite=args.overwrite, min_confidence=args.min_confidence,
+                               fresh=fresh, progress=progress)
+        finally:
+            bar.close()
+        write = None
+        if not args.dry_run:
+            with interrupts_deferred():
+                write = D.write_priors(work, plan.gravity, plan.focal, overwrite_focal=args.overwrite,
+                                       overwrite_gravity=args.overwrite or fresh)
+                if fresh:
+                    os.replace(work, db_path)
+        for line in _summary(plan, write):
+            error(f"ctrlc colmap: {line}")
+        if args.dry_run:
+            error(f"ctrlc colmap: --dry-run: nothing written ({len(plan.gravity)} gravity and {len(plan.focal)} focal "
+                  "prior(s) would be)")
+        if plan.failed:
+            error(f"ctrlc colmap: {len(plan.failed)} of {len(images)} image(s) failed: no prior written for them")
+            return EXIT_BAD_INPUT
+        return EXIT_OK
+    finally:
+        if report is not None:
+            report.close()
+        if work != db_path and work.exists():
+            work.unlink()  # a new database that did not reach the end
