@@ -52,13 +52,15 @@ def _human(prior) -> str:
             f"{prior.pitch_deg:+.1f} deg, focal {prior.focal_px:.1f} px {prior.focal_source} ({prior.method}{conf}{turned})")
 
 
-def _summary(plan, write) -> list[str]:
+def _summary(plan, write, fresh: bool) -> list[str]:
     lines = []
     if write is not None:
         sources = sorted(set(plan.focal_source.values()))
         lines.append(f"focal priors written for {len(write.focal_written)} camera(s) ({', '.join(sources) or 'none'}); "
                      f"gravity priors written for {len(write.gravity_written)} image(s)")
-    if plan.kept_focal or plan.kept_gravity:
+    if fresh and plan.kept_focal:
+        lines.append(f"{len(plan.kept_focal)} camera(s) kept the EXIF focal COLMAP's import read as their prior")
+    elif plan.kept_focal or plan.kept_gravity:
         lines.append(f"kept the priors already there: focal of {len(plan.kept_focal)} camera(s), gravity of "
                      f"{len(plan.kept_gravity)} image(s) (`overwrite` replaces them)")
     if plan.low_confidence:
@@ -156,7 +158,7 @@ def run(args) -> int:
                                        overwrite_gravity=args.overwrite or fresh)
                 if fresh:
                     os.replace(work, db_path)
-        for line in _summary(plan, write):
+        for line in _summary(plan, write, fresh):
             error(f"ctrlc colmap: {line}")
         if args.dry_run:
             error(f"ctrlc colmap: --dry-run: nothing written ({len(plan.gravity)} gravity and {len(plan.focal)} focal "
