@@ -33,6 +33,9 @@ def add_arguments(p) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace focal and gravity priors already in the database (default: keep them)")
     p.add_argument("--no-exif", action="store_true", help="estimate the focal even where the file's EXIF gives one")
+    p.add_argument("--no-rot90", action="store_true",
+                   help="estimate every image on its pixel grid as stored, instead of first turning it upright by the "
+                        "quarter turns its orientation gives (COLMAP's gravity prior from the EXIF tag, else the tag)")
     p.add_argument("--min-confidence", type=float, default=0.0, metavar="C",
                    help="write no prior for images whose confidence is below C (0..1; default 0: all)")
     p.add_argument("--report", metavar="PATH", help="write one JSON line per image (gravity, roll, focal, confidence, ...)")
@@ -148,7 +151,7 @@ def run(args) -> int:
 
         try:
             plan = plan_priors(images, image_dir, calibrator, overwrite=args.overwrite, min_confidence=args.min_confidence,
-                               fresh=fresh, progress=progress)
+                               fresh=fresh, use_orientation=not args.no_rot90, progress=progress)
         finally:
             bar.close()
         write = None

@@ -151,6 +151,11 @@ def test_sideways_jpeg_with_exif_orientation(tmp_path, scene, capsys):
     assert C.angle_deg(prior.gravity, expected) < 1.5
     assert pycolmap.compute_rot90_from_gravity(prior.gravity) == 3
     assert cam.mean_focal_length() == pytest.approx(truth.focal_px, rel=0.05)
+    # --no-rot90: estimated on the stored grid as if upright, a different (wrong) answer, not sideways
+    plain = tmp_path / "plain.db"
+    assert main(["colmap", str(plain), "--image-path", str(images), "--method", "classical", "--no-progress", "--no-rot90"]) == 0
+    assert "sideways" not in capsys.readouterr().err
+    assert C.angle_deg(_read(plain)["side.jpg"][1].gravity, expected) > 45.0
 
 
 def test_existing_priors_stay_unless_overwrite(tmp_path, scene, capsys):

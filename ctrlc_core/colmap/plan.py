@@ -36,7 +36,7 @@ class PriorPlan:
 
 
 def plan_priors(images: Sequence[DatabaseImage], image_dir: str | Path, calibrator, overwrite: bool = False,
-                min_confidence: float = 0.0, fresh: bool = False,
+                min_confidence: float = 0.0, fresh: bool = False, use_orientation: bool = True,
                 progress: Callable[[ImagePrior], None] | None = None) -> PriorPlan:
     """Estimate each image of ``images`` (files under ``image_dir``) and plan the writes.
 
@@ -45,14 +45,15 @@ def plan_priors(images: Sequence[DatabaseImage], image_dir: str | Path, calibrat
     it unless ``overwrite`` (that gravity still turns the image upright first). ``fresh``: the
     database was imported by this run, so the gravity COLMAP's import wrote from EXIF tags is not
     a prior to keep. Images under ``min_confidence`` get no gravity and do not vote for their
-    camera's focal. ``progress`` is called after each image.
+    camera's focal. ``use_orientation=False``: no quarter turn from the orientation metadata
+    before estimating. ``progress`` is called after each image.
     """
     image_dir = Path(image_dir)
     priors = []
     for im in images:
         known = im.focal_px if im.has_prior_focal and not overwrite else None
         prior = estimate_image_prior(image_dir / im.name, calibrator, im.image_id, im.name, im.camera_id,
-                                     (im.width, im.height), im.gravity, known)
+                                     (im.width, im.height), im.gravity, known, use_orientation)
         priors.append(prior)
         if progress is not None:
             progress(prior)

@@ -104,7 +104,7 @@ def exif_orientation(path) -> int | None:
 
 def estimate_image_prior(path, calibrator, image_id: int, name: str, camera_id: int,
                          camera_size: tuple[int, int] | None = None, existing_gravity: np.ndarray | None = None,
-                         known_focal_px: float | None = None) -> ImagePrior:
+                         known_focal_px: float | None = None, use_orientation: bool = True) -> ImagePrior:
     """Calibrate one image file for its COLMAP priors.
 
     ``calibrator``: any of ``calibrate.build_calibrator``'s (``calibrate(LoadedImage)``; built with
@@ -113,11 +113,12 @@ def estimate_image_prior(path, calibrator, image_id: int, name: str, camera_id: 
     size differs. ``existing_gravity``: the image's gravity prior in the database, if any (used
     only to turn the image upright, see :func:`orientation_rot90`). ``known_focal_px``: the
     camera's prior focal (camera pixels), kept: only the rotation is estimated.
+    ``use_orientation=False`` estimates on the stored grid as it is (no quarter turn).
     Errors (unreadable image, failed estimate) come back in ``error``, one line.
     """
     prior = ImagePrior(image_id, name, camera_id)
     try:
-        k, source = orientation_rot90(existing_gravity, exif_orientation(path))
+        k, source = orientation_rot90(existing_gravity, exif_orientation(path)) if use_orientation else (0, "none")
         prior.rot90, prior.orientation_source = k, source
         raw = load_image(path, calibrator.options.max_side, orient=False)
         w, h = (raw.height, raw.width) if k % 2 else (raw.width, raw.height)
