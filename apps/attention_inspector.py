@@ -36,6 +36,7 @@ from ctrlc_core.model.checkpoint import load_model, shipped_checkpoint, shipped_
 from ctrlc_core.model.configs import config_names
 from ctrlc_core.preprocess import PreprocessOptions
 from ctrlc_viz import blueprints, rerun_attention, rerun_sinks
+from ctrlc_viz import rerun_paths as P
 
 from . import inputs
 from .flags import cli_text
@@ -61,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input-size", help="network input W x H (default: the checkpoint's, e.g. 512x512 for the official model)")
     p.add_argument("--keep-aspect", action="store_true", help="pad the network input instead of squashing the image")
     p.add_argument("--seed", type=int, default=0, help="line sampling (and the untrained network's weights)")
+    p.add_argument("--layer", type=int, default=None, metavar="N",
+                   help="open the viewer at decoder layer N (0 = the first; --serve's URL, and the `ctrlc view --at` hint "
+                        "of a saved recording; default: the last layer)")
     rerun_sinks.add_sink_args(p)
     return p
 
@@ -146,6 +150,9 @@ def run(args) -> int:
         calibrator, first_line = build_network(args)
         slots = parse_slots(args.line_slots, calibrator.config.max_lines)
         first = loaders[0]()  # a bad first image fails before anything is written
+        layers = calibrator.config.dec_layers
+        if args.layer is not None and not 0 <= args.layer < layers:
+            raise ValueError(f"--layer must lie in 0..{layers - 1} (this network has {layers} decoder layers)")
     except (ValueError, ImageError, CheckpointLoadError) as err:
         print(f"error: {cli_text(err)}", file=sys.stderr)
         return 2
@@ -185,7 +192,7 @@ def run(args) -> int:
               f"vfov {cal.vfov_deg:.1f} deg" + (f", horizon error {errors[-1]['horizon_error']:.4f}" if truth is not None else ""))
     if skipped:
         print(f"{skipped} of {len(loaders)} images skipped (exit code 2)", file=sys.stderr)
-    code = rerun_sinks.finish(sink, args)
+    code = rerun_sinks.finish(sink, args, open_at=None if args.layer is None else (P.LAYER, args.layer))  # first image's
     return 2 if skipped else code
 
 

@@ -649,6 +649,9 @@ def add_view(sub) -> None:
     p.add_argument("--port", type=int, default=9090, help="the page's port on 127.0.0.1 (default 9090; 0: any free "
                                                          "port; taken: another free one unless --strict-port)")
     p.add_argument("--strict-port", action="store_true", help="fail when --port is taken instead of picking another")
+    p.add_argument("--at", metavar="TIMELINE=N", default=None,
+                   help="open at this time, paused: e.g. stage=3 (label stepper), layer=0 (attention inspector), "
+                        "step=500 (training monitor)")
     p.set_defaults(func=run_view)
 
 
@@ -659,6 +662,13 @@ def run_view(args) -> int:
     if not path.is_file():
         error(f"ctrlc view: {path}: no such recording")
         return EXIT_BAD_INPUT
+    open_at = None
+    if args.at is not None:
+        name, _, value = args.at.partition("=")
+        if not name or not value.isdigit():
+            error(f"ctrlc view: --at {args.at}: expected TIMELINE=N with N a whole number >= 0, e.g. stage=3")
+            return EXIT_BAD_INPUT
+        open_at = (name, int(value))
     with open(path, "rb") as fh:
         if fh.read(4) != b"RRF2":
             error(f"ctrlc view: {path}: not a Rerun recording (.rrd)")
@@ -672,7 +682,7 @@ def run_view(args) -> int:
         port = free_port(0)
         error(f"ctrlc view: port {args.port} is in use; serving on {port} instead (--strict-port to fail)")
     try:
-        serve_until_stopped(LoopbackViewer(path, web_port=port))
+        serve_until_stopped(LoopbackViewer(path, web_port=port, open_at=open_at))
     except OSError as err:
         error(f"ctrlc view: {err}")
         return EXIT_BAD_INPUT

@@ -35,6 +35,7 @@ from ctrlc_core.calibrate import CheckpointLoadError, build_calibrator
 from ctrlc_core.data import records
 from ctrlc_core.imageio import ImageError
 from ctrlc_viz import blueprints, outputs, overlay, rerun_labels, rerun_sinks
+from ctrlc_viz import rerun_paths as P
 
 from . import inputs
 from .flags import cli_text
@@ -69,7 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--num-pairs", type=int, default=LB.DEFAULT_NUM_PAIRS)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--last-stage", type=int, default=rerun_labels.NUM_STAGES, choices=range(1, rerun_labels.NUM_STAGES + 1),
-                    metavar="1..9", help="stop after this stage (the viewer opens at the last logged one)")
+                    metavar="1..9", help="stop after this stage")
+    tr.add_argument("--stage", type=int, default=None, choices=range(1, rerun_labels.NUM_STAGES + 1), metavar="1..9",
+                    help="open the viewer at this stage (--serve's URL, and the `ctrlc view --at` hint of a saved "
+                         "recording; default: the last logged stage)")
     p.add_argument("--png", type=Path, help="also write the final labels of the (last) image as a PNG overlay")
     rerun_sinks.add_sink_args(p)
     return p
@@ -88,6 +92,8 @@ def plan(args) -> tuple[str, int, object]:
         raise ValueError("--gt needs an IMAGE")
     if args.num_pairs < 1 or args.num_lines < 1:
         raise ValueError("--num-pairs and --num-lines must be >= 1")
+    if args.stage is not None and args.stage > args.last_stage:
+        raise ValueError(f"--stage {args.stage} is after --last-stage {args.last_stage}")
     if args.dataset is not None:
         return inputs.dataset_frames(args.dataset, args.frames, args.start, size, args.seed)
     if args.synthetic is not None:
@@ -189,7 +195,8 @@ def run(args) -> int:
             png_failed = True
     if skipped:
         print(f"{len(skipped)} of {count} images skipped (exit code 2)", file=sys.stderr)
-    code = rerun_sinks.finish(sink, args)
+    open_at = None if args.stage is None else (P.STAGE, args.stage)  # frame 0's stage in --dataset runs
+    code = rerun_sinks.finish(sink, args, open_at=open_at)
     return 2 if skipped or png_failed else code
 
 

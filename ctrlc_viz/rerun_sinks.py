@@ -191,29 +191,32 @@ def rerun_cli() -> str:
     return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
 
 
-def finish(sink: Sink, args: argparse.Namespace, out=None) -> int:
+def finish(sink: Sink, args: argparse.Namespace, out=None, open_at: tuple[str, int] | None = None) -> int:
     """Close the recording; for a saved file print how to open it; for ``--serve`` serve it on
-    loopback, print the URL and block until Ctrl-C. -> the app's exit code: 0, or 2 with a
-    one-line error when the server cannot start (the recording stays saved)."""
+    loopback, print the URL and block until Ctrl-C. ``open_at=(timeline, time)``: the URL and the
+    hint open the recording there. -> the app's exit code: 0, or 2 with a one-line error when the
+    server cannot start (the recording stays saved)."""
     try:
-        _finish(sink, args, out or sys.stdout)
+        _finish(sink, args, out or sys.stdout, open_at)
     except OSError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0
 
 
-def _finish(sink: Sink, args: argparse.Namespace, out) -> None:
+def _finish(sink: Sink, args: argparse.Namespace, out, open_at) -> None:
     import rerun as rr
 
     rr.disconnect()  # flushes and finishes the file
     for note in sink.notes:
         print(f"note: {note}", file=out)
     if sink.kind == "save":
-        print(f"wrote {sink.path}\n{open_hint(sink.path)}", file=out)
+        print(f"wrote {sink.path}\n{open_hint(sink.path, open_at)}", file=out)
     elif sink.kind == "serve":
         print(f"wrote {sink.path}", file=out)
-        serve_until_stopped(sink.viewer or LoopbackViewer(sink.path, grpc_port=args.port, web_port=args.web_viewer_port), out)
+        viewer = sink.viewer or LoopbackViewer(sink.path, grpc_port=args.port, web_port=args.web_viewer_port)
+        viewer.open_at = open_at
+        serve_until_stopped(viewer, out)
 
 
 def _command(name: str) -> str:
@@ -234,10 +237,11 @@ def _command(name: str) -> str:
         return str(exe.absolute())
 
 
-def open_hint(path) -> str:
+def open_hint(path, open_at: tuple[str, int] | None = None) -> str:
     """How to look at a saved recording: ``ctrlc view`` serves it to the web viewer on loopback
-    (no display needed); Rerun's native viewer needs one."""
-    return (f"open it with: {_command('ctrlc')} view {path}   (the web viewer on 127.0.0.1; with a display, "
+    (no display needed; ``--at`` opens it at ``open_at``); Rerun's native viewer needs one."""
+    at = f" --at {open_at[0]}={int(open_at[1])}" if open_at else ""
+    return (f"open it with: {_command('ctrlc')} view {path}{at}   (the web viewer on 127.0.0.1; with a display, "
             f"{_command('rerun')} {path} opens Rerun's native viewer)")
 
 
@@ -294,6 +298,20 @@ def content_security_policy(grpc_port: int) -> str:
 _HOP_BY_HOP = {"connection", "keep-alive", "transfer-encoding", "content-length", "content-security-policy", "server", "date"}
 
 
+OPEN_AT_SCRIPT = "ctrlc-open-at.js"  # served beside the viewer's page, which loads it (see web/open_at.js)
+_PAGES = ("/", "/index.html")
+
+
+def _open_at_js() -> bytes:
+    return (Path(__file__).with_name("web") / "open_at.js").read_bytes()
+
+
+def _with_open_at(page: bytes) -> bytes:
+    """The viewer's page with ``web/open_at.js`` loaded at its end (it acts on a ``#when=`` fragment only)."""
+    tag = f'<script src="{OPEN_AT_SCRIPT}"></script>'.encode()
+    return page.replace(b"</body>", tag + b"</body>", 1) if b"</body>" in page else page + tag
+
+
 def _proxy_handler(upstream_port: int, csp: str):
     class Handler(http.server.BaseHTTPRequestHandler):
         def do_GET(self):  # noqa: N802 (http.server's naming)
@@ -302,13 +320,33 @@ def _proxy_handler(upstream_port: int, csp: str):
         def do_HEAD(self):  # noqa: N802
             self._forward(send_body=False)
 
+        def _send(self, status: int, headers: list, body: bytes, send_body: bool) -> None:
+            self.send_response(status)
+            for k, v in headers:
+                if k.lower() not in _HOP_BY_HOP:
+                    self.send_header(k, v)
+            self.send_header("Content-Security-Policy", csp)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            if send_body:
+                self.wfile.write(body)
+
         def _forward(self, send_body: bool) -> None:
+            route = self.path.split("?", 1)[0].split("#", 1)[0]
+            if route == "/" + OPEN_AT_SCRIPT:
+                self._send(200, [("Content-Type", "text/javascript; charset=utf-8"), ("Cache-Control", "no-cache")],
+                           _open_at_js(), send_body)
+                return
+            page = route in _PAGES
             conn = http.client.HTTPConnection(LOOPBACK, upstream_port, timeout=60)
             try:
-                headers = {k: v for k, v in self.headers.items() if k.lower() in ("accept", "accept-encoding", "range")}
+                keep = ("accept", "range") if page else ("accept", "accept-encoding", "range")  # the page: plain, to edit
+                headers = {k: v for k, v in self.headers.items() if k.lower() in keep}
                 conn.request(self.command, self.path, headers=headers)
                 resp = conn.getresponse()
                 body = resp.read()
+                if page and resp.status == 200:
+                    body = _with_open_at(body)
                 self.send_response(resp.status)
                 for k, v in resp.getheaders():
                     if k.lower() not in _HOP_BY_HOP:
@@ -370,12 +408,14 @@ class LoopbackViewer:
     """Serve an .rrd to the Rerun web viewer on 127.0.0.1 only (see the module docstring).
 
     ``with LoopbackViewer(path) as v: print(v.url)``; ``grpc_port`` / ``web_port`` 0 pick free
-    ports. Raises OSError (one line) when a port is taken or the server does not start.
+    ports; ``open_at=(timeline, time)``: :attr:`url` opens the recording there. Raises OSError (one line) when a port is taken or the server does not start.
     ``rrd_path=None``: a live server with no file; a recording streams to it at :attr:`grpc_url`.
     """
 
-    def __init__(self, rrd_path: str | Path | None, grpc_port: int = 0, web_port: int = 0, start_timeout_s: float = 30.0):
+    def __init__(self, rrd_path: str | Path | None, grpc_port: int = 0, web_port: int = 0, start_timeout_s: float = 30.0,
+                 open_at: tuple[str, int] | None = None):
         self.rrd_path = None if rrd_path is None else Path(rrd_path)
+        self.open_at = open_at  # (timeline, sequence time): where :attr:`url` opens
         self.grpc_port = free_port(grpc_port)
         self.web_port = free_port(web_port)
         self.start_timeout_s = start_timeout_s
@@ -385,8 +425,8 @@ class LoopbackViewer:
 
     @property
     def url(self) -> str:
-        """The page to open: the web viewer, connected to the loopback gRPC proxy."""
-        return self.url_at()
+        """The page to open: the web viewer, connected to the loopback gRPC proxy (at ``open_at``)."""
+        return self.url_at(*self.open_at) if self.open_at else self.url_at()
 
     @property
     def grpc_url(self) -> str:
@@ -394,11 +434,14 @@ class LoopbackViewer:
         return f"rerun+http://{LOOPBACK}:{self.grpc_port}/proxy"
 
     def url_at(self, timeline: str | None = None, value: int | None = None) -> str:
-        """The page, opened at ``timeline`` = ``value`` (a sequence time) when given."""
-        source = self.grpc_url
-        if timeline is not None:
-            source += f"#when={timeline}@{int(value)}"
-        return f"http://{LOOPBACK}:{self.web_port}/?url=" + quote(source, safe="")
+        """The page; with ``timeline`` and ``value`` (a sequence time >= 0) it opens there, paused
+        (the page's ``#when=TIMELINE@VALUE``, which ``web/open_at.js`` hands to the viewer)."""
+        page = f"http://{LOOPBACK}:{self.web_port}/?url=" + quote(self.grpc_url, safe="")
+        if timeline is None:
+            return page
+        if value is None or int(value) < 0:
+            raise ValueError(f"the time to open at must be a sequence index >= 0, got {value}")
+        return page + f"#when={quote(str(timeline), safe='')}@{int(value)}"
 
     def start(self) -> "LoopbackViewer":
         if self._proc is not None:  # already serving (a live sink started it)

@@ -70,3 +70,77 @@ def test_ctrlc_view_bad_input_is_one_line(tmp_path, capsys):
         port = taken.getsockname()[1]
         assert cli.main(["view", str(tmp_path / "labels.rrd"), "--port", str(port), "--strict-port"]) == 2
     assert f"port {port} on 127.0.0.1 is in use" in capsys.readouterr().err
+
+
+def _cursor(state: bytes, timeline: str) -> int | None:
+    """The time cursor on ``timeline`` in the viewer's own state (its encoded GetViewerStateResponse:
+    a recording's current_time is TimeCursor { timeline { name }, time_type, time { time } }, one
+    varint; a timeline's time range, TimeRange { start, end }, has two)."""
+    name = timeline.encode()
+    m = re.search(rb"\n" + bytes([len(name) + 2]) + rb"\n" + bytes([len(name)]) + re.escape(name) + rb"\x10\x01\x1a\x02\x08([\x00-\x7f])",
+                  state)
+    return m.group(1)[0] if m else None
+
+
+def _open_demo(path: Path, *more: str) -> dict:
+    """Serve ``path`` with ``ctrlc view`` (plus ``more``), wait until the page draws the image view
+    (and, with ``--at``, until open_at.js has sent its requests), then read the screenshot, the
+    script's status and the viewer's cursor."""
+    proc, url = _serve(path, "--port", "0", *more)
+    out = {"url": url}
+    try:
+        def ready(page) -> bool:
+            if not page.evaluate("document.getElementById('the_canvas_id')?.classList.contains('visible') === true"):
+                return False
+            status = page.evaluate("window.__ctrlcOpenAt || null")
+            if more and (status is None or status["sent"] < 3):
+                return False
+            page.wait_for_timeout(2000)
+            page.mouse.move(300, 300)  # a frame after the last request
+            page.wait_for_timeout(1000)
+            shot = decode_png(page.screenshot(timeout=120_000))
+            h, w = shot.shape[:2]
+            view = shot[int(0.05 * h):int(0.72 * h), :int(0.58 * w)]
+            if hue_fractions(view)["blue"] <= 0.03:  # the demo scene's sky: the recording is drawn
+                return False
+            out.update(view=view, status=status, state=bytes(page.evaluate("Array.from(window._handle.viewer_state())")))
+            return True
+
+        visit = open_page(url, until=ready, timeout_s=300)
+        assert visit.page_errors == []
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+    return out
+
+
+def test_ctrlc_view_at_opens_the_recording_at_that_stage(tmp_path):
+    """``--at stage=3`` opens the stepper's recording at stage 3 (all pairwise candidates), paused,
+    where a plain open shows the last stage (final labels): the viewer's cursor says so, and the
+    image view differs."""
+    require_chromium()
+    import numpy as np
+
+    assert label_stepper.main(["--headless", "--save", str(tmp_path / "labels.rrd")]) == 0
+    at3 = _open_demo(tmp_path / "labels.rrd", "--at", "stage=3")
+    assert at3["url"].endswith("#when=stage@3")
+    assert at3["status"]["error"] is None and _cursor(at3["state"], "stage") == 3
+    last = _open_demo(tmp_path / "labels.rrd")
+    assert _cursor(last["state"], "stage") == 9
+    a, b = at3["view"].astype(int), last["view"].astype(int)
+    assert a.shape == b.shape and np.mean(np.abs(a - b).max(axis=-1) > 40) > 0.01
+
+
+def test_apps_print_where_they_open(tmp_path, capsys):
+    assert label_stepper.main(["--headless", "--save", str(tmp_path / "labels.rrd"), "--stage", "4"]) == 0
+    assert "view " + str(tmp_path / "labels.rrd") + " --at stage=4" in capsys.readouterr().out
+    assert label_stepper.main(["--headless", "--save", str(tmp_path / "l2.rrd"), "--stage", "5", "--last-stage", "3"]) == 2
+    assert "--stage 5 is after --last-stage 3" in capsys.readouterr().err
+    assert cli.main(["view", str(tmp_path / "labels.rrd"), "--at", "stage"]) == 2
+    assert "expected TIMELINE=N" in capsys.readouterr().err
+    from apps import attention_inspector
+
+    assert attention_inspector.main(["--headless", "--save", str(tmp_path / "att.rrd"), "--layer", "1"]) == 0
+    assert "view " + str(tmp_path / "att.rrd") + " --at layer=1" in capsys.readouterr().out
+    assert attention_inspector.main(["--headless", "--save", str(tmp_path / "att.rrd"), "--layer", "99"]) == 2
+    assert "--layer must lie in 0.." in capsys.readouterr().err
