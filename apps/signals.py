@@ -63,6 +63,8 @@ class stop_signals_as_ctrl_c:  # noqa: N801 (used as a context manager)
         self.saved: dict = {}
 
     def install(self) -> "stop_signals_as_ctrl_c":
+        if not self.saved:
+            _received.clear()  # a new run: its exit code tells its own signal, not an earlier run's in this process
         if threading.current_thread() is threading.main_thread():
             for sig in STOP_SIGNALS:
                 if sig not in self.saved and signal.getsignal(sig) is signal.SIG_DFL:

@@ -70,7 +70,24 @@ def top_line_slots(ins, layer: int, k: int, chosen: Sequence[int] | None = None)
     return slots[np.argsort(-score, kind="stable")[:k]]
 
 
-def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) -> str:
+TOP_CELLS = 3  # the strongest grid cells of each query's map, listed with their weights in the text panel
+
+
+def cell_lines(query_names: Sequence[str], maps: np.ndarray, cell_size_px: tuple[float, float], top: int = TOP_CELLS) -> list[str]:
+    """Per query, its head-mean cross-attention map (Q, h, w) in numbers: the colour scale's ends
+    (each map spans its own min..max) and the ``top`` strongest cells with their pixel boxes."""
+    cw, ch = cell_size_px
+    out = []
+    for name, m in zip(query_names, maps):
+        flat = np.argsort(m, axis=None)[::-1][:top]
+        cells = []
+        for r, c in zip(*np.unravel_index(flat, m.shape)):
+            cells.append(f"({r}, {c}) {m[r, c]:.4f} [x {c * cw:.0f}–{(c + 1) * cw:.0f}, y {r * ch:.0f}–{(r + 1) * ch:.0f} px]")
+        out.append(f"- {name}: scale {m.min():.4f} (black) to {m.max():.4f} (yellow); strongest cells (row, col): " + ", ".join(cells))
+    return out
+
+
+def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray, query_maps: np.ndarray | None = None) -> str:
     cal = ins.layer_calibrations[layer]
     last = ins.num_layers - 1
     lines = [header, "", f"## Decoder layer {layer} of 0–{last}" + (" (the output)" if layer == last else ""), "",
@@ -95,6 +112,8 @@ def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray) 
                  f"cell {ins.grid.cell_size_px[0]:.1f}x{ins.grid.cell_size_px[1]:.1f} px")
     lines.append("- colours: attention and line scores on the inferno scale (black: low, purple, orange, yellow: high); "
                  "cyan: this layer's prediction; white: the ground truth")
+    if query_maps is not None:
+        lines += ["", "### Cross-attention weights (head mean)", ""] + cell_lines(ins.query_names, query_maps, ins.grid.cell_size_px)
     return "\n".join(lines) + "\n"
 
 
@@ -170,5 +189,7 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
     errors = [{k: v for k, v in image_errors(c, truth).items() if k in ERROR_UNITS} if truth is not None else {} for c in cals]
     for name in (errors[0] if errors else {}):
         RL.send_scalars(name, [e[name] for e in errors], ticks)
-    RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer]) for layer in range(n_layers)], ticks)
+    query_maps = queries.mean(2)  # (Q, L, h, w): what the head-mean views show
+    RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer], query_maps[:, layer]) for layer in range(n_layers)],
+                  ticks)
     return errors

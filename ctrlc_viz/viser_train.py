@@ -28,7 +28,7 @@ from .camera_overlay import camera_pair_overlay
 from .camera_viewer import ServedPage, start_server, stop_server
 from .live_queue import DEFAULT_MAXSIZE, LiveQueue
 from .viser_gui import ImagePanel, Legend
-from .viser_scene import CameraScene, as_camera, setup_world
+from .viser_scene import CAMERA_HEIGHT, CameraScene, as_camera, setup_world
 
 MAX_SAMPLES = 8
 ROW_SPACING = 4.5  # world x between neighbouring pairs (their 6 m ground grids overlap a little)
@@ -146,6 +146,8 @@ class ViserTrainView(ServedPage):
     def _draw_locked(self, info) -> None:
         for k in range(len(self.scenes), len(info.samples)):
             scene = CameraScene(self.server, f"/samples/{k}", offset=(k * ROW_SPACING, 0.0, 0.0))
+            self.server.scene.add_label(f"/samples/{k}/title", f"sample {k}", position=(0.0, CAMERA_HEIGHT + 1.0, 0.0),
+                                        anchor="bottom-center", font_screen_scale=1.3)  # the number the table and picker use
             for nodes in scene.nodes.values():
                 nodes.frustum.on_click(lambda _, k=k: self.select(k))
             self.scenes.append(scene)

@@ -6,8 +6,8 @@ docs/images/attention_inspector.png.
 Each app writes its recording (embedded demo scene; the inspector runs the shipped demo weights,
 weights/ctrlc-cpu-small-demo.pth, as its text panel says), the recording is served on loopback (``rerun_sinks.LoopbackViewer``) and
 headless Chromium (``tests/browser.py``) waits in real time for the web viewer to draw it. The
-viewer opens at the last time logged, so the stepper's picture is a recording that stops at
-stage 5 (``--last-stage 5``: the candidates' support).
+stepper's picture opens its recording at stage 5 (the candidates' support), as ``--stage 5`` or
+``ctrlc view --at stage=5`` do.
 """
 
 from __future__ import annotations
@@ -31,14 +31,16 @@ def _canvas_visible(page) -> bool:
     return page.evaluate("document.getElementById('the_canvas_id')?.classList.contains('visible') === true")
 
 
-def shoot(rrd: Path, png: Path, settle_s: float = 40.0) -> None:
-    """Open the recording, wait for the viewer to draw it and save a screenshot."""
+def shoot(rrd: Path, png: Path, settle_s: float = 40.0, open_at: tuple[str, int] | None = None) -> None:
+    """Open the recording (at ``open_at``), wait for the viewer to draw it and save a screenshot."""
 
     def after(page):
         page.wait_for_timeout(settle_s * 1000)
+        page.mouse.move(5, VIEWPORT[1] // 2)  # a frame drawn after the seek, no tooltip over the views
+        page.wait_for_timeout(1000)
         page.screenshot(path=str(png), timeout=180_000)
 
-    with LoopbackViewer(rrd) as viewer:
+    with LoopbackViewer(rrd, open_at=open_at) as viewer:
         open_page(viewer.url, until=_canvas_visible, timeout_s=300, viewport=VIEWPORT, inspect=after)
     print(f"wrote {png}")
 
@@ -47,9 +49,9 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         stepper, inspector = Path(tmp) / "labels.rrd", Path(tmp) / "attention.rrd"
-        assert label_stepper.main(["--save", str(stepper), "--last-stage", "5"]) == 0
+        assert label_stepper.main(["--save", str(stepper)]) == 0
         assert attention_inspector.main(["--save", str(inspector)]) == 0
-        shoot(stepper, OUT / "label_stepper.png")
+        shoot(stepper, OUT / "label_stepper.png", open_at=("stage", 5))
         shoot(inspector, OUT / "attention_inspector.png")
 
 

@@ -175,3 +175,15 @@ def test_save_into_a_missing_folder_creates_it_and_says_so(tmp_path, capsys):
     assert out.stat().st_size > 0
     err = capsys.readouterr().err
     assert f"created folder {tmp_path / 'new'} for --save\n" in err
+
+
+def test_text_panel_lists_the_strongest_cells_with_their_pixels():
+    from ctrlc_viz.rerun_attention import cell_lines
+
+    m = np.full((2, 4, 6), 0.01)
+    m[0, 2, 5], m[0, 1, 0] = 0.9, 0.5
+    m[1, 3, 1] = 0.7
+    zen, hor = cell_lines(["zenith", "horizon"], m, (20.0, 10.0), top=2)
+    assert zen.startswith("- zenith: scale 0.0100 (black) to 0.9000 (yellow)")
+    assert "(2, 5) 0.9000 [x 100–120, y 20–30 px], (1, 0) 0.5000 [x 0–20, y 10–20 px]" in zen
+    assert "(3, 1) 0.7000 [x 20–40, y 30–40 px]" in hor
