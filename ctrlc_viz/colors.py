@@ -18,6 +18,7 @@ GROUND_TRUTH = (40, 200, 100)  # the true camera: pose, up vector, horizon, zeni
 PREDICTION = (250, 125, 30)  # the predicted (or slider) camera
 HORIZON_PLANE = (110, 160, 235)  # the translucent horizon disc at camera height
 GROUND_GRID = (170, 170, 170)
+LABEL_ON_LIGHT = (35, 35, 35)  # the text of a label whose marker is white (its box is light)
 GT_MARKER = (255, 255, 255)  # ground-truth markers beside estimates (true VPs; GT horizon and zenith in the inspector)
 LAYER_PREDICTION = (0, 220, 255)  # a decoder layer's prediction (inspector), drawn against GT_MARKER; no heat-map colour (inferno) is cyan
 REJECTED = (90, 90, 90)  # greyed-out items: rejected candidates, removed lines

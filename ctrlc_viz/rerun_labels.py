@@ -78,6 +78,11 @@ def segments_px(trace: LB.PseudoVPTrace, width: int, height: int) -> np.ndarray:
     return camera.normalized_to_pixels(trace.segments.reshape(-1, 2, 2), width, height).reshape(-1, 4)
 
 
+def true_vp_names(n: int) -> list[str]:
+    """``true VP A``, ``true VP B``...: letters, since the pseudo VP1 need not be the first true VP."""
+    return [f"true VP {chr(65 + i)}" for i in range(n)]
+
+
 def vp_errors_deg(trace: LB.PseudoVPTrace, scene: LabelScene) -> np.ndarray:
     """(M,) angle of each pseudo VP (trace order) to its matched true VP, NaN without truth."""
     vps = trace.horizontal_vps
@@ -221,9 +226,9 @@ class _Stepper:
         self.candidates(6, colors.REJECTED, 1.2, 0.006)
         if s.true_vps is not None:
             RL.log_far_points(P.TRUE_VPS, s.true_vps, s.width, s.height, self.bounds, colors_rgb=[colors.GT_MARKER], radii=6.0,
-                              names=[f"true VP{i + 1}" for i in range(len(s.true_vps))], show_labels=True)
+                              names=true_vp_names(len(s.true_vps)), show_labels=True, label_below=True)
             RL.log_sphere_points(P.SPHERE_TRUE_VPS, s.true_vps, s.K_n, colors_rgb=[colors.GT_MARKER], radii=0.035,
-                                 labels=[f"true {i + 1}" for i in range(len(s.true_vps))])
+                                 labels=true_vp_names(len(s.true_vps)))
         if t.first_index >= 0:
             self.vp(t.first_index, P.VP1, f"{P.SPHERE_VPS}/vp1", colors.HORIZONTAL_1, "VP1")
             line = f"candidate #{t.first_index}: m = {t.support[t.first_index]:.3f}, **{int(t.first_inliers.sum())}** inlier lines (orange)"
@@ -231,7 +236,7 @@ class _Stepper:
         else:
             line, where = "no candidate near the horizon has support: no VP", []
         truths = ([] if s.true_vps is None else
-                  RL.far_point_positions(s.true_vps, s.width, s.height, self.bounds, [f"true VP{i + 1}" for i in range(len(s.true_vps))]))
+                  RL.far_point_positions(s.true_vps, s.width, s.height, self.bounds, true_vp_names(len(s.true_vps))))
         self.text(6, [line, *where, *truths] + ([f"angle to the nearest true VP: {vp_errors_deg(t, s)[0]:.2f}°"] if s.true_vps is not None and t.first_index >= 0 else []))
 
     def stage_7(self):

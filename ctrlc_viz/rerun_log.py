@@ -213,15 +213,34 @@ def log_line_chords(lines: np.ndarray, width: int, height: int, path: str = P.LI
     return int(keep.sum())
 
 
+LABEL_DROP = 0.07  # of the image height: how far below its marker a dropped label sits (``label_below``)
+
+
 def log_far_points(path: str, points: np.ndarray, width: int, height: int, bounds: Sequence[float], colors_rgb=None,
-                   radii=3.0, names: Sequence[str] | None = None, show_labels: bool | None = None) -> np.ndarray:
+                   radii=3.0, names: Sequence[str] | None = None, show_labels: bool | None = None,
+                   label_below: bool = False) -> np.ndarray:
     """(M, 3) homogeneous normalized points (VPs, candidates; may be far away or at infinity) as
     Points2D, clamped into the view; with ``names``, each gets a short label (``vp_label``; the
-    positions for the text panel: :func:`far_point_positions`). Returns the (M,) clamped mask."""
+    positions for the text panel: :func:`far_point_positions`). ``label_below``: the labels go
+    to ``path/labels``, ``LABEL_DROP`` of the image height below their markers, so that they do not
+    cover the label of another marker at the same place (a pseudo VP on its true VP). Returns the
+    (M,) clamped mask."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
     point_px, direction = camera.vp_to_pixels(points, width, height)
-    pos, clamped = clamp_to_view(point_px, direction, width, height, bounds if names is None else labelled_bounds(bounds, width, height))
+    inside = bounds if names is None else labelled_bounds(bounds, width, height)
+    pos, clamped = clamp_to_view(point_px, direction, width, height, inside)
     labels = None if names is None else [vp_label(n, p, d, c) for n, p, d, c in zip(names, point_px, direction, clamped)]
+    if label_below and labels is not None:
+        rr.log(path, rr.Points2D(pos.astype(np.float32), colors=colors_rgb, radii=radii, draw_order=DRAW_ORDER_POINTS))
+        at = pos + np.array([0.0, LABEL_DROP * height])
+        at[:, 1] = np.minimum(at[:, 1], inside[3])
+        tone = colors_rgb
+        if colors_rgb is not None and np.mean(np.asarray(colors_rgb, float)) > 200:  # white text on the light label box
+            tone = [colors.LABEL_ON_LIGHT]  # is unreadable: dark text
+        rr.log(f"{path}/labels", rr.Points2D(at.astype(np.float32), colors=tone, radii=0.5, labels=labels,
+                                             show_labels=True if show_labels is None else show_labels,
+                                             draw_order=DRAW_ORDER_POINTS))
+        return clamped
     rr.log(path, rr.Points2D(pos.astype(np.float32), colors=colors_rgb, radii=radii, labels=labels, show_labels=show_labels,
                              draw_order=DRAW_ORDER_POINTS))
     return clamped

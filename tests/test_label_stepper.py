@@ -185,8 +185,9 @@ def test_york_urban_image_with_its_gt(yud_dir, tmp_path):
     assert rc == 0
     rows = read_rows(tmp_path / "y.rrd")
     assert "/image/horizon/gt" in entities(rows)
-    true = np.array(logged_at(rows, "/image/vps/true", "Points2D:labels", "stage", 6))
-    assert len(true) == 2
+    true = np.array(logged_at(rows, "/image/vps/true/labels", "Points2D:labels", "stage", 6))
+    assert sorted(str(t).split(" (")[0] for t in true) == ["true VP A", "true VP B"]  # "(off view)" may follow
+    assert len(true) == 2 and len(logged_at(rows, "/image/vps/true", "Points2D:positions", "stage", 6)) == 2
     # where the GT horizon is, from gt.csv by the database's own projection (its README): a direction
     # (X, Y, Z) in its y-up camera frame images at (cx + f X / Z, cy - f Y / Z), so the plane
     # orthogonal to the zenith d images as v = cy + (d_x (u - cx) + d_z f) / d_y
