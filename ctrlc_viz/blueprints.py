@@ -35,7 +35,9 @@ def image_view(name: str, width: int | None, height: int | None, *extra: str, ev
 
 def label_stepper_blueprint(width: int, height: int, dataset: bool = False) -> rrb.Blueprint:
     """The stage overlays on the image (left); the stage's text, the Gaussian sphere and, over a
-    dataset, the pseudo-VP errors (right); the ``stage`` timeline selected."""
+    dataset, the pseudo-VP errors (right). The ``stage`` timeline selected; over a dataset the
+    ``frame`` one, so that the error plot runs over the images and each image shows its final
+    labels (its stages: the ``stage`` timeline)."""
     right = [rrb.TextDocumentView(name="stage", origin=P.TEXT),
              rrb.Spatial3DView(name="Gaussian sphere (camera frame)", origin=P.SPHERE)]
     if dataset:
@@ -43,7 +45,7 @@ def label_stepper_blueprint(width: int, height: int, dataset: bool = False) -> r
     return rrb.Blueprint(
         rrb.Horizontal(image_view("image: label generation (§3.3)", width, height, everything=True),
                        rrb.Vertical(*right, row_shares=[3, 2] + ([2] if dataset else [])), column_shares=[3, 2]),
-        rrb.TimePanel(timeline=P.STAGE, expanded=True),
+        rrb.TimePanel(timeline=P.FRAME if dataset else P.STAGE, expanded=True),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
     )
