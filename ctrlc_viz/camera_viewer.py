@@ -192,11 +192,13 @@ class CameraViewer(ServedPage):
         setup_world(self.server)
         self.scene = CameraScene(self.server, "/pair")
         gui = self.server.gui
+        gui.configure_theme(control_width="large")  # table rows on one line: the panels fit a 1000 px window
         if isinstance(source, SourceRequest):
             request = source
         request = request or SourceRequest()
-        with gui.add_folder("Image source"):
-            self.source_panel = SourcePanel(gui, request, self.load)
+        loaded = gui.add_markdown("")  # what is loaded, above the folders: the source picker starts folded
+        with gui.add_folder("Image source", expand_by_default=False):  # so that all fits a 1000 px window
+            self.source_panel = SourcePanel(gui, request, self.load, status=loaded)
         with gui.add_folder("Camera"):
             self.sliders = CameraSliders(gui, self.request_redraw, self.snap_to_prediction, self.snap_to_gt)
             self.sliders.auto_calibrate.on_update(lambda _: self.request_redraw())
@@ -283,13 +285,13 @@ class CameraViewer(ServedPage):
         self.sliders.set_mode(source.regenerates, source.initial is not None, estimate is not None or source.regenerates)
         method = getattr(self.calibrator, "method", "calibrator")
         if source.regenerates:
-            self.legend.set("ground truth: the sliders' camera", f"prediction: the {method} estimate of each view")
+            self.legend.set("ground truth: the sliders' camera", f"prediction: the {method} estimate of each view", self.notes)
         else:
             self.legend.set("ground truth" if source.initial is not None else "ground truth (none for this image)",
-                            f"prediction: the sliders (start: the {method} estimate)")
+                            f"prediction: the sliders (start: the {method} estimate)", self.notes)
         start = source.initial if source.regenerates else (estimate or source.initial or REST_CAMERA)
         inside = self.sliders.set(start)  # queues the first redraw
-        lines = [f"**{source.name}**"] + [line for line in (source.note, problem) if line] + self.notes
+        lines = [f"**{source.name}**"] + [line for line in (source.note, problem) if line]  # the calibrator's notes: Legend
         if not inside:
             lines.append("the starting camera lies outside the sliders' ranges: shown clamped")
         self.source_panel.set_status("\n\n".join(lines))

@@ -6,8 +6,9 @@ formats ``CameraGeometry`` values, the image panel shows ``camera_overlay.camera
 
 from __future__ import annotations
 
+import html
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,13 +39,14 @@ class SourceRequest:
 class SourcePanel:
     """Pick the image source and load it; ``on_load(SourceRequest)`` runs on "Load"."""
 
-    def __init__(self, gui, initial: SourceRequest, on_load: Callable[[SourceRequest], None]):
+    def __init__(self, gui, initial: SourceRequest, on_load: Callable[[SourceRequest], None], status=None):
+        """``status``: a markdown handle for what is loaded (default: one at the end of the panel)."""
         self.kind = gui.add_dropdown("Source", SOURCE_KINDS, initial_value=initial.kind)
         self.seed = gui.add_number("Seed", int(initial.seed), min=0, step=1, hint="synthetic scene: the city and its camera")
         self.path = gui.add_text("Path", initial.path, hint="image file, York Urban gt.csv or equirectangular panorama")
         self.index = gui.add_number("Record", int(initial.index), min=0, step=1, hint="York Urban: 0-based record in gt.csv")
         self.load = gui.add_button("Load")
-        self.status = gui.add_markdown("")
+        self.status = status if status is not None else gui.add_markdown("")
         self.kind.on_update(lambda _: self._show_fields())
         self.load.on_click(lambda _: on_load(self.request()))
         self._show_fields()
@@ -87,7 +89,7 @@ class CameraSliders:
                                   hint="turns the view (re-rendered sources only); the 3-D cameras keep facing -z: one image does not fix yaw")
         self.snap_prediction = gui.add_button("Snap to prediction")
         self.snap_gt = gui.add_button("Snap to GT")
-        self.auto_calibrate = gui.add_checkbox("Calibrate each view", True,
+        self.auto_calibrate = gui.add_checkbox("Re-estimate", True,
                                                hint="re-rendered sources: run the calibrator on every new view")
         for slider in self.sliders:
             slider.on_update(lambda _: self._changed())
@@ -123,11 +125,10 @@ class CameraSliders:
 
     def set_mode(self, regenerates: bool, has_gt: bool, has_prediction: bool) -> None:
         if regenerates:
-            self.mode.content = ("The sliders set **the true camera**: the view is re-rendered from it, so the image "
-                                 "and its ground truth move together; the prediction is the calibrator's on each view.")
+            self.mode.content = ("Sliders: **the true camera**; the view re-renders with its ground truth, the "
+                                 "calibrator estimates each view.")
         else:
-            self.mode.content = ("The sliders set **the prediction**: a camera hypothesis over this fixed image "
-                                 "(it starts at the calibrator's estimate).")
+            self.mode.content = "Sliders: **the prediction**, a hypothesis over this fixed image (from the estimate)."
         self.yaw.disabled = not regenerates
         self.auto_calibrate.visible = regenerates
         self.snap_gt.disabled = not has_gt
@@ -152,14 +153,15 @@ class Legend:
     def __init__(self, gui):
         self.html = gui.add_html("")
 
-    def set(self, gt_label: str, prediction_label: str) -> None:
+    def set(self, gt_label: str, prediction_label: str, notes: Sequence[str] = ()) -> None:
         rows = [(colors.GROUND_TRUTH, gt_label), (colors.PREDICTION, prediction_label),
                 (colors.HORIZON_PLANE, "horizon plane at camera height")]
         body = "".join(f"<div style='margin:2px 0'>{_swatch(rgb)}{text}</div>" for rgb, text in rows)
         note = ("<div style='margin-top:4px;opacity:0.75'>each camera: frustum with its image, axes (x right, "
                 "y down, z forward), up arrow, zenith ray with a dot on the image plane, horizon on the image "
                 "plane; at the GT camera a thin arrow shows the prediction's up</div>")
-        self.html.content = f"<div style='font-size:0.85em'>{body}{note}</div>"
+        extra = "".join(f"<div style='margin-top:4px'>{html.escape(n)}</div>" for n in notes)  # e.g. which calibrator
+        self.html.content = f"<div style='font-size:0.85em'>{body}{note}{extra}</div>"
 
 
 def _fmt_point(p) -> str:
@@ -200,12 +202,15 @@ class Readout:
         for row in ROWS:
             table.append(f"| {row} | {g.get(row, '—')} | {p.get(row, pred_missing)} |")
         extra = list(lines)
-        if prediction is not None and gt is not None:
-            angle = np.degrees(np.arccos(np.clip(float(prediction.up @ gt.up), -1.0, 1.0)))
-            extra.insert(0, f"up vector error: **{angle:.2f}°**")
+        head = []
         geo = gt or prediction
         if geo is not None:
-            extra.insert(0, f"image {geo.width}×{geo.height} px")
+            head.append(f"image {geo.width}×{geo.height} px")
+        if prediction is not None and gt is not None:
+            angle = np.degrees(np.arccos(np.clip(float(prediction.up @ gt.up), -1.0, 1.0)))
+            head.append(f"up vector error: **{angle:.2f}°**")
+        if head:
+            extra.insert(0, " · ".join(head))
         text = "\n".join(table) + "\n\n" + "\n\n".join(extra)
         self.markdown.content = text
         return text
@@ -215,7 +220,7 @@ class ImagePanel:
     """The 2-D image with both cameras' horizon and zenith direction."""
 
     def __init__(self, gui):
-        self.image = gui.add_image(np.zeros((240, 320, 3), np.uint8), label="image", format="jpeg", jpeg_quality=85)
+        self.image = gui.add_image(np.zeros((240, 320, 3), np.uint8), label=None, format="jpeg", jpeg_quality=85)
 
     def set(self, overlay_rgb: np.ndarray) -> None:
         self.image.image = overlay_rgb
