@@ -27,12 +27,14 @@ from __future__ import annotations
 import itertools
 from collections import OrderedDict
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from torch.utils.data import Dataset, DistributedSampler, Sampler
 
+from ..imageio import ImageError, read_rgb
+from .augment import Augmentation
 from .dataset import CalibrationDataset, DatasetOptions, SampleError
 from .formats import DatasetFormatError, ImageRecord, load_records
 from .panorama import EquirectPanorama
@@ -42,6 +44,7 @@ from .splits import PROTOCOLS, CameraRanges, assign_splits, hash_fraction, hash_
 SOURCE_KINDS = ("synthetic", "panos", "list")
 # Seed-stream tags, so that no two uses of the run seed draw the same numbers.
 _PLAN, _SCENE, _VAL_SCENE, _CROP, _VAL_CROP, _LINES, _SPLIT, _CROP_ORDER = range(8)
+_AUGMENT = 8  # after the others, so that their streams do not move
 PANORAMA_CACHE_BYTES = 512 * 2**20  # prepared panoramas kept per process (each DataLoader worker has its own)
 
 
@@ -271,17 +274,20 @@ class MixedDataset(Dataset):
     with ``[seed, e, i]``; ``sample_id`` names it. ``keep_images=False`` drops the full-size
     image copies (``org_img``, ``org_segs_px``) that training does not need, so workers ship
     less. A sample that fails (e.g. a crop of plain sky without segments) is replaced by the
-    next draw of the same source, deterministically.
+    next draw of the same source, deterministically. ``augment`` (``augment.Augmentation``)
+    changes each training image first, seeded by ``[seed, e, i]`` too (records with their own
+    line files keep their pixels in place: no geometric op).
     """
 
     def __init__(self, sources: list, weights: list[float], epoch_size: int, options: DatasetOptions,
-                 seed: int = 0, keep_images: bool = False, retries: int = 8):
+                 seed: int = 0, keep_images: bool = False, retries: int = 8, augment: Augmentation | None = None):
         if len(sources) != len(weights) or not sources:
             raise ValueError("need one weight per source and at least one source")
         if epoch_size < 1:
             raise ValueError(f"epoch_size must be at least 1, got {epoch_size}")
         self.sources, self.weights = list(sources), [float(w) for w in weights]
         self.epoch_size, self.seed, self.keep_images, self.retries = int(epoch_size), int(seed), keep_images, retries
+        self.augment = augment or Augmentation()
         self.data = CalibrationDataset([], options, seed)
         self._plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -313,6 +319,8 @@ class MixedDataset(Dataset):
             # of this epoch's order (j + k * epoch_size could land on the same record again)
             rec = source.train_record(epoch, j + k if source.finite else j + k * self.epoch_size)
             try:
+                if self.augment:
+                    rec = self._augmented(rec, np.random.default_rng(_seed(self.seed, _AUGMENT, epoch, index, k)))
                 sample = self.data.load_record(rec, np.random.default_rng(_seed(self.seed, _LINES, epoch, index, k)), index)
             except (SampleError, DatasetFormatError) as e:
                 err = e
@@ -324,6 +332,13 @@ class MixedDataset(Dataset):
                 sample.pop("org_segs_px", None)
             return sample
         raise SampleError(f"{source.name}: {self.retries} draws in a row unusable (last: {err})")
+
+    def _augmented(self, rec: ImageRecord, rng: np.random.Generator) -> ImageRecord:
+        try:
+            pixels = rec.image if rec.image is not None else read_rgb(rec.image_path)
+        except ImageError as err:
+            raise SampleError(str(err)) from err
+        return replace(rec, image=self.augment(pixels, rng, geometric=rec.line_file is None))
 
 
 class EpochSampler(Sampler):

@@ -39,7 +39,9 @@ class TrainConfig:
         sources are infinite). input_size, num_lines: network input (``DatasetOptions``).
     synthetic_size, crop_sizes, protocol, val_fraction, split: how sources make images and hold
         panoramas out (``SourceOptions``; split "hash" by (seed, file name), "shuffle" the older
-        split that runs saved without this field keep).
+        split that runs saved without this field keep). augment, augment_p: photometric and lens
+        augmentation of the training images (``data.augment``; "none", "all", or a list), each
+        op with probability augment_p.
     lr, lr_backbone, weight_decay: AdamW; lr_drop: epochs at which the lr is multiplied by
         lr_gamma (StepLR / MultiStepLR); warmup_steps: linear warm-up; clip_max_norm: gradient
         clipping (0: none). loss_*: loss weights (``losses.LossWeights``); aux_loss: on every layer.
@@ -68,6 +70,8 @@ class TrainConfig:
     protocol: str = "gsv"
     val_fraction: float = 0.15
     split: str = "hash"
+    augment: str = "none"
+    augment_p: float = 0.5
     batch_size: int = 48
     epochs: int = 30
     lr: float = 1e-4
@@ -120,6 +124,12 @@ class TrainConfig:
 
         return DatasetOptions(input_size=tuple(self.input_size), num_lines=self.num_lines, on_error="raise")
 
+    def augmentation(self):
+        """-> ``data.augment.Augmentation`` of ``augment`` / ``augment_p`` (ValueError if unknown)."""
+        from ..data.augment import Augmentation
+
+        return Augmentation.parse(self.augment, self.augment_p)
+
     def source_options(self):
         """-> ``data.sources.SourceOptions`` (imports torch)."""
         from ..data.sources import SourceOptions
@@ -144,6 +154,8 @@ FIELD_HELP = {
     "num_lines": "line slots per image; the checkpoint runs with them",
     "synthetic_size": "size WxH of the rendered synthetic scenes",
     "crop_sizes": "panorama crop sizes WxH,WxH (one drawn per crop)",
+    "augment": "training-image augmentation: none, all, or a comma list of distortion, resolution, blur, color, vignette, noise, jpeg",
+    "augment_p": "probability of each augmentation op per image",
     "protocol": "camera ranges of the panorama crops: gsv or sun360",
     "val_fraction": "share of the panoramas held out for validation",
     "split": "how panoramas are held out: hash (by seed and file name) or shuffle (runs before the hash split)",
@@ -321,6 +333,10 @@ def validate(cfg: TrainConfig) -> None:
     for ok, message in checks:
         if not ok:
             raise TrainError(message)
+    try:
+        cfg.augmentation()
+    except ValueError as err:
+        raise TrainError(f"augment: {err}") from None
     from ..data.sources import SourceError, parse_source
 
     try:

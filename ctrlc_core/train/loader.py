@@ -81,7 +81,8 @@ def build_data(cfg: TrainConfig, rank: int = 0, world: int = 1) -> TrainData:
     epoch_size = cfg.epoch_size or sum(len(s) for s in sources if s.finite)
     if not epoch_size:
         raise TrainError("epoch_size=0 needs a finite source (list:PATH); set epoch_size")
-    dataset = MixedDataset(sources, [parse_source(s).weight for s in cfg.data], epoch_size, cfg.dataset_options(), cfg.seed)
+    dataset = MixedDataset(sources, [parse_source(s).weight for s in cfg.data], epoch_size, cfg.dataset_options(), cfg.seed,
+                           augment=cfg.augmentation())
     sampler = EpochSampler(epoch_size, rank, world, cfg.seed)
     steps = len(sampler) // per_rank
     if steps < 1:
