@@ -68,10 +68,76 @@ def _summary(plan, write, fresh: bool) -> list[str]:
                      f"{len(plan.kept_gravity)} image(s) (`overwrite` replaces them)")
     if plan.low_confidence:
         lines.append(f"{len(plan.low_confidence)} image(s) under `min_confidence`: no prior written for them")
+    if plan.replace_gravity and not fresh:
+        lines.append(f"replaced {len(plan.replace_gravity)} gravity prior(s) that COLMAP's import had set from EXIF "
+                     "orientation tags (one of the image axes, not a measurement)")
     for p in plan.sideways:
-        lines.append(f"sideways: {p.name}: roll {p.roll_deg:+.0f} deg in the stored image; COLMAP's feature extraction "
-                     f"turns it by {p.colmap_rot90} quarter turn(s) counter-clockwise (ComputeRot90FromGravity)")
+        lines.append(f"sideways: {p.name}: roll {p.roll_deg:+.0f} deg in the stored image (ComputeRot90FromGravity: "
+                     f"{p.colmap_rot90} quarter turn(s) counter-clockwise make it upright; COLMAP's SIFT extraction "
+                     "does not turn images already in the database)")
     return lines
+
+
+def _colmap_tables(path: Path) -> str | None:
+    """Why ``path`` is not a COLMAP database, read with sqlite3 in read-only mode (pycolmap's open
+    would add its tables to any SQLite file and switch it to WAL), or None."""
+    import sqlite3
+
+    if not path.is_file():
+        return "not a file"
+    try:
+        con = sqlite3.connect(path.resolve().as_uri() + "?mode=ro&immutable=1", uri=True, timeout=5)  # no -wal / -shm made
+        try:
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        return f"not a readable SQLite database ({err})"
+    missing = sorted({"cameras", "images"} - tables)
+    return f"not a COLMAP database (no {', '.join(missing)} table)" if missing else None
+
+
+def _locked(path: Path) -> str | None:
+    """Why ``path`` cannot be written now (another process holds it), or None."""
+    import sqlite3
+
+    try:
+        con = sqlite3.connect(str(path), timeout=2)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute("ROLLBACK")
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        return str(err)
+    return None
+
+
+def _copy_database(path: Path, folder: str) -> Path:
+    """A copy of a database (and its -wal / -shm files) in ``folder``, for a run that must not touch it."""
+    import shutil
+
+    target = Path(folder) / path.name
+    for suffix in ("", "-wal", "-shm"):
+        if Path(f"{path}{suffix}").exists():
+            shutil.copy2(f"{path}{suffix}", f"{target}{suffix}")
+    return target
+
+
+def _fsync(path: Path) -> None:
+    with open(path, "rb+") as fh:
+        os.fsync(fh.fileno())
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _image_files(folder: Path) -> int:
+    from ctrlc_core.imageio import IMAGE_SUFFIXES
+
+    return sum(1 for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 def run(args) -> int:
@@ -94,6 +160,15 @@ def run(args) -> int:
     if not 0.0 <= args.min_confidence <= 1.0:
         error(f"ctrlc colmap: --min-confidence must lie in [0, 1], got {args.min_confidence}")
         return EXIT_BAD_INPUT
+    fresh = not db_path.exists()
+    if fresh and not db_path.parent.is_dir():
+        error(f"ctrlc colmap: {db_path}: its folder does not exist")
+        return EXIT_BAD_INPUT
+    if not fresh:
+        problem = _colmap_tables(db_path)
+        if problem:
+            error(f"ctrlc colmap: {db_path}: {problem}")
+            return EXIT_BAD_INPUT
     args.focal_px = args.vfov_deg = None
     args.exif, args.refine = not args.no_exif, False
     calibrator = _setup_calibrator(args)
@@ -109,20 +184,20 @@ def run(args) -> int:
         except OSError as err:
             error(f"ctrlc colmap: cannot write {args.report}: {err.strerror or err}")
             return EXIT_BAD_INPUT
-    fresh = not db_path.exists()
+    scratch = tempfile.TemporaryDirectory(prefix="ctrlc-colmap-")
     work = db_path
     try:
-        if fresh:
-            if not db_path.parent.is_dir():
-                error(f"ctrlc colmap: {db_path}: its folder does not exist")
-                return EXIT_BAD_INPUT
+        if fresh:  # built beside the target, renamed at the end: an interrupted run leaves nothing
             fd, name = tempfile.mkstemp(prefix=f".{db_path.name}.", suffix=".partial", dir=db_path.parent)
             os.close(fd)
             os.unlink(name)
             work = Path(name)
             D.import_images(work, image_dir, args.camera_mode or "auto")
-        elif args.camera_mode is not None:
-            error(f"ctrlc colmap: {db_path} exists: its cameras are kept (--camera-mode applies to a new database)")
+        else:
+            if args.camera_mode is not None:
+                error(f"ctrlc colmap: {db_path} exists: its cameras are kept (--camera-mode applies to a new database)")
+            if args.dry_run:  # pycolmap's open changes a database (its schema, WAL): read a copy
+                work = _copy_database(db_path, scratch.name)
         try:
             images = D.read_images(work)
         except Exception as err:
@@ -131,36 +206,50 @@ def run(args) -> int:
         if not images:
             error(f"ctrlc colmap: {db_path}: no images" + (f" imported from {image_dir}" if fresh else ""))
             return EXIT_BAD_INPUT
+        if fresh and _image_files(image_dir) > len(images):
+            error(f"ctrlc colmap: {_image_files(image_dir) - len(images)} image file(s) under {image_dir} were not "
+                  "imported (COLMAP's reader skipped them, e.g. a size that differs within one camera)")
         bar = tqdm(total=len(images), desc="colmap priors", unit="img", disable=args.no_progress or len(images) < 2,
                    file=sys.stderr)
-
-        stdout_open = [True]
 
         def progress(prior) -> None:
             bar.update(1)
             if prior.error:
                 error(f"ctrlc colmap: {prior.error}")
-            elif stdout_open[0]:
-                try:
-                    tqdm.write(_human(prior), file=sys.stdout)
-                except BrokenPipeError:  # e.g. `| head`: the database is still written
-                    stdout_open[0] = False
-            if report is not None:
-                report.write(json.dumps(prior.to_json_dict(), allow_nan=False) + "\n")
-                report.flush()
 
         try:
             plan = plan_priors(images, image_dir, calibrator, overwrite=args.overwrite, min_confidence=args.min_confidence,
-                               fresh=fresh, use_orientation=not args.no_rot90, progress=progress)
+                               fresh=fresh, use_orientation=not args.no_rot90, exif=not args.no_exif, progress=progress)
         finally:
             bar.close()
+        stdout_open = True
+        for prior in plan.priors:  # the final priors (a shared camera's focal applied)
+            if prior.ok and stdout_open:
+                try:
+                    tqdm.write(_human(prior), file=sys.stdout)
+                except BrokenPipeError:  # e.g. `| head`: the database is still written
+                    stdout_open = False
+            if report is not None:
+                report.write(json.dumps(prior.to_json_dict(), allow_nan=False) + "\n")
+        if report is not None:
+            report.flush()
         write = None
         if not args.dry_run:
-            with interrupts_deferred():
-                write = D.write_priors(work, plan.gravity, plan.focal, overwrite_focal=args.overwrite,
-                                       overwrite_gravity=args.overwrite or fresh)
-                if fresh:
-                    os.replace(work, db_path)
+            locked = _locked(work)
+            if locked:
+                error(f"ctrlc colmap: {db_path}: cannot write now ({locked}); nothing written")
+                return EXIT_BAD_INPUT
+            try:
+                with interrupts_deferred():
+                    write = D.write_priors(work, plan.gravity, plan.focal,
+                                           overwrite_focal=args.overwrite or (fresh and args.no_exif),
+                                           overwrite_gravity=args.overwrite or fresh, replace_gravity=plan.replace_gravity)
+                    if fresh:
+                        _fsync(work)
+                        os.replace(work, db_path)
+            except (RuntimeError, ValueError, OSError) as err:
+                error(f"ctrlc colmap: {db_path}: writing failed ({type(err).__name__}: {' '.join(str(err).split())})")
+                return EXIT_BAD_INPUT
         for line in _summary(plan, write, fresh):
             error(f"ctrlc colmap: {line}")
         if args.dry_run:
@@ -173,5 +262,7 @@ def run(args) -> int:
     finally:
         if report is not None:
             report.close()
-        if work != db_path and work.exists():
-            work.unlink()  # a new database that did not reach the end
+        if fresh and work != db_path:  # a new database that did not reach the end
+            for leftover in (work, Path(f"{work}-wal"), Path(f"{work}-shm")):
+                leftover.unlink(missing_ok=True)
+        scratch.cleanup()

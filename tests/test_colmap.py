@@ -6,6 +6,7 @@ writes from EXIF tags, numpy's rot90 of an index grid, and the renderer's true r
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -225,7 +226,16 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "images").mkdir()
     assert main(["colmap", str(notdb), "--image-path", str(tmp_path / "images"), "--method", "classical"]) == 2
     err = capsys.readouterr().err
-    assert "not a readable COLMAP database" in err and notdb.read_text() == "not a database"
+    assert "not a readable SQLite database" in err and notdb.read_text() == "not a database"
+    import sqlite3
+
+    foreign = tmp_path / "other.db"  # a SQLite file of something else: refused, and left untouched
+    with sqlite3.connect(foreign) as con:
+        con.execute("CREATE TABLE notes (text TEXT)")
+    before = foreign.read_bytes()
+    assert main(["colmap", str(foreign), "--image-path", str(tmp_path / "images"), "--method", "classical"]) == 2
+    assert "not a COLMAP database (no cameras, images table)" in capsys.readouterr().err
+    assert foreign.read_bytes() == before and not Path(f"{foreign}-wal").exists()
 
 
 # --- structure from motion ----------------------------------------------------------------------
@@ -247,3 +257,67 @@ def test_global_mapping_with_our_priors_is_upright(tmp_path):
     assert np.median(errors.upright_deg) < 1.5
     assert np.median(errors.gravity_deg) < 1.0
     assert np.median(errors.focal_rel) < 0.03
+
+
+def test_a_shared_camera_gets_one_focal_and_gravity_that_agrees(tmp_path, capsys):
+    views = render_views(8, 3, 480, 360, spacing_m=1.0, vfov_deg=(55.0, 55.0))
+    images = tmp_path / "images"
+    views.write_images(images)
+    db = tmp_path / "database.db"
+    assert main(["colmap", str(db), "--image-path", str(images), "--camera-mode", "single", "--method", "classical",
+                 "--no-progress", "--report", str(tmp_path / "r.jsonl")]) == 0
+    read = _read(db)
+    cams = {cam.camera_id for cam, _ in read.values()}
+    assert len(cams) == 1
+    focal = next(iter(read.values()))[0].mean_focal_length()
+    assert focal == pytest.approx(views.views[0].focal_px, rel=0.03)
+    for name, truth in views.truth.items():
+        assert C.angle_deg(read[name][1].gravity, truth.gravity) < 1.0
+    import json
+
+    rows = [json.loads(line) for line in (tmp_path / "r.jsonl").read_text().splitlines()]
+    assert all(r["focal_px"] == pytest.approx(focal) for r in rows)  # the report shows what was written
+
+
+def test_colmaps_exif_axis_gravity_is_replaced_and_dry_run_touches_nothing(tmp_path, scene, capsys):
+    from PIL import Image
+
+    images = tmp_path / "images"
+    images.mkdir()
+    exif = Image.Exif()
+    exif[0x0112] = 1
+    Image.fromarray(scene.views[1].image).save(images / "up.jpg", quality=95, exif=exif.tobytes())
+    db = tmp_path / "database.db"
+    pycolmap.Database.open(str(db)).close()
+    pycolmap.import_images(str(db), str(images))  # as colmap feature_extractor does: gravity (0, 1, 0) from the tag
+    assert np.allclose(_read(db)["up.jpg"][1].gravity, [0, 1, 0])
+    files = sorted(tmp_path.glob("database.db*"))
+    before = [f.read_bytes() for f in files]
+    assert main(["colmap", str(db), "--image-path", str(images), "--method", "classical", "--no-progress", "--dry-run"]) == 0
+    assert sorted(tmp_path.glob("database.db*")) == files and [f.read_bytes() for f in files] == before
+    capsys.readouterr()
+    assert main(["colmap", str(db), "--image-path", str(images), "--method", "classical", "--no-progress"]) == 0
+    assert "replaced 1 gravity prior(s) that COLMAP's import had set from EXIF" in capsys.readouterr().err
+    truth = scene.truth[scene.names[1]]
+    assert C.angle_deg(_read(db)["up.jpg"][1].gravity, truth.gravity) < 1.0
+
+
+def test_a_locked_database_is_one_line_and_unchanged(tmp_path, scene, capsys):
+    import sqlite3
+
+    images = tmp_path / "images"
+    scene.write_images(images)
+    db = tmp_path / "database.db"
+    pycolmap.Database.open(str(db)).close()
+    pycolmap.import_images(str(db), str(images))
+    before = _content(db)
+    holder = sqlite3.connect(db, timeout=0)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        assert main(["colmap", str(db), "--image-path", str(images), "--method", "classical", "--no-progress"]) == 2
+    finally:
+        holder.rollback()
+        holder.close()
+    err = capsys.readouterr().err
+    assert "cannot write now" in err and "Traceback" not in err
+    assert _content(db) == before

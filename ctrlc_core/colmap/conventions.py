@@ -10,7 +10,8 @@ COLMAP (``colmap/geometry/pose_prior.h``, ``sensor/bitmap.cc``):
   8 -> (-1, 0, 0); the mirrored tags have none). No covariance goes with it.
 * ``ComputeRot90FromGravity(g)`` is the number k of 90° counter-clockwise turns of the image
   (``Bitmap.Rot90(k)``, ``np.rot90(image, k)``) after which gravity points down the image; its
-  feature extraction turns every image with a gravity prior that way before detecting.
+  feature extraction turns an image that way when it imports it with a gravity from its EXIF
+  tag (not the images already in a database).
 * A camera's ``has_prior_focal_length`` marks ``focal_length`` as trusted (calibrated two-view
   geometry, no focal search at registration); focal lengths are in pixels.
 
@@ -26,7 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
-EXIF_ORIENTATION_GRAVITY = {1: (0.0, 1.0, 0.0), 3: (0.0, -1.0, 0.0), 6: (1.0, 0.0, 0.0), 8: (-1.0, 0.0, 0.0)}
+EXIF_ORIENTATION_GRAVITY = {1: (0.0, 1.0, 0.0), 3: (0.0, -1.0, 0.0), 6: (1.0, 0.0, 0.0), 8: (-1.0, 0.0, 0.0)}  # COLMAP's
+# where the displayed image's down points in the stored grid, for every tag (the mirrored ones too:
+# a mirror about the vertical keeps an image upright, so a quarter-turn count still makes it so)
+EXIF_ORIENTATION_DOWN = {1: (0, 1), 2: (0, 1), 3: (0, -1), 4: (0, -1), 5: (1, 0), 6: (1, 0), 7: (-1, 0), 8: (-1, 0)}
 
 
 def gravity_from_up(up: np.ndarray) -> np.ndarray:
@@ -64,6 +68,13 @@ def gravity_from_exif_orientation(orientation: int) -> np.ndarray | None:
     unknown values (COLMAP writes none then)."""
     g = EXIF_ORIENTATION_GRAVITY.get(int(orientation))
     return None if g is None else np.array(g)
+
+
+def upright_rot90_from_exif_orientation(orientation: int) -> int | None:
+    """The counter-clockwise quarter turns of the stored grid after which the image shown by
+    ``orientation`` (1-8) stands upright (mirrored for 2, 4, 5, 7), or None for unknown values."""
+    down = EXIF_ORIENTATION_DOWN.get(int(orientation))
+    return None if down is None else rot90_from_gravity(np.array([down[0], down[1], 0.0]))
 
 
 def roll_deg_of_gravity(gravity: np.ndarray) -> float:

@@ -96,13 +96,13 @@ def import_images(path: str | Path, image_dir: str | Path, camera_mode: str = "a
 
 
 def write_priors(path: str | Path, gravity: dict[int, np.ndarray], focal: dict[int, float],
-                 overwrite_focal: bool = False, overwrite_gravity: bool = False) -> WriteSummary:
+                 overwrite_focal: bool = False, overwrite_gravity: bool = False, replace_gravity=()) -> WriteSummary:
     """Write priors into the existing database ``path`` in one transaction.
 
     ``gravity``: {image_id: (3,) unit gravity in COLMAP's camera frame}; ``focal``: {camera_id:
     focal in pixels}. A camera with ``has_prior_focal_length`` keeps its focal unless
     ``overwrite_focal``, an image whose pose prior has a gravity keeps it unless
-    ``overwrite_gravity``. Every value is checked before the first write (ValueError), so that a
+    ``overwrite_gravity`` or its id is in ``replace_gravity``. Every value is checked before the first write (ValueError), so that a
     bad one writes nothing. (pycolmap's transaction commits when it ends, error or not: callers
     hold interrupts off meanwhile, ``apps.signals.interrupts_deferred``.)
     """
@@ -123,6 +123,7 @@ def write_priors(path: str | Path, gravity: dict[int, np.ndarray], focal: dict[i
         if missing:
             raise ValueError(f"ids not in the database: {missing}")
         priors = _prior_by_image(db)
+        replace_gravity = set(replace_gravity)
         with pycolmap.DatabaseTransaction(db):
             for camera_id, f in sorted(focal.items()):
                 cam = cameras[camera_id]
@@ -137,7 +138,7 @@ def write_priors(path: str | Path, gravity: dict[int, np.ndarray], focal: dict[i
                 summary.focal_written.append(camera_id)
             for image_id, g in sorted(gravity.items()):
                 prior = priors.get(image_id)
-                if prior is not None and prior.has_gravity() and not overwrite_gravity:
+                if prior is not None and prior.has_gravity() and not (overwrite_gravity or image_id in replace_gravity):
                     summary.gravity_kept.append(image_id)
                     continue
                 if prior is None:

@@ -9,7 +9,7 @@ calibrated there, and the gravity is carried back to the stored grid (``conventi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -48,6 +48,9 @@ class ImagePrior:
     method: str | None = None
     pitch_deg: float | None = None
     error: str | None = None
+    exif_tag: int | None = None  # the file's EXIF orientation tag
+    calibration: object = field(default=None, repr=False)  # the estimate in the upright grid (for refocus)
+    scale: float = field(default=1.0, repr=False)  # camera pixels per file pixel
 
     @property
     def ok(self) -> bool:
@@ -84,9 +87,9 @@ def orientation_rot90(existing_gravity: np.ndarray | None, exif_orientation: int
     (0, "none")."""
     if existing_gravity is not None and np.all(np.isfinite(existing_gravity)):
         return cv.rot90_from_gravity(existing_gravity), "database"
-    g = cv.gravity_from_exif_orientation(exif_orientation) if exif_orientation else None
-    if g is not None:
-        return cv.rot90_from_gravity(g), "exif"
+    k = cv.upright_rot90_from_exif_orientation(exif_orientation) if exif_orientation else None
+    if k is not None:
+        return k, "exif"
     return 0, "none"
 
 
@@ -118,12 +121,18 @@ def estimate_image_prior(path, calibrator, image_id: int, name: str, camera_id: 
     """
     prior = ImagePrior(image_id, name, camera_id)
     try:
-        k, source = orientation_rot90(existing_gravity, exif_orientation(path)) if use_orientation else (0, "none")
+        prior.exif_tag = exif_orientation(path)
+        k, source = orientation_rot90(existing_gravity, prior.exif_tag) if use_orientation else (0, "none")
         prior.rot90, prior.orientation_source = k, source
         raw = load_image(path, calibrator.options.max_side, orient=False)
         w, h = (raw.height, raw.width) if k % 2 else (raw.width, raw.height)
         upright = LoadedImage(np.ascontiguousarray(np.rot90(raw.rgb, k)), w, h, raw.path)
-        scale = 1.0 if camera_size is None else float(camera_size[0]) / raw.width  # camera px per file px
+        scale = 1.0
+        if camera_size is not None:
+            scale = float(camera_size[0]) / raw.width  # camera px per file px
+            if abs(float(camera_size[1]) / raw.height - scale) > 0.01 * scale:
+                raise ValueError(f"{path}: the file is {raw.width}x{raw.height} px but its COLMAP camera "
+                                 f"{camera_size[0]}x{camera_size[1]}: not the same image")
         cal = calibrator.calibrate(upright)
         if known_focal_px is not None:
             cal = with_known_focal(cal, float(known_focal_px) / scale, "database")
@@ -139,7 +148,22 @@ def estimate_image_prior(path, calibrator, image_id: int, name: str, camera_id: 
     prior.focal_source = cal.focal_source
     prior.confidence = None if cal.confidence is None else float(cal.confidence)
     prior.status, prior.method, prior.pitch_deg = cal.status, cal.method, float(cal.pitch_deg)
+    prior.calibration, prior.scale = cal, scale
     return prior
+
+
+def refocused(prior: ImagePrior, focal_px: float, source: str) -> ImagePrior:
+    """The same image's prior with its camera's focal (camera pixels; e.g. the median of a
+    shared camera): the zenith VP and horizon estimated are kept, the gravity follows from them
+    with this focal (``calibration.with_known_focal``), so that gravity and focal agree."""
+    if not prior.ok or prior.calibration is None:
+        return prior
+    cal = with_known_focal(prior.calibration, float(focal_px) / prior.scale, source)
+    gravity = cv.rotate_direction(cv.gravity_from_up(cal.up), -prior.rot90)
+    if not np.all(np.isfinite(gravity)):
+        return prior
+    return replace(prior, gravity=gravity, focal_px=float(focal_px), focal_source=source, calibration=cal,
+                   pitch_deg=float(cal.pitch_deg))
 
 
 def camera_focal_priors(priors: list[ImagePrior]) -> dict[int, tuple[float, str, int]]:
