@@ -664,11 +664,13 @@ def run_view(args) -> int:
         return EXIT_BAD_INPUT
     open_at = None
     if args.at is not None:
-        name, _, value = args.at.partition("=")
-        if not name or not value.isdigit():
+        import re
+
+        m = re.fullmatch(r"\s*([^=\s][^=]*?)\s*=\s*([0-9]{1,18})\s*", args.at, re.ASCII)
+        if not m:
             error(f"ctrlc view: --at {args.at}: expected TIMELINE=N with N a whole number >= 0, e.g. stage=3")
             return EXIT_BAD_INPUT
-        open_at = (name, int(value))
+        open_at = (m.group(1), int(m.group(2)))
     with open(path, "rb") as fh:
         if fh.read(4) != b"RRF2":
             error(f"ctrlc view: {path}: not a Rerun recording (.rrd)")

@@ -340,19 +340,23 @@ def _proxy_handler(upstream_port: int, csp: str):
             page = route in _PAGES
             conn = http.client.HTTPConnection(LOOPBACK, upstream_port, timeout=60)
             try:
-                keep = ("accept", "range") if page else ("accept", "accept-encoding", "range")  # the page: plain, to edit
+                keep = ("accept",) if page else ("accept", "accept-encoding", "range")  # the page: whole and plain, to edit
                 headers = {k: v for k, v in self.headers.items() if k.lower() in keep}
-                conn.request(self.command, self.path, headers=headers)
+                conn.request("GET" if page else self.command, self.path, headers=headers)  # HEAD of the page: its edited length
                 resp = conn.getresponse()
                 body = resp.read()
-                if page and resp.status == 200:
+                length = str(len(body))
+                if page and resp.status == 200 and not resp.getheader("Content-Encoding"):
                     body = _with_open_at(body)
+                    length = str(len(body))
+                elif self.command == "HEAD":
+                    length = resp.getheader("Content-Length") or "0"
                 self.send_response(resp.status)
                 for k, v in resp.getheaders():
                     if k.lower() not in _HOP_BY_HOP:
                         self.send_header(k, v)
                 self.send_header("Content-Security-Policy", csp)
-                self.send_header("Content-Length", str(len(body)))
+                self.send_header("Content-Length", length)
                 self.end_headers()
                 if send_body:
                     self.wfile.write(body)
@@ -439,8 +443,8 @@ class LoopbackViewer:
         page = f"http://{LOOPBACK}:{self.web_port}/?url=" + quote(self.grpc_url, safe="")
         if timeline is None:
             return page
-        if value is None or int(value) < 0:
-            raise ValueError(f"the time to open at must be a sequence index >= 0, got {value}")
+        if value is None or not 0 <= int(value) < 2**63:
+            raise ValueError(f"the time to open at must be a sequence index in [0, 2^63), got {value}")
         return page + f"#when={quote(str(timeline), safe='')}@{int(value)}"
 
     def start(self) -> "LoopbackViewer":

@@ -16,7 +16,7 @@ def image():
     return render_scene(3, 320, 240).image
 
 
-@pytest.mark.parametrize("k1", [-0.05, 0.05])
+@pytest.mark.parametrize("k1", [-0.05, 0.05])  # the model both ways (training draws k1 >= 0 only)
 def test_radial_distortion_moves_a_dot_where_the_model_says(k1):
     h, w = 241, 321
     cx, cy, half = (w - 1) / 2, (h - 1) / 2, 0.5 * np.hypot(w, h)
@@ -39,6 +39,18 @@ def test_every_op_keeps_the_size_and_no_op_is_the_identity(image):
     assert np.array_equal(Augmentation(OPS, 0.0)(image, np.random.default_rng(0)), image)
     assert np.array_equal(Augmentation((), 1.0)(image, np.random.default_rng(0)), image)
     assert np.array_equal(radial_distortion(image, 0.0), image)
+
+
+def test_training_draws_only_inward_distortion(monkeypatch):
+    """k1 >= 0 (r_u <= r_d): every output pixel samples inside the frame, no reflected border."""
+    from ctrlc_core.data import augment
+
+    drawn = []
+    monkeypatch.setattr(augment, "radial_distortion", lambda im, k1: drawn.append(k1) or im)
+    op = Augmentation(("distortion",), 1.0)
+    for seed in range(50):
+        op(np.zeros((16, 16, 3), np.uint8), np.random.default_rng(seed))
+    assert len(drawn) == 50 and min(drawn) >= 0.0 and max(drawn) <= 0.06 and max(drawn) > 0.03
 
 
 def test_draws_are_reproducible_and_geometric_ops_can_be_skipped(image):

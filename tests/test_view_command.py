@@ -144,3 +144,28 @@ def test_apps_print_where_they_open(tmp_path, capsys):
     assert "view " + str(tmp_path / "att.rrd") + " --at layer=1" in capsys.readouterr().out
     assert attention_inspector.main(["--headless", "--save", str(tmp_path / "att.rrd"), "--layer", "99"]) == 2
     assert "--layer must lie in 0.." in capsys.readouterr().err
+
+
+def test_the_proxy_adds_the_open_at_script_to_the_page_only(tmp_path, capsys):
+    """Without a browser: the page (at / and /index.html, with a query) loads web/open_at.js, the
+    script is served, a HEAD of the page gives the edited length, other files pass unchanged."""
+    import urllib.request
+
+    from ctrlc_viz.rerun_sinks import OPEN_AT_SCRIPT, LoopbackViewer
+
+    assert label_stepper.main(["--headless", "--save", str(tmp_path / "labels.rrd")]) == 0
+    with LoopbackViewer(tmp_path / "labels.rrd", open_at=("stage", 3)) as viewer:
+        assert viewer.url.endswith("#when=stage@3")
+        base = f"http://127.0.0.1:{viewer.web_port}"
+        tag = f'<script src="{OPEN_AT_SCRIPT}"></script>'.encode()
+        pages = [urllib.request.urlopen(base + path).read() for path in ("/", "/index.html?x=1")]
+        assert all(page.count(tag) == 1 for page in pages)
+        head = urllib.request.urlopen(urllib.request.Request(base + "/", method="HEAD"))
+        assert int(head.headers["Content-Length"]) == len(pages[0])
+        script = urllib.request.urlopen(base + "/" + OPEN_AT_SCRIPT).read()
+        assert script == (REPO / "ctrlc_viz" / "web" / "open_at.js").read_bytes()
+        js = urllib.request.urlopen(base + "/re_viewer.js").read()
+        assert tag not in js and b"viewer_control" in js  # the viewer's own API, which the script calls
+    assert cli.main(["view", str(tmp_path / "labels.rrd"), "--at", "stage=³"]) == 2
+    assert cli.main(["view", str(tmp_path / "labels.rrd"), "--at", "stage=99999999999999999999"]) == 2
+    assert capsys.readouterr().err.count("expected TIMELINE=N") == 2

@@ -6,8 +6,10 @@ takes: lens, then sensor, then file. Every op keeps the image size and the princ
 ground-truth camera (zenith VP, horizon, FoV) stays the record's:
 
 * ``distortion``: radial, x_d = x_u (1 + k1 r_u^2) with r in units of the half-diagonal,
-  k1 in [-0.06, 0.06] (barrel or pincushion, at most ~6% at the corners): straight lines bend a
-  little, as through an uncalibrated lens; the camera of the record is the undistorted one;
+  k1 in [0, 0.06] (content pushed outwards, at most ~6% at the corners): straight lines bend a
+  little, as through an uncalibrated lens; the camera of the record is the undistorted one. The
+  other sign would need content from outside the frame (a mirrored or smeared border would add
+  segments of its own), so it is not drawn;
 * ``resolution``: down to 40-90% of the size and back up (detail lost, geometry kept);
 * ``blur``: Gaussian, sigma 0.5-1.8 px;
 * ``color``: brightness and contrast x0.75-1.25, saturation x0.7-1.3, gamma 0.8-1.25;
@@ -32,8 +34,9 @@ GEOMETRIC = ("distortion",)  # ops that move pixels (records with precomputed li
 
 def radial_distortion(image: np.ndarray, k1: float) -> np.ndarray:
     """The image through a radial lens x_d = x_u (1 + k1 r_u^2) about the centre (r in units of the
-    half-diagonal): each output pixel samples the undistorted image where its inverse lands (one
-    fixed-point step of r_u = r_d / (1 + k1 r_u^2), exact to ~k1^2)."""
+    half-diagonal): each output pixel samples the undistorted image where its inverse lands (two
+    fixed-point steps of r_u = r_d / (1 + k1 r_u^2): off by ~1 px at a 1000 px half-diagonal and
+    |k1| = 0.06). For k1 < 0 the border samples outside the image (reflected)."""
     h, w = image.shape[:2]
     cx, cy, half = (w - 1) / 2.0, (h - 1) / 2.0, 0.5 * float(np.hypot(w, h))
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -81,7 +84,7 @@ def _jpeg(image, rng):
 
 
 _APPLY = {
-    "distortion": lambda im, rng: radial_distortion(im, float(rng.uniform(-0.06, 0.06))),
+    "distortion": lambda im, rng: radial_distortion(im, float(rng.uniform(0.0, 0.06))),
     "resolution": _resolution,
     "blur": lambda im, rng: cv2.GaussianBlur(im, (0, 0), float(rng.uniform(0.5, 1.8))),
     "color": _color,

@@ -29,7 +29,7 @@ from torch.utils.data import Dataset
 from .. import camera
 from .. import labels as LB
 from .. import lines as L
-from ..imageio import ImageError, as_loaded_image
+from ..imageio import ImageError, LoadedImage, as_loaded_image
 from ..preprocess import PreprocessOptions, detect_segments, preprocess
 from .formats import DatasetFormatError, ImageRecord, read_line_file
 
@@ -94,14 +94,16 @@ class CalibrationDataset(Dataset):
         """The sample of record ``index``, its line sampling seeded by (dataset seed, index)."""
         return self.load_record(self.records[index], np.random.default_rng([self.seed, index]), index)
 
-    def _prepare(self, rec: ImageRecord, rng: np.random.Generator):
-        """The record's image, its segments and the line sample drawn from ``rng`` -> (loaded,
-        Prepared, all segments normalized (M, 4))."""
+    def _prepare(self, rec: ImageRecord, rng: np.random.Generator, augment=None):
+        """The record's image (augmented when asked), its segments and the line sample drawn from
+        ``rng`` -> (loaded, Prepared, all segments normalized (M, 4))."""
         opt = self.options
         try:
             loaded = as_loaded_image(rec.image if rec.image is not None else rec.image_path, opt.max_side)
         except ImageError as err:
             raise SampleError(str(err)) from err
+        if augment is not None:  # on the working copy: the strengths mean the same on any file size
+            loaded = LoadedImage(augment(loaded.rgb, rec.line_file is None), loaded.width, loaded.height, loaded.path)
         w, h = loaded.width, loaded.height
         if rec.width is None or (rec.width, rec.height) != (w, h):
             rec.with_size(w, h)
@@ -125,10 +127,13 @@ class CalibrationDataset(Dataset):
         _, p, all_segs = self._prepare(rec, rng)
         return p, self._trace(rec, all_segs, rng)
 
-    def load_record(self, rec: ImageRecord, rng: np.random.Generator, index: int = -1) -> dict:
+    def load_record(self, rec: ImageRecord, rng: np.random.Generator, index: int = -1, augment=None) -> dict:
         """The sample of any record (e.g. one made on the fly by ``data.sources``), its line
-        sampling and pseudo VPs drawn from ``rng``; ``index`` is stored as the sample's index."""
-        loaded, p, all_segs = self._prepare(rec, rng)
+        sampling and pseudo VPs drawn from ``rng``; ``index`` is stored as the sample's index.
+        ``augment(rgb, geometric) -> rgb``: changes the working copy of the image before its
+        segments are detected (``data.augment``; ``geometric`` is False for records with their own
+        line files)."""
+        loaded, p, all_segs = self._prepare(rec, rng, augment)
         w, h = loaded.width, loaded.height
         sampled = np.where(p.mask[:, None], all_segs[np.maximum(p.index, 0)], 0.0)
         sample = {

@@ -27,13 +27,12 @@ from __future__ import annotations
 import itertools
 from collections import OrderedDict
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from torch.utils.data import Dataset, DistributedSampler, Sampler
 
-from ..imageio import ImageError, read_rgb
 from .augment import Augmentation
 from .dataset import CalibrationDataset, DatasetOptions, SampleError
 from .formats import DatasetFormatError, ImageRecord, load_records
@@ -275,8 +274,9 @@ class MixedDataset(Dataset):
     image copies (``org_img``, ``org_segs_px``) that training does not need, so workers ship
     less. A sample that fails (e.g. a crop of plain sky without segments) is replaced by the
     next draw of the same source, deterministically. ``augment`` (``augment.Augmentation``)
-    changes each training image first, seeded by ``[seed, e, i]`` too (records with their own
-    line files keep their pixels in place: no geometric op).
+    changes each training image's working copy before its segments are detected, seeded by
+    ``[seed, e, i]`` too (records with their own line files keep their pixels in place: no
+    geometric op).
     """
 
     def __init__(self, sources: list, weights: list[float], epoch_size: int, options: DatasetOptions,
@@ -319,9 +319,12 @@ class MixedDataset(Dataset):
             # of this epoch's order (j + k * epoch_size could land on the same record again)
             rec = source.train_record(epoch, j + k if source.finite else j + k * self.epoch_size)
             try:
+                augment = None
                 if self.augment:
-                    rec = self._augmented(rec, np.random.default_rng(_seed(self.seed, _AUGMENT, epoch, index, k)))
-                sample = self.data.load_record(rec, np.random.default_rng(_seed(self.seed, _LINES, epoch, index, k)), index)
+                    aug_rng = np.random.default_rng(_seed(self.seed, _AUGMENT, epoch, index, k))
+                    augment = lambda rgb, geometric, r=aug_rng: self.augment(rgb, r, geometric=geometric)  # noqa: E731
+                sample = self.data.load_record(rec, np.random.default_rng(_seed(self.seed, _LINES, epoch, index, k)), index,
+                                               augment=augment)
             except (SampleError, DatasetFormatError) as e:
                 err = e
                 warnings.warn(f"skipped {rec.name}: {e}", stacklevel=2)
@@ -332,13 +335,6 @@ class MixedDataset(Dataset):
                 sample.pop("org_segs_px", None)
             return sample
         raise SampleError(f"{source.name}: {self.retries} draws in a row unusable (last: {err})")
-
-    def _augmented(self, rec: ImageRecord, rng: np.random.Generator) -> ImageRecord:
-        try:
-            pixels = rec.image if rec.image is not None else read_rgb(rec.image_path)
-        except ImageError as err:
-            raise SampleError(str(err)) from err
-        return replace(rec, image=self.augment(pixels, rng, geometric=rec.line_file is None))
 
 
 class EpochSampler(Sampler):

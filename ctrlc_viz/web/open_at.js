@@ -10,9 +10,14 @@
 // tests/test_view_command.py fails if the numbers change).
 (function () {
   "use strict";
-  const match = /(?:^#|&)when=([^@&]+)@(\d+)/.exec(window.location.hash);
+  const match = /(?:^#|&)when=([^@&]+)@(\d{1,18})(?:&|$)/.exec(window.location.hash);
   if (!match) return;
-  const timeline = decodeURIComponent(match[1]);
+  let timeline;
+  try {
+    timeline = decodeURIComponent(match[1]);
+  } catch (err) {
+    return;  // a malformed %-escape: open as usual
+  }
   const value = BigInt(match[2]);
 
   function varint(n) {
@@ -34,12 +39,14 @@
     ...intField(5, 1),
   ]));
 
-  const status = (window.__ctrlcOpenAt = { timeline: timeline, value: Number(value), sent: 0, error: null });
+  const status = (window.__ctrlcOpenAt = { timeline: timeline, value: Number(value), sent: 0, error: null, userMoved: false });
+  const userMoved = () => { status.userMoved = true; };  // the user steers from now on: stop seeking
+  for (const kind of ["pointerdown", "keydown", "wheel"]) window.addEventListener(kind, userMoved, { once: true, capture: true });
   let attempts = 0;
   const timer = setInterval(async () => {
     attempts += 1;
     const handle = window._handle;  // the bundled page's WebHandle
-    if (attempts > 240 || status.sent >= 3) {  // 2 minutes, or done
+    if (attempts > 240 || status.sent >= 3 || status.userMoved) {  // 2 minutes, done, or the user took over
       clearInterval(timer);
       return;
     }
