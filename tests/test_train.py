@@ -588,3 +588,25 @@ def test_train_command_gives_back_the_config_for_every_field_type():
     for bad, message in (("input_size=96", "expected WxH"), ("lr_drop=a", "invalid literal"), ("aux_loss=maybe", "true or false")):
         with pytest.raises(T.TrainError, match=message):
             T.apply_overrides(T.RECIPES["cpu-small"], [bad])
+
+
+def test_init_weights_fine_tunes_from_a_checkpoint(tmp_path):
+    """--init-weights starts from another run's weights (then trains with a fresh optimizer); a
+    missing file or another architecture is one line."""
+    first = T.train(tiny(tmp_path / "a", "max_steps=2", "val_size=0", "preview_every=0"), echo=None)
+    source = torch.load(first.checkpoint, map_location="cpu", weights_only=False)["model"]
+    # lr 1e-12: one step moves nothing measurable, so the weights are the ones started from
+    tuned = T.train(tiny(tmp_path / "b", f"init_weights={first.checkpoint}", "max_steps=1", "val_size=0", "preview_every=0",
+                         "lr=1e-12", "lr_backbone=1e-12", "seed=7"), echo=None)
+    weights = torch.load(tuned.checkpoint, map_location="cpu", weights_only=False)["model"]
+    assert tuned.step == 1 and weights.keys() == source.keys()
+    assert all(torch.allclose(weights[k].float(), source[k].float(), atol=1e-6) for k in source)
+    fresh = torch.load(T.train(tiny(tmp_path / "c", "max_steps=1", "val_size=0", "preview_every=0", "lr=1e-12",
+                                    "lr_backbone=1e-12", "seed=7"), echo=None).checkpoint,
+                       map_location="cpu", weights_only=False)["model"]
+    assert not all(torch.allclose(fresh[k].float(), source[k].float(), atol=1e-6) for k in source)
+    with pytest.raises(T.TrainError, match="checkpoint not found"):
+        T.train(tiny(tmp_path / "d", f"init_weights={tmp_path / 'none.pth'}", "max_steps=1", "val_size=0"), echo=None)
+    with pytest.raises(T.TrainError, match="init_weights"):
+        T.train(tiny(tmp_path / "e", f"init_weights={first.checkpoint}", "model.hidden_dim=16", "max_steps=1",
+                     "val_size=0"), echo=None)

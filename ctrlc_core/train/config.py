@@ -32,6 +32,9 @@ class TrainConfig:
     model / model_overrides: a ``ModelConfig`` preset and field changes (``model.dropout=0``).
     backbone_weights: a local torchvision ResNet state dict; None: torchvision's cache if the
         standard file is there, else random init (the log says which). Nothing downloads.
+    init_weights: a checkpoint (ours or official) whose network weights the run starts from, a
+        fine-tune: its optimizer, schedule and step are not taken (``--resume`` continues a run);
+        the architecture must be this run's.
     data: source specs (``data.sources.parse_source``); val: extra validation sources (lists);
         held-out panoramas and reserved synthetic scenes of ``data`` validate too, ``val_size``
         samples per source (0: no validation).
@@ -59,6 +62,7 @@ class TrainConfig:
     model: str = "paper"
     model_overrides: dict = field(default_factory=dict)
     backbone_weights: str | None = None
+    init_weights: str | None = None
     data: tuple[str, ...] = ("synthetic:1",)
     val: tuple[str, ...] = ()
     val_size: int = 48
@@ -146,6 +150,7 @@ FIELD_HELP = {
     "model": "network preset: paper, cpu-small or official-tiny",
     "model_overrides": "network field changes (model.FIELD=VALUE)",
     "backbone_weights": "a local torchvision ResNet state dict; none: torchvision's cache if the file is there, else random init",
+    "init_weights": "start from this checkpoint's network weights (a fine-tune: fresh optimizer and schedule); none: from the backbone's init",
     "data": "training sources with weights: synthetic[:W], panos:DIR[:W], list:PATH[:W]",
     "val": "extra validation lists (list:PATH)",
     "val_size": "validation samples per source (0: no validation)",

@@ -62,6 +62,23 @@ def standard_backbone_file(backbone: str) -> str:
     return enum.IMAGENET1K_V1.url.rsplit("/", 1)[-1]
 
 
+def init_from(model, path: str) -> None:
+    """Copy a checkpoint's network weights (ours or official, ``load_model``) into ``model``,
+    strictly: TrainError (one line) when the file is unusable or holds another architecture."""
+    from ..model.checkpoint import CheckpointLoadError, load_model
+
+    try:
+        source, _ = load_model(path, model.config)
+    except CheckpointLoadError as err:
+        raise TrainError(f"`init_weights`: {err}") from None
+    state = source.state_dict()
+    mine = model.state_dict()
+    wrong = [k for k in mine if k not in state or state[k].shape != mine[k].shape]
+    if wrong:
+        raise TrainError(f"`init_weights={path}`: another architecture ({len(wrong)} tensors differ, e.g. {wrong[0]})")
+    model.load_state_dict({k: state[k].to(mine[k].dtype) for k in mine}, strict=True)
+
+
 def resolve_backbone_weights(cfg: TrainConfig) -> tuple[str | None, str]:
     """(path or None, one-line note): ``backbone_weights``, else torchvision's cache
     (``torch.hub.get_dir()/checkpoints/<standard file>``) if the file is already there, else
@@ -223,8 +240,16 @@ class Trainer:
 
         # Model: the same init on every rank (DDP broadcasts rank 0's anyway); then per-rank RNG.
         torch.manual_seed(cfg.seed)
-        weights, note = (None, "backbone: weights from the resumed checkpoint") if resume else resolve_backbone_weights(cfg)
-        self.model = build_model(cfg.model_config(), pretrained_backbone=weights).to(ddp.device)
+        if resume:
+            weights, note = None, "backbone: weights from the resumed checkpoint"
+        elif cfg.init_weights:
+            weights, note = None, f"init: every weight from `init_weights={cfg.init_weights}` (a fine-tune)"
+        else:
+            weights, note = resolve_backbone_weights(cfg)
+        self.model = build_model(cfg.model_config(), pretrained_backbone=weights)
+        if cfg.init_weights and not resume:
+            init_from(self.model, cfg.init_weights)
+        self.model = self.model.to(ddp.device)
         self.model.train()
         self.net = (DistributedDataParallel(self.model, device_ids=[ddp.device.index] if ddp.device.type == "cuda" else None)
                     if ddp.world > 1 else self.model)
