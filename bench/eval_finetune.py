@@ -1,0 +1,87 @@
+"""Checkpoints side by side on crops of panoramas none of them trained on (issue 24's study).
+
+    .venv/bin/python bench/eval_finetune.py RUN_DIR [RUN_DIR ...] [--crops-per-pano 6]
+
+The panoramas: those every RUN_DIR's config.json held out, minus those the shipped demo network
+trained on (``bench/tune_auto.network_split``), so the shipped weights compare fairly too. Each
+gets ``--crops-per-pano`` GSV-protocol 640x480 crops (fixed seeds). Every checkpoint (the shipped
+one first, then each run's ``last.pth``) answers every crop with the network alone and with the
+line-score refinement: horizon AUC with a 95% bootstrap interval over the crops, median up and
+FoV errors. Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(REPO), str(REPO / "bench")]
+
+from ctrlc_core import metrics as M  # noqa: E402
+from ctrlc_core.calibrate import build_calibrator  # noqa: E402
+from ctrlc_core.data.records import load_panorama, panorama_crop_record  # noqa: E402
+from ctrlc_core.data.splits import PROTOCOLS, sample_view  # noqa: E402
+from ctrlc_core.evaluate import image_errors  # noqa: E402
+from ctrlc_core.model.shipped import shipped_checkpoint  # noqa: E402
+from ctrlc_core.refine import DEFAULT_REFINE, refine_calibration  # noqa: E402
+
+SHARED = REPO.parent / "shared" / "data"
+
+
+def panoramas(runs: list[Path]) -> list[str]:
+    from tune_auto import network_split
+
+    folder = SHARED / "panoramas"
+    with open(folder / "MANIFEST.tsv", newline="") as fh:
+        rows = list(csv.DictReader(fh, delimiter="\t"))
+    shipped_trained, _ = network_split(folder, rows)
+    held = None
+    for run in runs:
+        names = set()
+        for files in json.loads((run / "config.json").read_text())["held_out"].values():
+            names |= set(files)
+        held = names if held is None else held & names
+    return sorted((held or set()) - set(shipped_trained))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("--crops-per-pano", type=int, default=6)
+    args = ap.parse_args()
+    names = panoramas(args.runs)
+    records = []
+    for k, name in enumerate(names):
+        pano = load_panorama(SHARED / "panoramas" / name)
+        rng = np.random.default_rng([0, k])
+        for j in range(args.crops_per_pano):
+            fov, pitch, roll, yaw = sample_view(rng, PROTOCOLS["gsv"])
+            records.append(panorama_crop_record(pano, (640, 480), *np.radians([fov, pitch, roll]), yaw, f"{name}#{j}"))
+    print(f"{len(names)} panoramas held out by every run and never trained on by the shipped network, "
+          f"{len(records)} crops: {', '.join(names)}\n")
+    print("| weights | method | horizon AUC % [95% CI] | up ° median | FoV ° median |")
+    print("|---|---|---|---|---|")
+    for label, ckpt in [("shipped demo", shipped_checkpoint())] + [(str(r), r / "last.pth") for r in args.runs]:
+        net, _ = build_calibrator(str(ckpt), method="network")
+        results = {"network": [], "network + refinement": []}
+        for rec in records:
+            cal = net.calibrate(rec.image)
+            for method, c in (("network", cal), ("network + refinement", refine_calibration(cal, DEFAULT_REFINE))):
+                results[method].append(image_errors(c, rec, line_labels=False))
+        for method, errs in results.items():
+            hor = np.array([e["horizon_error"] for e in errs], float)
+            lo, hi = M.horizon_auc_interval(hor)
+            up = np.nanmedian([e["up_error_deg"] for e in errs])
+            fov = np.nanmedian([e["fov_error_deg"] for e in errs])
+            print(f"| {label} | {method} | {M.horizon_auc(hor) * 100:.1f} [{lo * 100:.1f}, {hi * 100:.1f}] | {up:.2f} | {fov:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
