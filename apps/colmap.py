@@ -78,52 +78,6 @@ def _summary(plan, write, fresh: bool) -> list[str]:
     return lines
 
 
-def _colmap_tables(path: Path) -> str | None:
-    """Why ``path`` is not a COLMAP database, read with sqlite3 in read-only mode (pycolmap's open
-    would add its tables to any SQLite file and switch it to WAL), or None."""
-    import sqlite3
-
-    if not path.is_file():
-        return "not a file"
-    try:
-        con = sqlite3.connect(path.resolve().as_uri() + "?mode=ro&immutable=1", uri=True, timeout=5)  # no -wal / -shm made
-        try:
-            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        finally:
-            con.close()
-    except sqlite3.Error as err:
-        return f"not a readable SQLite database ({err})"
-    missing = sorted({"cameras", "images"} - tables)
-    return f"not a COLMAP database (no {', '.join(missing)} table)" if missing else None
-
-
-def _locked(path: Path) -> str | None:
-    """Why ``path`` cannot be written now (another process holds it), or None."""
-    import sqlite3
-
-    try:
-        con = sqlite3.connect(str(path), timeout=2)
-        try:
-            con.execute("BEGIN IMMEDIATE")
-            con.execute("ROLLBACK")
-        finally:
-            con.close()
-    except sqlite3.Error as err:
-        return str(err)
-    return None
-
-
-def _copy_database(path: Path, folder: str) -> Path:
-    """A copy of a database (and its -wal / -shm files) in ``folder``, for a run that must not touch it."""
-    import shutil
-
-    target = Path(folder) / path.name
-    for suffix in ("", "-wal", "-shm"):
-        if Path(f"{path}{suffix}").exists():
-            shutil.copy2(f"{path}{suffix}", f"{target}{suffix}")
-    return target
-
-
 def _fsync(path: Path) -> None:
     with open(path, "rb+") as fh:
         os.fsync(fh.fileno())
@@ -165,7 +119,7 @@ def run(args) -> int:
         error(f"ctrlc colmap: {db_path}: its folder does not exist")
         return EXIT_BAD_INPUT
     if not fresh:
-        problem = _colmap_tables(db_path)
+        problem = D.not_a_database(db_path)
         if problem:
             error(f"ctrlc colmap: {db_path}: {problem}")
             return EXIT_BAD_INPUT
@@ -197,7 +151,7 @@ def run(args) -> int:
             if args.camera_mode is not None:
                 error(f"ctrlc colmap: {db_path} exists: its cameras are kept (--camera-mode applies to a new database)")
             if args.dry_run:  # pycolmap's open changes a database (its schema, WAL): read a copy
-                work = _copy_database(db_path, scratch.name)
+                work = D.copy_database(db_path, scratch.name)
         try:
             images = D.read_images(work)
         except Exception as err:
@@ -206,8 +160,9 @@ def run(args) -> int:
         if not images:
             error(f"ctrlc colmap: {db_path}: no images" + (f" imported from {image_dir}" if fresh else ""))
             return EXIT_BAD_INPUT
-        if fresh and _image_files(image_dir) > len(images):
-            error(f"ctrlc colmap: {_image_files(image_dir) - len(images)} image file(s) under {image_dir} were not "
+        skipped = _image_files(image_dir) - len(images) if fresh else 0
+        if skipped > 0:
+            error(f"ctrlc colmap: {skipped} image file(s) under {image_dir} were not "
                   "imported (COLMAP's reader skipped them, e.g. a size that differs within one camera)")
         bar = tqdm(total=len(images), desc="colmap priors", unit="img", disable=args.no_progress or len(images) < 2,
                    file=sys.stderr)
@@ -235,7 +190,7 @@ def run(args) -> int:
             report.flush()
         write = None
         if not args.dry_run:
-            locked = _locked(work)
+            locked = D.write_blocked(work)
             if locked:
                 error(f"ctrlc colmap: {db_path}: cannot write now ({locked}); nothing written")
                 return EXIT_BAD_INPUT

@@ -362,6 +362,16 @@ def focal_px_from_exif_tags(tags: dict, width: int, height: int) -> tuple[float 
     return None, "no focal length in EXIF"
 
 
+def exif_orientation(path: str | PathLike) -> int | None:
+    """The EXIF orientation tag (1-8) of an image file, or None (no tag, or unreadable)."""
+    try:
+        with _pillow_open(Path(path)) as im:
+            value = im.getexif().get(0x0112)
+    except Exception:
+        return None
+    return int(value) if value else None
+
+
 def exif_focal_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
     """``focal_px_from_exif_tags`` on the EXIF of an image file (Pillow); (None, why) when the file
     has none or cannot be read."""

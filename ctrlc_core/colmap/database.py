@@ -1,5 +1,7 @@
 """Read a COLMAP database and write priors into it, through pycolmap (the ``[colmap]`` extra).
 
+* :func:`not_a_database`, :func:`write_blocked`, :func:`copy_database`: checks with sqlite3 alone
+  (pycolmap's open changes a database: its schema, its journal) and a copy to read instead.
 * :func:`read_images`: every image with its camera and its pose prior, as :class:`DatabaseImage`.
 * :func:`import_images`: a new database from an image folder (``pycolmap.import_images``).
 * :func:`write_priors`: focal priors into the cameras (``has_prior_focal_length``) and gravity
@@ -9,6 +11,8 @@
 
 from __future__ import annotations
 
+import shutil
+import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +30,48 @@ def require_pycolmap():
         raise ImportError("pycolmap is not installed: pip install -e '.[colmap]' (the project's colmap extra)") from err
     pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), 2)
     return pycolmap
+
+
+def not_a_database(path: str | Path) -> str | None:
+    """Why ``path`` is not a COLMAP database, read with sqlite3 in read-only mode (pycolmap's open
+    would add its tables to any SQLite file and switch it to WAL), or None."""
+    path = Path(path)
+    if not path.is_file():
+        return "not a file"
+    try:
+        con = sqlite3.connect(path.resolve().as_uri() + "?mode=ro&immutable=1", uri=True, timeout=5)  # no -wal / -shm made
+        try:
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        return f"not a readable SQLite database ({err})"
+    missing = sorted({"cameras", "images"} - tables)
+    return f"not a COLMAP database (no {', '.join(missing)} table)" if missing else None
+
+
+def write_blocked(path: str | Path) -> str | None:
+    """Why ``path`` cannot be written now (another process holds it), or None."""
+    try:
+        con = sqlite3.connect(str(path), timeout=2)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute("ROLLBACK")
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        return str(err)
+    return None
+
+
+def copy_database(path: str | Path, folder: str | Path) -> Path:
+    """A copy of a database (and its -wal / -shm files) in ``folder``, for a run that must not touch it."""
+    path = Path(path)
+    target = Path(folder) / path.name
+    for suffix in ("", "-wal", "-shm"):
+        if Path(f"{path}{suffix}").exists():
+            shutil.copy2(f"{path}{suffix}", f"{target}{suffix}")
+    return target
 
 
 @dataclass

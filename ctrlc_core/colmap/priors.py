@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..calibration import with_known_focal
-from ..imageio import LoadedImage, load_image
+from ..imageio import LoadedImage, exif_orientation, load_image
 from ..jsonable import json_ready
 from . import conventions as cv
 
@@ -91,18 +91,6 @@ def orientation_rot90(existing_gravity: np.ndarray | None, exif_orientation: int
     if k is not None:
         return k, "exif"
     return 0, "none"
-
-
-def exif_orientation(path) -> int | None:
-    """The EXIF orientation tag (1-8) of an image file, or None."""
-    from ..imageio import _pillow_open
-
-    try:
-        with _pillow_open(path) as im:
-            value = im.getexif().get(0x0112)
-    except Exception:
-        return None
-    return int(value) if value else None
 
 
 def estimate_image_prior(path, calibrator, image_id: int, name: str, camera_id: int,
