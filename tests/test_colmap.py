@@ -37,6 +37,12 @@ def _read(db_path):
         db.close()
 
 
+def _import(db, images, mode=None) -> None:
+    """A database as COLMAP's own import makes it (pycolmap alone)."""
+    pycolmap.Database.open(str(db)).close()
+    pycolmap.import_images(str(db), str(images), **({} if mode is None else {"camera_mode": mode}))
+
+
 def _content(path):
     """A hash of every table's rows (SQLite's own dump: opening a database bumps its header's
     change counter, so the file's bytes are no measure)."""
@@ -81,8 +87,7 @@ def test_exif_orientation_gravity_matches_colmaps_import(tmp_path):
         exif[0x0112] = tag
         image.save(folder / f"o{tag}.jpg", exif=exif.tobytes())
     db = tmp_path / "database.db"
-    pycolmap.Database.open(str(db)).close()
-    pycolmap.import_images(str(db), str(folder))
+    _import(db, folder)
     for name, (_, prior) in _read(db).items():
         expected = C.gravity_from_exif_orientation(int(name[1]))
         assert prior is not None and np.allclose(prior.gravity, expected)
@@ -163,8 +168,7 @@ def test_existing_priors_stay_unless_overwrite(tmp_path, scene, capsys):
     images = tmp_path / "images"
     scene.write_images(images)
     db = tmp_path / "database.db"
-    pycolmap.Database.open(str(db)).close()
-    pycolmap.import_images(str(db), str(images), camera_mode=pycolmap.CameraMode.PER_IMAGE)
+    _import(db, images, pycolmap.CameraMode.PER_IMAGE)
     handle = pycolmap.Database.open(str(db))
     first = min(handle.read_all_images(), key=lambda i: i.image_id)
     cam = handle.read_camera(first.camera_id)
@@ -197,8 +201,7 @@ def test_an_interrupted_run_leaves_the_database_as_it_was(tmp_path, scene, monke
     images = tmp_path / "images"
     scene.write_images(images)
     db = tmp_path / "database.db"
-    pycolmap.Database.open(str(db)).close()
-    pycolmap.import_images(str(db), str(images))
+    _import(db, images)
     before = _content(db)
     calls = []
     real = calibrate.ClassicalCalibrator.calibrate
@@ -288,8 +291,7 @@ def test_colmaps_exif_axis_gravity_is_replaced_and_dry_run_touches_nothing(tmp_p
     exif[0x0112] = 1
     Image.fromarray(scene.views[1].image).save(images / "up.jpg", quality=95, exif=exif.tobytes())
     db = tmp_path / "database.db"
-    pycolmap.Database.open(str(db)).close()
-    pycolmap.import_images(str(db), str(images))  # as colmap feature_extractor does: gravity (0, 1, 0) from the tag
+    _import(db, images)  # as colmap feature_extractor does: gravity (0, 1, 0) from the tag
     assert np.allclose(_read(db)["up.jpg"][1].gravity, [0, 1, 0])
     files = sorted(tmp_path.glob("database.db*"))
     before = [f.read_bytes() for f in files]
@@ -308,8 +310,7 @@ def test_a_locked_database_is_one_line_and_unchanged(tmp_path, scene, capsys):
     images = tmp_path / "images"
     scene.write_images(images)
     db = tmp_path / "database.db"
-    pycolmap.Database.open(str(db)).close()
-    pycolmap.import_images(str(db), str(images))
+    _import(db, images)
     before = _content(db)
     holder = sqlite3.connect(db, timeout=0)
     holder.execute("BEGIN EXCLUSIVE")
@@ -321,3 +322,30 @@ def test_a_locked_database_is_one_line_and_unchanged(tmp_path, scene, capsys):
     err = capsys.readouterr().err
     assert "cannot write now" in err and "Traceback" not in err
     assert _content(db) == before
+
+
+def test_real_photos_exif_focal_kept_or_estimated_with_no_exif(tmp_path, yud_dir, capsys):
+    """York Urban JPEGs carry an EXIF focal, which COLMAP's import marks as the camera's prior:
+    kept by default, replaced by the estimate with --no-exif (compared with gt.csv's focal)."""
+    import csv
+    import shutil
+
+    with open(yud_dir / "gt.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))[:3]
+    images = tmp_path / "images"
+    images.mkdir()
+    for row in rows:
+        shutil.copy(next(yud_dir.rglob(f"{row['name']}.jpg")), images)
+    true_focal = float(np.median([float(r["focal_px"]) for r in rows]))
+    kept, estimated = tmp_path / "kept.db", tmp_path / "estimated.db"
+    assert main(["colmap", str(kept), "--image-path", str(images), "--camera-mode", "single", "--no-progress"]) == 0
+    assert "kept the EXIF focal COLMAP's import read" in capsys.readouterr().err
+    assert main(["colmap", str(estimated), "--image-path", str(images), "--camera-mode", "single", "--no-exif",
+                 "--no-progress"]) == 0
+    assert "focal priors written for 1 camera(s) (estimated)" in capsys.readouterr().err
+    f_kept = next(iter(_read(kept).values()))[0].mean_focal_length()
+    f_est = next(iter(_read(estimated).values()))[0].mean_focal_length()
+    assert f_est != pytest.approx(f_kept, rel=1e-3)
+    assert f_est == pytest.approx(true_focal, rel=0.08)
+    for cam, prior in _read(estimated).values():
+        assert cam.has_prior_focal_length and prior is not None
