@@ -1,6 +1,6 @@
 """Cost of logging one full debug frame to Rerun: time and .rrd growth, against a naive baseline.
 
-    .venv/bin/python bench/bench_rerun_log.py [--frames 10]
+    .venv/bin/python bench/bench_rerun_log.py [--frames 10] [--rounds 3]
 
 One frame = the label stepper's nine stages of a 512-segment trace (image JPEG, one batched
 LineStrips2D of 512 segments per stage, the candidates) plus the attention inspector's six decoder
@@ -60,6 +60,16 @@ def log_ours(f, frame, trace, scene, ins):
     rerun_attention.log_inspection(ins, None, "# bench", frame.record, tick=lambda layer: 100 * f + layer, frame=f)
 
 
+def log_stepper_only(f, frame, trace, scene, ins):
+    """One frame of the label stepper alone (``apps/label_stepper.py``)."""
+    rerun_labels.log_label_trace(trace, scene, tick=lambda s: 10 * f + s, frame=f)
+
+
+def log_inspector_only(f, frame, trace, scene, ins):
+    """One frame of the attention inspector alone (``apps/attention_inspector.py``): it logs the image."""
+    rerun_attention.log_inspection(ins, frame.image, "# bench", frame.record, tick=lambda layer: 100 * f + layer, frame=f)
+
+
 def log_baseline(f, frame, trace, scene, ins):
     """The same content, one rr.log per item and layer."""
     rr.set_time(P.FRAME, sequence=f)
@@ -97,7 +107,7 @@ def run(name, log_frame, batcher, data, frames: int, folder: Path):
     per frame."""
     path = folder / f"{name}.rrd"
     rec = rr.RecordingStream(f"bench_{name}", make_default=True, make_thread_default=True, batcher_config=batcher)
-    if name == "ours":  # as rerun_sinks.new_recording: only the apps' timelines
+    if batcher is rerun_sinks.BATCHER:  # ours, as rerun_sinks.new_recording: only the apps' timelines
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
     rec.save(str(path))
@@ -120,6 +130,7 @@ def run(name, log_frame, batcher, data, frames: int, folder: Path):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=10)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of every variant")
     args = parser.parse_args()
     rr.set_strict_mode(True)
     print(f"machine: {machine()}")
@@ -128,12 +139,15 @@ def main() -> None:
     print(f"frame: {len(data[1].lines)} segments x {rerun_labels.NUM_STAGES} stages, {len(data[1].candidates)} candidates; "
           f"attention {ins.attention['dec_cross'].shape[0]} layers x {ins.attention['dec_cross'].shape[1]} heads x "
           f"{ins.num_queries} queries on {ins.grid.shape[0]}x{ins.grid.shape[1]}")
+    variants = (("baseline", log_baseline, rr.ChunkBatcherConfig.DEFAULT()), ("ours", log_ours, rerun_sinks.BATCHER),
+                ("ours, stepper alone", log_stepper_only, rerun_sinks.BATCHER),
+                ("ours, inspector alone", log_inspector_only, rerun_sinks.BATCHER))
     with tempfile.TemporaryDirectory() as tmp:
-        for name, fn, batcher in (("baseline", log_baseline, rr.ChunkBatcherConfig.DEFAULT()),
-                                  ("ours", log_ours, rerun_sinks.BATCHER)):
-            t, cpu, size = run(name, fn, batcher, data, args.frames, Path(tmp))
-            print(f"{name}: median {t * 1e3:.1f} ms per frame (logging + flush; CPU {cpu * 1e3:.1f} ms), "
-                  f".rrd grows {size / 1e6:.3f} MB per frame (median of {args.frames} frames)")
+        for r in range(args.rounds):  # interleaved rounds: the host's load moves every variant alike
+            for i, (name, fn, batcher) in enumerate(variants):
+                t, cpu, size = run(f"r{r}_{i}", fn, batcher, data, args.frames, Path(tmp))
+                print(f"round {r + 1}, {name}: median {t * 1e3:.1f} ms per frame (logging + flush; CPU {cpu * 1e3:.1f} ms), "
+                      f".rrd grows {size / 1e6:.3f} MB per frame (median of {args.frames} frames)")
     print(f"load after: {os.getloadavg()[0]:.2f}")
 
 

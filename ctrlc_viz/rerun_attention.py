@@ -124,7 +124,7 @@ def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
     if image is not None:
         RL.log_image(image)
     RL.log_grid_transform(P.ATTENTION, ins.grid.cell_size_px)
-    segs = ins.prepared.segments_px[ins.slot_segment[distinct_slots(ins)]]
+    segs = RL.segment_strips(ins.prepared.segments_px[ins.slot_segment[distinct_slots(ins)]])
     for path in [P.self_attention_path(q) for q in ins.query_names] + [P.score_path(k) for k in ("vertical", "horizontal")]:
         RL.log_segments(segs, path, colors_rgb=[colors.NEGATIVE], radius=2.0)
     w, h = ins.grid.image_size
@@ -183,10 +183,9 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
                      labels=[f"layer {layer} horizon" for layer in range(n_layers)])
     RL.send_far_points(P.zenith_path("pred"), np.array([c.zenith_vp for c in cals]), w, h, RL.view_bounds(w, h), ticks,
                        color=colors.LAYER_PREDICTION, names=[f"layer {layer} zenith" for layer in range(n_layers)])
-    for layer in range(n_layers):  # tensors do not batch over time
-        rr.set_time(P.LAYER, sequence=ticks.values[layer])
-        RL.log_tensor(P.CROSS_TENSOR, ins.attention["dec_cross"][layer, :, :nq], ("head", "query", "y", "x"))
-    errors = [{k: v for k, v in image_errors(c, truth).items() if k in ERROR_UNITS} if truth is not None else {} for c in cals]
+    RL.send_tensors(P.CROSS_TENSOR, ins.attention["dec_cross"][:, :, :nq], ("head", "query", "y", "x"), ticks)
+    errors = [{k: v for k, v in image_errors(c, truth, line_labels=False).items() if k in ERROR_UNITS} if truth is not None else {}
+              for c in cals]
     for name in (errors[0] if errors else {}):
         RL.send_scalars(name, [e[name] for e in errors], ticks)
     query_maps = queries.mean(2)  # (Q, L, h, w): what the head-mean views show

@@ -14,7 +14,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import rerun as rr
+from rerun import encodings as rr_encodings
 
 from ctrlc_core import camera
 from ctrlc_core import lines as L
@@ -71,7 +73,7 @@ def heat_rgba(values: np.ndarray, alpha: int = HEAT_ALPHA, colormap: int = HEAT_
     """(..., h, w) values -> (..., h, w, 4) uint8 RGBA, each (h, w) map over its own range (min to
     max, so a nearly uniform map still shows where it peaks): colour map, and alpha rising with the
     value so that cold cells leave the image visible."""
-    values = np.asarray(values, np.float64)
+    values = np.asarray(values, np.float32)  # attention weights are float32 already
     lo = values.min(axis=(-2, -1), keepdims=True)
     hi = values.max(axis=(-2, -1), keepdims=True)
     u8 = _to_u8((values - lo) / np.maximum(hi - lo, 1e-12))
@@ -157,7 +159,8 @@ def circle_3d(normal: np.ndarray, num: int = 181, radius: float = 1.0) -> np.nda
 
 def encode_jpeg(image_rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     """(H, W, 3) uint8 RGB -> JPEG bytes."""
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(np.asarray(image_rgb)[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(image_rgb, np.uint8), cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError("JPEG encoding failed")
     return buf.tobytes()
@@ -167,10 +170,11 @@ _STATIC_SENT: set = set()
 
 
 def log_static_once(path: str, *archetypes) -> None:
-    """Log static data once per recording (it never changes: the annotation context, the sphere)."""
+    """Log static data once per recording (it never changes: the annotation context, the sphere).
+    An archetype may be given as a function that builds it, called only when it is sent."""
     key = (rr.get_recording_id(), path)
     if key not in _STATIC_SENT:
-        rr.log(path, *archetypes, static=True)
+        rr.log(path, *[a() if callable(a) else a for a in archetypes], static=True)
         _STATIC_SENT.add(key)
 
 
@@ -180,13 +184,19 @@ def log_image(image_rgb: np.ndarray, path: str = P.IMAGE, quality: int = JPEG_QU
     log_static_once(path, P.annotation_context())
 
 
-def log_segments(segments_px: np.ndarray, path: str = P.SEGMENTS, class_ids=None, colors_rgb=None,
+def segment_strips(segments_px: np.ndarray) -> pa.Array:
+    """(N, 4) pixel segments -> the Arrow array of their N two-point strips, converted once for
+    several :func:`log_segments` of the same segments."""
+    return rr.components.LineStrip2DBatch(np.asarray(segments_px, np.float32).reshape(-1, 2, 2)).pa_array
+
+
+def log_segments(segments_px, path: str = P.SEGMENTS, class_ids=None, colors_rgb=None,
                  radius: float = SEGMENT_RADIUS, labels=None, outline: bool = True) -> None:
-    """(N, 4) pixel segments as ONE batched LineStrips2D, coloured by class id (the annotation
-    context) or by explicit (N, 3) colours (or later: :func:`send_segments_style`). ``outline``:
-    a dark, wider copy underneath (``<path>_outline``, sent once), so that any colour reads on
-    light façades and on dark roads alike."""
-    strips = np.asarray(segments_px, np.float32).reshape(-1, 2, 2)
+    """(N, 4) pixel segments (or their :func:`segment_strips`) as ONE batched LineStrips2D,
+    coloured by class id (the annotation context) or by explicit (N, 3) colours (or later:
+    :func:`send_segments_style`). ``outline``: a dark, wider copy underneath (``<path>_outline``),
+    so that any colour reads on light façades and on dark roads alike."""
+    strips = segments_px if isinstance(segments_px, pa.Array) else segment_strips(segments_px)
     if outline:
         rr.log(f"{path}_outline", rr.LineStrips2D(strips, colors=[OUTLINE], radii=radius + OUTLINE_WIDTH,
                                                   draw_order=DRAW_ORDER_LINES - 0.5))
@@ -275,9 +285,9 @@ def clear(path: str) -> None:
 def log_sphere_frame(width: int, height: int, focal_px: float) -> None:
     """A wireframe unit sphere (static, once) and the camera's frustum (a Pinhole of this image;
     camera frame x right, y down, z forward)."""
-    circles = [circle_3d(n) for n in np.eye(3)]
-    circles += [circle_3d(n) for n in ((1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1))]
-    log_static_once(P.SPHERE_GRID, rr.LineStrips3D(np.array(circles, np.float32), colors=[(70, 70, 70)], radii=0.003))
+    normals = [*np.eye(3), (1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1)]
+    log_static_once(P.SPHERE_GRID, lambda: rr.LineStrips3D(np.array([circle_3d(n) for n in normals], np.float32),
+                                                           colors=[(70, 70, 70)], radii=0.003))
     rr.log(f"{P.SPHERE}/camera", rr.Pinhole(focal_length=float(focal_px), width=int(width), height=int(height),
                                            camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5))
 
@@ -349,8 +359,9 @@ def send_heat_maps(paths: Sequence[str], values: np.ndarray, ticks: Ticks) -> No
     shared = rr.Image.columns(format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32),
                               opacity=np.full(t, HEAT_OPACITY, np.float32))  # the same for every path
     indexes = ticks.columns()
+    buffer_type = rr.components.ImageBufferBatch._ARROW_DATATYPE
     for path, maps in zip(paths, rgba.reshape(n, t, -1)):
-        rr.send_columns(path, indexes=indexes, columns=[*rr.Image.columns(buffer=maps), *shared])
+        rr.send_columns(path, indexes=indexes, columns=[*rr.Image.columns(buffer=_list_rows(maps, buffer_type)), *shared])
 
 
 def send_segment_colors(path: str, colors_rgb: np.ndarray, ticks: Ticks) -> None:
@@ -359,6 +370,43 @@ def send_segment_colors(path: str, colors_rgb: np.ndarray, ticks: Ticks) -> None
     t, n = colors_rgb.shape[:2]
     cols = rr.LineStrips2D.columns(colors=colors_rgb.reshape(-1, colors_rgb.shape[-1])).partition([n] * t)
     rr.send_columns(path, indexes=ticks.columns(), columns=cols)
+
+
+def _list_rows(values: np.ndarray, list_type: pa.DataType) -> pa.Array:
+    """(T, n) values -> an Arrow list array of T rows of n items each, of ``list_type`` (what
+    Rerun's converters build row by row, built in one pass)."""
+    t, n = values.shape
+    offsets = pa.array(np.arange(0, t * n + 1, n, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, pa.array(np.ascontiguousarray(values).reshape(-1)), type=list_type)
+
+
+def tensor_rows(values: np.ndarray, dim_names: Sequence[str]) -> pa.Array:
+    """(T, ...) float32 values -> the Arrow array of T ``TensorData`` rows with these dimension
+    names: the rows Rerun's ``TensorData`` builds one at a time ("Tensors do not support
+    batches"), built at once, so that a Tensor can go out over many time points in one send."""
+    values = np.asarray(values, np.float32)
+    dt = rr_encodings.TensorDataBatch._ARROW_DATATYPE
+    t, dims = len(values), values.shape[1:]
+    k = len(dims)
+    shape = _list_rows(np.tile(np.asarray(dims, np.uint64), (t, 1)), dt.field("shape").type)
+    names = pa.ListArray.from_arrays(pa.array(np.arange(0, t * k + 1, k, dtype=np.int32)),
+                                     pa.array(list(dim_names) * t, pa.utf8()), type=dt.field("names").type)
+    union = dt.field("buffer").type  # a dense union over the element types; ours is F32
+    j = [f.name for f in union].index("F32")
+    children = [pa.nulls(0, type=f.type) for f in union]
+    children[j] = _list_rows(values.reshape(t, -1), union[j].type)
+    type_ids = pa.array(np.full(t, union.type_codes[j], np.int8))
+    offsets = pa.array(np.arange(t, dtype=np.int32))
+    buffer = pa.Array.from_buffers(type=union, length=t, buffers=[None, type_ids.buffers()[1], offsets.buffers()[1]], children=children)
+    return pa.StructArray.from_arrays([shape, names, buffer], fields=list(dt))
+
+
+def send_tensors(path: str, values: np.ndarray, dim_names: Sequence[str], ticks: Ticks) -> None:
+    """(T, ...) values: one Tensor per tick, each with its own value range (as
+    :func:`log_tensor`), in one send."""
+    values = np.asarray(values, np.float32)
+    rr.send_columns(path, indexes=ticks.columns(), columns=rr.Tensor.columns(
+        data=tensor_rows(values, dim_names), value_range=[(float(v.min()), float(v.max())) for v in values]))
 
 
 def send_scalars(name: str, values: Sequence[float], ticks: Ticks) -> None:

@@ -187,3 +187,25 @@ def test_text_panel_lists_the_strongest_cells_with_their_pixels():
     assert zen.startswith("- zenith: scale 0.0100 (black) to 0.9000 (yellow)")
     assert "(2, 5) 0.9000 [x 100–120, y 20–30 px], (1, 0) 0.5000 [x 0–20, y 10–20 px]" in zen
     assert "(3, 1) 0.7000 [x 20–40, y 30–40 px]" in hor
+
+
+def test_batched_arrow_rows_equal_reruns_own_conversion():
+    """The tensor rows and image buffers the inspector builds at once (one send per entity) are,
+    row for row, what Rerun's own converters build one row at a time."""
+    import pyarrow as pa
+    from rerun import encodings
+
+    from ctrlc_viz import rerun_log as RL
+
+    rng = np.random.default_rng(0)
+    values = rng.random((3, 2, 3, 4, 5)).astype(np.float32)
+    names = ["head", "query", "y", "x"]
+    own = pa.concat_arrays([encodings.TensorDataBatch(encodings.TensorData(array=v, dim_names=names)).pa_array for v in values])
+    ours = RL.tensor_rows(values, names)
+    ours.validate(full=True)
+    assert ours.equals(own)
+    maps = rng.integers(0, 256, (4, 4 * 5 * 4), dtype=np.uint8)
+    buffers = RL._list_rows(maps, rr.components.ImageBufferBatch._ARROW_DATATYPE)
+    assert buffers.equals(rr.components.ImageBufferBatch(maps).pa_array)
+    # the arrays differ when the content does: the comparison can fail
+    assert not RL.tensor_rows(values[::-1], names).equals(own)
