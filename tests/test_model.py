@@ -186,7 +186,7 @@ def test_configs():
     with pytest.raises(ValueError):
         get_config("nope")
     for bad in ({"backbone": "vgg"}, {"hidden_dim": 66, "nheads": 4}, {"num_queries": 4},
-                {"structure_tensor_order": "x"}, {"backbone": "resnet18", "dilation": True}):
+                {"structure_tensor_order": "x"}):
         with pytest.raises(ValueError):
             ModelConfig(**bad)
 
@@ -317,6 +317,27 @@ def test_own_resnet_equals_torchvisions_on_the_same_weights(name, dilation):
         got, _ = ours(x)
     assert got.shape == want.shape
     torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-4 * want.abs().max().item())
+
+
+@pytest.mark.parametrize("name", ["resnet18", "resnet34", "resnet50"])
+def test_dilated_backbone_computes_the_strided_features_on_every_other_cell(name):
+    """The "a trous" identity: with layer4's stride turned into dilation, the same weights give
+    stride-16 features whose even rows and columns are the stride-32 features (checked against
+    the strided network, itself checked against torchvision's above). For ResNet-18/34, which
+    torchvision cannot dilate, this is the test of the dilation."""
+    from ctrlc_core.model.backbone import Backbone
+
+    torch.manual_seed(1)
+    strided = Backbone(name).eval()
+    dilated = Backbone(name, dilation=True).eval()
+    dilated.load_state_dict(strided.state_dict(), strict=True)
+    x = torch.randn(1, 3, 128, 192)
+    with torch.no_grad():
+        coarse, _ = strided(x)
+        fine, _ = dilated(x)
+    assert coarse.shape[-2:] == (4, 6) and fine.shape[-2:] == (8, 12)
+    torch.testing.assert_close(fine[..., ::2, ::2], coarse, rtol=1e-4, atol=1e-4 * coarse.abs().max().item())
+    assert not torch.allclose(fine[..., 1::2, 1::2], coarse, atol=1e-3 * coarse.abs().max().item())  # the new cells are new
 
 
 @pytest.mark.parametrize("name", ["resnet18", "resnet50"])

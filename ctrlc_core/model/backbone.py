@@ -65,7 +65,7 @@ class Backbone(nn.Module):
         name: ``resnet18``, ``resnet34`` or ``resnet50``.
         train_backbone: False freezes everything; True trains ``layer2``-``layer4`` only
             (conv1, bn1 and layer1 are frozen, as in the official code).
-        dilation: dilate ``layer4`` instead of striding (resnet50 only).
+        dilation: dilate ``layer4`` instead of striding (stride-16 features).
         pretrained_path: optional local file with a torchvision ResNet state dict (fc.* ignored).
     """
 
@@ -91,7 +91,8 @@ class Backbone(nn.Module):
 
     def forward(self, images: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
         """images (B,3,H,W), mask (B,H,W) bool True on padding or None ->
-        features (B,C,ceil(H/32),ceil(W/32)), mask resized by nearest interpolation or None."""
+        features (B,C,ceil(H/32),ceil(W/32)) (H/16, W/16 with ``dilation``), mask resized by
+        nearest interpolation or None."""
         x = self.body(images)
         if mask is not None:
             mask = F.interpolate(mask[None].float(), size=x.shape[-2:]).to(torch.bool)[0]

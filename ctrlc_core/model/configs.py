@@ -23,7 +23,9 @@ class ModelConfig:
 
     Attributes:
         backbone: torchvision ResNet name (``resnet18``, ``resnet34`` or ``resnet50``).
-        dilation: replace the stride of ``layer4`` with dilation (resnet50 only).
+        dilation: replace the stride of ``layer4`` with dilation: stride-16 features, twice
+            the attention grid of the same input (not in the official code, whose checkpoints
+            have False; ResNet-18/34 dilate as ``resnet.BasicBlock`` says).
         train_backbone: if False every backbone parameter is frozen; if True only
             ``layer2``-``layer4`` train (official rule: conv1, bn1 and layer1 are always frozen).
         hidden_dim: transformer width ``d_model``.
@@ -76,8 +78,6 @@ class ModelConfig:
             raise ValueError(f"input_size must be (W, H) of at least 32 px, got {self.input_size}")
         if self.backbone not in _BACKBONE_CHANNELS:
             raise ValueError(f"backbone must be one of {sorted(_BACKBONE_CHANNELS)}, got {self.backbone!r}")
-        if self.dilation and self.backbone != "resnet50":
-            raise ValueError("dilation is only supported by resnet50 (torchvision BasicBlock has none)")
         if self.hidden_dim % self.nheads:
             raise ValueError(f"hidden_dim {self.hidden_dim} is not divisible by nheads {self.nheads}")
         if self.hidden_dim % 2:

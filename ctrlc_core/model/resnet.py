@@ -27,17 +27,20 @@ def conv1x1(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
 
 
 class BasicBlock(nn.Module):
-    """Two 3x3 convolutions and the identity (ResNet-18/34)."""
+    """Two 3x3 convolutions and the identity (ResNet-18/34). Dilation (torchvision's has none):
+    ``dilation`` for the first convolution, ``dilation_after`` (default: the same) for the
+    second, so that a layer whose stride became dilation computes the strided network's features
+    exactly, on every other row and column (the "a trous" identity; tested): stride-16
+    features from the same weights."""
 
     expansion = 1
 
-    def __init__(self, cin: int, planes: int, stride: int, downsample: nn.Module | None, norm: Callable, dilation: int = 1):
+    def __init__(self, cin: int, planes: int, stride: int, downsample: nn.Module | None, norm: Callable, dilation: int = 1,
+                 dilation_after: int | None = None):
         super().__init__()
-        if dilation > 1:
-            raise ValueError("BasicBlock has no dilation (torchvision's neither)")
-        self.conv1, self.bn1 = conv3x3(cin, planes, stride), norm(planes)
+        self.conv1, self.bn1 = conv3x3(cin, planes, stride, dilation), norm(planes)
         self.relu = nn.ReLU(inplace=True)
-        self.conv2, self.bn2 = conv3x3(planes, planes), norm(planes)
+        self.conv2, self.bn2 = conv3x3(planes, planes, 1, dilation if dilation_after is None else dilation_after), norm(planes)
         self.downsample, self.stride = downsample, stride
 
     def forward(self, x: Tensor) -> Tensor:
@@ -51,7 +54,8 @@ class Bottleneck(nn.Module):
 
     expansion = 4
 
-    def __init__(self, cin: int, planes: int, stride: int, downsample: nn.Module | None, norm: Callable, dilation: int = 1):
+    def __init__(self, cin: int, planes: int, stride: int, downsample: nn.Module | None, norm: Callable, dilation: int = 1,
+                 dilation_after: int | None = None):  # noqa: ARG002 (one 3x3: nothing follows it at another rate)
         super().__init__()
         self.conv1, self.bn1 = conv1x1(cin, planes), norm(planes)
         self.conv2, self.bn2 = conv3x3(planes, planes, stride, dilation), norm(planes)
@@ -73,7 +77,8 @@ ARCHITECTURES = {"resnet18": (BasicBlock, (2, 2, 2, 2)), "resnet34": (BasicBlock
 class ResNetBody(nn.Module):
     """Stem (``conv1``, ``bn1``, ``relu``, ``maxpool``) and ``layer1``-``layer4`` of a torchvision
     ResNet. ``dilate_layer4`` replaces the stride of ``layer4`` by dilation (torchvision's
-    ``replace_stride_with_dilation=[False, False, True]``; ResNet-50 only).
+    ``replace_stride_with_dilation=[False, False, True]``; for ResNet-18/34, which torchvision
+    does not dilate, see ``BasicBlock``).
     forward: (B,3,H,W) -> (B,C,H/32,W/32) (H/16 with ``dilate_layer4``)."""
 
     def __init__(self, name: str, norm: Callable[[int], nn.Module], dilate_layer4: bool = False):
@@ -108,7 +113,7 @@ class ResNetBody(nn.Module):
         downsample = None
         if stride != 1 or self._cin != out:
             downsample = nn.Sequential(conv1x1(self._cin, out, stride), norm(out))
-        layers = [block(self._cin, planes, stride, downsample, norm, previous)]
+        layers = [block(self._cin, planes, stride, downsample, norm, previous, self._dilation)]
         self._cin = out
         layers += [block(out, planes, 1, None, norm, self._dilation) for _ in range(1, blocks)]
         return nn.Sequential(*layers)
