@@ -165,13 +165,6 @@ def evaluate_undistorted(s: dict, lams: np.ndarray, seed: int, params: C.Classic
     return E.evaluate_predictions(preds, s["records"], times), preds
 
 
-def paired_auc_change(a: np.ndarray, b: np.ndarray, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile bootstrap of horizon_auc(b) - horizon_auc(a), the same images drawn for both."""
-    draws = np.random.default_rng(seed).integers(0, len(a), size=(resamples, len(a)))
-    d = np.array([M.horizon_auc(b[i]) - M.horizon_auc(a[i]) for i in draws])
-    return tuple(np.percentile(d, [2.5, 97.5]))
-
-
 def quartiles(x: np.ndarray) -> str:
     x = x[np.isfinite(x)]
     q = np.percentile(x, [25, 50, 75]) if len(x) else [np.nan] * 3
@@ -224,7 +217,7 @@ def main() -> None:
         print(f"- {name}, {label}: horizon AUC 95% bootstrap interval {lo * 100:.1f}–{hi * 100:.1f}%")
     yud_rows = [res for (name, _), res in results.items() if name == sets[0]["name"]]
     e0, e_med = yud_rows[0].column("horizon_error"), yud_rows[-1].column("horizon_error")
-    lo, hi = paired_auc_change(e0, e_med)
+    _, lo, hi = M.horizon_auc_change_interval(e0, e_med)
     print(f"- York Urban, λ = {lam_yud:+.5f} against λ = 0: AUC change {(M.horizon_auc(e_med) - M.horizon_auc(e0)) * 100:+.2f} "
           f"points, paired bootstrap 95% {lo * 100:+.2f} to {hi * 100:+.2f}")
     worst = np.argsort(-e0)[:10]

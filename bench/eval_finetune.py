@@ -1,13 +1,15 @@
 """Checkpoints side by side on crops of panoramas none of them trained on (issue 24's study).
 
-    .venv/bin/python bench/eval_finetune.py RUN_DIR [RUN_DIR ...] [--crops-per-pano 6]
+    .venv/bin/python bench/eval_finetune.py RUN_DIR [RUN_DIR ...] [--crops-per-pano 6] [--yud]
 
 The panoramas: those every RUN_DIR's config.json held out, minus those the shipped demo network
 trained on (``bench/tune_auto.network_split``), so the shipped weights compare fairly too. Each
 gets ``--crops-per-pano`` GSV-protocol 640x480 crops (fixed seeds). Every checkpoint (the shipped
 one first, then each run's ``last.pth``) answers every crop with the network alone and with the
-line-score refinement: horizon AUC with a 95% bootstrap interval over the crops, median up and
-FoV errors. Prints a Markdown table.
+line-score refinement: horizon AUC with a 95% bootstrap interval over the crops, its change from
+the shipped weights (same method) with a paired bootstrap interval (the same crops drawn for
+both), median up and FoV errors, and the attention grid at the network's input. ``--yud``: York
+Urban train (51 images, definition (a)) too, which none of them trained on. Prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ sys.path[:0] = [str(REPO), str(REPO / "bench")]
 
 from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core.calibrate import build_calibrator  # noqa: E402
-from ctrlc_core.data.records import load_panorama, panorama_crop_record  # noqa: E402
+from ctrlc_core.data.formats import load_records  # noqa: E402
+from ctrlc_core.data.records import load_panorama, loaded_record, panorama_crop_record  # noqa: E402
 from ctrlc_core.data.splits import PROTOCOLS, sample_view  # noqa: E402
 from ctrlc_core.evaluate import image_errors  # noqa: E402
 from ctrlc_core.model.shipped import shipped_checkpoint  # noqa: E402
@@ -54,6 +57,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--crops-per-pano", type=int, default=6)
+    ap.add_argument("--yud", action="store_true", help="York Urban train too")
     args = ap.parse_args()
     names = panoramas(args.runs)
     records = []
@@ -65,21 +69,38 @@ def main() -> int:
             records.append(panorama_crop_record(pano, (640, 480), *np.radians([fov, pitch, roll]), yaw, f"{name}#{j}"))
     print(f"{len(names)} panoramas held out by every run and never trained on by the shipped network, "
           f"{len(records)} crops: {', '.join(names)}\n")
-    print("| weights | method | horizon AUC % [95% CI] | up ° median | FoV ° median |")
-    print("|---|---|---|---|---|")
+    sets = [("crops", records)]
+    if args.yud:
+        _, recs = load_records(SHARED / "yud_train" / "gt.csv")
+        sets.append(("York Urban train", [loaded_record(r) for r in recs]))
+    rows = {}
     for label, ckpt in [("shipped demo", shipped_checkpoint())] + [(str(r), r / "last.pth") for r in args.runs]:
         net, _ = build_calibrator(str(ckpt), method="network")
-        results = {"network": [], "network + refinement": []}
-        for rec in records:
-            cal = net.calibrate(rec.image)
-            for method, c in (("network", cal), ("network + refinement", refine_calibration(cal, DEFAULT_REFINE))):
-                results[method].append(image_errors(c, rec, line_labels=False))
-        for method, errs in results.items():
+        cfg = net.config
+        grid = f"{cfg.input_size[1] // (16 if cfg.dilation else 32)}x{cfg.input_size[0] // (16 if cfg.dilation else 32)}"
+        for set_name, recs in sets:
+            results = {"network": [], "network + refinement": []}
+            for rec in recs:
+                cal = net.calibrate(rec.image)
+                for method, c in (("network", cal), ("network + refinement", refine_calibration(cal, DEFAULT_REFINE))):
+                    results[method].append(image_errors(c, rec, line_labels=False))
+            for method, errs in results.items():
+                rows[(set_name, label, method)] = (grid, errs)
+    for set_name, recs in sets:
+        print(f"\n{set_name}, {len(recs)} images\n")
+        print("| weights | attention grid | method | horizon AUC % [95% CI] | change from shipped, points [paired 95% CI] | up ° median | FoV ° median |")
+        print("|---|---|---|---|---|---|---|")
+        for (s_name, label, method), (grid, errs) in rows.items():
+            if s_name != set_name:
+                continue
             hor = np.array([e["horizon_error"] for e in errs], float)
             lo, hi = M.horizon_auc_interval(hor)
+            base = np.array([e["horizon_error"] for e in rows[(set_name, "shipped demo", method)][1]], float)
+            d, dlo, dhi = M.horizon_auc_change_interval(base, hor)
+            change = "–" if label == "shipped demo" else f"{d * 100:+.1f} [{dlo * 100:+.1f}, {dhi * 100:+.1f}]"
             up = np.nanmedian([e["up_error_deg"] for e in errs])
             fov = np.nanmedian([e["fov_error_deg"] for e in errs])
-            print(f"| {label} | {method} | {M.horizon_auc(hor) * 100:.1f} [{lo * 100:.1f}, {hi * 100:.1f}] | {up:.2f} | {fov:.2f} |")
+            print(f"| {label} | {grid} | {method} | {M.horizon_auc(hor) * 100:.1f} [{lo * 100:.1f}, {hi * 100:.1f}] | {change} | {up:.2f} | {fov:.2f} |")
     return 0
 
 

@@ -144,6 +144,34 @@ def horizon_auc_interval(errors: np.ndarray, level: float = 0.95, resamples: int
     return float(low), float(high)
 
 
+def horizon_auc_change_interval(before: np.ndarray, after: np.ndarray, level: float = 0.95, resamples: int = 2000,
+                                seed: int = 0, max_error: float = 0.25) -> tuple[float, float, float]:
+    """The AUC change from ``before`` to ``after``, two methods' (N,) horizon errors on the SAME
+    images, with its paired percentile bootstrap (the same images drawn for both, so what the
+    images share cancels: far tighter than comparing two intervals). Images where either error
+    is non-finite are left out. -> (change, low, high), AUC fractions; deterministic per seed."""
+    if not 0.0 < level < 1.0 or resamples < 1:
+        raise ValueError(f"need 0 < level < 1 and resamples >= 1, got level={level}, resamples={resamples}")
+    a = np.asarray(before, dtype=np.float64).reshape(-1)
+    b = np.asarray(after, dtype=np.float64).reshape(-1)
+    if a.shape != b.shape:
+        raise ValueError(f"paired errors need the same images, got {a.shape} and {b.shape}")
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    n = len(a)
+    if n < 2:
+        return float("nan"), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    changes = np.empty(resamples)
+    chunk = max(1, 1_000_000 // n)
+    for start in range(0, resamples, chunk):
+        draws = rng.integers(0, n, size=(min(chunk, resamples - start), n))
+        changes[start:start + len(draws)] = _horizon_aucs(b[draws], max_error) - _horizon_aucs(a[draws], max_error)
+    tail = 100.0 * (1.0 - level) / 2.0
+    low, high = np.percentile(changes, [tail, 100.0 - tail])
+    return horizon_auc(b, max_error) - horizon_auc(a, max_error), float(low), float(high)
+
+
 def auc_at_deg(errors_deg: np.ndarray, thresholds=(1.0, 5.0, 10.0)) -> dict:
     """AUC of the recall curve up to each threshold (degrees), as GeoCalib reports for roll,
     pitch and FoV (the pose AUC of SuperGlue): recall r_i = i/n at the sorted errors, the curve

@@ -67,6 +67,29 @@ def test_horizon_auc_interval_brackets_the_auc_and_narrows_with_more_images():
     with pytest.raises(ValueError):
         M.horizon_auc_interval(few, level=1.5)
 
+def test_paired_auc_change_matches_a_plain_loop_and_is_tighter_than_two_intervals():
+    """The vectorised paired bootstrap against a loop over the same draws with horizon_auc; a
+    small, consistent improvement on the same images is resolved, where the two unpaired
+    intervals overlap."""
+    rng = np.random.default_rng(5)
+    before = rng.exponential(0.04, 80)
+    after = before * 0.9  # every image a little better
+    change, lo, hi = M.horizon_auc_change_interval(before, after, resamples=400, seed=2)
+    assert change == pytest.approx(M.horizon_auc(after) - M.horizon_auc(before))
+    draws = np.random.default_rng(2).integers(0, 80, size=(400, 80))
+    loop = np.array([M.horizon_auc(after[d]) - M.horizon_auc(before[d]) for d in draws])
+    assert (lo, hi) == pytest.approx(tuple(np.percentile(loop, [2.5, 97.5])))
+    assert 0 < lo < change < hi
+    b_lo, b_hi = M.horizon_auc_interval(before)
+    a_lo, a_hi = M.horizon_auc_interval(after)
+    assert a_lo < b_hi  # the unpaired intervals overlap ...
+    assert hi - lo < 0.5 * min(b_hi - b_lo, a_hi - a_lo)  # ... the paired one is far narrower
+    same = M.horizon_auc_change_interval(before, before)
+    assert same == pytest.approx((0.0, 0.0, 0.0))
+    with pytest.raises(ValueError):
+        M.horizon_auc_change_interval(before, after[:10])
+
+
 def test_auc_at_degrees_hand_cases():
     aucs = M.auc_at_deg([0.5, 2.0, 20.0])
     # t = 1: points (0,0), (0.5,1/3), (1,1/3): 0.5*(1/6) + 0.5*(1/3) = 0.25
