@@ -15,6 +15,7 @@ Urban train (51 images, definition (a)) too, which none of them trained on. Prin
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import csv
 import json
 import sys
@@ -31,6 +32,7 @@ from ctrlc_core.data.formats import load_records  # noqa: E402
 from ctrlc_core.data.records import load_panorama, loaded_record, panorama_crop_record  # noqa: E402
 from ctrlc_core.data.splits import PROTOCOLS, sample_view  # noqa: E402
 from ctrlc_core.evaluate import image_errors  # noqa: E402
+from ctrlc_core.model.card import grid_text  # noqa: E402
 from ctrlc_core.model.shipped import shipped_checkpoint  # noqa: E402
 from ctrlc_core.refine import DEFAULT_REFINE, refine_calibration  # noqa: E402
 
@@ -76,8 +78,7 @@ def main() -> int:
     rows = {}
     for label, ckpt in [("shipped demo", shipped_checkpoint())] + [(str(r), r / "last.pth") for r in args.runs]:
         net, _ = build_calibrator(str(ckpt), method="network")
-        cfg = net.config
-        grid = f"{cfg.input_size[1] // (16 if cfg.dilation else 32)}x{cfg.input_size[0] // (16 if cfg.dilation else 32)}"
+        grid = grid_text(dataclasses.asdict(net.config))
         for set_name, recs in sets:
             results = {"network": [], "network + refinement": []}
             for rec in recs:

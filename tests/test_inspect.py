@@ -126,6 +126,23 @@ def test_inspect_runs_on_an_image_file(tiny, tmp_path):
     assert ins.prepared.mask.sum() > 0 and ins.calibration.width == w
 
 
+@pytest.mark.parametrize("dilation,cells", [(False, 8), (True, 16)])
+def test_a_dilated_network_gives_the_inspector_a_grid_twice_as_fine(dilation, cells):
+    """cpu-small at its 256x256 input: 8x8 attention cells, 16x16 with layer4 dilated, as the
+    model card says (``card.grid_text``); the heat maps cover the image either way."""
+    from ctrlc_core.data.demo_scene import load_demo_scene
+    from ctrlc_core.model import get_config
+    from ctrlc_core.model.card import grid_text
+
+    config = get_config("cpu-small", input_size=(256, 256), max_lines=64, dilation=dilation)
+    torch.manual_seed(0)
+    ins = Calibrator(CTRLC(config).eval()).inspect(load_demo_scene().image)
+    assert ins.grid.shape == (cells, cells) == ins.attention["dec_cross"].shape[-2:]
+    assert grid_text({"input_size": list(config.input_size), "dilation": dilation}) == f"{cells}x{cells}"
+    w, h = ins.grid.image_size
+    assert ins.grid.cell_size_px == pytest.approx((w / cells, h / cells))
+
+
 def test_feature_grid_lights_the_hot_cell_in_the_image():
     grid = FeatureGrid(shape=(4, 5), input_size=(160, 128), content_size=(160, 128), image_size=(500, 300))
     hot = np.zeros((4, 5))

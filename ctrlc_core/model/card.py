@@ -19,13 +19,26 @@ from pathlib import Path
 from ..jsonable import json_ready
 from ..report import validation_line
 
-WHAT_IT_IS = (
-    "A small CTRL-C network (the `cpu-small` preset: ResNet-18 backbone, hidden 128, 3+3 transformer layers, "
-    "256x256 input, 256 line slots) trained on a 2-core CPU with no GPU, from random initialization unless the "
-    "card's notes say ImageNet weights were given, on procedural synthetic street scenes and random-camera crops "
-    "of a few dozen real panoramas (split by panorama; the held-out ones are only used to validate). It is a demo "
-    "model: it makes the tools work end to end without downloads. It is far from the paper's accuracy, which needs "
-    "GSV/SUN360-scale training on GPUs or the official checkpoints (`--checkpoint`).")
+def grid_text(config: dict) -> str:
+    """The attention grid the network's input gives, e.g. ``16x16`` (stride 32, or 16 with
+    ``dilation``)."""
+    w, h = config.get("input_size") or (0, 0)
+    stride = 16 if config.get("dilation") else 32
+    return f"{-(-int(h) // stride)}x{-(-int(w) // stride)}"
+
+
+def what_it_is(config: dict) -> str:
+    """The card's opening paragraph for a network of this (``ModelConfig`` as a dict) config."""
+    w, h = config.get("input_size") or (0, 0)
+    layer4 = ", layer4 dilated (stride 16)" if config.get("dilation") else ""
+    return (f"A small CTRL-C network (the `cpu-small` preset: {str(config.get('backbone', '?')).replace('resnet', 'ResNet-')} "
+            f"backbone{layer4}, hidden {config.get('hidden_dim')}, {config.get('enc_layers')}+{config.get('dec_layers')} "
+            f"transformer layers, {w}x{h} input, a {grid_text(config)} attention grid, {config.get('max_lines')} line slots) "
+            "trained on a 2-core CPU with no GPU, from random initialization unless the card's notes say ImageNet weights "
+            "were given, on procedural synthetic street scenes and random-camera crops of real panoramas (split by "
+            "panorama; the held-out ones are only used to validate). It is a demo model: it makes the tools work end to "
+            "end without downloads. It is far from the paper's accuracy, which needs GSV/SUN360-scale training on GPUs or "
+            "the official checkpoints (`--checkpoint`).")
 
 
 def card_paths(weights: str | PathLike) -> tuple[Path, Path]:
@@ -50,7 +63,7 @@ def build_card(weights: str | PathLike, config: dict, provenance: dict, num_para
     prov = dict(provenance)
     return json_ready({
         "file": w.name, "size_bytes": w.stat().st_size, "sha256": file_sha256(w), "weights_dtype": weights_dtype,
-        "num_parameters": int(num_parameters), "model_config": config, "what_it_is": WHAT_IT_IS,
+        "num_parameters": int(num_parameters), "model_config": config, "what_it_is": what_it_is(config),
         "recipe": {"make": "make train-demo", "train_command": prov.get("train_command"),
                    "export_command": prov.get("export_command")},
         "training": prov.get("log_summary"), "provenance": {k: v for k, v in prov.items() if k != "log_summary"},
@@ -101,8 +114,9 @@ def card_markdown(card: dict) -> str:
     lines = [f"# {card['file']}", "", card["what_it_is"], "",
              f"- file: `{card['file']}`, {card['size_bytes'] / 2**20:.1f} MiB, {card['weights_dtype']} weights "
              f"(loaded as float32), {card['num_parameters'] / 1e6:.2f} M parameters, sha256 `{card['sha256'][:16]}…`",
-             f"- architecture: `{cfg.get('backbone')}`, hidden {cfg.get('hidden_dim')}, {cfg.get('enc_layers')}+"
-             f"{cfg.get('dec_layers')} layers, input {'x'.join(str(v) for v in cfg.get('input_size') or ())}, "
+             f"- architecture: `{cfg.get('backbone')}`{' (layer4 dilated)' if cfg.get('dilation') else ''}, hidden "
+             f"{cfg.get('hidden_dim')}, {cfg.get('enc_layers')}+{cfg.get('dec_layers')} layers, input "
+             f"{'x'.join(str(v) for v in cfg.get('input_size') or ())} ({grid_text(cfg)} attention grid), "
              f"{cfg.get('max_lines')} line slots",
              f"- from `{prov.get('source')}` (step {prov.get('step')}, epoch {prov.get('epoch')}), exported "
              f"{prov.get('exported')} with torch {prov.get('torch')}", "",
@@ -139,4 +153,5 @@ def card_markdown(card: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["WHAT_IT_IS", "build_card", "card_markdown", "card_paths", "file_sha256", "headline_rows", "read_card", "write_card"]
+__all__ = ["build_card", "card_markdown", "card_paths", "file_sha256", "grid_text", "headline_rows", "read_card",
+           "what_it_is", "write_card"]
