@@ -1,17 +1,55 @@
 #!/usr/bin/env bash
-# The paper recipe (resnet50, 512x512, 512 lines, batch 48, all five losses on all 6 decoder
-# layers) in bf16 autocast on one GPU: the training step alone, the data loader alone, and
-# `ctrlc train` with loading. Target: >= 400 images/s for the step on one H100.
+# One GPU, one script, within 10 minutes (issue 24):
+#   1. throughput of the paper recipe (resnet50, 512x512, 512 lines, batch 48, all five losses on all
+#      6 decoder layers) in bf16: the training step alone and the data loader alone on this
+#      machine's cores. Target: >= 400 images/s for the step on one H100.
+#   2. a network that can ship (cpu-small with layer4 dilated: a 16x16 attention grid, 25 MB in
+#      fp16) fine-tuned from the shipped weights for TRAIN_MINUTES in bf16, on synthetic scenes and
+#      crops of the training panoramas (the hash split holds the others out);
+#   3. evaluated against the shipped weights on crops of panoramas that neither trained on
+#      (bench/eval_finetune.py: horizon AUC, its paired change, up and FoV errors);
+#   4. exported with its model card to OUT/ctrlc-gpu.pth (fp16). Copy it and its card to weights/
+#      only if step 3 shows it ahead of the shipped file.
 #
-#   bash bench/gpu_train.sh                    # from the repository root, on a machine with a GPU
-#   WORKERS=14 bash bench/gpu_train.sh --data list:/data/gsv/gsv_train.csv:1
+#   bash bench/gpu_train.sh                                   # from the repository root, with a GPU
+#   TRAIN_MINUTES=4 WORKERS=14 bash bench/gpu_train.sh
+#   DEVICE=cpu THROUGHPUT_CONFIG=cpu-small THROUGHPUT_STEPS=2 TRAIN_MINUTES=0.5 CROPS=1 OUT=/tmp/g \
+#       bash bench/gpu_train.sh                             # a smoke test of the whole script on a CPU
 #
-# Prints the machine, the command and a table; paste it into docs/BENCHMARKS.md with the GPU's name.
+# Prints the machine and each step's table (also in OUT/*.md); paste them into docs/BENCHMARKS.md
+# with the GPU's name.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-$PWD/.venv/bin/python}
+DEVICE=${DEVICE:-cuda}
 WORKERS=${WORKERS:-$(( $(nproc) > 2 ? $(nproc) - 2 : 1 ))}
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader || true
-cd bench
-"$PY" bench_train.py --config paper --device cuda --precision bf16 --workers "$WORKERS" --steps 30 --warmup 5 \
-    --set model.channels_last=true --set threads=4 "${@:---data=synthetic:1}"
+TRAIN_MINUTES=${TRAIN_MINUTES:-5}
+THROUGHPUT_STEPS=${THROUGHPUT_STEPS:-30}
+THROUGHPUT_CONFIG=${THROUGHPUT_CONFIG:-paper}
+CROPS=${CROPS:-10}
+PANORAMAS=${PANORAMAS:-$(cd .. && pwd)/shared/data/panoramas}
+OUT=${OUT:-out/gpu-train}
+mkdir -p "$OUT"
+if [ "$DEVICE" = cuda ]; then nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader || true; fi
+echo "# $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) CPU cores, DEVICE=$DEVICE WORKERS=$WORKERS TRAIN_MINUTES=$TRAIN_MINUTES"
+
+echo "## 1. throughput, $THROUGHPUT_CONFIG recipe, bf16"
+(cd bench && "$PY" bench_train.py --config "$THROUGHPUT_CONFIG" --device "$DEVICE" --precision bf16 --workers "$WORKERS" \
+    --steps "$THROUGHPUT_STEPS" --warmup 3 --only step --only loader --set model.channels_last=true --set threads=4 \
+    --data synthetic:1 --data "panos:$PANORAMAS:1") | tee "$OUT/throughput.md"
+
+echo "## 2. fine-tune of the shipped network, layer4 dilated, $TRAIN_MINUTES min"
+rm -rf "$OUT/run"
+"$PY" -m apps.cli train --config cpu-small --set model.dilation=true --init-weights weights/ctrlc-cpu-small-demo.pth \
+    --data synthetic:1 --data "panos:$PANORAMAS:3" --device "$DEVICE" --precision bf16 \
+    --batch-size 64 --epoch-size 3200 --epochs 1000 --lr 2e-4 --lr-backbone 2e-4 --warmup-steps 20 \
+    --num-workers "$WORKERS" --threads 4 --max-minutes "$TRAIN_MINUTES" --checkpoint-every 0 --preview-every 0 \
+    --out "$OUT/run" --no-progress 2>&1 | grep -v "UserWarning: skipped\|data = \[self.dataset" | tee "$OUT/train.log"
+
+echo "## 3. against the shipped weights"
+"$PY" bench/eval_finetune.py "$OUT/run" --crops-per-pano "$CROPS" | tee "$OUT/eval.md"
+
+echo "## 4. export"
+"$PY" -m apps.cli export-checkpoint "$OUT/run/last.pth" "$OUT/ctrlc-gpu.pth" --fp16 \
+    --train-command "bash bench/gpu_train.sh  # TRAIN_MINUTES=$TRAIN_MINUTES on $DEVICE"
+ls -l "$OUT/ctrlc-gpu.pth"

@@ -27,14 +27,15 @@ def grid_text(config: dict) -> str:
     return f"{-(-int(h) // stride)}x{-(-int(w) // stride)}"
 
 
-def what_it_is(config: dict) -> str:
-    """The card's opening paragraph for a network of this (``ModelConfig`` as a dict) config."""
+def what_it_is(config: dict, device: str | None = None) -> str:
+    """The card's opening paragraph for a network of this (``ModelConfig`` as a dict) config,
+    trained on ``device`` (the device the run resolved, as its config.json records it: ``cuda:0``, ``cpu``)."""
     w, h = config.get("input_size") or (0, 0)
     layer4 = ", layer4 dilated (stride 16)" if config.get("dilation") else ""
     return (f"A small CTRL-C network (the `cpu-small` preset: {str(config.get('backbone', '?')).replace('resnet', 'ResNet-')} "
             f"backbone{layer4}, hidden {config.get('hidden_dim')}, {config.get('enc_layers')}+{config.get('dec_layers')} "
             f"transformer layers, {w}x{h} input, a {grid_text(config)} attention grid, {config.get('max_lines')} line slots) "
-            "trained on a 2-core CPU with no GPU, from random initialization unless the card's notes say ImageNet weights "
+            f"trained on {'a GPU' if str(device).startswith('cuda') else 'a CPU with no GPU'}, from random initialization unless the card's notes say ImageNet weights "
             "were given, on procedural synthetic street scenes and random-camera crops of real panoramas (split by "
             "panorama; the held-out ones are only used to validate). It is a demo model: it makes the tools work end to "
             "end without downloads. It is far from the paper's accuracy, which needs GSV/SUN360-scale training on GPUs or "
@@ -63,7 +64,7 @@ def build_card(weights: str | PathLike, config: dict, provenance: dict, num_para
     prov = dict(provenance)
     return json_ready({
         "file": w.name, "size_bytes": w.stat().st_size, "sha256": file_sha256(w), "weights_dtype": weights_dtype,
-        "num_parameters": int(num_parameters), "model_config": config, "what_it_is": what_it_is(config),
+        "num_parameters": int(num_parameters), "model_config": config, "what_it_is": what_it_is(config, (prov.get("run_config") or {}).get("device")),
         "recipe": {"make": "make train-demo", "train_command": prov.get("train_command"),
                    "export_command": prov.get("export_command")},
         "training": prov.get("log_summary"), "provenance": {k: v for k, v in prov.items() if k != "log_summary"},
@@ -120,7 +121,7 @@ def card_markdown(card: dict) -> str:
              f"{cfg.get('max_lines')} line slots",
              f"- from `{prov.get('source')}` (step {prov.get('step')}, epoch {prov.get('epoch')}), exported "
              f"{prov.get('exported')} with torch {prov.get('torch')}", "",
-             "## How it was made", "", "```bash", "# the run (make train-demo is the recipe)",
+             "## How it was made", "", "```bash", "# the run",
              f"{card['recipe'].get('train_command') or card['recipe']['make']}",
              f"{card['recipe'].get('export_command') or ''}", "```", ""]
     if t:
