@@ -102,12 +102,14 @@ def log_baseline(f, frame, trace, scene, ins):
         RL.log_text(f"layer {layer}")
 
 
-def run(name, log_frame, batcher, data, frames: int, folder: Path):
+def run(name, log_frame, ours: bool, data, frames: int, folder: Path):
     """-> (median wall s, median process CPU s (Rerun's encoder threads included), median bytes)
-    per frame."""
+    per frame. ``ours``: the apps' recording (their batcher, only their timelines); else Rerun's
+    default recording."""
     path = folder / f"{name}.rrd"
+    batcher = rerun_sinks.BATCHER if ours else rr.ChunkBatcherConfig.DEFAULT()
     rec = rr.RecordingStream(f"bench_{name}", make_default=True, make_thread_default=True, batcher_config=batcher)
-    if batcher is rerun_sinks.BATCHER:  # ours, as rerun_sinks.new_recording: only the apps' timelines
+    if ours:  # as rerun_sinks.new_recording: only the apps' timelines
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
     rec.save(str(path))
@@ -139,13 +141,12 @@ def main() -> None:
     print(f"frame: {len(data[1].lines)} segments x {rerun_labels.NUM_STAGES} stages, {len(data[1].candidates)} candidates; "
           f"attention {ins.attention['dec_cross'].shape[0]} layers x {ins.attention['dec_cross'].shape[1]} heads x "
           f"{ins.num_queries} queries on {ins.grid.shape[0]}x{ins.grid.shape[1]}")
-    variants = (("baseline", log_baseline, rr.ChunkBatcherConfig.DEFAULT()), ("ours", log_ours, rerun_sinks.BATCHER),
-                ("ours, stepper alone", log_stepper_only, rerun_sinks.BATCHER),
-                ("ours, inspector alone", log_inspector_only, rerun_sinks.BATCHER))
+    variants = (("baseline", log_baseline, False), ("ours", log_ours, True), ("ours, stepper alone", log_stepper_only, True),
+                ("ours, inspector alone", log_inspector_only, True))
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):  # interleaved rounds: the host's load moves every variant alike
-            for i, (name, fn, batcher) in enumerate(variants):
-                t, cpu, size = run(f"r{r}_{i}", fn, batcher, data, args.frames, Path(tmp))
+            for i, (name, fn, ours) in enumerate(variants):
+                t, cpu, size = run(f"r{r}_{i}", fn, ours, data, args.frames, Path(tmp))
                 print(f"round {r + 1}, {name}: median {t * 1e3:.1f} ms per frame (logging + flush; CPU {cpu * 1e3:.1f} ms), "
                       f".rrd grows {size / 1e6:.3f} MB per frame (median of {args.frames} frames)")
     print(f"load after: {os.getloadavg()[0]:.2f}")

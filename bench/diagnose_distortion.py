@@ -217,8 +217,8 @@ def main() -> None:
         print(f"- {name}, {label}: horizon AUC 95% bootstrap interval {lo * 100:.1f}–{hi * 100:.1f}%")
     yud_rows = [res for (name, _), res in results.items() if name == sets[0]["name"]]
     e0, e_med = yud_rows[0].column("horizon_error"), yud_rows[-1].column("horizon_error")
-    _, lo, hi = M.horizon_auc_change_interval(e0, e_med)
-    print(f"- York Urban, λ = {lam_yud:+.5f} against λ = 0: AUC change {(M.horizon_auc(e_med) - M.horizon_auc(e0)) * 100:+.2f} "
+    change, lo, hi = M.horizon_auc_change_interval(e0, e_med)
+    print(f"- York Urban, λ = {lam_yud:+.5f} against λ = 0: AUC change {change * 100:+.2f} "
           f"points, paired bootstrap 95% {lo * 100:+.2f} to {hi * 100:+.2f}")
     worst = np.argsort(-e0)[:10]
     rest = np.setdiff1d(np.arange(len(e0)), worst)

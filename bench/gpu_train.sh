@@ -12,7 +12,7 @@
 #      only if step 3 shows it ahead of the shipped file.
 #
 #   bash bench/gpu_train.sh                                   # from the repository root, with a GPU
-#   TRAIN_MINUTES=4 WORKERS=14 bash bench/gpu_train.sh
+#   TRAIN_MINUTES=4 WORKERS=14 bash bench/gpu_train.sh --lr 1e-4     # arguments go to the fine-tune's ctrlc train
 #   DEVICE=cpu THROUGHPUT_CONFIG=cpu-small THROUGHPUT_STEPS=2 TRAIN_MINUTES=0.5 CROPS=1 OUT=/tmp/g \
 #       bash bench/gpu_train.sh                             # a smoke test of the whole script on a CPU
 #
@@ -44,12 +44,12 @@ rm -rf "$OUT/run"
     --data synthetic:1 --data "panos:$PANORAMAS:3" --device "$DEVICE" --precision bf16 \
     --batch-size 64 --epoch-size 3200 --epochs 1000 --lr 2e-4 --lr-backbone 2e-4 --warmup-steps 20 \
     --num-workers "$WORKERS" --threads 4 --max-minutes "$TRAIN_MINUTES" --checkpoint-every 0 --preview-every 0 \
-    --out "$OUT/run" --no-progress 2>&1 | grep -v "UserWarning: skipped\|data = \[self.dataset" | tee "$OUT/train.log"
+    --out "$OUT/run" --no-progress "$@" 2>&1 | { grep --line-buffered -v "UserWarning: skipped\|data = \[self.dataset" || true; } \
+    | tee "$OUT/train.log"
 
 echo "## 3. against the shipped weights"
 "$PY" bench/eval_finetune.py "$OUT/run" --crops-per-pano "$CROPS" | tee "$OUT/eval.md"
 
 echo "## 4. export"
-"$PY" -m apps.cli export-checkpoint "$OUT/run/last.pth" "$OUT/ctrlc-gpu.pth" --fp16 \
-    --train-command "bash bench/gpu_train.sh  # TRAIN_MINUTES=$TRAIN_MINUTES on $DEVICE"
+"$PY" -m apps.cli export-checkpoint "$OUT/run/last.pth" "$OUT/ctrlc-gpu.pth" --fp16
 ls -l "$OUT/ctrlc-gpu.pth"

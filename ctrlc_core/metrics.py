@@ -148,16 +148,18 @@ def horizon_auc_change_interval(before: np.ndarray, after: np.ndarray, level: fl
                                 seed: int = 0, max_error: float = 0.25) -> tuple[float, float, float]:
     """The AUC change from ``before`` to ``after``, two methods' (N,) horizon errors on the SAME
     images, with its paired percentile bootstrap (the same images drawn for both, so what the
-    images share cancels: far tighter than comparing two intervals). Images where either error
-    is non-finite are left out. -> (change, low, high), AUC fractions; deterministic per seed."""
+    images share cancels: far tighter than comparing two intervals). A non-finite error on one
+    side (that method gave no horizon) counts as a miss (``max_error``), so a method is not
+    favoured for failing; images without an error on either side (no true horizon) are left out.
+    -> (change, low, high), AUC fractions, the change on those same images; deterministic per seed."""
     if not 0.0 < level < 1.0 or resamples < 1:
         raise ValueError(f"need 0 < level < 1 and resamples >= 1, got level={level}, resamples={resamples}")
     a = np.asarray(before, dtype=np.float64).reshape(-1)
     b = np.asarray(after, dtype=np.float64).reshape(-1)
     if a.shape != b.shape:
         raise ValueError(f"paired errors need the same images, got {a.shape} and {b.shape}")
-    keep = np.isfinite(a) & np.isfinite(b)
-    a, b = a[keep], b[keep]
+    keep = np.isfinite(a) | np.isfinite(b)
+    a, b = np.where(np.isfinite(a), a, max_error)[keep], np.where(np.isfinite(b), b, max_error)[keep]
     n = len(a)
     if n < 2:
         return float("nan"), float("nan"), float("nan")

@@ -388,6 +388,8 @@ def tensor_rows(values: np.ndarray, dim_names: Sequence[str]) -> pa.Array:
     dt = rr_encodings.TensorDataBatch._ARROW_DATATYPE
     t, dims = len(values), values.shape[1:]
     k = len(dims)
+    if len(dim_names) != k:
+        raise ValueError(f"{len(dim_names)} dimension names for tensors of shape {dims}")
     shape = _list_rows(np.tile(np.asarray(dims, np.uint64), (t, 1)), dt.field("shape").type)
     names = pa.ListArray.from_arrays(pa.array(np.arange(0, t * k + 1, k, dtype=np.int32)),
                                      pa.array(list(dim_names) * t, pa.utf8()), type=dt.field("names").type)

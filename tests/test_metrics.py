@@ -84,6 +84,14 @@ def test_paired_auc_change_matches_a_plain_loop_and_is_tighter_than_two_interval
     a_lo, a_hi = M.horizon_auc_interval(after)
     assert a_lo < b_hi  # the unpaired intervals overlap ...
     assert hi - lo < 0.5 * min(b_hi - b_lo, a_hi - a_lo)  # ... the paired one is far narrower
+    # a failure (no horizon) on one side is a miss there, not an image left out
+    failed = after.copy()
+    failed[:8] = np.nan
+    d_failed = M.horizon_auc_change_interval(before, failed)[0]
+    assert d_failed == pytest.approx(M.horizon_auc(np.where(np.isnan(failed), 0.25, failed)) - M.horizon_auc(before))
+    assert d_failed < change
+    none = M.horizon_auc_change_interval(np.append(before, np.nan), np.append(after, np.nan), resamples=400, seed=2)
+    assert none == pytest.approx((change, lo, hi))  # no error on either side: left out
     same = M.horizon_auc_change_interval(before, before)
     assert same == pytest.approx((0.0, 0.0, 0.0))
     with pytest.raises(ValueError):

@@ -189,3 +189,17 @@ def test_export_refuses_a_checkpoint_of_another_format(tmp_path):
     with pytest.raises(CK.CheckpointLoadError, match="not a checkpoint of this project"):  # ... but not ours to export
         CK.export_checkpoint(tmp_path / "other.pth", tmp_path / "o.pth")
     assert not (tmp_path / "o.pth").exists()
+
+
+def test_the_cards_text_follows_the_run_it_describes():
+    """The opening paragraph names the run's preset, its device and where it started, and the
+    attention grid its config gives."""
+    from ctrlc_core.model.card import what_it_is
+
+    cfg = dataclasses.asdict(get_config("cpu-small", input_size=(256, 256), dilation=True))
+    text = what_it_is(cfg, {"config": {"model": "cpu-small", "init_weights": "parent.pth"}, "device": "cuda:0"})
+    assert "`cpu-small` preset" in text and "layer4 dilated" in text and "16x16 attention cells" in text
+    assert "trained on a GPU, fine-tuned from `parent.pth`" in text and "random initialization" not in text
+    text = what_it_is(get_config("paper").__dict__ | {"input_size": (512, 512)}, {"config": {"model": "paper"}, "device": "cpu"})
+    assert "`paper` preset: ResNet-50" in text and "16x16 attention cells" in text and "a CPU with no GPU" in text
+    assert "random initialization" in text and "an unrecorded device" in what_it_is(cfg)

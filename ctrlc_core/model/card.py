@@ -27,19 +27,26 @@ def grid_text(config: dict) -> str:
     return f"{-(-int(h) // stride)}x{-(-int(w) // stride)}"
 
 
-def what_it_is(config: dict, device: str | None = None) -> str:
-    """The card's opening paragraph for a network of this (``ModelConfig`` as a dict) config,
-    trained on ``device`` (the device the run resolved, as its config.json records it: ``cuda:0``, ``cpu``)."""
+def what_it_is(config: dict, run: dict | None = None) -> str:
+    """The card's opening paragraph for a network of this (``ModelConfig`` as a dict) config;
+    ``run``: the run's config.json (its ``config``: preset, ``init_weights``; its resolved
+    ``device``), where the export found one."""
+    run = run or {}
+    train = run.get("config") or {}
     w, h = config.get("input_size") or (0, 0)
     layer4 = ", layer4 dilated (stride 16)" if config.get("dilation") else ""
-    return (f"A small CTRL-C network (the `cpu-small` preset: {str(config.get('backbone', '?')).replace('resnet', 'ResNet-')} "
+    device = str(run.get("device") or "")
+    where = "a GPU" if device.startswith("cuda") else "a CPU with no GPU" if device else "an unrecorded device"
+    start = (f"fine-tuned from `{train['init_weights']}`" if train.get("init_weights") else
+             "from random initialization unless the card's notes say ImageNet weights were given")
+    preset = f"the `{train['model']}` preset: " if train.get("model") else ""
+    return (f"A CTRL-C network ({preset}{str(config.get('backbone', '?')).replace('resnet', 'ResNet-')} "
             f"backbone{layer4}, hidden {config.get('hidden_dim')}, {config.get('enc_layers')}+{config.get('dec_layers')} "
-            f"transformer layers, {w}x{h} input, a {grid_text(config)} attention grid, {config.get('max_lines')} line slots) "
-            f"trained on {'a GPU' if str(device).startswith('cuda') else 'a CPU with no GPU'}, from random initialization unless the card's notes say ImageNet weights "
-            "were given, on procedural synthetic street scenes and random-camera crops of real panoramas (split by "
-            "panorama; the held-out ones are only used to validate). It is a demo model: it makes the tools work end to "
-            "end without downloads. It is far from the paper's accuracy, which needs GSV/SUN360-scale training on GPUs or "
-            "the official checkpoints (`--checkpoint`).")
+            f"transformer layers, {w}x{h} input, {grid_text(config)} attention cells, {config.get('max_lines')} line slots) "
+            f"trained on {where}, {start}, on procedural synthetic street scenes and random-camera crops of real "
+            "panoramas (split by panorama; the held-out ones are only used to validate). It is a demo model: it makes "
+            "the tools work end to end without downloads. It is far from the paper's accuracy, which needs "
+            "GSV/SUN360-scale training on GPUs or the official checkpoints (`--checkpoint`).")
 
 
 def card_paths(weights: str | PathLike) -> tuple[Path, Path]:
@@ -64,7 +71,7 @@ def build_card(weights: str | PathLike, config: dict, provenance: dict, num_para
     prov = dict(provenance)
     return json_ready({
         "file": w.name, "size_bytes": w.stat().st_size, "sha256": file_sha256(w), "weights_dtype": weights_dtype,
-        "num_parameters": int(num_parameters), "model_config": config, "what_it_is": what_it_is(config, (prov.get("run_config") or {}).get("device")),
+        "num_parameters": int(num_parameters), "model_config": config, "what_it_is": what_it_is(config, prov.get("run_config")),
         "recipe": {"make": "make train-demo", "train_command": prov.get("train_command"),
                    "export_command": prov.get("export_command")},
         "training": prov.get("log_summary"), "provenance": {k: v for k, v in prov.items() if k != "log_summary"},
