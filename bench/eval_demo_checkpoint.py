@@ -3,7 +3,8 @@ estimator and a trivial upright baseline, on crops of the HELD-OUT validation pa
 Urban.
 
     .venv/bin/python bench/eval_demo_checkpoint.py [--checkpoint weights/ctrlc-cpu-small-demo.pth] \\
-        [--out out/eval-demo] [--crops-per-pano 10] [--seed 2024] [--card] [--update-docs] [--interim]
+        [--out out/eval-demo] [--crops-per-pano 10] [--seed 2024] [--card] [--update-docs] [--interim] \\
+        [--exclude-trained-by PARENT.pth]
 
 * Panorama crops: the panoramas the run held out: the split rebuilt by ``data.sources.PanoramaSource``
   from the run's folder, ``val_fraction``, ``seed`` and ``split`` (training config stored in the
@@ -130,6 +131,32 @@ def held_out_source(cfg, panoramas: Path | None, recorded: dict | None = None) -
     return source
 
 
+def drop_trained_by(source: PanoramaSource, others: list[Path], panoramas: Path | None) -> list[str]:
+    """Leave out of ``source.val`` the panoramas that each checkpoint of ``others`` trained on (a
+    fine-tune's parent: what it learnt from is not held out for the child). A checkpoint that
+    records no held-out panoramas is the demo run of 15 December, whose split is rebuilt over the
+    60 panoramas the folder then held (``tune_auto.network_split``). -> the names left out."""
+    import csv
+
+    from tune_auto import network_split
+
+    gone = []
+    for other in others:
+        recorded = recorded_held_out(other)
+        if recorded is None:  # the demo run of 15 December: its shuffle split of the 60 panoramas the folder then held
+            folder = Path(source.folder)
+            with open(folder / "MANIFEST.tsv", newline="") as fh:
+                trained = set(network_split(folder, list(csv.DictReader(fh, delimiter="\t")))[0])
+        else:
+            parent = held_out_source(train_config_of(other, None), panoramas or Path(source.folder), recorded)
+            trained = {p.name for p in parent.train}
+        gone += [p.name for p in source.val if p.name in trained]
+        source.val = [p for p in source.val if p.name not in trained]
+    if not source.val:
+        raise BadInput("no held-out panorama is left once those the --exclude-trained-by checkpoints trained on are left out")
+    return gone
+
+
 def panorama_records(source: PanoramaSource, per_pano: int, seed: int) -> list:
     """``per_pano`` crops of each held-out panorama, with pseudo horizontal VPs where found."""
     records = []
@@ -182,6 +209,8 @@ def main(argv=None) -> int:
     ap.add_argument("--card", action="store_true", help="write the headline metrics into the checkpoint's model card")
     ap.add_argument("--update-docs", action="store_true", help="replace the Demo checkpoint section of docs/BENCHMARKS.md")
     ap.add_argument("--interim", action="store_true", help="mark the section INTERIM (weights of a shorter run)")
+    ap.add_argument("--exclude-trained-by", type=Path, action="append", default=[], metavar="CKPT",
+                    help="leave out the panoramas this checkpoint trained on (a fine-tune's parent); repeatable")
     args = ap.parse_args(argv)
     command = shlex.join(["python", "bench/eval_demo_checkpoint.py", *(sys.argv[1:] if argv is None else argv)])
     load_start = os.getloadavg()[0]
@@ -195,6 +224,10 @@ def main(argv=None) -> int:
         cfg = train_config_of(Path(ckpt), args.run_config)
         network, _ = build_calibrator(ckpt, "network")
         source = held_out_source(cfg, args.panoramas, recorded_held_out(Path(ckpt)))
+        left_out = drop_trained_by(source, args.exclude_trained_by, args.panoramas)
+        if left_out:
+            print(f"note: {len(left_out)} held-out panoramas left out, trained on by "
+                  f"{', '.join(map(str, args.exclude_trained_by))}: {', '.join(left_out)}", file=sys.stderr)
         yud = args.yud or shared_data_dir() / "yud_train" / "gt.csv"
         data = {}
         data["panorama crops"] = panorama_records(source, args.crops_per_pano, args.seed)
