@@ -80,7 +80,7 @@ def build_network(args) -> tuple[Calibrator, str]:
         shipped = checkpoint is not None
     if checkpoint is not None:
         model, described = load_model(checkpoint, None if shipped else args.config)
-        first = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}, {model.config.dec_layers} decoder layers)"
+        first = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}{' with layer4 dilated' if model.config.dilation else ''}, {model.config.dec_layers} decoder layers)"
         if shipped:
             first += "; the shipped demo weights (a small CPU-trained model, far from paper accuracy)"
     else:

@@ -290,10 +290,13 @@ def main(argv=None) -> int:
         lines += [f"### {name}", "", what + ".", "", tables, ""]
         if goals:
             lines += ["Goals (network + refinement, panorama crops): " + "; ".join(goals) + ".", ""]
-    lines += ["What limits it: a 12.6 M-parameter network at 256×256 input trained for about " +
-              _train_time(ckpt) + " on 2 CPU cores from random init, on synthetic streets and crops of ~50 "
-              "panoramas; paper-level accuracy needs GSV/SUN360 training on GPUs (`bench/gpu_train.sh`) or the "
-              "official checkpoints (`--checkpoint`).", END]
+    w, h = network.config.input_size
+    made = (f"fine-tuned for about {_train_time(ckpt)} from `{cfg.init_weights}`" if cfg.init_weights
+            else f"trained for about {_train_time(ckpt)} from random init")
+    lines += [f"What limits it: a {sum(p.numel() for p in network.net.parameters()) / 1e6:.1f} M-parameter network at "
+              f"{w}×{h} input {made} on 2 CPU cores, on synthetic streets and crops of at most 119 panoramas; "
+              "paper-level accuracy needs GSV/SUN360 training on GPUs (`bench/gpu_train.sh`) or the official "
+              "checkpoints (`--checkpoint`).", END]
     report = "\n".join(lines) + "\n"
     (args.out / "report.md").write_text(report)
     (args.out / "results.json").write_text(json.dumps(json_ready({"date": date, "machine": mach, "command": command,
