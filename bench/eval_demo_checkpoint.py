@@ -136,17 +136,13 @@ def drop_trained_by(source: PanoramaSource, others: list[Path], panoramas: Path 
     fine-tune's parent: what it learnt from is not held out for the child). A checkpoint that
     records no held-out panoramas is the demo run of 15 December, whose split is rebuilt over the
     60 panoramas the folder then held (``tune_auto.network_split``). -> the names left out."""
-    import csv
-
     from tune_auto import network_split
 
     gone = []
     for other in others:
         recorded = recorded_held_out(other)
         if recorded is None:  # the demo run of 15 December: its shuffle split of the 60 panoramas the folder then held
-            folder = Path(source.folder)
-            with open(folder / "MANIFEST.tsv", newline="") as fh:
-                trained = set(network_split(folder, list(csv.DictReader(fh, delimiter="\t")))[0])
+            trained = set(network_split(Path(source.folder))[0])
         else:
             parent = held_out_source(train_config_of(other, None), panoramas or Path(source.folder), recorded)
             trained = {p.name for p in parent.train}

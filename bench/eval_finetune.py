@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import csv
 import json
 import sys
 from pathlib import Path
@@ -42,10 +41,7 @@ SHARED = REPO.parent / "shared" / "data"
 def panoramas(runs: list[Path]) -> list[str]:
     from tune_auto import network_split
 
-    folder = SHARED / "panoramas"
-    with open(folder / "MANIFEST.tsv", newline="") as fh:
-        rows = list(csv.DictReader(fh, delimiter="\t"))
-    shipped_trained, _ = network_split(folder, rows)
+    shipped_trained, _ = network_split(SHARED / "panoramas")
     held = None
     for run in runs:
         names = set()

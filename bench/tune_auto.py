@@ -79,10 +79,19 @@ def york_urban(limit: int | None):
         yield "York Urban train", loaded_record(rec)
 
 
-def network_split(folder: Path, rows: list) -> tuple[list, list]:
-    """(training, validation) file names of the shipped network's run: the shuffle split (seed 0,
-    val_fraction 0.15) of the first 60 panoramas, the folder as it was (rebuilt over links)."""
+def manifest_rows(folder: Path) -> list[dict]:
+    """The rows of ``folder``'s MANIFEST.tsv, in order."""
+    with open(folder / "MANIFEST.tsv", newline="") as fh:
+        return list(csv.DictReader(fh, delimiter="\t"))
+
+
+def network_split(folder: Path, rows: list | None = None) -> tuple[list, list]:
+    """(training, validation) file names of the demo network's run of 15 December: the shuffle
+    split (seed 0, val_fraction 0.15) of the first 60 panoramas of the MANIFEST (``rows``, read
+    when not given), the folder as it was (rebuilt over links)."""
     import tempfile
+
+    rows = manifest_rows(folder) if rows is None else rows
 
     from ctrlc_core.data.sources import PanoramaSource, SourceOptions
 
@@ -97,8 +106,7 @@ def crops(per_pano: int, size=(640, 480), seed: int = 0, trained_per_pano: int =
     """Crops of the panoramas new to the network (``per_pano`` each) and of those it trained on
     (``trained_per_pano`` each; its 9 validation panoramas left out)."""
     folder = SHARED / "panoramas"
-    with open(folder / "MANIFEST.tsv", newline="") as fh:
-        rows = list(csv.DictReader(fh, delimiter="\t"))
+    rows = manifest_rows(folder)
     trained, _ = network_split(folder, rows)
     plan = [("crops, panoramas new to the network", row, per_pano) for row in rows[UNSEEN_FROM_ROW:]]
     plan += [("crops, the network's training panoramas", row, trained_per_pano) for row in rows[:UNSEEN_FROM_ROW]

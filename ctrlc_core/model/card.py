@@ -18,12 +18,13 @@ from pathlib import Path
 
 from ..jsonable import json_ready
 from ..report import validation_line
+from .configs import feature_stride
 
 def grid_text(config: dict) -> str:
     """The attention grid the network's input gives, e.g. ``16x16`` (stride 32, or 16 with
     ``dilation``)."""
     w, h = config.get("input_size") or (0, 0)
-    stride = 16 if config.get("dilation") else 32
+    stride = feature_stride(bool(config.get("dilation")))
     return f"{-(-int(h) // stride)}x{-(-int(w) // stride)}"
 
 

@@ -14,6 +14,11 @@ import math
 from dataclasses import dataclass
 
 _BACKBONE_CHANNELS = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}
+
+
+def feature_stride(dilation: bool) -> int:
+    """Input pixels per feature cell of the ResNet backbone: 32, or 16 with layer4 dilated."""
+    return 16 if dilation else 32
 STRUCTURE_TENSOR_ORDERS = ("official", "paper")
 
 
@@ -90,6 +95,12 @@ class ModelConfig:
             raise ValueError(f"structure_tensor_order must be one of {STRUCTURE_TENSOR_ORDERS}")
         if self.activation not in ("relu", "gelu"):
             raise ValueError(f"activation must be relu or gelu, got {self.activation!r}")
+
+    @property
+    def feature_stride(self) -> int:
+        """Input pixels per cell of the backbone's last feature map (the encoder's and the
+        attention maps' grid): 32, or 16 with ``dilation``."""
+        return feature_stride(self.dilation)
 
     @property
     def num_channels(self) -> int:
