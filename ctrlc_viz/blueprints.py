@@ -75,10 +75,10 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
         rrb.Grid(*[image_view(f"line token rank {r + 1}", width, height, P.line_attention_path(r),
                               P.LINE_TOKENS, far=False)
                    for r in range(top_k)], name="top-k line tokens"),
-        rrb.Grid(*[image_view(f"{q} → line tokens (self-attention)", width, height, P.self_attention_path(q), far=False) for q in queries],
-                 name="query → lines"),
-        rrb.Horizontal(image_view("vertical line score", width, height, P.score_path("vertical"), *geometry()),
-                       image_view("horizontal line score", width, height, P.score_path("horizontal"), *geometry()),
+        rrb.Grid(*[image_view(f"{q} → line tokens (self-attention)", width, height, P.self_attention_path(q), P.TOKEN_OUTLINE,
+                              far=False) for q in queries], name="query → lines"),
+        rrb.Horizontal(image_view("vertical line score", width, height, P.score_path("vertical"), *geometry(P.TOKEN_OUTLINE)),
+                       image_view("horizontal line score", width, height, P.score_path("horizontal"), *geometry(P.TOKEN_OUTLINE)),
                        name="line scores"),
     ]
     return rrb.Blueprint(

@@ -14,6 +14,8 @@ Per layer:
 - ``image/self_attention/<query>``: decoder self-attention from each query to the line tokens,
   as segment colours (summed over the slots that hold the same segment).
 - ``image/scores/vertical`` / ``horizontal``: the layer's line scores as segment colours.
+- ``image/token_outline``: the dark rim under those segments, logged once and shown in each of
+  those views.
 - ``image/horizon/pred``, ``image/zenith/pred``: the layer's predictions; ``.../gt`` when known;
   the layer's errors as scalars ``metrics/<error>``; a markdown text.
 """
@@ -32,6 +34,7 @@ from . import rerun_log as RL
 from . import rerun_paths as P
 
 DEFAULT_TOP_K = 3
+TOKEN_RADIUS = 2.0  # px: the line tokens' segments in the self-attention and score views
 ERROR_UNITS = {"horizon_error": "(of the image height)", "up_error_deg": "°", "zenith_error_deg": "°",
                "pitch_error_deg": "°", "roll_error_deg": "°", "fov_error_deg": "°"}
 
@@ -126,7 +129,8 @@ def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
     RL.log_grid_transform(P.ATTENTION, ins.grid.cell_size_px)
     segs = RL.segment_strips(ins.prepared.segments_px[ins.slot_segment[distinct_slots(ins)]])
     for path in [P.self_attention_path(q) for q in ins.query_names] + [P.score_path(k) for k in ("vertical", "horizontal")]:
-        RL.log_segments(segs, path, colors_rgb=[colors.NEGATIVE], radius=2.0)
+        RL.log_segments(segs, path, colors_rgb=[colors.NEGATIVE], radius=TOKEN_RADIUS, outline=False)
+    RL.log_outline(segs, P.TOKEN_OUTLINE, TOKEN_RADIUS)  # one rim for the five views
     w, h = ins.grid.image_size
     bounds = RL.view_bounds(w, h)
     if truth is not None and truth.horizon is not None:

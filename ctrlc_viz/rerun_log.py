@@ -198,10 +198,16 @@ def log_segments(segments_px, path: str = P.SEGMENTS, class_ids=None, colors_rgb
     so that any colour reads on light façades and on dark roads alike."""
     strips = segments_px if isinstance(segments_px, pa.Array) else segment_strips(segments_px)
     if outline:
-        rr.log(f"{path}_outline", rr.LineStrips2D(strips, colors=[OUTLINE], radii=radius + OUTLINE_WIDTH,
-                                                  draw_order=DRAW_ORDER_LINES - 0.5))
+        log_outline(strips, f"{path}_outline", radius)
     rr.log(path, rr.LineStrips2D(strips, class_ids=class_ids, colors=colors_rgb, radii=radius, labels=labels,
                                  draw_order=DRAW_ORDER_LINES))
+
+
+def log_outline(segments_px, path: str, radius: float = SEGMENT_RADIUS) -> None:
+    """The dark rim of :func:`log_segments`: (N, 4) pixel segments (or their strips), wider by
+    ``OUTLINE_WIDTH`` and drawn just below them."""
+    strips = segments_px if isinstance(segments_px, pa.Array) else segment_strips(segments_px)
+    rr.log(path, rr.LineStrips2D(strips, colors=[OUTLINE], radii=radius + OUTLINE_WIDTH, draw_order=DRAW_ORDER_LINES - 0.5))
 
 
 def log_segment_colors(path: str, colors_rgb) -> None:
@@ -350,18 +356,42 @@ class Ticks:
         return cols
 
 
+@dataclass(frozen=True)
+class PreparedColumn:
+    """A component column whose Arrow array is built once, to be sent at many entities: what
+    ``rr.send_columns`` reads of a ``ComponentColumn`` (its descriptor and Arrow array), which
+    rebuilds its list array on every read."""
+
+    descriptor: object  # rr.ComponentDescriptor
+    array: pa.Array
+
+    @classmethod
+    def of(cls, column) -> PreparedColumn:
+        return cls(column.component_descriptor(), column.as_arrow_array())
+
+    def component_descriptor(self):
+        return self.descriptor
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
 def send_heat_maps(paths: Sequence[str], values: np.ndarray, ticks: Ticks) -> None:
     """(P, T, h, w) values -> at each of the P ``paths``, T RGBA heat maps over the ticks
-    (:func:`heat_rgba`: each map scaled to its own range). One colour-mapping pass for all."""
+    (:func:`heat_rgba`: each map scaled to its own range). One colour-mapping pass and one Arrow
+    conversion for all; each path's buffer column is a slice of it."""
     rgba = heat_rgba(np.asarray(values))
     n, t, h, w = rgba.shape[:4]
     fmt = rr.components.ImageFormat(width=w, height=h, color_model="RGBA", channel_datatype="U8")
-    shared = rr.Image.columns(format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32),
-                              opacity=np.full(t, HEAT_OPACITY, np.float32))  # the same for every path
+    shared = [PreparedColumn.of(c) for c in rr.Image.columns(
+        format=[fmt] * t, draw_order=np.full(t, DRAW_ORDER_HEAT, np.float32), opacity=np.full(t, HEAT_OPACITY, np.float32))]
+    (buffer,) = rr.Image.columns(buffer=_list_rows(rgba.reshape(n * t, -1), rr.components.ImageBufferBatch._ARROW_DATATYPE))
+    buffers = buffer.component_batch.as_arrow_array()  # the n * t image buffers
+    one_each = pa.array(np.arange(t + 1, dtype=np.int32))  # every row holds one buffer
     indexes = ticks.columns()
-    buffer_type = rr.components.ImageBufferBatch._ARROW_DATATYPE
-    for path, maps in zip(paths, rgba.reshape(n, t, -1)):
-        rr.send_columns(path, indexes=indexes, columns=[*rr.Image.columns(buffer=_list_rows(maps, buffer_type)), *shared])
+    for i, path in enumerate(paths):
+        rows = pa.ListArray.from_arrays(one_each, buffers.slice(i * t, t))
+        rr.send_columns(path, indexes=indexes, columns=[PreparedColumn(buffer.component_descriptor(), rows), *shared])
 
 
 def send_segment_colors(path: str, colors_rgb: np.ndarray, ticks: Ticks) -> None:

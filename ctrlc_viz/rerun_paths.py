@@ -48,6 +48,7 @@ LINE_ATTENTION = "image/attention/lines"
 LINE_TOKENS = "image/line_tokens"  # the segments of the line tokens whose heat maps are shown
 SELF_ATTENTION = "image/self_attention"  # image/self_attention/<query>: query -> line tokens
 SCORES = "image/scores"  # image/scores/vertical, image/scores/horizontal
+TOKEN_OUTLINE = "image/token_outline"  # the dark rim under the line tokens' segments, shared by the views above
 CROSS_TENSOR = "attention/cross"  # Tensor (head, query, y, x)
 
 # the training monitor (ctrlc train --rerun): loss terms, lrs and speed on the step timeline,

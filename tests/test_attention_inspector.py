@@ -209,3 +209,71 @@ def test_batched_arrow_rows_equal_reruns_own_conversion():
     assert buffers.equals(rr.components.ImageBufferBatch(maps).pa_array)
     # the arrays differ when the content does: the comparison can fail
     assert not RL.tensor_rows(values[::-1], names).equals(own)
+
+
+def test_heat_maps_sent_at_once_equal_one_log_per_map(tmp_path):
+    """``send_heat_maps`` (one Arrow conversion for every entity, sliced per entity) records what
+    one ``rr.log`` of ``log_heat_map`` per entity and tick records."""
+    from ctrlc_viz import rerun_log as RL
+
+    values = np.random.default_rng(1).random((3, 4, 5, 6)).astype(np.float32)  # (paths, ticks, h, w)
+    paths = [f"image/attention/p{i}" for i in range(3)]
+    ticks = RL.Ticks("layer", (0, 1, 2, 3))
+
+    def record(name, log):
+        rec = rr.RecordingStream("heat", recording_id=name)
+        rec.save(str(tmp_path / f"{name}.rrd"))
+        with rec:
+            log()
+        rec.flush()
+        rr.disconnect(rec)
+        return read_rows(tmp_path / f"{name}.rrd")
+
+    def one_by_one():
+        for i, path in enumerate(paths):
+            for t, tick in enumerate(ticks.values):
+                rr.set_time("layer", sequence=tick)
+                RL.log_heat_map(path, values[i, t])
+
+    batched, reference = record("batched", lambda: RL.send_heat_maps(paths, values, ticks)), record("reference", one_by_one)
+    fields = ("Image:buffer", "Image:format", "Image:draw_order", "Image:opacity")
+    for path in paths:
+        for tick in ticks.values:
+            got = [logged_at(batched, f"/{path}", f, "layer", tick) for f in fields]
+            assert got[0] is not None
+            assert got == [logged_at(reference, f"/{path}", f, "layer", tick) for f in fields]
+    # a different map at one entity and tick is seen
+    values[1, 2, 0, 0] += 5.0
+    changed = record("changed", lambda: RL.send_heat_maps(paths, values, ticks))
+    assert logged_at(changed, f"/{paths[1]}", "Image:buffer", "layer", 2) != logged_at(reference, f"/{paths[1]}", "Image:buffer", "layer", 2)
+
+
+def test_one_dark_rim_under_the_coloured_segments_of_every_segment_view(tmp_path):
+    """The five segment views (query -> lines, line scores) share one outline entity: the same
+    strips as their segments, dark and wider, logged once per image, and in each of those views."""
+    from ctrlc_viz import blueprints
+    from ctrlc_viz import rerun_log as RL
+    from ctrlc_viz import rerun_paths as P
+
+    out = tmp_path / "o.rrd"
+    assert attention_inspector.main(["--untrained", "--config", "official-tiny", "--save", str(out)]) == 0
+    rows = read_rows(out)
+    rims = [r for r in rows if r.entity == f"/{P.TOKEN_OUTLINE}" and r.data.get("LineStrips2D:strips")]
+    assert len(rims) == 1
+    segments = [r for r in rows if r.entity == "/image/scores/vertical" and r.data.get("LineStrips2D:strips")]
+    assert rims[0].data["LineStrips2D:strips"] == segments[0].data["LineStrips2D:strips"]
+    assert rims[0].data["LineStrips2D:radii"][0] > segments[0].data["LineStrips2D:radii"][0]
+    assert rims[0].data["LineStrips2D:colors"] == [int.from_bytes(bytes([*RL.OUTLINE, 255]), "big")]
+    assert {r.entity for r in rows if "outline" in r.entity} == {f"/{P.TOKEN_OUTLINE}"}  # no per-view copies
+
+    def views(c):
+        if hasattr(c, "origin"):
+            yield c
+        else:
+            for x in c.contents:
+                yield from views(x)
+
+    bp = blueprints.attention_inspector_blueprint(640, 480, ["zenith", "fov", "horizon"], 4, 3)
+    segment_views = [v for v in views(bp.root_container) if any(P.SELF_ATTENTION in c or P.SCORES in c for c in v.contents)]
+    assert len(segment_views) == 5
+    assert all(f"+ {P.TOKEN_OUTLINE}/**" in v.contents for v in segment_views)
