@@ -362,7 +362,8 @@ def run_evaluate(args) -> int:
     try:
         fmt, records = load_records(args.data, args.format, args.root)
     except (DatasetFormatError, OSError) as err:
-        error(f"ctrlc evaluate: {err}")
+        hint = "; or pass --format" if "cannot tell the format" in str(err) else ""
+        error(f"ctrlc evaluate: {err}{hint}")
         return EXIT_BAD_INPUT
     if args.limit is not None:
         records = records[: max(0, args.limit)]

@@ -65,12 +65,12 @@ def add_sink_args(parser: argparse.ArgumentParser, grpc_port_flag: str = "--port
 
 def add_rerun_script_args(parser: argparse.ArgumentParser) -> None:
     """The flags of ``rr.script_add_args`` (same names and defaults), without importing rerun."""
-    parser.add_argument("--headless", action="store_true", help="Don't show GUI")
-    parser.add_argument("--connect", dest="connect", action="store_true", help="Connect to an external viewer")
+    parser.add_argument("--headless", action="store_true", help="open no viewer: save the recording (see --save) and print how to open it")
+    parser.add_argument("--connect", dest="connect", action="store_true", help="stream to a Rerun viewer already running (at --url)")
     parser.add_argument("--serve", dest="serve", action="store_true",
-                        help="Host a GRPC & web server and open a web viewer connecting to it.")
-    parser.add_argument("--url", type=str, default=None, help="Connect to this Rerun URL")
-    parser.add_argument("--save", type=str, default=None, help="Save data to a .rrd file at this path")
+                        help="serve the web viewer on 127.0.0.1 only and print its URL (nothing opens by itself)")
+    parser.add_argument("--url", type=str, default=None, help="--connect: the viewer's gRPC URL (default: Rerun's local one)")
+    parser.add_argument("--save", type=str, default=None, help="save the recording to this .rrd file")
     parser.add_argument("--stdout", dest="stdout", action="store_true",
                         help="Log data to standard output, to be piped into a Rerun Viewer")
 
@@ -251,7 +251,9 @@ def serve_until_stopped(viewer: "LoopbackViewer", out=None) -> None:
     out = out or sys.stdout
     with viewer:
         print(f"serving on 127.0.0.1 only: open {viewer.url}\n"
-              "in a browser on this machine, or through an SSH tunnel to its port (Ctrl-C stops)", file=out, flush=True)
+              f"in a browser on this machine; from another one, tunnel both ports (the page {viewer.web_port}, its data "
+              f"{viewer.grpc_port}): ssh -L {viewer.web_port}:127.0.0.1:{viewer.web_port} -L {viewer.grpc_port}:127.0.0.1:"
+              f"{viewer.grpc_port} THIS_HOST (Ctrl-C stops)", file=out, flush=True)
         try:
             while viewer.alive():
                 time.sleep(0.5)

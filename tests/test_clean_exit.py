@@ -188,9 +188,12 @@ def test_label_stepper_serve_stops_on(sig, tmp_path):
               "--web-viewer-port", "0", "--save", str(tmp_path / "served.rrd"))
     try:
         url = app.wait_for(r"serving on 127\.0\.0\.1 only: open (\S+)").group(1)
-        app.wait_for(r"\(Ctrl-C stops\)")
+        hint = app.wait_for(r"\(Ctrl-C stops\)").string
         assert _get(url) == 200
         assert _rerun_ports(url) <= {port for _, port in app.listening()}
+        # the SSH hint forwards every port the page uses (the page's and its data's)
+        tunnels = {(int(a), int(b)) for a, b in re.findall(r"-L (\d+):127\.0\.0\.1:(\d+)", hint)}
+        assert {a for a, b in tunnels if a == b} == _rerun_ports(url)
         out = stop_and_check(app, sig, expected_code=0, children=1)  # the rerun server
     finally:
         app.kill()

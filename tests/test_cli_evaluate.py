@@ -146,3 +146,33 @@ def test_evaluate_bad_options_are_one_line_exit_2(tmp_path, capsys, extra, msg):
     rc = main(["evaluate", str(lst), "--no-progress"] + extra)
     err = [l for l in capsys.readouterr().err.strip().splitlines() if "the classical estimator answers alone" not in l]
     assert rc == 2 and len(err) == 1 and msg in err[0], err
+
+
+@pytest.mark.parametrize("app", ["label_stepper --dataset", "label_stepper IMAGE --gt", "attention_inspector IMAGE --untrained --config official-tiny --gt"])
+def test_a_ground_truth_file_of_no_known_format_names_only_flags_the_app_has(tmp_path, capsys, app):
+    """The format error of a debugger app is one line, names the file, and every flag it names is
+    one of that app's flags (``ctrlc evaluate`` has --format; the apps do not)."""
+    import importlib
+    import re
+
+    import cv2
+    import numpy as np
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n")
+    image = tmp_path / "im.png"
+    cv2.imwrite(str(image), np.full((60, 80, 3), 128, np.uint8))
+    name, *rest = app.split()
+    module = importlib.import_module(f"apps.{name}")
+    argv = [str(image) if a == "IMAGE" else a for a in rest] + [str(bad), "--save", str(tmp_path / "o.rrd")]
+    assert module.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0] and "cannot tell the format" in err[0]
+    options = {o for a in module.build_parser()._actions for o in a.option_strings}
+    assert set(re.findall(r"--[a-z][a-z-]*", err[0])) <= options
+
+
+def test_evaluate_names_its_format_flag_when_it_cannot_tell_the_format(tmp_path, capsys):
+    (tmp_path / "bad.csv").write_text("a,b\n")
+    assert main(["evaluate", str(tmp_path / "bad.csv"), "--no-progress"]) == 2
+    assert "pass --format" in capsys.readouterr().err

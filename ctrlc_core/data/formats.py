@@ -474,7 +474,8 @@ def detect_format(path: str | Path) -> str:
         return "official"
     if n == 5:
         return "hlw"
-    raise DatasetFormatError(f"{path}: cannot tell the format from its first line; pass `format`")
+    raise DatasetFormatError(f"{path}: cannot tell the format from its first line (York Urban gt.csv starts "
+                             f"'name,index,width', an official list has 10 or more columns, an HLW csv 5)")
 
 
 def load_records(path: str | Path, fmt: str = "auto", root: str | Path | None = None) -> tuple[str, list[ImageRecord]]:
