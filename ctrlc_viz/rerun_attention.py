@@ -90,10 +90,11 @@ def cell_lines(query_names: Sequence[str], maps: np.ndarray, cell_size_px: tuple
     return out
 
 
-def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray, query_maps: np.ndarray | None = None) -> str:
+def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray, query_maps: np.ndarray | None = None,
+          where: str = "") -> str:
     cal = ins.layer_calibrations[layer]
     last = ins.num_layers - 1
-    lines = [header, "", f"## Decoder layer {layer} of 0–{last}" + (" (the output)" if layer == last else ""), "",
+    lines = [header, "", f"## Decoder layer {layer} of 0–{last}" + (" (the output)" if layer == last else "") + where, "",
              f"- prediction: pitch {cal.pitch_deg:+.2f}°, roll {cal.roll_deg:+.2f}°, vfov {cal.vfov_deg:.1f}°; "
              + RL.far_point_positions(cal.zenith_vp, cal.width, cal.height, RL.view_bounds(cal.width, cal.height),
                                       [f"layer {layer} zenith"])[0]]
@@ -193,6 +194,7 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
     for name in (errors[0] if errors else {}):
         RL.send_scalars(name, [e[name] for e in errors], ticks)
     query_maps = queries.mean(2)  # (Q, L, h, w): what the head-mean views show
-    RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer], query_maps[:, layer]) for layer in range(n_layers)],
-                  ticks)
+    where = ["" if frame is None else f" (image {frame}: timeline {P.LAYER} #{t})" for t in ticks.values]
+    RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer], query_maps[:, layer], where[layer])
+                   for layer in range(n_layers)], ticks)
     return errors

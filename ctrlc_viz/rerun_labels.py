@@ -113,7 +113,8 @@ class _Stepper:
 
     def text(self, stage: int, lines: list[str]) -> None:
         body = "\n".join(f"- {x}" for x in lines)
-        self.texts[stage] = f"{self.s.header}\n\n## Stage {stage}/{NUM_STAGES}: {STAGE_TITLES[stage - 1]}\n\n{body}\n"
+        where = "" if self.frame is None else f" (image {self.frame}: timeline {P.STAGE} #{self.tick(stage)})"
+        self.texts[stage] = f"{self.s.header}\n\n## Stage {stage}/{NUM_STAGES}: {STAGE_TITLES[stage - 1]}{where}\n\n{body}\n"
 
     def segments(self, stage: int, colors_rgb: np.ndarray, class_ids: np.ndarray | None = None) -> None:
         self.seg_colors[stage] = colors_rgb

@@ -166,6 +166,7 @@ def test_a_skipped_image_exits_2_and_the_good_one_is_still_written(tmp_path, cap
     assert f"skipped: {bad}" in err and "1 of 2 images skipped" in err and "Traceback" not in err
     rows = read_rows(out)
     assert times(rows, "layer") == {0, 1}  # image 0's two decoder layers (frame stride 100): the good one
+    assert "## Decoder layer 1 of 0–1 (the output) (image 0: timeline layer #1)" in logged_at(rows, "/text", "TextDocument:text", "layer", 1)[0]
     assert "/image/attention/zenith/mean" in entities(rows)
 
 
@@ -277,3 +278,18 @@ def test_one_dark_rim_under_the_coloured_segments_of_every_segment_view(tmp_path
     segment_views = [v for v in views(bp.root_container) if any(P.SELF_ATTENTION in c or P.SCORES in c for c in v.contents)]
     assert len(segment_views) == 5
     assert all(f"+ {P.TOKEN_OUTLINE}/**" in v.contents for v in segment_views)
+
+
+def test_many_images_the_text_gives_the_timeline_number_of_each_layer(tmp_path):
+    import cv2
+
+    paths = []
+    for seed in (1, 2):
+        paths.append(tmp_path / f"s{seed}.png")
+        cv2.imwrite(str(paths[-1]), cv2.cvtColor(render_scene(seed=seed, width=160, height=120).image, cv2.COLOR_RGB2BGR))
+    out = tmp_path / "two.rrd"
+    assert attention_inspector.main([*map(str, paths), "--untrained", "--config", "official-tiny", "--save", str(out)]) == 0
+    rows = read_rows(out)
+    assert times(rows, "layer") == {0, 1, 100, 101}
+    text = logged_at(rows, "/text", "TextDocument:text", "layer", 100)[0]
+    assert "## Decoder layer 0 of 0–1 (image 1: timeline layer #100)" in text

@@ -157,6 +157,10 @@ def test_dataset_mode_logs_frames_and_vp_errors_against_the_truth(tmp_path):
         errs = [np.degrees(np.arccos(min(1.0, abs(d @ (k_inv @ t)) / np.linalg.norm(d) / np.linalg.norm(k_inv @ t)))) for t in sc.horizontal_vps]
         assert got[0] == pytest.approx(min(errs), abs=1e-6)
         assert logged_at(rows, SEG, "LineStrips2D:class_ids", "stage", 10 * f + 9) is not None
+        # the text panel gives the stage, and the timeline's number for it
+        for stage in (1, 9):
+            text = logged_at(rows, "/text", "TextDocument:text", "stage", 10 * f + stage)[0]
+            assert f"## Stage {stage}/9: " in text and f"(image {f}: timeline stage #{10 * f + stage})" in text
 
 
 def test_plain_image_uses_an_estimate_marked_not_ground_truth(tmp_path):
