@@ -183,10 +183,12 @@ def run(args) -> int:
         image = frame.image
         if image.shape[1] != ins.grid.image_size[0] or image.shape[0] != ins.grid.image_size[1]:
             image = cv2.resize(image, ins.grid.image_size, interpolation=cv2.INTER_LINEAR)
-        header = (f"{first_line}\n\n# {frame.record.name}\n\n{frame.source}, {image.shape[1]}x{image.shape[0]}\n\n"
-                  f"{auto_line(frame.image)}")
+        untrained = first_line == UNTRAINED
+        header = (f"{UNTRAINED}\n\n" if untrained else "") + f"# {frame.record.name}"
+        details = ("" if untrained else f"{first_line}\n\n") + (f"{frame.source}, {image.shape[1]}x{image.shape[0]}\n\n"
+                                                                 f"{auto_line(frame.image)}")
         errors = rerun_attention.log_inspection(ins, image, header, truth, tick=(lambda l, f=f: FRAME_STRIDE * f + l) if many else (lambda l: l),
-                                                top_k=top_k, chosen_slots=slots, frame=f if many else None)
+                                                top_k=top_k, chosen_slots=slots, frame=f if many else None, details=details)
         cal = ins.calibration
         print(f"{frame.record.name}: {ins.num_layers} decoder layers, last: pitch {cal.pitch_deg:+.2f}, roll {cal.roll_deg:+.2f}, "
               f"vfov {cal.vfov_deg:.1f} deg" + (f", horizon error {errors[-1]['horizon_error']:.4f}" if truth is not None else ""))

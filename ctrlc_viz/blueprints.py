@@ -56,8 +56,10 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
     """Tabs of image views (head-averaged cross-attention per query beside the attention tensor,
     each query's heads, the top-k line tokens, query -> line self-attention, line scores), with
     the text panel and the per-layer errors beside them; the ``layer`` timeline selected."""
+    scale = (P.COLOUR_SCALE, P.COLOUR_SCALE_LABELS)  # the inferno bar under the image, in every view coloured by it
+
     def geometry(*extra):
-        return (*extra, P.HORIZON, P.ZENITH)
+        return (*extra, *scale, P.HORIZON, P.ZENITH)
 
     tensor = rrb.TensorView(name="cross-attention tensor (head, query, y, x)", origin=P.CROSS_TENSOR,
                             slice_selection=rrb.TensorSliceSelection(width=3, height=2, indices=[
@@ -69,14 +71,14 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
                    for q in queries], tensor, name="cross-attention"),
     ]
     for q in queries:
-        tabs.append(rrb.Grid(*[image_view(f"{q}: head {h}", width, height, P.attention_path(q, h), far=False) for h in range(num_heads)],
-                             name=f"{q} heads"))
+        tabs.append(rrb.Grid(*[image_view(f"{q}: head {h}", width, height, P.attention_path(q, h), *scale, far=False)
+                               for h in range(num_heads)], name=f"{q} heads"))
     tabs += [
         rrb.Grid(*[image_view(f"line token rank {r + 1}", width, height, P.line_attention_path(r),
-                              P.LINE_TOKENS, far=False)
+                              P.LINE_TOKENS, *scale, far=False)
                    for r in range(top_k)], name="top-k line tokens"),
         rrb.Grid(*[image_view(f"{q} → line tokens (self-attention)", width, height, P.self_attention_path(q), P.TOKEN_OUTLINE,
-                              far=False) for q in queries], name="query → lines"),
+                              *scale, far=False) for q in queries], name="query → lines"),
         rrb.Horizontal(image_view("vertical line score", width, height, P.score_path("vertical"), *geometry(P.TOKEN_OUTLINE)),
                        image_view("horizontal line score", width, height, P.score_path("horizontal"), *geometry(P.TOKEN_OUTLINE)),
                        name="line scores"),
@@ -85,10 +87,11 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
         rrb.Horizontal(
             rrb.Tabs(*tabs, active_tab=0),
             rrb.Vertical(rrb.TextDocumentView(name="layer", origin=P.TEXT),
-                         # one unit per plot: angles in degrees, the horizon error as a fraction of the height
+                         # one unit per plot: angles in degrees, the horizon error as a fraction of the height;
+                         # no legend over the curves: the text panel names their colours (colors.ERROR_SERIES)
                          rrb.TimeSeriesView(name="angle errors per decoder layer (°)", origin=P.METRICS,
                                             contents=["+ $origin/**", f"- $origin/{HORIZON_ERROR}"],
-                                            plot_legend=rrb.PlotLegend(corner="RightTop")),
+                                            plot_legend=rrb.PlotLegend(visible=False)),
                          rrb.TimeSeriesView(name="horizon error per decoder layer (/ image height)", origin=P.METRICS,
                                             contents=[f"+ $origin/{HORIZON_ERROR}"], plot_legend=rrb.PlotLegend(visible=False)),
                          row_shares=[3.2, 1.6, 1.0]),

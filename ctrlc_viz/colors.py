@@ -21,6 +21,11 @@ GROUND_GRID = (170, 170, 170)
 LABEL_ON_LIGHT = (35, 35, 35)  # the text of a label whose marker is white (its box is light)
 GT_MARKER = (255, 255, 255)  # ground-truth markers beside estimates (true VPs; GT horizon and zenith in the inspector)
 LAYER_PREDICTION = (0, 220, 255)  # a decoder layer's prediction (inspector), drawn against GT_MARKER; no heat-map colour (inferno) is cyan
+LINE_TOKEN = (120, 255, 60)  # the inspector's shown line tokens (lime: neither inferno, the prediction's cyan nor the truth's white)
+# the inspector's error plots: one colour per error, named in its text panel (its plots show no legend)
+ERROR_SERIES = {"up_error_deg": ("up", (220, 50, 50), "red"), "pitch_error_deg": ("pitch", (240, 150, 30), "orange"),
+                "roll_error_deg": ("roll", (50, 160, 70), "green"), "fov_error_deg": ("FoV", (60, 110, 230), "blue"),
+                "zenith_error_deg": ("zenith", (150, 70, 200), "purple"), "horizon_error": ("horizon", (90, 90, 90), "grey")}
 REJECTED = (90, 90, 90)  # greyed-out items: rejected candidates, removed lines
 
 # Line classes (class ids of the Rerun AnnotationContext; 0 is left unused):

@@ -15,7 +15,7 @@ Per layer:
   as segment colours (summed over the slots that hold the same segment).
 - ``image/scores/vertical`` / ``horizontal``: the layer's line scores as segment colours.
 - ``image/token_outline``: the dark rim under those segments, logged once and shown in each of
-  those views.
+  those views; ``image/colour_scale``: the inferno bar under the image, its ends labelled.
 - ``image/horizon/pred``, ``image/zenith/pred``: the layer's predictions; ``.../gt`` when known;
   the layer's errors as scalars ``metrics/<error>``; a markdown text.
 """
@@ -90,11 +90,21 @@ def cell_lines(query_names: Sequence[str], maps: np.ndarray, cell_size_px: tuple
     return out
 
 
+def legend_line() -> str:
+    """The inspector's one legend (its plots show none): what each colour means, in every view."""
+    series = ", ".join(f"{label} {name}" for label, _, name in colors.ERROR_SERIES.values())
+    return ("- colours: cyan this layer's prediction, white the ground truth, lime the line tokens shown; attention and line "
+            "scores on the inferno bar under the image (black low, purple, orange, yellow high); error plots: " + series)
+
+
 def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray, query_maps: np.ndarray | None = None,
-          where: str = "") -> str:
+          where: str = "", details: str = "") -> str:
+    """The layer's text panel: ``header`` (the image's title), the layer's section (legend first),
+    then ``details`` (the checkpoint and the input)."""
     cal = ins.layer_calibrations[layer]
     last = ins.num_layers - 1
     lines = [header, "", f"## Decoder layer {layer} of 0–{last}" + (" (the output)" if layer == last else "") + where, "",
+             legend_line(),
              f"- prediction: pitch {cal.pitch_deg:+.2f}°, roll {cal.roll_deg:+.2f}°, vfov {cal.vfov_deg:.1f}°; "
              + RL.far_point_positions(cal.zenith_vp, cal.width, cal.height, RL.view_bounds(cal.width, cal.height),
                                       [f"layer {layer} zenith"])[0]]
@@ -114,11 +124,28 @@ def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray, 
                                                              "from the image alone (status no_lines)"))
     lines.append(f"- heat maps: each scaled to its own range (min to max); grid {ins.grid.shape[0]}x{ins.grid.shape[1]}, "
                  f"cell {ins.grid.cell_size_px[0]:.1f}x{ins.grid.cell_size_px[1]:.1f} px")
-    lines.append("- colours: attention and line scores on the inferno scale (black: low, purple, orange, yellow: high); "
-                 "cyan: this layer's prediction; white: the ground truth")
     if query_maps is not None:
         lines += ["", "### Cross-attention weights (head mean)", ""] + cell_lines(ins.query_names, query_maps, ins.grid.cell_size_px)
+    if details:
+        lines += ["", "### Input", "", details]
     return "\n".join(lines) + "\n"
+
+
+COLOUR_BAR = (0.0, 1.012, 0.3, 0.03)  # x, y, width, height as fractions of the image: the bar below its left corner
+
+
+def log_colour_bar(width: int, height: int) -> None:
+    """The inferno scale as a bar under the image (``image/colour_scale``), its ends labelled, in
+    every view with heat maps or scores (static: the same for every layer)."""
+    x, y, w, h = COLOUR_BAR
+    ramp = np.tile(np.linspace(0.0, 1.0, 64, dtype=np.float32), (2, 1))  # two rows: Rerun would squeeze one away
+    bar = np.empty((2, 64, 4), np.uint8)
+    bar[..., :3], bar[..., 3] = RL.colormap_rgb(ramp), 255
+    rr.log(P.COLOUR_SCALE, rr.Transform3D(translation=[x * width, y * height, 0.0], scale=[w * width / 64, h * height / 2, 1.0]),
+           rr.Image(bar, draw_order=RL.DRAW_ORDER_HEAT))
+    ends = np.array([[x * width, y * height], [(x + w) * width, y * height]], np.float32)  # the labels hang below their points
+    rr.log(P.COLOUR_SCALE_LABELS, rr.Points2D(ends, radii=0.5, colors=[colors.LABEL_ON_LIGHT], labels=["low", "high"], show_labels=True,
+                                             draw_order=RL.DRAW_ORDER_POINTS))
 
 
 def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
@@ -134,18 +161,23 @@ def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
     RL.log_outline(segs, P.TOKEN_OUTLINE, TOKEN_RADIUS)  # one rim for the five views
     w, h = ins.grid.image_size
     bounds = RL.view_bounds(w, h)
-    if truth is not None and truth.horizon is not None:
-        RL.log_horizon(P.horizon_path("gt"), truth.horizon, w, h, color=colors.GT_MARKER, label="GT horizon")
+    log_colour_bar(w, h)
+    for name, (_, rgb, _) in colors.ERROR_SERIES.items():
+        RL.log_static_once(P.metric_path(name), lambda name=name, rgb=rgb: rr.SeriesLines(colors=[rgb], names=[colors.ERROR_SERIES[name][0]]))
+    if truth is not None and truth.horizon is not None:  # unlabelled: the legend names the colours
+        RL.log_horizon(P.horizon_path("gt"), truth.horizon, w, h, color=colors.GT_MARKER)
     if truth is not None and truth.zenith_vp is not None:
         RL.log_far_points(P.zenith_path("gt"), truth.zenith_vp, w, h, bounds, colors_rgb=[colors.GT_MARKER], radii=7.0,
                           names=["GT zenith"], show_labels=True)
 
 
 def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: Callable[[int], int] = lambda layer: layer,
-                   top_k: int = DEFAULT_TOP_K, chosen_slots: Sequence[int] | None = None, frame: int | None = None) -> list[dict]:
+                   top_k: int = DEFAULT_TOP_K, chosen_slots: Sequence[int] | None = None, frame: int | None = None,
+                   details: str = "") -> list[dict]:
     """Every decoder layer of ``ins``: layer l goes to ``layer = tick(l)`` (and ``frame`` when
     given). ``image`` is the original image (RGB, the size the grid maps onto; None when the
-    caller logged it already); ``truth`` an
+    caller logged it already); ``header`` tops every text panel, ``details`` (the checkpoint, the
+    input) ends it; ``truth`` an
     ImageRecord of its ground truth or None. Per-layer data goes out in one ``send_columns`` per
     entity. Returns the per-layer errors."""
     n_layers, nq = ins.num_layers, ins.num_queries
@@ -182,10 +214,9 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
     rr.send_columns(P.LINE_TOKENS, indexes=ticks.columns(), columns=rr.LineStrips2D.columns(
         strips=seg_px[ins.slot_segment[slots.ravel()]].reshape(-1, 2, 2).astype(np.float32),
         labels=[f"rank {r + 1}: slot {s}" for row in slots for r, s in enumerate(row)],
-        colors=[colors.LAYER_PREDICTION] * slots.size, radii=np.full(slots.size, 3.0, np.float32)).partition([k] * n_layers))
+        colors=[colors.LINE_TOKEN] * slots.size, radii=np.full(slots.size, 3.0, np.float32)).partition([k] * n_layers))
     cals = ins.layer_calibrations
-    RL.send_horizons(P.horizon_path("pred"), np.array([c.horizon for c in cals]), w, h, ticks, color=colors.LAYER_PREDICTION,
-                     labels=[f"layer {layer} horizon" for layer in range(n_layers)])
+    RL.send_horizons(P.horizon_path("pred"), np.array([c.horizon for c in cals]), w, h, ticks, color=colors.LAYER_PREDICTION)
     RL.send_far_points(P.zenith_path("pred"), np.array([c.zenith_vp for c in cals]), w, h, RL.view_bounds(w, h), ticks,
                        color=colors.LAYER_PREDICTION, names=[f"layer {layer} zenith" for layer in range(n_layers)])
     RL.send_tensors(P.CROSS_TENSOR, ins.attention["dec_cross"][:, :, :nq], ("head", "query", "y", "x"), ticks)
@@ -195,6 +226,6 @@ def log_inspection(ins, image: np.ndarray, header: str = "", truth=None, tick: C
         RL.send_scalars(name, [e[name] for e in errors], ticks)
     query_maps = queries.mean(2)  # (Q, L, h, w): what the head-mean views show
     where = ["" if frame is None else f" (image {frame}: timeline {P.LAYER} #{t})" for t in ticks.values]
-    RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer], query_maps[:, layer], where[layer])
+    RL.send_texts([_text(ins, layer, header, truth, errors[layer], slots[layer], query_maps[:, layer], where[layer], details)
                    for layer in range(n_layers)], ticks)
     return errors

@@ -228,15 +228,16 @@ class _Stepper:
         if s.true_vps is not None:
             RL.log_far_points(P.TRUE_VPS, s.true_vps, s.width, s.height, self.bounds, colors_rgb=[colors.GT_MARKER], radii=6.0,
                               names=true_vp_names(len(s.true_vps)), show_labels=True, label_below=True)
-            RL.log_sphere_points(P.SPHERE_TRUE_VPS, s.true_vps, s.K_n, colors_rgb=[colors.GT_MARKER], radii=0.035,
-                                 labels=true_vp_names(len(s.true_vps)))
+            # unlabelled on the sphere (a pseudo VP sits on its true VP there: the labels would cover
+            # each other); the text panel names them
+            RL.log_sphere_points(P.SPHERE_TRUE_VPS, s.true_vps, s.K_n, colors_rgb=[colors.GT_MARKER], radii=0.035)
         if t.first_index >= 0:
             self.vp(t.first_index, P.VP1, f"{P.SPHERE_VPS}/vp1", colors.HORIZONTAL_1, "VP1")
             line = f"candidate #{t.first_index}: m = {t.support[t.first_index]:.3f}, **{int(t.first_inliers.sum())}** inlier lines (orange)"
             where = RL.far_point_positions(t.candidates[t.first_index], s.width, s.height, self.bounds, ["VP1"])
         else:
             line, where = "no candidate near the horizon has support: no VP", []
-        truths = ([] if s.true_vps is None else
+        truths = ([] if s.true_vps is None else ["white markers: the true VPs (on the sphere unlabelled, under the pseudo VPs)"] +
                   RL.far_point_positions(s.true_vps, s.width, s.height, self.bounds, true_vp_names(len(s.true_vps))))
         self.text(6, [line, *where, *truths] + ([f"angle to the nearest true VP: {vp_errors_deg(t, s)[0]:.2f}°"] if s.true_vps is not None and t.first_index >= 0 else []))
 

@@ -25,7 +25,7 @@ from . import colors
 from . import rerun_paths as P
 
 JPEG_QUALITY = 85
-VIEW_MARGIN = 0.15  # the image view shows the image plus this fraction of its size on every side
+VIEW_MARGIN = 0.08  # the image view shows the image plus this fraction of its size on every side (far points sit in it)
 LABEL_MARGIN_KEPT = 0.4  # labelled far points sit this far into the margin, their labels inside the view
 SEGMENT_RADIUS = 1.5  # px
 OUTLINE, OUTLINE_WIDTH = (20, 20, 20), 1.0  # the dark rim under segments (px beyond their radius)

@@ -48,6 +48,8 @@ LINE_ATTENTION = "image/attention/lines"
 LINE_TOKENS = "image/line_tokens"  # the segments of the line tokens whose heat maps are shown
 SELF_ATTENTION = "image/self_attention"  # image/self_attention/<query>: query -> line tokens
 SCORES = "image/scores"  # image/scores/vertical, image/scores/horizontal
+COLOUR_SCALE = "image/colour_scale"  # the inferno bar under the image (its own scale and place)
+COLOUR_SCALE_LABELS = "image/colour_scale_labels"  # its ends, "low" and "high" (in image pixels)
 TOKEN_OUTLINE = "image/token_outline"  # the dark rim under the line tokens' segments, shared by the views above
 CROSS_TENSOR = "attention/cross"  # Tensor (head, query, y, x)
 

@@ -48,7 +48,9 @@ def test_inspector_with_an_official_checkpoint(tiny_checkpoint, tmp_path, capsys
         assert list(t["shape"]) == [model.config.nheads, 3, 16, 16]
         assert [n for n in t["names"]] == ["head", "query", "y", "x"]
     text = logged_at(rows, "/text", "TextDocument:text", "layer", 0)[0]
-    assert text.startswith(f"checkpoint: `{tiny_checkpoint}`")
+    # the image's title first, then the layer's section (its legend first), the checkpoint and the input last
+    assert text.startswith("# demo scene\n\n## Decoder layer 0 of 0–1\n\n- colours: ")
+    assert text.index("## Decoder layer") < text.index("### Input") < text.index(f"checkpoint: `{tiny_checkpoint}`")
     from ctrlc_core.calibrate import ClassicalCalibrator
     from ctrlc_core.data.demo_scene import load_demo_scene
 
@@ -293,3 +295,31 @@ def test_many_images_the_text_gives_the_timeline_number_of_each_layer(tmp_path):
     assert times(rows, "layer") == {0, 1, 100, 101}
     text = logged_at(rows, "/text", "TextDocument:text", "layer", 100)[0]
     assert "## Decoder layer 0 of 0–1 (image 1: timeline layer #100)" in text
+
+
+def test_the_colour_bar_under_the_image_is_the_heat_maps_scale(tmp_path):
+    """``image/colour_scale``: a low-to-high ramp through OpenCV's inferno (the heat maps' colours),
+    placed under the image, its ends labelled; every error series has its own colour."""
+    import cv2
+
+    from ctrlc_viz import colors
+    from ctrlc_viz import rerun_paths as P
+
+    out = tmp_path / "bar.rrd"
+    assert attention_inspector.main(["--untrained", "--config", "official-tiny", "--save", str(out)]) == 0
+    rows = read_rows(out)
+    bar = [r for r in rows if r.entity == f"/{P.COLOUR_SCALE}" and r.data.get("Image:buffer")][0]
+    fmt = bar.data["Image:format"][0]
+    rgba = np.array(bar.data["Image:buffer"][0], np.uint8).reshape(fmt["height"], fmt["width"], 4)
+    ramp = (np.linspace(0, 1, fmt["width"]) * 255 + 0.5).astype(np.uint8)
+    inferno = cv2.applyColorMap(ramp.reshape(-1, 1), cv2.COLORMAP_INFERNO)[:, 0, ::-1]
+    assert fmt["height"] == 2 and fmt["width"] == 64
+    np.testing.assert_array_equal(rgba[0, :, :3], inferno)
+    np.testing.assert_array_equal(rgba[1], rgba[0])
+    w, h = 640, 480  # the demo scene
+    t = [r for r in rows if r.entity == f"/{P.COLOUR_SCALE}" and r.data.get("Transform3D:translation")][0].data
+    assert t["Transform3D:translation"][0][1] > h  # below the image
+    labels = [r for r in rows if r.entity == f"/{P.COLOUR_SCALE_LABELS}" and r.data.get("Points2D:labels")][0].data
+    assert labels["Points2D:labels"] == ["low", "high"]
+    series = {r.entity: r.data["SeriesLines:colors"][0] for r in rows if r.entity.startswith("/metrics/") and r.data.get("SeriesLines:colors")}
+    assert len(set(series.values())) == len(series) == len(colors.ERROR_SERIES)

@@ -137,6 +137,17 @@ def test_far_vps_are_clamped_into_the_view_and_keep_their_coordinates(demo_run):
     assert abs(d_true[0] * d_pos[1] - d_true[1] * d_pos[0]) < 1e-3 * np.linalg.norm(d_true) * np.linalg.norm(d_pos)
 
 
+def test_true_vps_are_labelled_on_the_image_and_unlabelled_on_the_sphere(demo_run):
+    """On the sphere a pseudo VP sits on its true VP, where two labels would cover each other:
+    the true VPs there are unlabelled, the pseudo VPs keep theirs, the text names the white markers."""
+    _, rows = demo_run
+    assert logged_at(rows, "/sphere/true_vps", "Points3D:positions", "stage", 6) is not None
+    assert logged_at(rows, "/sphere/true_vps", "Points3D:labels", "stage", 6) is None
+    assert logged_at(rows, "/sphere/vps/vp1", "Points3D:labels", "stage", 6) == ["VP1"]
+    assert logged_at(rows, "/image/vps/true/labels", "Points2D:labels", "stage", 6)[0].startswith("true VP A")
+    assert "white markers: the true VPs" in logged_at(rows, "/text", "TextDocument:text", "stage", 6)[0]
+
+
 def test_dataset_mode_logs_frames_and_vp_errors_against_the_truth(tmp_path):
     from ctrlc_core.data.synthetic import render_scene
 
