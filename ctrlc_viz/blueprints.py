@@ -103,27 +103,39 @@ def attention_inspector_blueprint(width: int, height: int, queries: Sequence[str
     )
 
 
-def training_blueprint(num_samples: int, sample_names: Sequence[str] = ()) -> rrb.Blueprint:
-    """The training monitor (``ctrlc train --rerun``): the loss terms (final layer and total),
-    every decoder layer's terms, the learning rates and speed, the validation metrics (left);
-    a grid of the ``num_samples`` preview images with GT and predicted horizon and zenith and
-    the line classes (right); the ``step`` timeline selected. Fitted image bounds: the far
-    zenith markers are clamped into the image plus a margin, which bounds the fit."""
+PAPER_TERMS = ("loss_zvp", "loss_fovy", "loss_hl", "loss_vline_ce", "loss_hline_ce")  # the five losses of every decoder layer
+
+
+def training_blueprint(num_samples: int, sample_names: Sequence[str] = (), terms: Sequence[str] = PAPER_TERMS) -> rrb.Blueprint:
+    """The training monitor (``ctrlc train --rerun``): the loss (final layer), one plot per loss
+    term over the decoder layers, the learning rates and speed, and the validation metrics in one
+    unit per plot (left); a grid of the ``num_samples`` preview images with GT and predicted
+    horizon and zenith and the line classes, under it the legend and the samples' errors (right);
+    the ``step`` timeline selected. No plot shows a legend over its curves: the legend panel names
+    the colours (``rerun_train.legend_text``). Fitted image bounds: the far zenith markers are
+    clamped into the image plus a margin, which bounds the fit."""
     names = list(sample_names) + [f"sample {k}" for k in range(len(sample_names), num_samples)]
-    corner = rrb.PlotLegend(corner="RightTop")  # curves fall: the top right stays clear
+    hidden = rrb.PlotLegend(visible=False)
+
+    def plot(name, origin, contents=None):
+        return rrb.TimeSeriesView(name=name, origin=origin, contents=contents or ["+ $origin/**"], plot_legend=hidden)
+
     scalars = rrb.Vertical(
-        rrb.TimeSeriesView(name="loss: total and terms (final layer)", origin=P.TRAIN_LOSS, plot_legend=corner),
-        rrb.TimeSeriesView(name="loss terms per decoder layer", origin=P.TRAIN_LAYERS, plot_legend=corner),
-        rrb.Horizontal(rrb.TimeSeriesView(name="learning rate", origin=P.TRAIN_LR, plot_legend=rrb.PlotLegend(corner="LeftTop")),
-                       rrb.TimeSeriesView(name="images/s", origin=P.TRAIN_SPEED, plot_legend=rrb.PlotLegend(visible=False))),
-        rrb.TimeSeriesView(name="validation (full passes)", origin=P.VAL_METRICS,
-                           contents=["+ $origin/**", "- $origin/layer*/**", "- $origin/n"], plot_legend=corner),
-        row_shares=[3, 3, 2, 3],
+        plot("loss (final layer)", P.TRAIN_LOSS),
+        rrb.Grid(*[plot(term.removeprefix("loss_"), f"{P.TRAIN_LAYERS}/{term}") for term in terms],  # per decoder layer
+                 grid_columns=len(terms), name="loss per decoder layer"),
+        rrb.Horizontal(plot("learning rate", P.TRAIN_LR), plot("images/s", P.TRAIN_SPEED)),
+        rrb.Horizontal(plot("val: median err (°)", P.VAL_MEDIAN_DEG), plot("val: AUC, accuracy", P.VAL_RATES),
+                       plot("val: loss", P.VAL_LOSS)),
+        row_shares=[3, 2, 2, 3],
     )
     grid = rrb.Grid(*[image_view(name, None, None, everything=True, origin=P.val_sample_path(k))
                       for k, name in enumerate(names[:num_samples])], name="validation previews")
+    texts = rrb.Horizontal(rrb.TextDocumentView(name="legend", origin=P.TRAIN_LEGEND),
+                           rrb.TextDocumentView(name="preview samples: errors", origin=P.VAL_SAMPLE_ERRORS))
+    right = rrb.Vertical(grid, texts, row_shares=[4, 1.3])
     return rrb.Blueprint(
-        rrb.Horizontal(scalars, grid, column_shares=[2, 3]) if num_samples else scalars,
+        rrb.Horizontal(scalars, right, column_shares=[2, 3]) if num_samples else rrb.Horizontal(scalars, texts, column_shares=[2, 1]),
         rrb.TimePanel(timeline=P.STEP, expanded=False),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),

@@ -28,6 +28,21 @@ ERROR_SERIES = {"up_error_deg": ("up", (220, 50, 50), "red"), "pitch_error_deg":
                 "zenith_error_deg": ("zenith", (150, 70, 200), "purple"), "horizon_error": ("horizon", (90, 90, 90), "grey")}
 REJECTED = (90, 90, 90)  # greyed-out items: rejected candidates, removed lines
 
+# the training monitor's plots (no legend over the curves: its legend panel names these)
+LOSS_SERIES = {"total": ((30, 30, 30), "black"), "loss_zvp": ((66, 135, 245), "blue"), "loss_fovy": ((150, 70, 200), "purple"),
+               "loss_hl": ((220, 50, 50), "red"), "loss_vline_ce": ((50, 160, 70), "green"),
+               "loss_hline_ce": ((240, 150, 30), "orange"), "loss_consistency": ((140, 90, 40), "brown")}
+LR_SERIES = {"lr": ((66, 135, 245), "blue"), "lr_backbone": ((240, 150, 30), "orange")}
+RATE_SERIES = {"horizon_auc": ((30, 30, 30), "black"), "vline_accuracy": ((66, 135, 245), "blue"),
+               "hline_accuracy": ((240, 150, 30), "orange")}
+
+
+def layer_shade(rgb, layer: int, num_layers: int) -> tuple:
+    """``rgb`` for decoder layer ``layer`` of ``num_layers``: the first lightest (30% of the colour
+    over white), the last the colour itself."""
+    a = 1.0 if num_layers <= 1 else 0.3 + 0.7 * layer / (num_layers - 1)
+    return tuple(int(round(255 * (1 - a) + c * a)) for c in rgb)
+
 # Line classes (class ids of the Rerun AnnotationContext; 0 is left unused):
 # id -> (name, colour). ``line_classes`` assigns them with one priority order.
 VERTICAL_ID, HORIZONTAL_ID, HORIZONTAL_1_ID, HORIZONTAL_2_ID, NEITHER_ID, IGNORED_ID = 1, 2, 3, 4, 5, 6

@@ -61,8 +61,14 @@ TRAIN_LOSS = "train/loss"  # train/loss/total and train/loss/<term> (the final d
 TRAIN_LAYERS = "train/layers"  # train/layers/<term>/layer_<i> (every decoder layer)
 TRAIN_LR = "train/lr"  # train/lr/lr, train/lr/lr_backbone
 TRAIN_SPEED = "train/images_per_s"
-VAL_METRICS = "val/metrics"  # val/metrics/<name> (layer metrics: val/metrics/layer<i>/<name>)
+VAL_METRICS = "val/metrics"  # val/metrics/<unit group>/<name>: see val_metric_path
 VAL_SAMPLES = "val/samples"  # val/samples/<k>: a preview image; below it horizon/, zenith/, segments
+VAL_SAMPLE_ERRORS = "val/sample_errors"  # markdown: the preview samples' errors at each preview
+TRAIN_LEGEND = "train/legend"  # markdown: the plots' colours
+# val_metric_path's groups, one unit each
+VAL_MEDIAN_DEG, VAL_MEAN_DEG = f"{VAL_METRICS}/median_deg", f"{VAL_METRICS}/mean_deg"
+VAL_RATES, VAL_LOSS = f"{VAL_METRICS}/rate", f"{VAL_METRICS}/loss"
+VAL_HORIZON_ERROR, VAL_LAYERS = f"{VAL_METRICS}/horizon_error", f"{VAL_METRICS}/layers"
 
 TEXT = "text"  # the markdown panel
 METRICS = "metrics"  # scalars: metrics/<name>
@@ -82,6 +88,25 @@ def zenith_path(kind: str, image: str = IMAGE) -> str:
 def val_sample_path(k: int) -> str:
     """``val/samples/<k>``: the k-th preview image of a training run."""
     return f"{VAL_SAMPLES}/{k}"
+
+
+def val_metric_path(name: str) -> str:
+    """A validation metric's entity, grouped by unit so that each plot shows one: angles
+    (``*_deg_median``, ``*_deg_mean``), rates in [0, 1] (``horizon_auc``, ``*_accuracy``), losses,
+    the horizon error (a fraction of the image height); ``layer<i>/<name>`` under
+    ``layers/<name>/layer_<i>``."""
+    if name.startswith("layer") and "/" in name:
+        layer, metric = name.split("/", 1)
+        return f"{VAL_LAYERS}/{metric}/layer_{layer[len('layer'):]}"
+    if name.endswith("_deg_median"):
+        return f"{VAL_MEDIAN_DEG}/{name}"
+    if name.endswith("_deg_mean"):
+        return f"{VAL_MEAN_DEG}/{name}"
+    if name == "horizon_auc" or name.endswith("_accuracy"):
+        return f"{VAL_RATES}/{name}"
+    if name.startswith("loss"):
+        return f"{VAL_LOSS}/{name}"
+    return f"{VAL_HORIZON_ERROR}/{name}"
 
 
 def train_loss_path(term: str, layer: int | None = None) -> str:

@@ -10,6 +10,7 @@ import rrd
 
 from apps import cli
 from ctrlc_core import train as T
+from ctrlc_core.train.previews import sample_errors
 from test_train import TINY, Recorder
 
 FAST = [s for s in TINY if not s.startswith(("epochs=", "checkpoint_every=", "preview_every=", "val_size="))] + [
@@ -62,7 +63,7 @@ def test_rerun_scalars_and_step_timeline_equal_the_hook_data(rerun_run):
     assert code == 0 and seen["after"] == [True] and seen["hooks"][0].dropped == 0
     steps = [s.step for s in rec.steps]
     assert steps == [1, 2, 3, 4]
-    total = {r.times["step"]: r.data["Scalars:scalars"][0] for r in rows if r.entity == "/train/loss/total"}
+    total = {r.times["step"]: r.data["Scalars:scalars"][0] for r in rows if r.entity == "/train/loss/total" and not r.static}
     assert total == pytest.approx({s.step: s.loss for s in rec.steps})
     for s in rec.steps:
         assert rrd.logged_at(rows, "/train/loss/loss_zvp", "Scalars:scalars", "step", s.step) == pytest.approx([s.terms["loss_zvp"]])
@@ -71,16 +72,35 @@ def test_rerun_scalars_and_step_timeline_equal_the_hook_data(rerun_run):
         assert rrd.logged_at(rows, "/train/layers/loss_hl/layer_1", "Scalars:scalars", "step", s.step) == \
             pytest.approx([s.terms["loss_hl"]])
         assert rrd.logged_at(rows, "/train/lr/lr", "Scalars:scalars", "step", s.step) == pytest.approx([s.lr["lr"]])
-    train_rows = [r for r in rows if r.entity.startswith("/train/")]
+    train_rows = [r for r in rows if r.entity.startswith("/train/") and not r.static]
     assert {r.times["step"] for r in train_rows} == set(steps) and all("epoch" not in r.times for r in train_rows)
     # evaluation metrics: full passes on the epoch timeline
     full = [e for e in rec.evals if e.full]
     assert [(e.step, e.epoch) for e in full] == [(0, 0), (4, 1)]
     for e in full:
-        assert rrd.logged_at(rows, "/val/metrics/horizon_auc", "Scalars:scalars", "epoch", e.epoch) == \
+        assert rrd.logged_at(rows, "/val/metrics/rate/horizon_auc", "Scalars:scalars", "epoch", e.epoch) == \
             pytest.approx([e.metrics["horizon_auc"]])
-        assert rrd.logged_at(rows, "/val/metrics/up_error_deg_median", "Scalars:scalars", "epoch", e.epoch) == \
+        assert rrd.logged_at(rows, "/val/metrics/median_deg/up_error_deg_median", "Scalars:scalars", "epoch", e.epoch) == \
             pytest.approx([e.metrics["up_error_deg_median"]])
+        assert rrd.logged_at(rows, "/val/metrics/layers/horizon_auc/layer_0", "Scalars:scalars", "epoch", e.epoch) == \
+            pytest.approx([e.metrics["layer0/horizon_auc"]])
+    # one unit per plot: every validation series sits in its unit's group
+    groups = {"median_deg": "_deg_median", "mean_deg": "_deg_mean", "rate": ("horizon_auc", "_accuracy"), "loss": "loss",
+              "horizon_error": "horizon_error"}
+    val = {r.entity for r in rows if r.entity.startswith("/val/metrics/")}
+    assert len(val) == len([k for k in full[0].metrics if k != "n"])
+    for entity in val:
+        group, name = entity.split("/")[3], entity.split("/")[-1]
+        if group == "layers":
+            continue
+        want = groups[group]
+        assert (name.endswith(want) if group.endswith("_deg") else name.startswith(want) if group in ("loss", "horizon_error")
+                else name == want[0] or name.endswith(want[1])), entity
+    # no legend over the curves: each series has its own colour, named in the legend panel
+    loss_colours = {r.entity: r.data["SeriesLines:colors"][0] for r in rows if r.static and r.entity.startswith("/train/loss/")}
+    assert len(set(loss_colours.values())) == len(loss_colours) >= 6
+    legend = rrd.static(rows, "/train/legend", "TextDocument:text")[0]
+    assert "loss (final layer): total black, zvp blue" in legend
 
 
 def test_rerun_validation_images_show_the_hook_horizons(rerun_run):
@@ -98,6 +118,12 @@ def test_rerun_validation_images_show_the_hook_horizons(rerun_run):
                 v = np.asarray(p.layers["vline"][-1])[p.line_mask] > 0.5
                 h = np.asarray(p.layers["hline"][-1])[p.line_mask] > 0.5
                 assert list(ids) == list(np.where(v, 1, np.where(h, 2, 5)))  # vertical, horizontal, neither
+        if e.samples:  # the errors in a table, the tiles' labels short
+            table = rrd.logged_at(rows, "/val/sample_errors", "TextDocument:text", "step", e.step)[0]
+            for k, p in enumerate(e.samples):
+                errs = sample_errors(p)
+                assert f"| {k} | {errs['horizon_error']:.3f} | {errs['up_error_deg']:.1f} |" in table
+                assert rrd.logged_at(rows, f"/val/samples/{k}/horizon/pred", "LineStrips2D:labels", "step", e.step) == ["pred"]
     for k in range(3):  # each image once, static, at the original size
         assert rrd.static(rows, f"/val/samples/{k}", "EncodedImage:blob") is not None
     assert sum(1 for r in rows if r.entity == "/val/samples/0" and "EncodedImage:blob" in r.data) == 1
@@ -108,16 +134,16 @@ def test_replay_rebuilds_the_same_recording(rerun_run, monkeypatch):
     assert cli.main(["train", "--replay", str(tmp / "run"), "--rerun", "--save", str(tmp / "replay.rrd")]) == 0
     again = rrd.read_rows(tmp / "replay.rrd")
     for entity in ("/train/loss/total", "/train/layers/loss_zvp/layer_0", "/train/lr/lr_backbone"):
-        a = [(r.times["step"], r.data["Scalars:scalars"]) for r in rows if r.entity == entity]
-        b = [(r.times["step"], r.data["Scalars:scalars"]) for r in again if r.entity == entity]
+        a = [(r.times["step"], r.data["Scalars:scalars"]) for r in rows if r.entity == entity and not r.static]
+        b = [(r.times["step"], r.data["Scalars:scalars"]) for r in again if r.entity == entity and not r.static]
         assert a == b and len(a) == 4
     for step in (0, 2, 4):
         for k in range(3):
             path = f"/val/samples/{k}/horizon/pred"
             assert np.array(rrd.logged_at(again, path, "LineStrips2D:strips", "step", step)) == \
                 pytest.approx(np.array(rrd.logged_at(rows, path, "LineStrips2D:strips", "step", step)))
-    assert rrd.logged_at(again, "/val/metrics/horizon_auc", "Scalars:scalars", "epoch", 1) == \
-        pytest.approx(rrd.logged_at(rows, "/val/metrics/horizon_auc", "Scalars:scalars", "epoch", 1))
+    assert rrd.logged_at(again, "/val/metrics/rate/horizon_auc", "Scalars:scalars", "epoch", 1) == \
+        pytest.approx(rrd.logged_at(rows, "/val/metrics/rate/horizon_auc", "Scalars:scalars", "epoch", 1))
 
 
 def test_replay_bad_input_is_one_line(tmp_path, capsys):
