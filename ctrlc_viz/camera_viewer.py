@@ -30,7 +30,7 @@ from ctrlc_core.imageio import LoadedImage, downscale
 
 from .camera_overlay import DEFAULT_MAX_SIDE as OVERLAY_MAX_SIDE
 from .camera_overlay import camera_pair_overlay
-from .viser_gui import CameraSliders, ImagePanel, Legend, Readout, SourcePanel, SourceRequest
+from .viser_gui import CameraSliders, ImagePanel, Legend, Readout, SourcePanel, SourceRequest, wrappable
 from .viser_scene import CameraScene, as_camera, setup_world
 
 
@@ -148,11 +148,14 @@ class ServedPage:
 
 def route_line(cal) -> str:
     """Which route answered and how sure it is: ``auto:classical, confidence 0.97 (the classical
-    estimator answered (ok); ...; candidates: classical ok 0.97)``."""
+    estimator answered (ok); the only route run)``, or with the candidates when several ran:
+    ``...; candidates: classical too_few_lines 0.00, network ok 0.91)``."""
     conf = f", confidence {cal.confidence:.2f}" if cal.confidence is not None else ""
     auto = cal.extras.get("auto") if cal.extras else None
     if not auto:
         return f"{cal.method}{conf}"
+    if len(auto["candidates"]) < 2:  # the one candidate is the answer: said once
+        return f"{cal.method}{conf} ({auto['why']}; the only route run)"
     cands = ", ".join(f"{k} {c['status']} {c['confidence']:.2f}" if c.get("confidence") is not None else f"{k} {c['status']}"
                       for k, c in auto["candidates"].items())
     return f"{cal.method}{conf} ({auto['why']}; candidates: {cands})"
@@ -202,9 +205,8 @@ class CameraViewer(ServedPage):
         with gui.add_folder("Camera"):
             self.sliders = CameraSliders(gui, self.request_redraw, self.snap_to_prediction, self.snap_to_gt)
             self.sliders.auto_calibrate.on_update(lambda _: self.request_redraw())
-        with gui.add_folder("Readout"):  # the answer first: above the fold of a 1000 px window
+        with gui.add_folder("Readout"):  # the answer first, then the 2-D image: one folder, so that all fits a 1000 px window
             self.readout = Readout(gui)
-        with gui.add_folder("Image"):
             self.image_panel = ImagePanel(gui)
         with gui.add_folder("Legend", expand_by_default=False):
             self.legend = Legend(gui)
@@ -291,7 +293,7 @@ class CameraViewer(ServedPage):
                             f"prediction: the sliders (start: the {method} estimate)", self.notes)
         start = source.initial if source.regenerates else (estimate or source.initial or REST_CAMERA)
         inside = self.sliders.set(start)  # queues the first redraw
-        lines = [f"**{source.name}**"] + [line for line in (source.note, problem) if line]  # the calibrator's notes: Legend
+        lines = [f"**{wrappable(source.name)}**"] + [line for line in (source.note, problem) if line]  # the calibrator's notes: Legend
         if not inside:
             lines.append("the starting camera lies outside the sliders' ranges: shown clamped")
         self.source_panel.set_status("\n\n".join(lines))

@@ -7,6 +7,7 @@ formats ``CameraGeometry`` values, the image panel shows ``camera_overlay.camera
 from __future__ import annotations
 
 import html
+import re
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -69,6 +70,17 @@ class SourcePanel:
         self.index.visible = kind == "York Urban"
 
 
+SNAP_OPTIONS = ("prediction", "GT")
+_MARKDOWN_SPECIAL = re.compile(r"([\\`*_\[\]#<>])")
+_BREAK_AFTER = re.compile(r"([_\-./:])")
+
+
+def wrappable(name: str) -> str:
+    """``name`` as markdown text that wraps inside the panel: markdown characters escaped, and a
+    zero-width space after each ``_ - . / :`` (a file name has no spaces to break at)."""
+    return _BREAK_AFTER.sub("\\1\u200b", _MARKDOWN_SPECIAL.sub(r"\\\1", name))
+
+
 class CameraSliders:
     """Pitch, roll, vertical FoV and yaw sliders (degrees) and the two snap buttons.
 
@@ -87,14 +99,13 @@ class CameraSliders:
         self.vfov = gui.add_slider("Vertical FoV (°)", *VFOV_RANGE_DEG, SLIDER_STEP_DEG, 60.0)
         self.yaw = gui.add_slider("Yaw (°)", *YAW_RANGE_DEG, SLIDER_STEP_DEG, 0.0,
                                   hint="turns the view (re-rendered sources only); the 3-D cameras keep facing -z: one image does not fix yaw")
-        self.snap_prediction = gui.add_button("Snap to prediction")
-        self.snap_gt = gui.add_button("Snap to GT")
+        self.snap = gui.add_button_group("Snap to", SNAP_OPTIONS)  # one row: the panel fits a 1000 px window
         self.auto_calibrate = gui.add_checkbox("Re-estimate", True,
                                                hint="re-rendered sources: run the calibrator on every new view")
         for slider in self.sliders:
             slider.on_update(lambda _: self._changed())
-        self.snap_prediction.on_click(lambda _: on_snap_prediction())
-        self.snap_gt.on_click(lambda _: on_snap_gt())
+        snaps = dict(zip(SNAP_OPTIONS, (on_snap_prediction, on_snap_gt)))
+        self.snap.on_click(lambda event: snaps[event.target.value]())  # each does nothing without its camera
 
     @property
     def sliders(self) -> tuple:
@@ -125,14 +136,12 @@ class CameraSliders:
 
     def set_mode(self, regenerates: bool, has_gt: bool, has_prediction: bool) -> None:
         if regenerates:
-            self.mode.content = ("Sliders: **the true camera**; the view re-renders with its ground truth, the "
-                                 "calibrator estimates each view.")
+            self.mode.content = "Sliders: **the true camera** (views re-rendered)."  # one line: the panel fits 1000 px
         else:
-            self.mode.content = "Sliders: **the prediction**, a hypothesis over this fixed image (from the estimate)."
+            self.mode.content = "Sliders: **the prediction** over this image."
         self.yaw.disabled = not regenerates
         self.auto_calibrate.visible = regenerates
-        self.snap_gt.disabled = not has_gt
-        self.snap_prediction.disabled = not has_prediction
+        self.snap.disabled = not (has_gt or has_prediction)
 
     def _changed(self) -> None:
         with self._quiet_lock:
@@ -211,7 +220,7 @@ class Readout:
             head.append(f"up vector error: **{angle:.2f}°**")
         if head:
             extra.insert(0, " · ".join(head))
-        text = "\n".join(table) + "\n\n" + "\n\n".join(extra)
+        text = "\n".join(table) + "\n\n" + "  \n".join(extra)  # line breaks, not paragraphs: the panel fits 1000 px
         self.markdown.content = text
         return text
 

@@ -179,13 +179,13 @@ def test_fixed_image_sliders_move_the_prediction(fixed_viewer, demo):
 def test_snap_buttons(fixed_viewer, calibrator, demo):
     v, scene = fixed_viewer, fixed_viewer.scene
     _set(v, 30.0, 20.0, 100.0)
-    v.sliders.snap_gt.value = True  # a click, as from the browser
+    v.sliders.snap.value = "GT"  # a click, as from the browser
     assert v.wait_idle()
     gt = demo.camera
     assert np.allclose(v.sliders.values()[:3], [gt.pitch, gt.roll, gt.vfov])
     assert np.allclose(scene.nodes["prediction"].frame.wxyz, scene.nodes["gt"].frame.wxyz)
     est = calibrator.calibrate(LoadedImage(demo.image, W, H))
-    v.sliders.snap_prediction.value = True
+    v.sliders.snap.value = "prediction"
     assert v.wait_idle()
     assert np.allclose(np.degrees(v.sliders.values()[:3]), [est.pitch_deg, est.roll_deg, est.vfov_deg])
     check_camera(scene, scene.nodes["prediction"], est.pitch_deg, est.roll_deg, est.vfov_deg)
@@ -238,7 +238,7 @@ def test_the_readout_says_which_route_auto_took_and_why(demo):
         readout = viewer.last_readout
         assert f"auto estimate: pitch {alone.pitch_deg:+.2f}°" in readout
         assert f"auto:classical, confidence {alone.confidence:.2f} (the classical estimator answered (ok)" in readout
-        assert f"candidates: classical ok {alone.confidence:.2f}" in readout
+        assert "the only route run)" in readout and "candidates:" not in readout  # said once
     finally:
         viewer.stop()
 

@@ -49,3 +49,50 @@ def test_a_browser_connects_and_the_scene_renders(tmp_path):
     x0, y0, w, h = max(0, int(box["x"])), max(0, int(box["y"])), int(box["width"]), int(box["height"])
     view = page[y0 + int(0.3 * h):y0 + h, x0:x0 + int(0.6 * w)]
     assert view.size and non_blank_fraction(cv2.imencode(".png", view)[1].tobytes()) > 0.05
+
+
+def test_the_panel_fits_a_1000_px_window_with_a_long_panorama_name(tmp_path):
+    """At 1400x1000: nothing of the panel runs past the window's right edge (a long file name
+    wraps), and the 2-D image ends above the window's bottom (the folded Legend below it)."""
+    require_chromium()
+    from ctrlc_viz.viser_gui import SourceRequest
+
+    rng = np.random.default_rng(0)
+    pano = np.full((512, 1024, 3), 200, np.uint8)
+    for _ in range(60):  # some structure for the calibrator
+        x = int(rng.integers(0, 1024))
+        cv2.line(pano, (x, 100), (x, 400), tuple(int(c) for c in rng.integers(0, 255, 3)), 3)
+    path = tmp_path / ("All4Gis__EquirectangularViewer__Project_example_images_with_a_very_long_name_" + "x" * 30 + ".jpg")
+    cv2.imwrite(str(path), pano)
+    viewer = CameraViewer(source=SourceRequest("panorama", path=str(path)), port=0)
+
+    def layout(page):
+        return page.evaluate("""() => ({w: innerWidth, h: innerHeight, scroll: document.documentElement.scrollWidth,
+            strong: [...document.querySelectorAll('strong')].map(e => e.getBoundingClientRect().right),
+            images: [...document.querySelectorAll('img')].filter(e => e.getBoundingClientRect().width > 200).map(e => {
+                // where the image can be seen: inside every scrolling or clipping box around it
+                let bottom = innerHeight;
+                for (let a = e.parentElement; a; a = a.parentElement) {
+                    const o = getComputedStyle(a).overflowY;
+                    if (o !== 'visible') bottom = Math.min(bottom, a.getBoundingClientRect().bottom);
+                }
+                return {...e.getBoundingClientRect().toJSON(), visible_bottom: bottom};
+            })})""")
+
+    try:
+        assert viewer.wait_idle()
+        seen = {}
+
+        def ready(page) -> bool:
+            if viewer.num_clients() != 1 or not layout(page)["images"]:
+                return False
+            seen.setdefault("since", time.monotonic())
+            return time.monotonic() - seen["since"] > SETTLE_S
+
+        visit = open_page(viewer.url, until=ready, timeout_s=150, viewport=(1400, 1000), inspect=layout)
+    finally:
+        viewer.stop()
+    box = visit.result
+    assert box["scroll"] <= box["w"] and max(box["strong"]) <= box["w"], box  # the name wraps inside the panel
+    (image,) = box["images"]  # the 2-D overlay
+    assert image["right"] <= box["w"] and image["bottom"] <= image["visible_bottom"] <= box["h"], box
