@@ -45,6 +45,7 @@ from .signals import run_stoppable
 APP_ID = "ctrlc_attention_inspector"
 DEFAULT_SAVE = "out/attention_inspector.rrd"
 FRAME_STRIDE = 100  # many images: image f's layer l is at layer = 100 f + l
+SHIPPED_NOTE = "the shipped demo weights (a small CPU-trained model, far from paper accuracy)"
 UNTRAINED = "**UNTRAINED network: random weights (--untrained, or no --checkpoint and no shipped weights).** The maps show the plumbing, not what a trained model attends to."
 
 
@@ -70,8 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def build_network(args) -> tuple[Calibrator, str]:
-    """The calibrator and the first line of the text panel: ``--checkpoint``, else (unless
-    ``--untrained``) the shipped demo weights, else an untrained network."""
+    """The calibrator and the text panel's line about the network (the UNTRAINED banner on top,
+    else the checkpoint line under "Input"): ``--checkpoint``, else (unless ``--untrained``) the
+    shipped demo weights, else an untrained network."""
     if args.untrained and args.checkpoint is not None:
         raise ValueError("--untrained and --checkpoint exclude each other")
     checkpoint, shipped = args.checkpoint, False
@@ -82,7 +84,7 @@ def build_network(args) -> tuple[Calibrator, str]:
         model, described = load_model(checkpoint, None if shipped else args.config)
         first = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}{' with layer4 dilated' if model.config.dilation else ''}, {model.config.dec_layers} decoder layers)"
         if shipped:
-            first += "; the shipped demo weights (a small CPU-trained model, far from paper accuracy)"
+            first += f"; {SHIPPED_NOTE}"
     else:
         torch.manual_seed(args.seed)
         model = CTRLC(args.config or "paper").eval()
@@ -184,7 +186,8 @@ def run(args) -> int:
         if image.shape[1] != ins.grid.image_size[0] or image.shape[0] != ins.grid.image_size[1]:
             image = cv2.resize(image, ins.grid.image_size, interpolation=cv2.INTER_LINEAR)
         untrained = first_line == UNTRAINED
-        header = (f"{UNTRAINED}\n\n" if untrained else "") + f"# {frame.record.name}"
+        banner = UNTRAINED if untrained else f"*{SHIPPED_NOTE}*" if first_line.endswith(SHIPPED_NOTE) else ""
+        header = (f"{banner}\n\n" if banner else "") + f"# {frame.record.name}"
         details = ("" if untrained else f"{first_line}\n\n") + (f"{frame.source}, {image.shape[1]}x{image.shape[0]}\n\n"
                                                                  f"{auto_line(frame.image)}")
         errors = rerun_attention.log_inspection(ins, image, header, truth, tick=(lambda l, f=f: FRAME_STRIDE * f + l) if many else (lambda l: l),

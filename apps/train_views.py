@@ -18,6 +18,7 @@ they hold, it ends the hold. Either way the ``--serve`` server is stopped. A mis
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 import zipfile
@@ -56,7 +57,7 @@ class Views:
     Ctrl-C; after an error or an interrupted run ``close()`` drains and closes them, never holding.
     Either way the ``--serve`` server is stopped."""
 
-    def __init__(self, args, num_samples: int, default_save: Path, out=None):
+    def __init__(self, args, num_samples: int, default_save: Path, out=None, consistency: bool = False):
         self.args, self.out = args, out or sys.stderr
         out = self.out
         self.rerun = self.viser = self.sink = None
@@ -70,7 +71,8 @@ class Views:
 
                 path = rerun_sinks.sink_path(args, default_save)
                 created = path if path is not None and not path.exists() else None
-                self.sink = rerun_sinks.setup(args, APP_ID, blueprints.training_blueprint(num_samples), default_save, live=True)
+                terms = blueprints.PAPER_TERMS + (("loss_consistency",) if consistency else ())
+                self.sink = rerun_sinks.setup(args, APP_ID, blueprints.training_blueprint(num_samples, terms=terms), default_save, live=True)
                 self._created = created
                 self.rerun = RerunTrainView(maxsize=args.view_queue)
                 where = {"serve": f"serving on 127.0.0.1 only, live: open {self.sink.viewer.url}" if self.sink.viewer else "",
@@ -159,7 +161,7 @@ def rr_disconnect() -> None:
 def open_views(args, cfg) -> Views:
     """The views a training run asked for (OSError, one line, when a sink or port fails)."""
     n = cfg.preview_samples if cfg.val_size > 0 else 0
-    return Views(args, n, unused_path(Path(cfg.out) / "live.rrd"))
+    return Views(args, n, unused_path(Path(cfg.out) / "live.rrd"), consistency=cfg.loss_consistency > 0)
 
 
 def unused_path(path: Path) -> Path:
@@ -170,6 +172,14 @@ def unused_path(path: Path) -> Path:
         path = path.with_name(f"{path.stem.rsplit('-', 1)[0]}-{k}{path.suffix}")
         k += 1
     return path
+
+
+def _uses_consistency(run_dir: Path) -> bool:
+    """Whether the run's ``config.json`` weights the consistency loss (its per-layer plot is then shown)."""
+    try:
+        return float(json.loads((run_dir / "config.json").read_text())["config"].get("loss_consistency") or 0) > 0
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 def run_replay(args, say) -> int:
@@ -187,7 +197,7 @@ def run_replay(args, say) -> int:
         return 2
     n = max((len(p.samples) for name, p in calls if name == "on_eval"), default=0)
     try:
-        views = Views(args, n, unused_path(run_dir / "replay.rrd"))
+        views = Views(args, n, unused_path(run_dir / "replay.rrd"), consistency=_uses_consistency(run_dir))
     except OSError as err:
         say(f"ctrlc train: {err}")
         return 2

@@ -79,6 +79,7 @@ def log_baseline(f, frame, trace, scene, ins):
     distinct = rerun_attention.distinct_slots(ins)
     segs = ins.prepared.segments_px[ins.slot_segment[distinct]]
     w, h = ins.grid.image_size
+    rerun_attention.log_colour_bar(w, h)
     for layer in range(ins.num_layers):
         rr.set_time(P.LAYER, sequence=100 * f + layer)
         for qi, q in enumerate(ins.query_names):
@@ -92,9 +93,10 @@ def log_baseline(f, frame, trace, scene, ins):
         self_att = ins.attention["dec_self"][layer].mean(0)
         for qi, q in enumerate(ins.query_names):
             v = rerun_attention.per_segment(ins, self_att[qi, nq:], distinct)
-            RL.log_segments(segs, P.self_attention_path(q), colors_rgb=RL.colormap_rgb(v, 0, v.max()))
+            RL.log_segments(segs, P.self_attention_path(q), colors_rgb=RL.colormap_rgb(v, 0, v.max()), outline=False)
         for kind, key in (("vertical", "vline"), ("horizontal", "hline")):
-            RL.log_segments(segs, P.score_path(kind), colors_rgb=RL.colormap_rgb(ins.layers[key][layer, distinct]))
+            RL.log_segments(segs, P.score_path(kind), colors_rgb=RL.colormap_rgb(ins.layers[key][layer, distinct]), outline=False)
+        RL.log_outline(segs, P.TOKEN_OUTLINE, rerun_attention.TOKEN_RADIUS)  # the views' shared rim
         cal = ins.layer_calibrations[layer]
         RL.log_horizon(P.horizon_path("pred"), cal.horizon, w, h, color=colors.LAYER_PREDICTION)
         for name, value in rerun_attention.image_errors(cal, frame.record).items():

@@ -131,19 +131,22 @@ def _text(ins, layer: int, header: str, truth, errors: dict, slots: np.ndarray, 
     return "\n".join(lines) + "\n"
 
 
-COLOUR_BAR = (0.0, 1.012, 0.3, 0.03)  # x, y, width, height as fractions of the image: the bar below its left corner
+COLOUR_BAR = (0.08, 1.008, 0.3, 0.028)  # x, y, width, height as fractions of the image: the bar under its left part
+COLOUR_BAR_LABEL_GAP = 0.05  # of the image width: "low" and "high" centred this far beyond the bar's ends
 
 
 def log_colour_bar(width: int, height: int) -> None:
-    """The inferno scale as a bar under the image (``image/colour_scale``), its ends labelled, in
-    every view with heat maps or scores (static: the same for every layer)."""
+    """The inferno scale as a bar under the image (``image/colour_scale``), "low" and "high" beside
+    its ends (not over them), in every view with heat maps or scores; logged once per image, at
+    its first layer (the size may differ between images)."""
     x, y, w, h = COLOUR_BAR
     ramp = np.tile(np.linspace(0.0, 1.0, 64, dtype=np.float32), (2, 1))  # two rows: Rerun would squeeze one away
     bar = np.empty((2, 64, 4), np.uint8)
     bar[..., :3], bar[..., 3] = RL.colormap_rgb(ramp), 255
     rr.log(P.COLOUR_SCALE, rr.Transform3D(translation=[x * width, y * height, 0.0], scale=[w * width / 64, h * height / 2, 1.0]),
            rr.Image(bar, draw_order=RL.DRAW_ORDER_HEAT))
-    ends = np.array([[x * width, y * height], [(x + w) * width, y * height]], np.float32)  # the labels hang below their points
+    g = COLOUR_BAR_LABEL_GAP  # the labels hang below their points, from the bar's top, beside it
+    ends = np.array([[(x - g) * width, (y - 0.004) * height], [(x + w + g) * width, (y - 0.004) * height]], np.float32)
     rr.log(P.COLOUR_SCALE_LABELS, rr.Points2D(ends, radii=0.5, colors=[colors.LABEL_ON_LIGHT], labels=["low", "high"], show_labels=True,
                                              draw_order=RL.DRAW_ORDER_POINTS))
 
@@ -151,7 +154,8 @@ def log_colour_bar(width: int, height: int) -> None:
 def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
     """What does not change over the layers (logged at the current time): the image, the grid
     transform above every heat map, the segments of the line tokens (each layer then sends their
-    colours only) and the ground truth."""
+    colours only) and their shared rim, the colour bar, the error series' colours (once per
+    recording) and the ground truth."""
     if image is not None:
         RL.log_image(image)
     RL.log_grid_transform(P.ATTENTION, ins.grid.cell_size_px)

@@ -69,6 +69,7 @@ TRAIN_LEGEND = "train/legend"  # markdown: the plots' colours
 VAL_MEDIAN_DEG, VAL_MEAN_DEG = f"{VAL_METRICS}/median_deg", f"{VAL_METRICS}/mean_deg"
 VAL_RATES, VAL_LOSS = f"{VAL_METRICS}/rate", f"{VAL_METRICS}/loss"
 VAL_HORIZON_ERROR, VAL_LAYERS = f"{VAL_METRICS}/horizon_error", f"{VAL_METRICS}/layers"
+VAL_OTHER = f"{VAL_METRICS}/other"  # a metric of no known unit: in the recording, in no plot
 
 TEXT = "text"  # the markdown panel
 METRICS = "metrics"  # scalars: metrics/<name>
@@ -106,7 +107,9 @@ def val_metric_path(name: str) -> str:
         return f"{VAL_RATES}/{name}"
     if name.startswith("loss"):
         return f"{VAL_LOSS}/{name}"
-    return f"{VAL_HORIZON_ERROR}/{name}"
+    if name.startswith("horizon_error"):
+        return f"{VAL_HORIZON_ERROR}/{name}"
+    return f"{VAL_OTHER}/{name}"
 
 
 def train_loss_path(term: str, layer: int | None = None) -> str:

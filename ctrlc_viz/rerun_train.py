@@ -113,7 +113,8 @@ def legend_text() -> str:
         "- zvp, fovy, hl, vline_ce, hline_ce: that loss term per decoder layer, layer 0 lightest, the last darkest",
         f"- learning rate: {named(colors.LR_SERIES)}; images/s black",
         f"- val (validation passes): median errors (°) {errors}; AUC and accuracy (0–1) {named(colors.RATE_SERIES)}; "
-        "loss as above (per-layer metrics and means: val/metrics/layers, mean_deg in the recording)",
+        "horizon error median (/ image height) grey; loss as above (per-layer metrics and means: val/metrics/layers, "
+        "mean_deg in the recording)",
         "- sample tiles: ground truth green, prediction orange; segments by predicted class: vertical blue, horizontal yellow, neither grey",
     ]) + "\n"
 

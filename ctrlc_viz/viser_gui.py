@@ -141,7 +141,9 @@ class CameraSliders:
             self.mode.content = "Sliders: **the prediction** over this image."
         self.yaw.disabled = not regenerates
         self.auto_calibrate.visible = regenerates
-        self.snap.disabled = not (has_gt or has_prediction)
+        available = tuple(o for o, ok in zip(SNAP_OPTIONS, (has_prediction, has_gt)) if ok)
+        self.snap.options = available or SNAP_OPTIONS  # only the cameras there are (none: both, greyed out)
+        self.snap.disabled = not available
 
     def _changed(self) -> None:
         with self._quiet_lock:

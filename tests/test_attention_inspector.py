@@ -321,5 +321,9 @@ def test_the_colour_bar_under_the_image_is_the_heat_maps_scale(tmp_path):
     assert t["Transform3D:translation"][0][1] > h  # below the image
     labels = [r for r in rows if r.entity == f"/{P.COLOUR_SCALE_LABELS}" and r.data.get("Points2D:labels")][0].data
     assert labels["Points2D:labels"] == ["low", "high"]
+    # beside the bar's ends, not over them: "low" left of its start, "high" right of its end
+    x0, scale_x = t["Transform3D:translation"][0][0], t["Transform3D:scale"][0][0]
+    (lx, _), (hx, _) = labels["Points2D:positions"]
+    assert lx < x0 - 0.03 * w and hx > x0 + scale_x * fmt["width"] + 0.03 * w
     series = {r.entity: r.data["SeriesLines:colors"][0] for r in rows if r.entity.startswith("/metrics/") and r.data.get("SeriesLines:colors")}
     assert len(set(series.values())) == len(series) == len(colors.ERROR_SERIES)

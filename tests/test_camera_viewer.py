@@ -464,3 +464,30 @@ def test_ctrl_c_stops_cleanly():
             proc.kill()
     assert proc.returncode == 0, err
     assert "Traceback" not in err and out.rstrip().endswith("camera viewer: stopped")
+
+
+def test_snap_offers_only_the_cameras_there_are(demo):
+    """An image without ground truth: the snap row offers the prediction alone."""
+    from ctrlc_viz.viser_gui import SNAP_OPTIONS
+
+    viewer = CameraViewer(FixedImageSource("demo", demo.image, W, H, None), build_calibrator()[0], port=0)
+    try:
+        assert viewer.wait_idle()
+        assert tuple(viewer.sliders.snap.options) == ("prediction",) and not viewer.sliders.snap.disabled
+    finally:
+        viewer.stop()
+    viewer = CameraViewer(FixedImageSource("demo", demo.image, W, H, demo.camera), build_calibrator()[0], port=0)
+    try:
+        assert viewer.wait_idle()
+        assert tuple(viewer.sliders.snap.options) == SNAP_OPTIONS
+    finally:
+        viewer.stop()
+
+
+def test_a_long_name_wraps_and_reads_back_unchanged():
+    from ctrlc_viz.viser_gui import wrappable
+
+    name = "All4Gis__Equirect*Viewer_[1].jpg"
+    text = wrappable(name)
+    assert "\u200b" in text and "*" not in text.replace("\\*", "")  # breaks, and no bold marker left unescaped
+    assert re.sub(r"\\(.)", r"\1", text.replace("\u200b", "")) == name

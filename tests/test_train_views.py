@@ -227,3 +227,37 @@ def test_a_broken_or_closed_view_never_stops_training(tmp_path, monkeypatch, cap
     err = capsys.readouterr().err
     assert err.count("rerun view: disabled after an error in the viewer thread: RuntimeError: viewer gone") == 1
     assert not viser_view.queue.enabled
+
+
+def test_validation_metrics_group_by_unit_and_unknown_ones_stay_out_of_the_plots():
+    from ctrlc_viz import rerun_paths as P
+
+    assert P.val_metric_path("up_error_deg_median") == "val/metrics/median_deg/up_error_deg_median"
+    assert P.val_metric_path("fov_error_deg_mean") == "val/metrics/mean_deg/fov_error_deg_mean"
+    assert P.val_metric_path("hline_accuracy") == "val/metrics/rate/hline_accuracy"
+    assert P.val_metric_path("horizon_error_median") == "val/metrics/horizon_error/horizon_error_median"
+    assert P.val_metric_path("loss_zvp") == "val/metrics/loss/loss_zvp"
+    assert P.val_metric_path("layer2/horizon_auc") == "val/metrics/layers/horizon_auc/layer_2"
+    assert P.val_metric_path("something_new") == "val/metrics/other/something_new"
+
+
+def test_the_consistency_term_gets_its_per_layer_plot_when_the_run_weights_it(tmp_path):
+    from apps.train_views import _uses_consistency
+    from ctrlc_viz import blueprints
+
+    def origins(bp):
+        def walk(c):
+            if hasattr(c, "origin"):
+                yield str(c.origin)
+            else:
+                for x in c.contents:
+                    yield from walk(x)
+        return set(walk(bp.root_container))
+
+    with_it = origins(blueprints.training_blueprint(2, terms=blueprints.PAPER_TERMS + ("loss_consistency",)))
+    assert "train/layers/loss_consistency" in with_it and "train/layers/loss_zvp" in with_it
+    assert "train/layers/loss_consistency" not in origins(blueprints.training_blueprint(2))
+    (tmp_path / "config.json").write_text('{"config": {"loss_consistency": 0.5}}')
+    assert _uses_consistency(tmp_path)
+    (tmp_path / "config.json").write_text('{"config": {"loss_consistency": 0.0}}')
+    assert not _uses_consistency(tmp_path) and not _uses_consistency(tmp_path / "missing")

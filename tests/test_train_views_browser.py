@@ -24,8 +24,9 @@ def test_rerun_monitor_renders_live_during_a_run(tmp_path):
     page = decode_png(visit.screenshot)
     h, w = page.shape[:2]
     # training_blueprint(4): the plots fill the left column, the 4 sample tiles a 2x2 grid on the
-    # right (between the top bar and the time panel)
+    # right, over the legend and error panels (row shares 4 : 1.3, between the top bar and the time panel)
     top, bottom, left = int(0.05 * h), int(0.95 * h), int(0.42 * w)
+    bottom = top + int((bottom - top) * 4 / 5.3)  # the grid's bottom
     mid_x, mid_y = (left + w) // 2, (top + bottom) // 2
     tiles = {"sample 0": page[top:mid_y, left:mid_x], "sample 1": page[top:mid_y, mid_x:],
              "sample 2": page[mid_y:bottom, left:mid_x], "sample 3": page[mid_y:bottom, mid_x:]}
