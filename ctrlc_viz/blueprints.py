@@ -125,9 +125,10 @@ def training_blueprint(num_samples: int, sample_names: Sequence[str] = (), terms
         rrb.Grid(*[plot(term.removeprefix("loss_"), f"{P.TRAIN_LAYERS}/{term}") for term in terms],  # per decoder layer
                  grid_columns=len(terms), name="loss per decoder layer"),
         rrb.Horizontal(plot("learning rate", P.TRAIN_LR), plot("images/s", P.TRAIN_SPEED)),
-        rrb.Horizontal(plot("val: median err (°)", P.VAL_MEDIAN_DEG), plot("val: AUC, accuracy", P.VAL_RATES),
-                       plot("val: horizon err (/H)", P.VAL_HORIZON_ERROR), plot("val: loss", P.VAL_LOSS)),
-        row_shares=[3, 2, 2, 3],
+        rrb.Grid(plot("val median err (°)", P.VAL_MEDIAN_DEG), plot("val AUC, accuracy", P.VAL_RATES),
+                 plot("val horizon err (/H)", P.VAL_HORIZON_ERROR), plot("val loss", P.VAL_LOSS), grid_columns=2,
+                 name="validation"),
+        row_shares=[3, 2, 2, 4],
     )
     grid = rrb.Grid(*[image_view(name, None, None, everything=True, origin=P.val_sample_path(k))
                       for k, name in enumerate(names[:num_samples])], name="validation previews")
