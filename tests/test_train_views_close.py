@@ -20,6 +20,7 @@ class FakeViewer:
 
     url = "http://127.0.0.1:1/"
     grpc_url = "rerun+http://127.0.0.1:1/proxy"
+    web_port = grpc_port = 1
 
     def __init__(self, may_hold: bool):
         self.may_hold, self.closed, self.held = may_hold, 0, 0
