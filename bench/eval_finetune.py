@@ -53,10 +53,14 @@ def panoramas(runs: list[Path]) -> list[str]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR", help="ctrlc train run folders (config.json, last.pth)")
     ap.add_argument("--crops-per-pano", type=int, default=6)
     ap.add_argument("--yud", action="store_true", help="York Urban train too")
     args = ap.parse_args()
+    for run in args.runs:
+        if not ((run / "config.json").is_file() and (run / "last.pth").is_file()):
+            print(f"eval_finetune: {run}: not a run folder (it needs config.json and last.pth)", file=sys.stderr)
+            return 2
     names = panoramas(args.runs)
     records = []
     for k, name in enumerate(names):
