@@ -70,10 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def build_network(args) -> tuple[Calibrator, str]:
-    """The calibrator and the text panel's line about the network (the UNTRAINED banner on top,
-    else the checkpoint line under "Input"): ``--checkpoint``, else (unless ``--untrained``) the
-    shipped demo weights, else an untrained network."""
+def build_network(args) -> tuple[Calibrator, str, str]:
+    """The calibrator and what the text panel says of its network: a banner on top (UNTRAINED, or
+    the shipped weights' caveat; else "") and the checkpoint line under "Input" ("" untrained):
+    ``--checkpoint``, else (unless ``--untrained``) the shipped demo weights, else an untrained network."""
     if args.untrained and args.checkpoint is not None:
         raise ValueError("--untrained and --checkpoint exclude each other")
     checkpoint, shipped = args.checkpoint, False
@@ -82,16 +82,17 @@ def build_network(args) -> tuple[Calibrator, str]:
         shipped = checkpoint is not None
     if checkpoint is not None:
         model, described = load_model(checkpoint, None if shipped else args.config)
-        first = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}{' with layer4 dilated' if model.config.dilation else ''}, {model.config.dec_layers} decoder layers)"
+        banner = f"*{SHIPPED_NOTE}*" if shipped else ""
+        network = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}{' with layer4 dilated' if model.config.dilation else ''}, {model.config.dec_layers} decoder layers)"
         if shipped:
-            first += f"; {SHIPPED_NOTE}"
+            network += f"; {SHIPPED_NOTE}"
     else:
         torch.manual_seed(args.seed)
         model = CTRLC(args.config or "paper").eval()
-        first = UNTRAINED
+        banner, network = UNTRAINED, ""
     size = inputs.parse_size(args.input_size, "--input-size") if args.input_size else tuple(model.config.input_size)
     opts = PreprocessOptions(num_lines=model.config.max_lines, input_size=size, keep_aspect=args.keep_aspect, seed=args.seed)
-    return Calibrator(model, options=opts, copy_model=False), first
+    return Calibrator(model, options=opts, copy_model=False), banner, network
 
 
 def parse_slots(text: str | None, num_slots: int) -> list[int] | None:
@@ -149,7 +150,7 @@ def main(argv=None) -> int:
 def run(args) -> int:
     try:
         loaders = load_frames(args)
-        calibrator, first_line = build_network(args)
+        calibrator, banner, network_line = build_network(args)
         slots = parse_slots(args.line_slots, calibrator.config.max_lines)
         first = loaders[0]()  # a bad first image fails before anything is written
         layers = calibrator.config.dec_layers
@@ -167,7 +168,7 @@ def run(args) -> int:
     except OSError as err:
         print(f"error: {cli_text(err)}", file=sys.stderr)
         return 2
-    if first_line == UNTRAINED:
+    if banner == UNTRAINED:
         print("note: running the UNTRAINED network (random weights)" + ("" if args.untrained else "; no --checkpoint and no shipped weights"))
     elif args.checkpoint is None:
         print(f"note: {cli_text(shipped_note(shipped_checkpoint(), alternatives=False))}" + ("; --config ignored (the shipped weights have their own)" if args.config else ""))
@@ -185,11 +186,9 @@ def run(args) -> int:
         image = frame.image
         if image.shape[1] != ins.grid.image_size[0] or image.shape[0] != ins.grid.image_size[1]:
             image = cv2.resize(image, ins.grid.image_size, interpolation=cv2.INTER_LINEAR)
-        untrained = first_line == UNTRAINED
-        banner = UNTRAINED if untrained else f"*{SHIPPED_NOTE}*" if first_line.endswith(SHIPPED_NOTE) else ""
         header = (f"{banner}\n\n" if banner else "") + f"# {frame.record.name}"
-        details = ("" if untrained else f"{first_line}\n\n") + (f"{frame.source}, {image.shape[1]}x{image.shape[0]}\n\n"
-                                                                 f"{auto_line(frame.image)}")
+        details = (f"{network_line}\n\n" if network_line else "") + (f"{frame.source}, {image.shape[1]}x{image.shape[0]}\n\n"
+                                                                      f"{auto_line(frame.image)}")
         errors = rerun_attention.log_inspection(ins, image, header, truth, tick=(lambda l, f=f: FRAME_STRIDE * f + l) if many else (lambda l: l),
                                                 top_k=top_k, chosen_slots=slots, frame=f if many else None, details=details)
         cal = ins.calibration

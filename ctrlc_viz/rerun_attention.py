@@ -166,8 +166,8 @@ def log_static_frame(ins, image: np.ndarray, truth=None) -> None:
     w, h = ins.grid.image_size
     bounds = RL.view_bounds(w, h)
     log_colour_bar(w, h)
-    for name, (_, rgb, _) in colors.ERROR_SERIES.items():
-        RL.log_static_once(P.metric_path(name), lambda name=name, rgb=rgb: rr.SeriesLines(colors=[rgb], names=[colors.ERROR_SERIES[name][0]]))
+    for name, (label, rgb, _) in colors.ERROR_SERIES.items():
+        RL.log_static_once(P.metric_path(name), lambda label=label, rgb=rgb: rr.SeriesLines(colors=[rgb], names=[label]))
     if truth is not None and truth.horizon is not None:  # unlabelled: the legend names the colours
         RL.log_horizon(P.horizon_path("gt"), truth.horizon, w, h, color=colors.GT_MARKER)
     if truth is not None and truth.zenith_vp is not None:

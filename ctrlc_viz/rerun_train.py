@@ -47,12 +47,12 @@ def split_term(name: str) -> tuple[str, int | None]:
 GREY = ((120, 120, 120), "grey")  # a series no table names
 
 
-def _scalar(path: str, value, style: tuple | None = None, name: str | None = None) -> None:
-    """``value`` at ``path`` (not NaN); the first time, the series' colour ``style`` (rgb, ...)
-    and ``name`` (what hovering shows: the plots have no legend)."""
+def _scalar(path: str, value, rgb=None, name: str | None = None) -> None:
+    """``value`` at ``path`` (not NaN); the first time, the series' colour ``rgb`` and ``name``
+    (what hovering shows: the plots have no legend)."""
     if value is not None and math.isfinite(float(value)):
-        if style is not None:
-            RL.log_static_once(path, lambda: rr.SeriesLines(colors=[style[0]], names=[name or path.rsplit("/", 1)[-1]]))
+        if rgb is not None:
+            RL.log_static_once(path, lambda: rr.SeriesLines(colors=[rgb], names=[name or path.rsplit("/", 1)[-1]]))
         rr.log(path, rr.Scalars(float(value)))
 
 
@@ -64,30 +64,31 @@ def log_step(info) -> None:
     """One ``StepInfo`` on the ``step`` timeline."""
     rr.reset_time()
     rr.set_time(P.STEP, sequence=int(info.step))
-    _scalar(P.train_loss_path("total"), info.loss, colors.LOSS_SERIES["total"])
+    _scalar(P.train_loss_path("total"), info.loss, colors.LOSS_SERIES["total"][0])
     final = 1 + max([layer for layer in (split_term(t)[1] for t in info.terms) if layer is not None], default=-1)
     for name, value in info.terms.items():
         term, layer = split_term(name)
         rgb = colors.LOSS_SERIES.get(term, GREY)[0]
         if layer is None:
-            _scalar(P.train_loss_path(term), value, (rgb,), _short(term))
+            _scalar(P.train_loss_path(term), value, rgb, _short(term))
         layer = final if layer is None else layer
-        _scalar(P.train_loss_path(term, layer), value, (colors.layer_shade(rgb, layer, final + 1),), f"layer {layer}")
+        _scalar(P.train_loss_path(term, layer), value, colors.layer_shade(rgb, layer, final + 1), f"layer {layer}")
     for group, lr in info.lr.items():
-        _scalar(f"{P.TRAIN_LR}/{group}", lr, colors.LR_SERIES.get(group, GREY))
-    _scalar(P.TRAIN_SPEED, info.images_per_s, colors.LOSS_SERIES["total"])
+        _scalar(f"{P.TRAIN_LR}/{group}", lr, colors.LR_SERIES.get(group, GREY)[0])
+    _scalar(P.TRAIN_SPEED, info.images_per_s, colors.LOSS_SERIES["total"][0])
 
 
-def _metric_style(name: str) -> tuple:
+def _metric_colour(name: str) -> tuple:
+    """The plot colour of a validation metric: the tables in :mod:`colors` (the legend names them)."""
     base = name.split("/", 1)[-1]
     if base in colors.RATE_SERIES:
-        return colors.RATE_SERIES[base]
-    for key, (_, rgb, cname) in colors.ERROR_SERIES.items():
+        return colors.RATE_SERIES[base][0]
+    for key, (_, rgb, _) in colors.ERROR_SERIES.items():
         if base.startswith(key):
-            return rgb, cname
+            return rgb
     if base.startswith("loss"):
-        return colors.LOSS_SERIES.get("total" if base == "loss" else base, GREY)
-    return GREY
+        return colors.LOSS_SERIES.get("total" if base == "loss" else base, GREY)[0]
+    return GREY[0]
 
 
 def log_metrics(step: int, epoch: int, metrics: dict) -> None:
@@ -98,13 +99,13 @@ def log_metrics(step: int, epoch: int, metrics: dict) -> None:
     rr.set_time(P.EPOCH, sequence=int(epoch))
     for name, value in metrics.items():
         if name != "n" and isinstance(value, (int, float)):
-            _scalar(P.val_metric_path(name), value, _metric_style(name))
+            _scalar(P.val_metric_path(name), value, _metric_colour(name))
 
 
 def legend_text() -> str:
     """The training monitor's one legend (its plots show none, so that nothing covers the curves)."""
-    def named(table, keys=None):
-        return ", ".join(f"{_short(k)} {v[-1]}" for k, v in table.items() if keys is None or k in keys)
+    def named(table):
+        return ", ".join(f"{_short(k)} {v[-1]}" for k, v in table.items())
 
     errors = ", ".join(f"{label} {cname}" for key, (label, _, cname) in colors.ERROR_SERIES.items() if key != "horizon_error")
     return "\n".join([
@@ -123,9 +124,9 @@ def sample_errors_text(step: int, errors: list[dict]) -> str:
     """Markdown: each preview sample's errors at this preview (the tiles' labels stay short)."""
     rows = ["| sample | horizon (/H) | up (°) | pitch (°) | roll (°) | FoV (°) |", "|---|---|---|---|---|---|"]
     keys = ("horizon_error", "up_error_deg", "pitch_error_deg", "roll_error_deg", "fov_error_deg")
+    digits = {"horizon_error": 3}  # the angles to 0.1°
     for k, e in enumerate(errors):
-        rows.append(f"| {k} | " + " | ".join(f"{e[key]:.3f}" if key == "horizon_error" and key in e else
-                                              f"{e[key]:.1f}" if key in e else "–" for key in keys) + " |")
+        rows.append(f"| {k} | " + " | ".join(f"{e[key]:.{digits.get(key, 1)}f}" if key in e else "–" for key in keys) + " |")
     return f"### Preview samples at step {step}\n\n" + "\n".join(rows) + "\n"
 
 
