@@ -203,3 +203,16 @@ def test_the_cards_text_follows_the_run_it_describes():
     text = what_it_is(get_config("paper").__dict__ | {"input_size": (512, 512)}, {"config": {"model": "paper"}, "device": "cpu"})
     assert "`paper` preset: ResNet-50" in text and "16x16 attention cells" in text and "a CPU with no GPU" in text
     assert "random initialization" in text and "an unrecorded device" in what_it_is(cfg)
+
+
+def test_the_shipped_note_counts_the_panoramas_its_card_names(tmp_path):
+    """The note printed with the shipped weights takes the training panoramas' count from the
+    card beside the file (the last run's data note), and says no number without one."""
+    ckpt = tmp_path / "w.pth"
+    ckpt.write_bytes(b"")
+    notes = ["data: 200 per epoch from synthetic scenes 640x480, gsv cameras",
+             "data: 600 per epoch from ../shared/data/panoramas: 7 training + 2 held-out panoramas, crops 640x640"]
+    ckpt.with_suffix(".json").write_text(json.dumps({"training": {"notes": notes}}))
+    assert "on synthetic scenes and crops of 7 real panoramas;" in CK.shipped_note(ckpt)
+    ckpt.with_suffix(".json").write_text(json.dumps({"training": {"notes": notes[:1]}}))
+    assert "on synthetic scenes and real panoramas;" in CK.shipped_note(ckpt)

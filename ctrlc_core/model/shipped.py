@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 from os import PathLike
 from pathlib import Path
 
@@ -41,16 +42,19 @@ def shipped_note(path: str | PathLike, alternatives: bool = True) -> str:
     without a classical route asks for False."""
     import json
 
-    init = ""
+    init, panoramas = "", "real panoramas"
     with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
         notes = json.loads(Path(path).with_suffix(".json").read_text())["training"]["notes"]
         backbone = [n for n in notes if n.startswith("backbone")]
         if backbone:
             init = " from random init" if "random init" in backbone[0] else " from ImageNet backbone weights"
+        counts = [m.group(1) for m in (re.search(r"(\d+) training \+ \d+ held-out panoramas", n) for n in notes) if m]
+        if counts:  # the card's data note of its last run
+            panoramas = f"crops of {counts[-1]} real panoramas"
     others = ": `checkpoint` for official weights, `method=classical` for the line-based estimator" if alternatives else \
         ": `checkpoint` for other weights"
     return (f"no `checkpoint`: using the shipped demo weights {Path(path).name} (a small cpu-small network trained on a "
-            f"2-core CPU{init}, on synthetic scenes and a few dozen panoramas; far from paper accuracy{others})")
+            f"2-core CPU{init}, on synthetic scenes and {panoramas}; far from paper accuracy{others})")
 
 
 __all__ = ["SHIPPED_CHECKPOINT_NAME", "SHIPPED_ENV", "WEIGHTS_DIR", "shipped_checkpoint", "shipped_note"]
