@@ -1,6 +1,7 @@
 """Checkpoints side by side on crops of panoramas none of them trained on (issue 24's study).
 
     .venv/bin/python bench/eval_finetune.py RUN_DIR [RUN_DIR ...] [--crops-per-pano 6] [--yud]
+        [--decoder-layers K,K]
 
 The panoramas: those every RUN_DIR's config.json held out, minus those the shipped demo network
 trained on (``bench/tune_auto.network_split``), so the shipped weights compare fairly too. Each
@@ -9,7 +10,9 @@ one first, then each run's ``last.pth``) answers every crop with the network alo
 line-score refinement: horizon AUC with a 95% bootstrap interval over the crops, its change from
 the shipped weights (same method) with a paired bootstrap interval (the same crops drawn for
 both), median up and FoV errors, and the attention grid at the network's input. ``--yud``: York
-Urban train (51 images, definition (a)) too, which none of them trained on. Prints Markdown tables.
+Urban train (51 images, definition (a)) too, which none of them trained on. ``--decoder-layers``:
+the shipped network cut to its first K decoder layers too, no retraining (``init_layers=map``; the
+loss on every layer trains each to answer). Prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -51,12 +55,34 @@ def panoramas(runs: list[Path]) -> list[str]:
     return sorted((held or set()) - set(shipped_trained))
 
 
+def cut_decoder(checkpoint: Path, layers: int, folder: Path) -> Path:
+    """``checkpoint``'s network with only its first ``layers`` decoder layers, saved in ``folder``."""
+    from ctrlc_core.model import build_model
+    from ctrlc_core.model.checkpoint import load_model, save_checkpoint
+    from ctrlc_core.train.engine import init_from
+
+    config = load_model(checkpoint)[0].config
+    if not 1 <= layers <= config.dec_layers:
+        raise ValueError(f"{layers} decoder layers: the network has {config.dec_layers}")
+    model = build_model(config.replace(dec_layers=layers))
+    init_from(model, str(checkpoint), "map")
+    path = folder / f"decoder{layers}.pth"
+    save_checkpoint(model, path)
+    return path
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR", help="ctrlc train run folders (config.json, last.pth)")
     ap.add_argument("--crops-per-pano", type=int, default=6)
     ap.add_argument("--yud", action="store_true", help="York Urban train too")
+    ap.add_argument("--decoder-layers", default="", help="comma list K: the shipped network cut to its first K decoder layers too")
     args = ap.parse_args()
+    try:
+        cuts = [int(k) for k in args.decoder_layers.split(",") if k.strip()]
+    except ValueError:
+        print(f"eval_finetune: --decoder-layers {args.decoder_layers!r}: expected a comma list of integers", file=sys.stderr)
+        return 2
     for run in args.runs:
         if not ((run / "config.json").is_file() and (run / "last.pth").is_file()):
             print(f"eval_finetune: {run}: not a run folder (it needs config.json and last.pth)", file=sys.stderr)
@@ -76,7 +102,13 @@ def main() -> int:
         _, recs = load_records(SHARED / "yud_train" / "gt.csv")
         sets.append(("York Urban train", [loaded_record(r) for r in recs]))
     rows = {}
-    for label, ckpt in [("shipped demo", shipped_checkpoint())] + [(str(r), r / "last.pth") for r in args.runs]:
+    scratch = tempfile.TemporaryDirectory(prefix="eval-finetune-")
+    try:
+        cut = [(f"shipped demo, first {k} decoder layer(s)", cut_decoder(shipped_checkpoint(), k, Path(scratch.name))) for k in cuts]
+    except ValueError as err:
+        print(f"eval_finetune: --decoder-layers: {err}", file=sys.stderr)
+        return 2
+    for label, ckpt in [("shipped demo", shipped_checkpoint())] + cut + [(str(r), r / "last.pth") for r in args.runs]:
         net, _ = build_calibrator(str(ckpt), method="network")
         grid = grid_text(dataclasses.asdict(net.config))
         for set_name, recs in sets:

@@ -610,3 +610,36 @@ def test_init_weights_fine_tunes_from_a_checkpoint(tmp_path):
     with pytest.raises(T.TrainError, match="init_weights"):
         T.train(tiny(tmp_path / "e", f"init_weights={first.checkpoint}", "model.hidden_dim=16", "max_steps=1",
                      "val_size=0"), echo=None)
+
+
+def test_init_layers_map_grows_and_shrinks_the_encoder_and_decoder(tmp_path):
+    """init_layers=map: a deeper stack repeats the checkpoint's last layer, a shallower one keeps
+    its first layers, every other tensor is copied; strict refuses another depth and says so."""
+    from ctrlc_core.model.checkpoint import load_model
+
+    source_path = T.train(tiny(tmp_path / "a", "max_steps=1", "val_size=0", "preview_every=0"), echo=None).checkpoint
+    source = load_model(source_path)[0].state_dict()  # official-tiny: 2 encoder and 2 decoder layers
+    model = build_model(get_config("official-tiny", enc_layers=1, dec_layers=4))
+    note = engine.init_from(model, str(source_path), "map")
+    assert note == ("encoder 1 layers from the checkpoint's 2 (its first 1); "
+                    "decoder 4 layers from the checkpoint's 2 (layers 2-3 repeat its layer 1)")
+    mine = model.state_dict()
+    for k, v in mine.items():
+        if ".decoder.layers." in k:
+            i = int(k.split(".decoder.layers.")[1].split(".")[0])
+            want = source[k.replace(f".layers.{i}.", f".layers.{min(i, 1)}.")]
+        else:
+            want = source[k]
+        assert torch.equal(v, want.to(v.dtype)), k
+    assert not any(".encoder.layers.1." in k for k in mine)
+    assert engine.init_from(build_model(get_config("official-tiny")), str(source_path), "map") is None  # same depth
+    with pytest.raises(T.TrainError, match="init_layers=map allows another encoder / decoder depth"):
+        engine.init_from(build_model(get_config("official-tiny", dec_layers=3)), str(source_path))
+    with pytest.raises(T.TrainError, match="another architecture"):  # map still needs every other shape
+        engine.init_from(build_model(get_config("official-tiny", dec_layers=3, hidden_dim=16, nheads=2)), str(source_path), "map")
+    run = T.train(tiny(tmp_path / "b", f"init_weights={source_path}", "init_layers=map", "model.dec_layers=3", "max_steps=1",
+                       "val_size=0", "preview_every=0"), echo=None)
+    assert "decoder 3 layers from the checkpoint's 2" in (tmp_path / "b" / "log.jsonl").read_text()
+    assert load_model(run.checkpoint)[0].config.dec_layers == 3
+    with pytest.raises(T.TrainError, match="init_layers must be strict or map"):
+        T.train(tiny(tmp_path / "c", "init_layers=loose", "max_steps=1", "val_size=0"), echo=None)

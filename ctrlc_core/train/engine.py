@@ -17,6 +17,7 @@ import json
 import math
 import os
 import random
+import re
 import signal
 import time
 from pathlib import Path
@@ -62,21 +63,61 @@ def standard_backbone_file(backbone: str) -> str:
     return enum.IMAGENET1K_V1.url.rsplit("/", 1)[-1]
 
 
-def init_from(model, path: str) -> None:
-    """Copy a checkpoint's network weights (ours or official, ``load_model``) into ``model``,
-    strictly: TrainError (one line) when the file is unusable or holds another architecture."""
+_LAYER_KEY = re.compile(r"^(transformer\.(encoder|decoder)\.layers\.)(\d+)(\..*)$")
+
+
+def _depth_hint(path: str, config) -> str:
+    """'; init_layers=map ...' when the checkpoint at ``path`` is ``config`` but for its encoder /
+    decoder depth, else ''."""
     from ..model.checkpoint import CheckpointLoadError, load_model
 
     try:
-        source, _ = load_model(path, model.config)
+        other = load_model(path)[0].config
+    except CheckpointLoadError:
+        return ""
+    same = other.replace(enc_layers=config.enc_layers, dec_layers=config.dec_layers, input_size=config.input_size,
+                         max_lines=config.max_lines) == config
+    return "; init_layers=map allows another encoder / decoder depth" if same else ""
+
+
+def init_from(model, path: str, layers: str = "strict") -> str | None:
+    """Copy a checkpoint's network weights (ours or official, ``load_model``) into ``model``.
+
+    ``layers="strict"``: the same architecture, every tensor. ``"map"``: the encoder and decoder
+    may have another depth than the checkpoint's: layer i takes the checkpoint's layer i, a deeper
+    stack repeats its last layer (how DETR-style stacks are grown), a shallower one keeps its first
+    layers (each decoder layer was trained to answer by the loss on every layer); every other
+    tensor must match. TrainError (one line) when the file is unusable or another architecture.
+    Returns a note saying how layers were mapped (``"map"`` with another depth), else None.
+    """
+    from ..model.checkpoint import CheckpointLoadError, load_model
+
+    try:
+        source, _ = load_model(path, model.config if layers == "strict" else None)
     except CheckpointLoadError as err:
-        raise TrainError(f"`init_weights`: {err}") from None
+        raise TrainError(f"`init_weights`: {err}{_depth_hint(path, model.config) if layers == 'strict' else ''}") from None
     state = source.state_dict()
+    depth = {"encoder": source.config.enc_layers, "decoder": source.config.dec_layers}
     mine = model.state_dict()
-    wrong = [k for k in mine if k not in state or state[k].shape != mine[k].shape]
+    taken = {}
+    for k in mine:
+        m = _LAYER_KEY.match(k) if layers == "map" else None
+        taken[k] = k if m is None or not depth[m[2]] else f"{m[1]}{min(int(m[3]), depth[m[2]] - 1)}{m[4]}"
+    wrong = [k for k in mine if taken[k] not in state or state[taken[k]].shape != mine[k].shape]
     if wrong:
-        raise TrainError(f"`init_weights={path}`: another architecture ({len(wrong)} tensors differ, e.g. {wrong[0]})")
-    model.load_state_dict({k: state[k].to(mine[k].dtype) for k in mine}, strict=True)
+        hint = "" if layers == "map" else "; init_layers=map allows another encoder / decoder depth"
+        raise TrainError(f"`init_weights={path}`: another architecture ({len(wrong)} tensors differ, e.g. {wrong[0]}){hint}")
+    model.load_state_dict({k: state[taken[k]].to(mine[k].dtype) for k in mine}, strict=True)
+    mapped = [(part, depth[part], n) for part, n in (("encoder", model.config.enc_layers), ("decoder", model.config.dec_layers))
+              if n != depth[part]]
+    if not mapped:
+        return None
+    def how(d: int, n: int) -> str:
+        if n < d:
+            return f"its first {n}"
+        return (f"layer {d} repeats" if n == d + 1 else f"layers {d}-{n - 1} repeat") + f" its layer {d - 1}"
+
+    return "; ".join(f"{part} {n} layers from the checkpoint's {d} ({how(d, n)})" for part, d, n in mapped)
 
 
 def resolve_backbone_weights(cfg: TrainConfig) -> tuple[str | None, str]:
@@ -248,7 +289,9 @@ class Trainer:
             weights, note = resolve_backbone_weights(cfg)
         self.model = build_model(cfg.model_config(), pretrained_backbone=weights)
         if cfg.init_weights and not resume:
-            init_from(self.model, cfg.init_weights)
+            mapped = init_from(self.model, cfg.init_weights, cfg.init_layers)
+            if mapped:
+                note += f"; {mapped}"
         self.model = self.model.to(ddp.device)
         self.model.train()
         self.net = (DistributedDataParallel(self.model, device_ids=[ddp.device.index] if ddp.device.type == "cuda" else None)
