@@ -305,7 +305,8 @@ def test_train_views_during_training_stop_on(sig, tmp_path):
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
 def test_the_rerun_server_dies_with_a_killed_parent(tmp_path):
     app = App("-m", "apps.label_stepper", "--synthetic", "3", "--size", "160x120", "--serve", "--port", "0",
-              "--web-viewer-port", "0", "--save", str(tmp_path / "served.rrd"))
+              "--web-viewer-port", "0", "--save", str(tmp_path / "served.rrd"),
+              env={"TMPDIR": str(tmp_path)})  # the killed app cannot remove its viewer's temporary home
     try:
         url = app.wait_for(r"serving on 127\.0\.0\.1 only: open (\S+)").group(1)
         server = app.tree()[1:]
