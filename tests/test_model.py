@@ -292,6 +292,36 @@ def test_pretrained_backbone_from_local_file(tmp_path):
     assert mask is None and torch.allclose(feats, expect, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["resnet18", "resnet50"])
+def test_a_three_stage_backbone_is_torchvisions_up_to_layer3(tmp_path, name):
+    """backbone_layers=3: the same weights as far as layer3 (torchvision's file loads, its layer4
+    ignored), torchvision's layer3 features (stride 16, half layer4's channels), no layer4 keys;
+    the network runs on them with a 16-pixel attention grid; dilation is refused."""
+    torch.manual_seed(0)
+    ref = getattr(torchvision.models, name)(weights=None).eval()
+    path = tmp_path / f"{name}.pth"
+    torch.save(ref.state_dict(), path)
+    bb = Backbone(name, pretrained_path=path, layers=3).eval()
+    assert not any(k.startswith("layer4") for k in bb.body.state_dict())
+    x = torch.randn(1, 3, 96, 128)
+    with torch.no_grad():
+        got, _ = bb(x)
+        want = torch.nn.Sequential(*list(ref.children())[:-3])(x)  # up to layer3
+    assert got.shape == want.shape == (1, bb.num_channels, 6, 8)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-4 * want.abs().max().item())
+    config = get_config("official-tiny", backbone=name, backbone_layers=3, input_size=(128, 96))
+    assert (config.num_channels, config.feature_stride) == (bb.num_channels, 16)
+    net = CTRLC(config).eval()
+    assert not any(".layer4." in k for k in net.state_dict())
+    with torch.no_grad():
+        out = net(torch.randn(1, 3, 96, 128), torch.zeros(1, 0, 3), torch.zeros(1, 0, dtype=torch.bool), return_attention=True)
+    assert torch.isfinite(out.zvp).all() and out.attention["dec_cross"].shape[-2:] == (6, 8)
+    with pytest.raises(ValueError, match="dilation acts on layer4"):
+        get_config("cpu-small", backbone_layers=3, dilation=True)
+    with pytest.raises(ValueError, match="backbone_layers must be 3 or 4"):
+        get_config("cpu-small", backbone_layers=2)
+
+
 @pytest.mark.parametrize("name,dilation", [("resnet18", False), ("resnet34", False), ("resnet50", False), ("resnet50", True)])
 def test_own_resnet_equals_torchvisions_on_the_same_weights(name, dilation):
     """ctrlc_core.model.resnet (no torchvision import) against torchvision's ResNet itself: its

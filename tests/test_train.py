@@ -641,5 +641,16 @@ def test_init_layers_map_grows_and_shrinks_the_encoder_and_decoder(tmp_path):
                        "val_size=0", "preview_every=0"), echo=None)
     assert "decoder 3 layers from the checkpoint's 2" in (tmp_path / "b" / "log.jsonl").read_text()
     assert load_model(run.checkpoint)[0].config.dec_layers == 3
-    with pytest.raises(T.TrainError, match="init_layers must be strict or map"):
+    with pytest.raises(T.TrainError, match="init_layers must be strict, map or partial"):
         T.train(tiny(tmp_path / "c", "init_layers=loose", "max_steps=1", "val_size=0"), echo=None)
+    # partial: a three-stage backbone takes everything but layer4 (absent) and input_proj (another shape)
+    shallow = build_model(get_config("official-tiny", backbone_layers=3, dec_layers=3))
+    fresh = {k: v.clone() for k, v in shallow.state_dict().items()}
+    note = engine.init_from(shallow, str(source_path), "partial")
+    assert note == ("decoder 3 layers from the checkpoint's 2 (layer 2 repeats its layer 1); "
+                    "1 tensors keep their fresh init (input_proj.weight)")
+    for k, v in shallow.state_dict().items():
+        want = fresh[k] if k == "input_proj.weight" else source[k.replace(".layers.2.", ".layers.1.") if ".decoder." in k else k]
+        assert torch.equal(v, want.to(v.dtype)), k
+    with pytest.raises(T.TrainError, match="another architecture"):  # without partial, input_proj must match
+        engine.init_from(build_model(get_config("official-tiny", backbone_layers=3)), str(source_path), "map")

@@ -66,17 +66,20 @@ class Backbone(nn.Module):
         train_backbone: False freezes everything; True trains ``layer2``-``layer4`` only
             (conv1, bn1 and layer1 are frozen, as in the official code).
         dilation: dilate ``layer4`` instead of striding (stride-16 features).
+        layers: ResNet stages kept, 4 or 3 (stop after ``layer3``: stride 16, half the channels).
         pretrained_path: optional local file with a torchvision ResNet state dict (fc.* ignored).
     """
 
     def __init__(self, name: str = "resnet50", train_backbone: bool = True, dilation: bool = False,
-                 pretrained_path: str | PathLike | None = None):
+                 pretrained_path: str | PathLike | None = None, layers: int = 4):
         super().__init__()
         if name not in _CHANNELS:
             raise ValueError(f"unsupported backbone {name!r}")
+        if layers not in (3, 4):
+            raise ValueError(f"layers must be 3 or 4, got {layers}")
         resnet = ResNetBody(name, FrozenBatchNorm2d, dilate_layer4=dilation)
-        self.body = nn.Sequential(OrderedDict((n, getattr(resnet, n)) for n in _BODY_NAMES))
-        self.num_channels = _CHANNELS[name]
+        self.body = nn.Sequential(OrderedDict((n, getattr(resnet, n)) for n in _BODY_NAMES[:len(_BODY_NAMES) - 4 + layers]))
+        self.num_channels = _CHANNELS[name] // (2 if layers == 3 else 1)
         if pretrained_path is not None:
             self.load_torchvision_weights(pretrained_path)
         for pname, p in self.body.named_parameters():
@@ -84,14 +87,15 @@ class Backbone(nn.Module):
                 p.requires_grad_(False)
 
     def load_torchvision_weights(self, path: str | PathLike) -> None:
-        """Load a local torchvision ResNet state dict (strict, except the classifier ``fc.*``)."""
+        """Load a local torchvision ResNet state dict (strict, except the classifier ``fc.*`` and,
+        without layer4, ``layer4.*``)."""
         state = torch.load(path, map_location="cpu", weights_only=True)
-        state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+        state = {k: v for k, v in state.items() if not k.startswith("fc.") and (k.split(".")[0] in self.body._modules)}
         self.body.load_state_dict(state, strict=True)
 
     def forward(self, images: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
         """images (B,3,H,W), mask (B,H,W) bool True on padding or None ->
-        features (B,C,ceil(H/32),ceil(W/32)) (H/16, W/16 with ``dilation``), mask resized by
+        features (B,C,ceil(H/32),ceil(W/32)) (H/16, W/16 with ``dilation`` or 3 layers), mask resized by
         nearest interpolation or None."""
         x = self.body(images)
         if mask is not None:

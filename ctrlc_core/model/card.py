@@ -24,7 +24,7 @@ def grid_text(config: dict) -> str:
     """The attention grid the network's input gives, e.g. ``16x16`` (stride 32, or 16 with
     ``dilation``)."""
     w, h = config.get("input_size") or (0, 0)
-    stride = feature_stride(bool(config.get("dilation")))
+    stride = feature_stride(bool(config.get("dilation")), int(config.get("backbone_layers", 4)))
     return f"{-(-int(h) // stride)}x{-(-int(w) // stride)}"
 
 
@@ -35,7 +35,8 @@ def what_it_is(config: dict, run: dict | None = None) -> str:
     run = run or {}
     train = run.get("config") or {}
     w, h = config.get("input_size") or (0, 0)
-    layer4 = ", layer4 dilated (stride 16)" if config.get("dilation") else ""
+    layer4 = (", layer4 dilated (stride 16)" if config.get("dilation") else
+              ", no layer4 (stride 16)" if config.get("backbone_layers", 4) == 3 else "")
     device = str(run.get("device") or "")
     where = "a GPU" if device.startswith("cuda") else "a CPU with no GPU" if device else "an unrecorded device"
     start = (f"fine-tuned from `{train['init_weights']}`" if train.get("init_weights") else
@@ -123,7 +124,7 @@ def card_markdown(card: dict) -> str:
     lines = [f"# {card['file']}", "", card["what_it_is"], "",
              f"- file: `{card['file']}`, {card['size_bytes'] / 2**20:.1f} MiB, {card['weights_dtype']} weights "
              f"(loaded as float32), {card['num_parameters'] / 1e6:.2f} M parameters, sha256 `{card['sha256'][:16]}…`",
-             f"- architecture: `{cfg.get('backbone')}`{' (layer4 dilated)' if cfg.get('dilation') else ''}, hidden "
+             f"- architecture: `{cfg.get('backbone')}`{' (layer4 dilated)' if cfg.get('dilation') else ' (no layer4)' if cfg.get('backbone_layers', 4) == 3 else ''}, hidden "
              f"{cfg.get('hidden_dim')}, {cfg.get('enc_layers')}+{cfg.get('dec_layers')} layers, input "
              f"{'x'.join(str(v) for v in cfg.get('input_size') or ())} ({grid_text(cfg)} attention grid), "
              f"{cfg.get('max_lines')} line slots",

@@ -13,12 +13,13 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-_BACKBONE_CHANNELS = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}
+_BACKBONE_CHANNELS = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}  # after layer4; half after layer3
 
 
-def feature_stride(dilation: bool) -> int:
-    """Input pixels per feature cell of the ResNet backbone: 32, or 16 with layer4 dilated."""
-    return 16 if dilation else 32
+def feature_stride(dilation: bool, backbone_layers: int = 4) -> int:
+    """Input pixels per feature cell of the ResNet backbone: 32, or 16 with layer4 dilated or
+    without layer4 (``backbone_layers=3``)."""
+    return 16 if dilation or backbone_layers == 3 else 32
 STRUCTURE_TENSOR_ORDERS = ("official", "paper")
 
 
@@ -31,6 +32,9 @@ class ModelConfig:
         dilation: replace the stride of ``layer4`` with dilation: stride-16 features, twice
             the attention grid of the same input (not in the official code, whose checkpoints
             have False; ResNet-18/34 dilate as ``resnet.BasicBlock`` says).
+        backbone_layers: ResNet stages kept: 4 (official) or 3, a shallower backbone that stops
+            after ``layer3`` (stride-16 features with half layer4's channels; not in the official
+            code; no ``dilation``, which acts on layer4).
         train_backbone: if False every backbone parameter is frozen; if True only
             ``layer2``-``layer4`` train (official rule: conv1, bn1 and layer1 are always frozen).
         hidden_dim: transformer width ``d_model``.
@@ -57,6 +61,7 @@ class ModelConfig:
 
     backbone: str = "resnet50"
     dilation: bool = False
+    backbone_layers: int = 4
     train_backbone: bool = True
     hidden_dim: int = 256
     nheads: int = 8
@@ -83,6 +88,10 @@ class ModelConfig:
             raise ValueError(f"input_size must be (W, H) of at least 32 px, got {self.input_size}")
         if self.backbone not in _BACKBONE_CHANNELS:
             raise ValueError(f"backbone must be one of {sorted(_BACKBONE_CHANNELS)}, got {self.backbone!r}")
+        if self.backbone_layers not in (3, 4):
+            raise ValueError(f"backbone_layers must be 3 or 4, got {self.backbone_layers}")
+        if self.backbone_layers == 3 and self.dilation:
+            raise ValueError("dilation acts on layer4: it needs backbone_layers=4")
         if self.hidden_dim % self.nheads:
             raise ValueError(f"hidden_dim {self.hidden_dim} is not divisible by nheads {self.nheads}")
         if self.hidden_dim % 2:
@@ -99,13 +108,13 @@ class ModelConfig:
     @property
     def feature_stride(self) -> int:
         """Input pixels per cell of the backbone's last feature map (the encoder's and the
-        attention maps' grid): 32, or 16 with ``dilation``."""
-        return feature_stride(self.dilation)
+        attention maps' grid): 32, or 16 with ``dilation`` or ``backbone_layers=3``."""
+        return feature_stride(self.dilation, self.backbone_layers)
 
     @property
     def num_channels(self) -> int:
         """Channels of the backbone's last feature map (input of ``input_proj``)."""
-        return _BACKBONE_CHANNELS[self.backbone]
+        return _BACKBONE_CHANNELS[self.backbone] // (2 if self.backbone_layers == 3 else 1)
 
     @property
     def line_dim(self) -> int:

@@ -100,7 +100,7 @@ class CTRLC(nn.Module):
         self.input_line_proj = nn.Linear(cfg.line_dim, d)
         position = PositionEmbeddingSine(d // 2, cfg.pos_temperature, cfg.pos_normalize,
                                          cfg.pos_scale if cfg.pos_normalize else None)
-        backbone = Backbone(cfg.backbone, cfg.train_backbone, cfg.dilation, pretrained_backbone)
+        backbone = Backbone(cfg.backbone, cfg.train_backbone, cfg.dilation, pretrained_backbone, cfg.backbone_layers)
         self.backbone = Joiner(backbone, position)
         if cfg.channels_last:
             self.backbone.to(memory_format=torch.channels_last)

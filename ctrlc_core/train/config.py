@@ -35,7 +35,8 @@ class TrainConfig:
     init_weights: a checkpoint (ours or official) whose network weights the run starts from, a
         fine-tune: its optimizer, schedule and step are not taken (``--resume`` continues a run);
         the architecture must be this run's; init_layers "map" lets the encoder and decoder
-        depth differ (``engine.init_from``), "strict" does not.
+        depth differ (``engine.init_from``), "partial" also leaves tensors of another shape at
+        their init, "strict" allows neither.
     data: source specs (``data.sources.parse_source``); val: extra validation sources (lists);
         held-out panoramas and reserved synthetic scenes of ``data`` validate too, ``val_size``
         samples per source (0: no validation).
@@ -153,7 +154,7 @@ FIELD_HELP = {
     "model_overrides": "network field changes (model.FIELD=VALUE)",
     "backbone_weights": "a local torchvision ResNet state dict; none: torchvision's cache if the file is there, else random init",
     "init_weights": "start from this checkpoint's network weights (a fine-tune: fresh optimizer and schedule); none: from the backbone's init",
-    "init_layers": "strict: init_weights must be this architecture; map: another encoder / decoder depth (layers by index, the last repeated)",
+    "init_layers": "strict: init_weights must be this architecture; map: another encoder / decoder depth (layers by index, the last repeated); partial: map, and tensors of another shape keep their init",
     "data": "training sources with weights: synthetic[:W], panos:DIR[:W], list:PATH[:W]",
     "val": "extra validation lists (list:PATH)",
     "val_size": "validation samples per source (0: no validation)",
@@ -335,7 +336,7 @@ def validate(cfg: TrainConfig) -> None:
               (len(cfg.input_size) == 2 and min(cfg.input_size) >= 32, "input_size must be W,H of at least 32 px"),
               (0.0 < cfg.val_fraction < 1.0, "val_fraction must lie in (0, 1)"),
               (cfg.split in ("hash", "shuffle"), "split must be hash or shuffle"),
-              (cfg.init_layers in ("strict", "map"), "init_layers must be strict or map"),
+              (cfg.init_layers in ("strict", "map", "partial"), "init_layers must be strict, map or partial"),
               (0 <= cfg.preview_samples <= 8, "preview_samples must lie in 0..8"),
               (cfg.lr > 0 and cfg.lr_backbone >= 0 and cfg.weight_decay >= 0 and cfg.clip_max_norm >= 0, "lrs, weight decay and clip must be >= 0"),
               (len(cfg.data) > 0, "give at least one data source")]

@@ -87,8 +87,10 @@ def init_from(model, path: str, layers: str = "strict") -> str | None:
     may have another depth than the checkpoint's: layer i takes the checkpoint's layer i, a deeper
     stack repeats its last layer (how DETR-style stacks are grown), a shallower one keeps its first
     layers (each decoder layer was trained to answer by the loss on every layer); every other
-    tensor must match. TrainError (one line) when the file is unusable or another architecture.
-    Returns a note saying how layers were mapped (``"map"`` with another depth), else None.
+    tensor must match. ``"partial"``: as ``"map"``, but a tensor the checkpoint lacks or holds in
+    another shape keeps its fresh init (e.g. ``input_proj`` after ``model.backbone_layers=3``).
+    TrainError (one line) when the file is unusable or another architecture (``partial``: nothing
+    in common). Returns a note saying how layers were mapped and what kept its init, else None.
     """
     from ..model.checkpoint import CheckpointLoadError, load_model
 
@@ -101,23 +103,24 @@ def init_from(model, path: str, layers: str = "strict") -> str | None:
     mine = model.state_dict()
     taken = {}
     for k in mine:
-        m = _LAYER_KEY.match(k) if layers == "map" else None
+        m = _LAYER_KEY.match(k) if layers != "strict" else None
         taken[k] = k if m is None or not depth[m[2]] else f"{m[1]}{min(int(m[3]), depth[m[2]] - 1)}{m[4]}"
     wrong = [k for k in mine if taken[k] not in state or state[taken[k]].shape != mine[k].shape]
-    if wrong:
-        hint = "" if layers == "map" else "; init_layers=map allows another encoder / decoder depth"
+    if wrong and (layers != "partial" or len(wrong) == len(mine)):
+        hint = "" if layers != "strict" else "; init_layers=map allows another encoder / decoder depth"
         raise TrainError(f"`init_weights={path}`: another architecture ({len(wrong)} tensors differ, e.g. {wrong[0]}){hint}")
-    model.load_state_dict({k: state[taken[k]].to(mine[k].dtype) for k in mine}, strict=True)
+    model.load_state_dict({k: state[taken[k]].to(mine[k].dtype) if k not in wrong else mine[k] for k in mine}, strict=True)
     mapped = [(part, depth[part], n) for part, n in (("encoder", model.config.enc_layers), ("decoder", model.config.dec_layers))
               if n != depth[part]]
-    if not mapped:
+    kept = [f"{len(wrong)} tensors keep their fresh init ({', '.join(wrong[:3])}{', ...' if len(wrong) > 3 else ''})"] if wrong else []
+    if not mapped and not kept:
         return None
     def how(d: int, n: int) -> str:
         if n < d:
             return f"its first {n}"
         return (f"layer {d} repeats" if n == d + 1 else f"layers {d}-{n - 1} repeat") + f" its layer {d - 1}"
 
-    return "; ".join(f"{part} {n} layers from the checkpoint's {d} ({how(d, n)})" for part, d, n in mapped)
+    return "; ".join([f"{part} {n} layers from the checkpoint's {d} ({how(d, n)})" for part, d, n in mapped] + kept)
 
 
 def resolve_backbone_weights(cfg: TrainConfig) -> tuple[str | None, str]:
