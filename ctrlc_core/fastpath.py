@@ -82,7 +82,7 @@ class Float32Transformer(Transformer):
 
 
 class FusedResNetBody(nn.Module):
-    """The ResNet body (stem + layer1-4, batch norms already folded) with oneDNN post-op fusion:
+    """The ResNet body (stem + layer1-4 or 1-3, batch norms already folded) with oneDNN post-op fusion:
     each convolution computes ``relu(conv(x) + bias)`` or, for the last convolution of a block,
     ``relu(conv(x) + bias + identity)`` in one ``torch.ops.mkldnn._convolution_pointwise`` call,
     instead of separate convolution, ReLU and residual-add passes over memory.
@@ -153,19 +153,24 @@ class FusedResNetBody(nn.Module):
         x = x.to(w.dtype).contiguous(memory_format=torch.channels_last)
         self._select_shape(x)
         out = self.body.maxpool(self._conv(self.body.conv1, x))
-        for layer in (self.body.layer1, self.body.layer2, self.body.layer3, self.body.layer4):
+        for layer in _stages(self.body):
             for b in layer:
                 out = self._block(b, out)
         return out
 
 
+def _stages(body: nn.Module) -> list:
+    """The body's ResNet stages: layer1-layer4, or layer1-layer3 (``backbone_layers=3``)."""
+    return [getattr(body, n) for n in ("layer1", "layer2", "layer3", "layer4") if hasattr(body, n)]
+
+
 def _fusable_body(body: nn.Module) -> bool:
     """A folded torchvision ResNet body: no batch norm left, the expected children."""
-    if not all(hasattr(body, n) for n in ("conv1", "maxpool", "layer1", "layer2", "layer3", "layer4")):
+    if not all(hasattr(body, n) for n in ("conv1", "maxpool", "layer1", "layer2", "layer3")):
         return False
     if any(isinstance(m, FrozenBatchNorm2d) for m in body.modules()):
         return False
-    for layer in (body.layer1, body.layer2, body.layer3, body.layer4):
+    for layer in _stages(body):
         for b in layer:
             if b.downsample is not None and not (len(b.downsample) == 2 and isinstance(b.downsample[1], nn.Identity)):
                 return False

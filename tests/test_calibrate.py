@@ -91,6 +91,20 @@ def test_fp32_fast_network_equals_original(tiny_model, channels_last, padded):
         assert torch.allclose(fast(x, lines, mask).hl, ref.hl, atol=2e-5)
 
 
+def test_fp32_fast_network_of_a_three_stage_backbone_equals_original():
+    """backbone_layers=3 (no layer4): the fused body runs its three stages and agrees."""
+    torch.manual_seed(0)
+    model = _randomize_bn(CTRLC(get_config("official-tiny", backbone_layers=3)).eval())
+    fast = prepare_for_inference(model, "fp32", channels_last=True)
+    assert isinstance(fast.backbone[0].body, FusedResNetBody)
+    x, lines, mask = _inputs()
+    with torch.inference_mode():
+        ref, out = model(x, lines, mask, return_layers=False), fast(x, lines, mask, return_layers=False)
+    for k in ("zvp", "fovy", "hl", "vline_logits", "hline_logits"):
+        a, b = getattr(ref, k), getattr(out, k)
+        assert torch.allclose(a, b, atol=2e-5, rtol=1e-4), (k, (a - b).abs().max().item())
+
+
 @requires_bf16
 def test_bf16_fast_network_outputs_float32_and_stays_close(tiny_model):
     fast = prepare_for_inference(tiny_model, "bf16")
