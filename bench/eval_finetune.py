@@ -1,7 +1,7 @@
 """Checkpoints side by side on crops of panoramas none of them trained on (issue 24's study).
 
     .venv/bin/python bench/eval_finetune.py RUN_DIR [RUN_DIR ...] [--crops-per-pano 6] [--yud]
-        [--decoder-layers K,K]
+        [--decoder-layers K,K] [--baseline RUN_DIR]
 
 The panoramas: those every RUN_DIR's config.json held out, minus those the shipped demo network
 trained on (``bench/tune_auto.network_split``), so the shipped weights compare fairly too. Each
@@ -12,7 +12,8 @@ the shipped weights (same method) with a paired bootstrap interval (the same cro
 both), median up and FoV errors, and the attention grid at the network's input. ``--yud``: York
 Urban train (51 images, definition (a)) too, which none of them trained on. ``--decoder-layers``:
 the shipped network cut to its first K decoder layers too, no retraining (``init_layers=map``; the
-loss on every layer trains each to answer). Prints Markdown tables.
+loss on every layer trains each to answer). ``--baseline``: the change column against that run
+(one of RUN_DIR) instead of the shipped weights. Prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -77,7 +78,12 @@ def main() -> int:
     ap.add_argument("--crops-per-pano", type=int, default=6)
     ap.add_argument("--yud", action="store_true", help="York Urban train too")
     ap.add_argument("--decoder-layers", default="", help="comma list K: the shipped network cut to its first K decoder layers too")
+    ap.add_argument("--baseline", type=Path, help="one of RUN_DIR: the changes are against it, not the shipped weights")
     args = ap.parse_args()
+    if args.baseline is not None and args.baseline not in args.runs:
+        print(f"eval_finetune: --baseline {args.baseline}: not one of the RUN_DIRs", file=sys.stderr)
+        return 2
+    base_label = "shipped demo" if args.baseline is None else str(args.baseline)
     try:
         cuts = [int(k) for k in args.decoder_layers.split(",") if k.strip()]
     except ValueError:
@@ -121,16 +127,17 @@ def main() -> int:
                 rows[(set_name, label, method)] = (grid, errs)
     for set_name, recs in sets:
         print(f"\n{set_name}, {len(recs)} images\n")
-        print("| weights | attention grid | method | horizon AUC % [95% CI] | change from shipped, points [paired 95% CI] | up ° median | FoV ° median |")
+        print(f"| weights | attention grid | method | horizon AUC % [95% CI] | change from {'shipped' if args.baseline is None else base_label}, "
+              "points [paired 95% CI] | up ° median | FoV ° median |")
         print("|---|---|---|---|---|---|---|")
         for (s_name, label, method), (grid, errs) in rows.items():
             if s_name != set_name:
                 continue
             hor = np.array([e["horizon_error"] for e in errs], float)
             lo, hi = M.horizon_auc_interval(hor)
-            base = np.array([e["horizon_error"] for e in rows[(set_name, "shipped demo", method)][1]], float)
+            base = np.array([e["horizon_error"] for e in rows[(set_name, base_label, method)][1]], float)
             d, dlo, dhi = M.horizon_auc_change_interval(base, hor)
-            change = "–" if label == "shipped demo" else f"{d * 100:+.1f} [{dlo * 100:+.1f}, {dhi * 100:+.1f}]"
+            change = "–" if label == base_label else f"{d * 100:+.1f} [{dlo * 100:+.1f}, {dhi * 100:+.1f}]"
             up = np.nanmedian([e["up_error_deg"] for e in errs])
             fov = np.nanmedian([e["fov_error_deg"] for e in errs])
             print(f"| {label} | {grid} | {method} | {M.horizon_auc(hor) * 100:.1f} [{lo * 100:.1f}, {hi * 100:.1f}] | {change} | {up:.2f} | {fov:.2f} |")
