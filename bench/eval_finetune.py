@@ -1,7 +1,7 @@
 """Checkpoints side by side on crops of panoramas none of them trained on (issue 24's study).
 
     .venv/bin/python bench/eval_finetune.py RUN_DIR [RUN_DIR ...] [--crops-per-pano 6] [--yud]
-        [--decoder-layers K,K] [--baseline RUN_DIR]
+        [--decoder-layers K,K] [--without-image] [--baseline RUN_DIR]
 
 The panoramas: those every RUN_DIR's config.json held out, minus those the shipped demo network
 trained on (``bench/tune_auto.network_split``), so the shipped weights compare fairly too. Each
@@ -12,7 +12,9 @@ the shipped weights (same method) with a paired bootstrap interval (the same cro
 both), median up and FoV errors, and the attention grid at the network's input. ``--yud``: York
 Urban train (51 images, definition (a)) too, which none of them trained on. ``--decoder-layers``:
 the shipped network cut to its first K decoder layers too, no retraining (``init_layers=map``; the
-loss on every layer trains each to answer). ``--baseline``: the change column against that run
+loss on every layer trains each to answer). ``--without-image``: the shipped network with its image features zeroed too (``input_proj`` 0:
+the transformer sees only the positions and the line tokens), what the image adds.
+``--baseline``: the change column against that run
 (one of RUN_DIR) instead of the shipped weights. Prints Markdown tables.
 """
 
@@ -72,12 +74,29 @@ def cut_decoder(checkpoint: Path, layers: int, folder: Path) -> Path:
     return path
 
 
+def without_image(checkpoint: Path, folder: Path) -> Path:
+    """``checkpoint``'s network with ``input_proj`` zeroed (no image feature reaches the
+    transformer; positions and line tokens still do), saved in ``folder``."""
+    import torch
+
+    from ctrlc_core.model.checkpoint import load_model, save_checkpoint
+
+    model = load_model(checkpoint)[0]
+    with torch.no_grad():
+        model.input_proj.weight.zero_()
+        model.input_proj.bias.zero_()
+    path = folder / "without_image.pth"
+    save_checkpoint(model, path)
+    return path
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR", help="ctrlc train run folders (config.json, last.pth)")
     ap.add_argument("--crops-per-pano", type=int, default=6)
     ap.add_argument("--yud", action="store_true", help="York Urban train too")
     ap.add_argument("--decoder-layers", default="", help="comma list K: the shipped network cut to its first K decoder layers too")
+    ap.add_argument("--without-image", action="store_true", help="the shipped network with its image features zeroed too")
     ap.add_argument("--baseline", type=Path, help="one of RUN_DIR: the changes are against it, not the shipped weights")
     args = ap.parse_args()
     if args.baseline is not None and args.baseline not in args.runs:
@@ -111,6 +130,8 @@ def main() -> int:
     scratch = tempfile.TemporaryDirectory(prefix="eval-finetune-")
     try:
         cut = [(f"shipped demo, first {k} decoder layer(s)", cut_decoder(shipped_checkpoint(), k, Path(scratch.name))) for k in cuts]
+        if args.without_image:
+            cut.append(("shipped demo, image features zeroed", without_image(shipped_checkpoint(), Path(scratch.name))))
     except ValueError as err:
         print(f"eval_finetune: --decoder-layers: {err}", file=sys.stderr)
         return 2
