@@ -10,7 +10,11 @@ Per set, horizon AUC (``metrics.horizon_auc``) of:
   one route per image;
 - the classical zenith VP with the horizon recomputed from a vertical FoV (``camera.
   horizon_from_zenith_vp``): the classical one, the network's, the true one (what a perfect focal
-  would give), and the network's only where the two FoVs differ by more than T degrees.
+  would give), and the network's only where the two FoVs differ by more than T degrees;
+- a blend where the classical answer is unsure (status ``no_vertical_support`` or
+  ``focal_unresolved``): the two horizons' heights at the image borders averaged with weight w on
+  the network + refinement (w = 0.25, 0.5), the classical answer elsewhere, the network's where
+  the classical estimator has too few lines (auto's rule).
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from ctrlc_core import camera  # noqa: E402
 from ctrlc_core import metrics as M  # noqa: E402
 
 GATES_DEG = (10, 15, 20, 25, 30)
+BLEND_WEIGHTS = (0.25, 0.5)
+UNSURE = ("no_vertical_support", "focal_unresolved")
 
 
 def horizon_error(row: dict, zenith_vp, vfov: float) -> float:
@@ -35,6 +41,20 @@ def horizon_error(row: dict, zenith_vp, vfov: float) -> float:
     w, h = t["width"], t["height"]
     k = camera.intrinsics_normalized(float(camera.focal_normalized_from_vfov(vfov, w, h)))
     return float(M.horizon_errors(camera.horizon_from_zenith_vp(np.asarray(zenith_vp, np.float64), k), np.asarray(t["horizon"]), w, h)[0])
+
+
+def blended_error(row: dict, w: float) -> float:
+    """The blend's horizon error for one row (module docstring)."""
+    t = row["truth"]
+    c, n = row["answers"]["classical"], row["answers"]["network+refine"]
+    if c["status"] == "too_few_lines":
+        return row["errors"]["network+refine"]
+    if c["status"] not in UNSURE:
+        return row["errors"]["classical"]
+    width, height = t["width"], t["height"]
+    ys = [np.clip(camera.horizon_border_points_px(np.asarray(h, np.float64).reshape(1, 3), width, height)[0][:, 1],
+                  -5 * height, 6 * height) for h in (c["horizon"], n["horizon"], t["horizon"])]
+    return float(np.abs((1 - w) * ys[0] + w * ys[1] - ys[2]).max() / height)
 
 
 def auc(errors) -> str:
@@ -48,7 +68,8 @@ def main() -> int:
         return 2
     rows = json.loads(path.read_text())
     head = ["set", "n", "classical", "network + refine", "better of the two (hindsight)", "classical zenith, its FoV",
-            "..., network FoV", "..., true FoV"] + [f"..., network FoV where they differ > {g}°" for g in GATES_DEG]
+            "..., network FoV", "..., true FoV"] + [f"..., network FoV where they differ > {g}°" for g in GATES_DEG] \
+        + [f"blend w = {w} where unsure" for w in BLEND_WEIGHTS]
     print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for group in dict.fromkeys(r["group"] for r in rows):
         rs = [r for r in rows if r["group"] == group]
@@ -60,8 +81,9 @@ def main() -> int:
         true = [horizon_error(r, a["zenith_vp"], r["truth"]["vfov"]) for r, (a, _) in zip(rs, ans)]
         diff = np.degrees([abs(a["vfov"] - b["vfov"]) for a, b in ans])
         gated = [auc(np.where(diff > g, net, own)) for g in GATES_DEG]
+        blends = [auc([blended_error(r, w) for r in rs]) for w in BLEND_WEIGHTS]
         print(f"| {group} | {len(rs)} | {auc(c)} | {auc(n)} | {auc(np.minimum(c, n))} | {auc(own)} | {auc(net)} | {auc(true)} | "
-              + " | ".join(gated) + " |")
+              + " | ".join(gated + blends) + " |")
     return 0
 
 
