@@ -21,6 +21,7 @@ it as Ctrl-C does.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -32,6 +33,7 @@ from ctrlc_core.calibrate import Calibrator, CheckpointLoadError
 from ctrlc_core.data import records
 from ctrlc_core.imageio import ImageError
 from ctrlc_core.model import CTRLC
+from ctrlc_core.model.card import backbone_variant
 from ctrlc_core.model.checkpoint import load_model, shipped_checkpoint, shipped_note
 from ctrlc_core.model.configs import config_names
 from ctrlc_core.preprocess import PreprocessOptions
@@ -83,7 +85,8 @@ def build_network(args) -> tuple[Calibrator, str, str]:
     if checkpoint is not None:
         model, described = load_model(checkpoint, None if shipped else args.config)
         banner = f"*{SHIPPED_NOTE}*" if shipped else ""
-        network = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}{' with layer4 dilated' if model.config.dilation else ''}, {model.config.dec_layers} decoder layers)"
+        variant = backbone_variant(dataclasses.asdict(model.config))
+        network = f"checkpoint: `{checkpoint}` ({described}: {model.config.backbone}{f' with {variant}' if variant else ''}, {model.config.dec_layers} decoder layers)"
         if shipped:
             network += f"; {SHIPPED_NOTE}"
     else:

@@ -28,6 +28,12 @@ def grid_text(config: dict) -> str:
     return f"{-(-int(h) // stride)}x{-(-int(w) // stride)}"
 
 
+def backbone_variant(config: dict) -> str:
+    """How the backbone differs from the official four strided stages (``ModelConfig`` as a
+    dict): "layer4 dilated", "no layer4", or ""."""
+    return "layer4 dilated" if config.get("dilation") else "no layer4" if config.get("backbone_layers", 4) == 3 else ""
+
+
 def what_it_is(config: dict, run: dict | None = None) -> str:
     """The card's opening paragraph for a network of this (``ModelConfig`` as a dict) config;
     ``run``: the run's config.json (its ``config``: preset, ``init_weights``; its resolved
@@ -35,8 +41,8 @@ def what_it_is(config: dict, run: dict | None = None) -> str:
     run = run or {}
     train = run.get("config") or {}
     w, h = config.get("input_size") or (0, 0)
-    layer4 = (", layer4 dilated (stride 16)" if config.get("dilation") else
-              ", no layer4 (stride 16)" if config.get("backbone_layers", 4) == 3 else "")
+    variant = backbone_variant(config)
+    layer4 = f", {variant} (stride 16)" if variant else ""
     device = str(run.get("device") or "")
     where = "a GPU" if device.startswith("cuda") else "a CPU with no GPU" if device else "an unrecorded device"
     start = (f"fine-tuned from `{train['init_weights']}`" if train.get("init_weights") else
@@ -124,7 +130,7 @@ def card_markdown(card: dict) -> str:
     lines = [f"# {card['file']}", "", card["what_it_is"], "",
              f"- file: `{card['file']}`, {card['size_bytes'] / 2**20:.1f} MiB, {card['weights_dtype']} weights "
              f"(loaded as float32), {card['num_parameters'] / 1e6:.2f} M parameters, sha256 `{card['sha256'][:16]}…`",
-             f"- architecture: `{cfg.get('backbone')}`{' (layer4 dilated)' if cfg.get('dilation') else ' (no layer4)' if cfg.get('backbone_layers', 4) == 3 else ''}, hidden "
+             f"- architecture: `{cfg.get('backbone')}`{f' ({backbone_variant(cfg)})' if backbone_variant(cfg) else ''}, hidden "
              f"{cfg.get('hidden_dim')}, {cfg.get('enc_layers')}+{cfg.get('dec_layers')} layers, input "
              f"{'x'.join(str(v) for v in cfg.get('input_size') or ())} ({grid_text(cfg)} attention grid), "
              f"{cfg.get('max_lines')} line slots",
