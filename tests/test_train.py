@@ -652,5 +652,8 @@ def test_init_layers_map_grows_and_shrinks_the_encoder_and_decoder(tmp_path):
     for k, v in shallow.state_dict().items():
         want = fresh[k] if k == "input_proj.weight" else source[k.replace(".layers.2.", ".layers.1.") if ".decoder." in k else k]
         assert torch.equal(v, want.to(v.dtype)), k
+    bare = tmp_path / "bare.pth"  # an official-style state dict, no architecture named: map uses the run's
+    torch.save(load_model(source_path)[0].state_dict(), bare)
+    assert engine.init_from(build_model(get_config("official-tiny")), str(bare), "map") is None
     with pytest.raises(T.TrainError, match="another architecture"):  # without partial, input_proj must match
         engine.init_from(build_model(get_config("official-tiny", backbone_layers=3)), str(source_path), "map")

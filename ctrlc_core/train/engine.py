@@ -97,7 +97,12 @@ def init_from(model, path: str, layers: str = "strict") -> str | None:
     try:
         source, _ = load_model(path, model.config if layers == "strict" else None)
     except CheckpointLoadError as err:
-        raise TrainError(f"`init_weights`: {err}{_depth_hint(path, model.config) if layers == 'strict' else ''}") from None
+        if layers == "strict":
+            raise TrainError(f"`init_weights`: {err}{_depth_hint(path, model.config)}") from None
+        try:  # a bare official state dict names no architecture (load_model assumes paper): try this run's
+            source, _ = load_model(path, model.config)
+        except CheckpointLoadError:
+            raise TrainError(f"`init_weights`: {err}") from None
     state = source.state_dict()
     depth = {"encoder": source.config.enc_layers, "decoder": source.config.dec_layers}
     mine = model.state_dict()
