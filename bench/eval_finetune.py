@@ -1,7 +1,7 @@
 """Checkpoints side by side on crops of panoramas none of them trained on (issue 24's study).
 
     .venv/bin/python bench/eval_finetune.py RUN_DIR [RUN_DIR ...] [--crops-per-pano 6] [--yud]
-        [--decoder-layers K,K] [--without-image] [--baseline RUN_DIR]
+        [--decoder-layers K,K] [--without-image] [--without-lines] [--baseline RUN_DIR]
 
 The panoramas: those every RUN_DIR's config.json held out, minus those the shipped demo network
 trained on (``bench/tune_auto.network_split``), so the shipped weights compare fairly too. Each
@@ -12,10 +12,12 @@ the shipped weights (same method) with a paired bootstrap interval (the same cro
 both), median up and FoV errors, and the attention grid at the network's input. ``--yud``: York
 Urban train (51 images, definition (a)) too, which none of them trained on. ``--decoder-layers``:
 the shipped network cut to its first K decoder layers too, no retraining (``init_layers=map``; the
-loss on every layer trains each to answer). ``--without-image``: the shipped network with its image features zeroed too (``input_proj`` 0:
-the transformer sees only the positions and the line tokens), what the image adds.
-``--baseline``: the change column against that run
-(one of RUN_DIR) instead of the shipped weights. Prints Markdown tables.
+loss on every layer trains each to answer). ``--without-image``: every checkpoint also with its
+image features zeroed (``input_proj`` 0: the transformer sees only the positions and the line
+tokens), what the image adds. ``--without-lines``: every checkpoint also answering with no line
+token (network alone: the refinement needs line scores), what the image alone gives.
+``--baseline``: the change column against that run (one of RUN_DIR) instead of the shipped
+weights. Prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -74,9 +76,9 @@ def cut_decoder(checkpoint: Path, layers: int, folder: Path) -> Path:
     return path
 
 
-def without_image(checkpoint: Path, folder: Path) -> Path:
+def without_image(checkpoint: Path, folder: Path, name: str) -> Path:
     """``checkpoint``'s network with ``input_proj`` zeroed (no image feature reaches the
-    transformer; positions and line tokens still do), saved in ``folder``."""
+    transformer; positions and line tokens still do), saved as ``folder/name``."""
     import torch
 
     from ctrlc_core.model.checkpoint import load_model, save_checkpoint
@@ -85,9 +87,16 @@ def without_image(checkpoint: Path, folder: Path) -> Path:
     with torch.no_grad():
         model.input_proj.weight.zero_()
         model.input_proj.bias.zero_()
-    path = folder / "without_image.pth"
+    path = folder / name
     save_checkpoint(model, path)
     return path
+
+
+def lines_removed(prepared):
+    """``prepared`` with every line slot masked: the network answers from the image alone
+    (the same as training's ``line_dropout`` samples)."""
+    return dataclasses.replace(prepared, lines=np.zeros_like(prepared.lines), mask=np.zeros_like(prepared.mask),
+                               index=np.full_like(prepared.index, -1))
 
 
 def main() -> int:
@@ -96,7 +105,8 @@ def main() -> int:
     ap.add_argument("--crops-per-pano", type=int, default=6)
     ap.add_argument("--yud", action="store_true", help="York Urban train too")
     ap.add_argument("--decoder-layers", default="", help="comma list K: the shipped network cut to its first K decoder layers too")
-    ap.add_argument("--without-image", action="store_true", help="the shipped network with its image features zeroed too")
+    ap.add_argument("--without-image", action="store_true", help="every checkpoint with its image features zeroed too")
+    ap.add_argument("--without-lines", action="store_true", help="every checkpoint answering without line tokens too")
     ap.add_argument("--baseline", type=Path, help="one of RUN_DIR: the changes are against it, not the shipped weights")
     args = ap.parse_args()
     if args.baseline is not None and args.baseline not in args.runs:
@@ -130,17 +140,26 @@ def main() -> int:
     scratch = tempfile.TemporaryDirectory(prefix="eval-finetune-")
     try:
         cut = [(f"shipped demo, first {k} decoder layer(s)", cut_decoder(shipped_checkpoint(), k, Path(scratch.name))) for k in cuts]
-        if args.without_image:
-            cut.append(("shipped demo, image features zeroed", without_image(shipped_checkpoint(), Path(scratch.name))))
     except ValueError as err:
         print(f"eval_finetune: --decoder-layers: {err}", file=sys.stderr)
         return 2
-    for label, ckpt in [("shipped demo", shipped_checkpoint())] + cut + [(str(r), r / "last.pth") for r in args.runs]:
+    weights = [("shipped demo", shipped_checkpoint())] + [(str(r), r / "last.pth") for r in args.runs]
+    variants = [(label, ckpt, False) for label, ckpt in weights[:1] + cut + weights[1:]]
+    if args.without_image:
+        variants += [(f"{label}, image features zeroed", without_image(ckpt, Path(scratch.name), f"no_image_{k}.pth"), False)
+                     for k, (label, ckpt) in enumerate(weights)]
+    if args.without_lines:
+        variants += [(f"{label}, no line tokens", ckpt, True) for label, ckpt in weights]
+    for label, ckpt, no_lines in variants:
         net, _ = build_calibrator(str(ckpt), method="network")
         grid = grid_text(dataclasses.asdict(net.config))
         for set_name, recs in sets:
-            results = {"network": [], "network + refinement": []}
+            results = {"network": []} if no_lines else {"network": [], "network + refinement": []}
             for rec in recs:
+                if no_lines:
+                    results["network"].append(image_errors(net.calibrate_prepared([lines_removed(net.prepare(rec.image))])[0],
+                                                           rec, line_labels=False))
+                    continue
                 cal = net.calibrate(rec.image)
                 for method, c in (("network", cal), ("network + refinement", refine_calibration(cal, DEFAULT_REFINE))):
                     results[method].append(image_errors(c, rec, line_labels=False))

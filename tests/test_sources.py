@@ -153,7 +153,8 @@ def test_the_seed_streams_of_the_sources_are_distinct():
         seeds += [S._seed(seed, S._CROP_ORDER, e), S._seed(seed, S._PLAN, e)]
         seeds += [S._seed(seed, S._CROP, e, d) for d in range(3)] + [S._seed(seed, S._SCENE, e, d) for d in range(3)]
         seeds += [S._seed(seed, S._PLAN, e, n) for n in range(1, 4)]  # a list's order: never 0 records
-        seeds += [S._seed(seed, S._LINES, e, i, k) for i in range(2) for k in range(2)]
+        seeds += [S._seed(seed, tag, e, i, k) for tag in (S._LINES, S._AUGMENT) for i in range(2) for k in range(2)]
+        seeds += [S._seed(seed, S._LINE_DROP, e, i) for i in range(2)]
     seeds += [S._seed(seed, S._VAL_CROP, k) for k in range(3)] + [S._seed(seed, S._VAL_SCENE, k) for k in range(3)]
     seeds.append(S._seed(seed, S._SPLIT))
     assert len(set(seeds)) == len(seeds)

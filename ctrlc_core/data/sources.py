@@ -31,8 +31,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from torch.utils.data import Dataset, DistributedSampler, Sampler
 
+from .. import labels as LB
 from .augment import Augmentation
 from .dataset import CalibrationDataset, DatasetOptions, SampleError
 from .formats import DatasetFormatError, ImageRecord, load_records
@@ -44,6 +46,7 @@ SOURCE_KINDS = ("synthetic", "panos", "list")
 # Seed-stream tags, so that no two uses of the run seed draw the same numbers.
 _PLAN, _SCENE, _VAL_SCENE, _CROP, _VAL_CROP, _LINES, _SPLIT, _CROP_ORDER = range(8)
 _AUGMENT = 8  # after the others, so that their streams do not move
+_LINE_DROP = 9
 PANORAMA_CACHE_BYTES = 512 * 2**20  # prepared panoramas kept per process (each DataLoader worker has its own)
 
 
@@ -276,11 +279,15 @@ class MixedDataset(Dataset):
     next draw of the same source, deterministically. ``augment`` (``augment.Augmentation``)
     changes each training image's working copy before its segments are detected, seeded by
     ``[seed, e, i]`` too (records with their own line files keep their pixels in place: no
-    geometric op).
+    geometric op). ``line_dropout``: the probability, drawn per key with ``[seed, e, i]``, that a
+    sample's line tokens are all masked (:func:`drop_lines`).
     """
 
     def __init__(self, sources: list, weights: list[float], epoch_size: int, options: DatasetOptions,
-                 seed: int = 0, keep_images: bool = False, retries: int = 8, augment: Augmentation | None = None):
+                 seed: int = 0, keep_images: bool = False, retries: int = 8, augment: Augmentation | None = None,
+                 line_dropout: float = 0.0):
+        if not 0.0 <= line_dropout <= 1.0:
+            raise ValueError(f"line_dropout must lie in [0, 1], got {line_dropout}")
         if len(sources) != len(weights) or not sources:
             raise ValueError("need one weight per source and at least one source")
         if epoch_size < 1:
@@ -288,6 +295,7 @@ class MixedDataset(Dataset):
         self.sources, self.weights = list(sources), [float(w) for w in weights]
         self.epoch_size, self.seed, self.keep_images, self.retries = int(epoch_size), int(seed), keep_images, retries
         self.augment = augment or Augmentation()
+        self.line_dropout = float(line_dropout)
         self.data = CalibrationDataset([], options, seed)
         self._plans: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -330,11 +338,27 @@ class MixedDataset(Dataset):
                 warnings.warn(f"skipped {rec.name}: {e}", stacklevel=2)
                 continue
             sample["sample_id"] = rec.name
+            if self.line_dropout and np.random.default_rng(_seed(self.seed, _LINE_DROP, epoch, index)).random() < self.line_dropout:
+                drop_lines(sample)
             if not self.keep_images:
                 sample.pop("org_img", None)
                 sample.pop("org_segs_px", None)
             return sample
         raise SampleError(f"{source.name}: {self.retries} draws in a row unusable (last: {err})")
+
+
+def drop_lines(sample: dict) -> dict:
+    """Mask every line token of a ``CalibrationDataset`` sample in place: lines and segments 0,
+    ``line_mask`` False, both line labels ``labels.IGNORE``; the geometric targets stay, so the
+    sample trains the heads from the image alone. Returns the sample."""
+    for key in ("lines", "segs"):
+        sample[key] = torch.zeros_like(sample[key])
+    sample["line_mask"] = torch.zeros_like(sample["line_mask"])
+    for key in ("vline_labels", "hline_labels"):
+        sample[key] = torch.full_like(sample[key], LB.IGNORE)
+    if "org_segs_px" in sample:
+        sample["org_segs_px"] = np.zeros_like(sample["org_segs_px"])
+    return sample
 
 
 class EpochSampler(Sampler):

@@ -46,7 +46,9 @@ class TrainConfig:
         panoramas out (``SourceOptions``; split "hash" by (seed, file name), "shuffle" the older
         split that runs saved without this field keep). augment, augment_p: photometric and lens
         augmentation of the training images (``data.augment``; "none", "all", or a list), each
-        op with probability augment_p.
+        op with probability augment_p. line_dropout: the share of training samples whose line
+        tokens are all masked (labels ignored), so the network must answer them from the image
+        alone (not in the paper; 0: off, as official).
     lr, lr_backbone, weight_decay: AdamW; lr_drop: epochs at which the lr is multiplied by
         lr_gamma (StepLR / MultiStepLR); warmup_steps: linear warm-up; clip_max_norm: gradient
         clipping (0: none). loss_*: loss weights (``losses.LossWeights``); aux_loss: on every layer.
@@ -79,6 +81,7 @@ class TrainConfig:
     split: str = "hash"
     augment: str = "none"
     augment_p: float = 0.5
+    line_dropout: float = 0.0
     batch_size: int = 48
     epochs: int = 30
     lr: float = 1e-4
@@ -165,6 +168,7 @@ FIELD_HELP = {
     "crop_sizes": "panorama crop sizes WxH,WxH (one drawn per crop)",
     "augment": "training-image augmentation: none, all, or a comma list of distortion, resolution, blur, color, vignette, noise, jpeg",
     "augment_p": "probability of each augmentation op per image",
+    "line_dropout": "share of training samples shown with no line tokens, answered from the image alone (0: off, as official)",
     "protocol": "camera ranges of the panorama crops: gsv or sun360",
     "val_fraction": "share of the panoramas held out for validation",
     "split": "how panoramas are held out: hash (by seed and file name) or shuffle (runs before the hash split)",
@@ -337,6 +341,7 @@ def validate(cfg: TrainConfig) -> None:
               (0.0 < cfg.val_fraction < 1.0, "val_fraction must lie in (0, 1)"),
               (cfg.split in ("hash", "shuffle"), "split must be hash or shuffle"),
               (cfg.init_layers in ("strict", "map", "partial"), "init_layers must be strict, map or partial"),
+              (0.0 <= cfg.line_dropout <= 1.0, "line_dropout must lie in [0, 1]"),
               (0 <= cfg.preview_samples <= 8, "preview_samples must lie in 0..8"),
               (cfg.lr > 0 and cfg.lr_backbone >= 0 and cfg.weight_decay >= 0 and cfg.clip_max_norm >= 0, "lrs, weight decay and clip must be >= 0"),
               (len(cfg.data) > 0, "give at least one data source")]

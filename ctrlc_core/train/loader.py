@@ -82,7 +82,7 @@ def build_data(cfg: TrainConfig, rank: int = 0, world: int = 1) -> TrainData:
     if not epoch_size:
         raise TrainError("epoch_size=0 needs a finite source (list:PATH); set epoch_size")
     dataset = MixedDataset(sources, [parse_source(s).weight for s in cfg.data], epoch_size, cfg.dataset_options(), cfg.seed,
-                           augment=cfg.augmentation())
+                           augment=cfg.augmentation(), line_dropout=cfg.line_dropout)
     sampler = EpochSampler(epoch_size, rank, world, cfg.seed)
     steps = len(sampler) // per_rank
     if steps < 1:

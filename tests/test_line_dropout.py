@@ -1,0 +1,86 @@
+"""Line-token dropout (``TrainConfig.line_dropout``, ``data.sources.drop_lines``): a dropped
+training sample has no valid line token and no line label but keeps its image and targets, the
+share dropped follows the probability, reproducibly, the other samples are untouched, and a
+batch without lines still trains the image pathway and the heads."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from ctrlc_core import labels as LB
+from ctrlc_core import train as T
+from ctrlc_core.data.dataset import DatasetOptions, collate
+from ctrlc_core.data.sources import MixedDataset, SourceOptions, SyntheticSource
+from ctrlc_core.losses import CTRLCCriterion
+from ctrlc_core.model import build_model, get_config
+
+OPTIONS = DatasetOptions(input_size=(64, 64), num_lines=32)
+KEYS = 16
+
+
+@pytest.fixture(scope="module")
+def source():
+    return SyntheticSource(SourceOptions(synthetic_size=(160, 120)))
+
+
+def _dataset(source, p):
+    return MixedDataset([source], [1.0], KEYS, OPTIONS, seed=3, line_dropout=p)
+
+
+def _dropped(sample) -> bool:
+    return not bool(sample["line_mask"].any())
+
+
+def test_a_dropped_sample_has_no_lines_and_keeps_its_image_and_targets(source):
+    plain, dropped = _dataset(source, 0.0), _dataset(source, 1.0)
+    for i in range(2):
+        a, b = plain[(0, i)], dropped[(0, i)]
+        assert a["line_mask"].sum() > 5 and (a["vline_labels"] != LB.IGNORE).any()
+        assert _dropped(b) and not b["lines"].any() and not b["segs"].any()
+        assert (b["vline_labels"] == LB.IGNORE).all() and (b["hline_labels"] == LB.IGNORE).all()
+        assert torch.equal(a["image"], b["image"]) and a["sample_id"] == b["sample_id"]
+        for key in ("zvp", "hl", "fovy", "hvps"):
+            assert torch.equal(a[key], b[key]), key
+
+
+def test_the_share_dropped_follows_the_probability_and_the_rest_is_untouched(source):
+    plain, half, again = _dataset(source, 0.0), _dataset(source, 0.5), _dataset(source, 0.5)
+    flags = []
+    for i in range(KEYS):
+        a, b = plain[(0, i)], half[(0, i)]
+        flags.append(_dropped(b))
+        assert _dropped(again[(0, i)]) == flags[-1]  # reproducible per key
+        if not flags[-1]:
+            for key in ("lines", "line_mask", "vline_labels", "hline_labels"):
+                assert torch.equal(a[key], b[key]), key
+    assert 3 <= sum(flags) <= KEYS - 3, flags  # Binomial(16, 0.5): outside this 0.4% of seeds
+    other_epoch = [_dropped(half[(1, i)]) for i in range(KEYS)]
+    assert other_epoch != flags  # a fresh draw each epoch
+
+
+def test_a_batch_without_lines_trains_the_image_pathway_and_the_heads(source):
+    batch = collate([_dataset(source, 1.0)[(0, i)] for i in range(2)])
+    torch.manual_seed(0)
+    model = build_model(dataclasses.replace(get_config("official-tiny"), input_size=(64, 64), max_lines=32)).train()
+    loss, parts = CTRLCCriterion()(model(batch["image"], batch["lines"], batch["line_mask"]), batch)
+    assert torch.isfinite(loss)
+    value = {k: float(v.detach()) for k, v in parts.items()}
+    assert value["loss_vline_ce"] == 0.0 and value["loss_hline_ce"] == 0.0
+    assert value["loss_zvp"] > 0 and value["loss_fovy"] > 0
+    loss.backward()
+    for name in ("input_proj.weight", "zvp_embed.weight"):
+        grad = dict(model.named_parameters())[name].grad
+        assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0, name
+
+
+def test_the_run_config_passes_it_to_the_training_data_and_checks_its_range(tmp_path):
+    cfg = T.apply_overrides(T.RECIPES["cpu-small"], ["model=official-tiny", "input_size=64x64", "num_lines=32",
+                                                     "synthetic_size=96x72", "batch_size=2", "epoch_size=4",
+                                                     "num_workers=0", "line_dropout=0.25", f"out={tmp_path}"])
+    assert T.build_data(cfg).dataset.line_dropout == 0.25
+    assert T.build_data(dataclasses.replace(cfg, line_dropout=0.0)).dataset.line_dropout == 0.0
+    with pytest.raises(T.TrainError, match="line_dropout"):
+        T.validate(dataclasses.replace(cfg, line_dropout=1.5))
