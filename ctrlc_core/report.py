@@ -110,11 +110,15 @@ def _maybe(v, spec: str, scale: float = 1.0) -> str:
 
 def validation_line(m: dict, lines: bool = False) -> str:
     """Training's flat validation metrics in one line: horizon AUC, the median up and FoV errors,
-    the loss (when there), and with ``lines`` the two line-classification accuracies."""
+    the loss (when there), the image-only AUC and up error (runs with line dropout), and with
+    ``lines`` the two line-classification accuracies."""
     text = (f"horizon AUC {_maybe(m.get('horizon_auc'), '.1f', 100)}%, up {_maybe(m.get('up_error_deg_median'), '.2f')} deg, "
             f"FoV {_maybe(m.get('fov_error_deg_median'), '.2f')} deg (medians)")
     if "loss" in m:
         text += f", loss {_maybe(m['loss'], '.3f')}"
+    if "no_lines_horizon_auc" in m:
+        text += (f"; without lines: horizon AUC {_maybe(m['no_lines_horizon_auc'], '.1f', 100)}%, "
+                 f"up {_maybe(m.get('no_lines_up_error_deg_median'), '.2f')} deg")
     if lines:
         text += (f", vertical / horizontal line accuracy {_maybe(m.get('vline_accuracy'), '.1f', 100)} / "
                  f"{_maybe(m.get('hline_accuracy'), '.1f', 100)}%")

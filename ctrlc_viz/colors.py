@@ -34,7 +34,7 @@ LOSS_SERIES = {"total": ((30, 30, 30), "black"), "loss_zvp": ((66, 135, 245), "b
                "loss_hline_ce": ((240, 150, 30), "orange"), "loss_consistency": ((140, 90, 40), "brown")}
 LR_SERIES = {"lr": ((66, 135, 245), "blue"), "lr_backbone": ((240, 150, 30), "orange")}
 RATE_SERIES = {"horizon_auc": ((30, 30, 30), "black"), "vline_accuracy": ((66, 135, 245), "blue"),
-               "hline_accuracy": ((240, 150, 30), "orange")}
+               "hline_accuracy": ((240, 150, 30), "orange"), "no_lines_horizon_auc": ((150, 70, 200), "purple")}
 
 
 def layer_shade(rgb, layer: int, num_layers: int) -> tuple:

@@ -93,17 +93,20 @@ def val_sample_path(k: int) -> str:
 
 def val_metric_path(name: str) -> str:
     """A validation metric's entity, grouped by unit so that each plot shows one: angles
-    (``*_deg_median``, ``*_deg_mean``), rates in [0, 1] (``horizon_auc``, ``*_accuracy``), losses,
+    (``*_deg_median``, ``*_deg_mean``), rates in [0, 1] (``horizon_auc``, ``*_accuracy``, and the
+    image-only ``no_lines_horizon_auc``; the other ``no_lines_*`` under ``other``), losses,
     the horizon error (a fraction of the image height); ``layer<i>/<name>`` under
     ``layers/<name>/layer_<i>``."""
     if name.startswith("layer") and "/" in name:
         layer, metric = name.split("/", 1)
         return f"{VAL_LAYERS}/{metric}/layer_{layer[len('layer'):]}"
+    if name.startswith("no_lines_") and name != "no_lines_horizon_auc":  # image-only errors: in the recording
+        return f"{VAL_OTHER}/{name}"
     if name.endswith("_deg_median"):
         return f"{VAL_MEDIAN_DEG}/{name}"
     if name.endswith("_deg_mean"):
         return f"{VAL_MEAN_DEG}/{name}"
-    if name == "horizon_auc" or name.endswith("_accuracy"):
+    if name in ("horizon_auc", "no_lines_horizon_auc") or name.endswith("_accuracy"):
         return f"{VAL_RATES}/{name}"
     if name.startswith("loss"):
         return f"{VAL_LOSS}/{name}"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -84,3 +85,33 @@ def test_the_run_config_passes_it_to_the_training_data_and_checks_its_range(tmp_
     assert T.build_data(dataclasses.replace(cfg, line_dropout=0.0)).dataset.line_dropout == 0.0
     with pytest.raises(T.TrainError, match="line_dropout"):
         T.validate(dataclasses.replace(cfg, line_dropout=1.5))
+
+
+def test_validation_of_a_line_dropout_run_reports_what_the_image_alone_gives(source):
+    from ctrlc_core.data.sources import drop_lines
+    from ctrlc_core.train.validation import ValSet, validate_model
+
+    cfg = T.apply_overrides(T.RECIPES["cpu-small"], ["model=official-tiny", "input_size=64x64", "num_lines=32",
+                                                     "batch_size=2", "line_dropout=0.5"])
+    records = source.val_records(4)
+    samples = []
+    for k, rec in enumerate(records):
+        s = _dataset(source, 0.0).data.load_record(rec, np.random.default_rng([0, 99, k]), k)
+        samples.append({**s, "sample_id": rec.name})
+    torch.manual_seed(0)
+    model = build_model(cfg.model_config())
+    criterion = CTRLCCriterion()
+    metrics, _ = validate_model(model, ValSet(records, samples), cfg, torch.device("cpu"), criterion)
+    # the same samples with their lines dropped, through the plain pass of a run without dropout
+    plain_cfg = dataclasses.replace(cfg, line_dropout=0.0)
+    blind, _ = validate_model(model, ValSet(records, [drop_lines(dict(s)) for s in samples]), plain_cfg,
+                              torch.device("cpu"), criterion)
+    assert not any(k.startswith("no_lines_") for k in blind)
+    assert metrics["no_lines_horizon_auc"] == pytest.approx(blind["horizon_auc"], abs=1e-9)
+    for key in ("up", "fov"):
+        assert metrics[f"no_lines_{key}_error_deg_median"] == pytest.approx(blind[f"{key}_error_deg_median"], abs=1e-6)
+    assert metrics["up_error_deg_median"] != pytest.approx(blind["up_error_deg_median"], abs=1e-6)  # the lines count
+    from ctrlc_core.report import validation_line
+
+    assert f"without lines: horizon AUC {metrics['no_lines_horizon_auc'] * 100:.1f}%" in validation_line(metrics)
+    assert "without lines" not in validation_line(blind)

@@ -239,6 +239,8 @@ def test_validation_metrics_group_by_unit_and_unknown_ones_stay_out_of_the_plots
     assert P.val_metric_path("loss_zvp") == "val/metrics/loss/loss_zvp"
     assert P.val_metric_path("layer2/horizon_auc") == "val/metrics/layers/horizon_auc/layer_2"
     assert P.val_metric_path("something_new") == "val/metrics/other/something_new"
+    assert P.val_metric_path("no_lines_horizon_auc") == "val/metrics/rate/no_lines_horizon_auc"
+    assert P.val_metric_path("no_lines_up_error_deg_median") == "val/metrics/other/no_lines_up_error_deg_median"
 
 
 def test_the_consistency_term_gets_its_per_layer_plot_when_the_run_weights_it(tmp_path):

@@ -98,11 +98,13 @@ def validate_model(model: CTRLC, val: ValSet, cfg: TrainConfig, device: torch.de
                    limit: int | None = None, precision: str | None = None) -> tuple[dict, list]:
     """Run ``model`` (eval mode, no grad) over the validation samples (the first ``limit``) in
     ``precision`` (default ``cfg.precision``) -> (flat metrics of :class:`EvalInfo`, per-sample
-    per-layer arrays)."""
+    per-layer arrays). A run with ``line_dropout`` also answers every sample with no line token:
+    ``no_lines_horizon_auc``, ``no_lines_up_error_deg_median``, ``no_lines_fov_error_deg_median``
+    (final layer), what the network gets from the image alone."""
     precision = precision or cfg.precision
     was_training = model.training
     model.eval()
-    per_sample, losses = [], []
+    per_sample, losses, without_lines = [], [], []
     try:
         for _, batch in val.batches(max(1, cfg.batch_size), limit):
             batch = to_device(batch, device)
@@ -111,6 +113,9 @@ def validate_model(model: CTRLC, val: ValSet, cfg: TrainConfig, device: torch.de
             n = len(batch["sample_id"])
             losses.append((n, float(total), {k: float(v) for k, v in terms.items() if k in TERM_NAMES}))
             per_sample.extend(_layer_arrays(out, i) for i in range(n))
+            if cfg.line_dropout > 0:
+                blind = forward(model, {**batch, "line_mask": torch.zeros_like(batch["line_mask"])}, precision, device)
+                without_lines.extend(_layer_arrays(blind, i) for i in range(n))
     finally:
         model.train(was_training)
     samples, records = val.samples[: len(per_sample)], val.records[: len(per_sample)]
@@ -132,6 +137,12 @@ def validate_model(model: CTRLC, val: ValSet, cfg: TrainConfig, device: torch.de
             scores = np.concatenate([a[name][-1][s["line_mask"].numpy()] for a, s in zip(per_sample, samples)])
             labels = np.concatenate([s[f"{name}_labels"].numpy()[s["line_mask"].numpy()] for s in samples])
             metrics[f"{name}_accuracy"] = M.line_classification_accuracy(scores, labels)["accuracy"]
+        if without_lines:
+            preds = [_calibration(a, -1, s) for a, s in zip(without_lines, samples)]
+            blind = evaluate_predictions(preds, records, line_labels=False, intervals=False).summary
+            metrics["no_lines_horizon_auc"] = blind["horizon_auc"]
+            for key in ("up", "fov"):
+                metrics[f"no_lines_{key}_error_deg_median"] = blind[f"{key}_error_deg"]["median"]
         count = sum(n for n, _, _ in losses)
         metrics["loss"] = sum(n * t for n, t, _ in losses) / count
         for key in losses[0][2]:
