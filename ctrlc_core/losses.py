@@ -157,9 +157,22 @@ def labels_from_classes(classes: Tensor, line_mask: Tensor | None = None) -> tup
 def line_bce_loss(logits: Tensor, target: Tensor, weight: Tensor, mask: Tensor | None = None) -> Tensor:
     """logits, target, weight (B,N,1) -> batch mean of per-image weighted mean BCE.
     An image with no weighted line contributes 0 (official: NaN); with ``mask`` (B,) bool the
-    mean runs over the images that have the ground truth the labels come from (a mixed batch)."""
+    mean runs over the images that have the ground truth the labels come from (a mixed batch)
+    and, through :func:`with_lines`, at least one line token."""
     ce = F.binary_cross_entropy_with_logits(_f(logits), target, reduction="none") * weight
     return batch_mean((ce.sum(dim=1) / weight.sum(dim=1).clamp(min=1.0))[:, 0], mask)
+
+
+def with_lines(mask: Tensor | None, line_mask: Tensor | None) -> Tensor | None:
+    """``mask`` (B,) or None, narrowed to the images with at least one valid line slot in
+    ``line_mask`` (B,N[,1]): an image shown no line token (``line_dropout``) is left out of the
+    line losses' mean instead of diluting it. Unchanged when every image has a slot (official)."""
+    if line_mask is None:
+        return mask
+    shown = (line_mask.reshape(len(line_mask), -1) != 0).any(dim=1)
+    if bool(shown.all()):
+        return mask
+    return shown if mask is None else mask.bool() & shown
 
 
 def _layer_outputs(outputs) -> list[dict[str, Tensor]]:
@@ -206,10 +219,11 @@ class CTRLCCriterion(nn.Module):
             losses["loss_fovy"] = fovy_loss(out["fovy"], targets["fovy"], has("fovy"))
         if w.hl and "hl" in targets:
             losses["loss_hl"] = hl_loss(out["hl"], targets["hl"], has("hl"))
+        shown = targets.get("line_mask")
         if "vline" in labels:
-            losses["loss_vline_ce"] = line_bce_loss(out["vline_logits"], *labels["vline"], has("zvp"))
+            losses["loss_vline_ce"] = line_bce_loss(out["vline_logits"], *labels["vline"], with_lines(has("zvp"), shown))
         if "hline" in labels:
-            losses["loss_hline_ce"] = line_bce_loss(out["hline_logits"], *labels["hline"], has("hvps"))
+            losses["loss_hline_ce"] = line_bce_loss(out["hline_logits"], *labels["hline"], with_lines(has("hvps"), shown))
         if w.consistency and "focal" in targets:
             losses["loss_consistency"] = consistency_loss(out["zvp"], out["hl"], targets["focal"], has("focal"))
         return losses

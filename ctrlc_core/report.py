@@ -116,12 +116,12 @@ def validation_line(m: dict, lines: bool = False) -> str:
             f"FoV {_maybe(m.get('fov_error_deg_median'), '.2f')} deg (medians)")
     if "loss" in m:
         text += f", loss {_maybe(m['loss'], '.3f')}"
-    if "no_lines_horizon_auc" in m:
-        text += (f"; without lines: horizon AUC {_maybe(m['no_lines_horizon_auc'], '.1f', 100)}%, "
-                 f"up {_maybe(m.get('no_lines_up_error_deg_median'), '.2f')} deg")
     if lines:
         text += (f", vertical / horizontal line accuracy {_maybe(m.get('vline_accuracy'), '.1f', 100)} / "
                  f"{_maybe(m.get('hline_accuracy'), '.1f', 100)}%")
+    if "no_lines_horizon_auc" in m:
+        text += (f"; without lines: horizon AUC {_maybe(m['no_lines_horizon_auc'], '.1f', 100)}%, "
+                 f"up {_maybe(m.get('no_lines_up_error_deg_median'), '.2f')} deg")
     return text
 
 

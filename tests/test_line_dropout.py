@@ -115,3 +115,21 @@ def test_validation_of_a_line_dropout_run_reports_what_the_image_alone_gives(sou
 
     assert f"without lines: horizon AUC {metrics['no_lines_horizon_auc'] * 100:.1f}%" in validation_line(metrics)
     assert "without lines" not in validation_line(blind)
+
+
+def test_a_dropped_sample_leaves_the_line_losses_of_the_others_as_they_were(source):
+    plain, dropped = _dataset(source, 0.0), _dataset(source, 1.0)
+    torch.manual_seed(0)
+    model = build_model(dataclasses.replace(get_config("official-tiny"), input_size=(64, 64), max_lines=32)).eval()
+    criterion = CTRLCCriterion()
+
+    def terms(samples):
+        batch = collate(samples)
+        with torch.no_grad():
+            return criterion(model(batch["image"], batch["lines"], batch["line_mask"]), batch)[1]
+
+    alone, mixed = terms([plain[(0, 0)]]), terms([plain[(0, 0)], dropped[(0, 1)]])
+    for key in ("loss_vline_ce", "loss_hline_ce"):
+        assert float(alone[key]) > 0
+        assert float(mixed[key]) == pytest.approx(float(alone[key]), rel=1e-5), key
+    assert float(mixed["loss_zvp"]) != pytest.approx(float(alone["loss_zvp"]), rel=1e-5)  # the image-only sample counts there

@@ -349,8 +349,9 @@ class MixedDataset(Dataset):
 
 def drop_lines(sample: dict) -> dict:
     """Mask every line token of a ``CalibrationDataset`` sample in place: lines and segments 0,
-    ``line_mask`` False, both line labels ``labels.IGNORE``; the geometric targets stay, so the
-    sample trains the heads from the image alone. Returns the sample."""
+    ``line_mask`` False, both line labels ``labels.IGNORE`` (the line losses leave it out:
+    ``losses.with_lines``); the geometric targets stay, so the sample trains the heads from the
+    image alone. Returns the sample."""
     for key in ("lines", "segs"):
         sample[key] = torch.zeros_like(sample[key])
     sample["line_mask"] = torch.zeros_like(sample["line_mask"])

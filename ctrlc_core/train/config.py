@@ -46,9 +46,9 @@ class TrainConfig:
         panoramas out (``SourceOptions``; split "hash" by (seed, file name), "shuffle" the older
         split that runs saved without this field keep). augment, augment_p: photometric and lens
         augmentation of the training images (``data.augment``; "none", "all", or a list), each
-        op with probability augment_p. line_dropout: the share of training samples whose line
-        tokens are all masked (labels ignored), so the network must answer them from the image
-        alone (not in the paper; 0: off, as official).
+        op with probability augment_p. line_dropout: the probability that a training sample's
+        line tokens are all masked (it is left out of the line losses), so the network must answer
+        it from the image alone (not in the paper; 0: off, as official).
     lr, lr_backbone, weight_decay: AdamW; lr_drop: epochs at which the lr is multiplied by
         lr_gamma (StepLR / MultiStepLR); warmup_steps: linear warm-up; clip_max_norm: gradient
         clipping (0: none). loss_*: loss weights (``losses.LossWeights``); aux_loss: on every layer.
@@ -168,7 +168,7 @@ FIELD_HELP = {
     "crop_sizes": "panorama crop sizes WxH,WxH (one drawn per crop)",
     "augment": "training-image augmentation: none, all, or a comma list of distortion, resolution, blur, color, vignette, noise, jpeg",
     "augment_p": "probability of each augmentation op per image",
-    "line_dropout": "share of training samples shown with no line tokens, answered from the image alone (0: off, as official)",
+    "line_dropout": "probability that a training sample is shown no line token and answered from the image alone (0: off, as official)",
     "protocol": "camera ranges of the panorama crops: gsv or sun360",
     "val_fraction": "share of the panoramas held out for validation",
     "split": "how panoramas are held out: hash (by seed and file name) or shuffle (runs before the hash split)",

@@ -98,7 +98,8 @@ def validate_model(model: CTRLC, val: ValSet, cfg: TrainConfig, device: torch.de
                    limit: int | None = None, precision: str | None = None) -> tuple[dict, list]:
     """Run ``model`` (eval mode, no grad) over the validation samples (the first ``limit``) in
     ``precision`` (default ``cfg.precision``) -> (flat metrics of :class:`EvalInfo`, per-sample
-    per-layer arrays). A run with ``line_dropout`` also answers every sample with no line token:
+    per-layer arrays). A full pass (no ``limit``) of a run with ``line_dropout`` also answers
+    every sample with no line token:
     ``no_lines_horizon_auc``, ``no_lines_up_error_deg_median``, ``no_lines_fov_error_deg_median``
     (final layer), what the network gets from the image alone."""
     precision = precision or cfg.precision
@@ -113,7 +114,7 @@ def validate_model(model: CTRLC, val: ValSet, cfg: TrainConfig, device: torch.de
             n = len(batch["sample_id"])
             losses.append((n, float(total), {k: float(v) for k, v in terms.items() if k in TERM_NAMES}))
             per_sample.extend(_layer_arrays(out, i) for i in range(n))
-            if cfg.line_dropout > 0:
+            if cfg.line_dropout > 0 and limit is None:
                 blind = forward(model, {**batch, "line_mask": torch.zeros_like(batch["line_mask"])}, precision, device)
                 without_lines.extend(_layer_arrays(blind, i) for i in range(n))
     finally:
