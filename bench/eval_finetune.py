@@ -17,7 +17,7 @@ image features zeroed (``input_proj`` 0: the transformer sees only the positions
 tokens), what the image adds. ``--without-lines``: every checkpoint also answering with no line
 token (network alone: the refinement needs line scores), what the image alone gives.
 ``--baseline``: the change column against that run (one of RUN_DIR) instead of the shipped
-weights. Prints Markdown tables.
+weights; a variant's change is against the baseline's same variant. Prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -92,6 +92,14 @@ def without_image(checkpoint: Path, folder: Path, name: str) -> Path:
     return path
 
 
+NO_IMAGE, NO_LINES = ", image features zeroed", ", no line tokens"
+
+
+def variant_suffix(label: str) -> str:
+    """The variant a row's label names (``NO_IMAGE``, ``NO_LINES``) or ""."""
+    return next((v for v in (NO_IMAGE, NO_LINES) if label.endswith(v)), "")
+
+
 def lines_removed(prepared):
     """``prepared`` with every line slot masked: the network answers from the image alone
     (the same as training's ``line_dropout`` samples)."""
@@ -146,10 +154,10 @@ def main() -> int:
     weights = [("shipped demo", shipped_checkpoint())] + [(str(r), r / "last.pth") for r in args.runs]
     variants = [(label, ckpt, False) for label, ckpt in weights[:1] + cut + weights[1:]]
     if args.without_image:
-        variants += [(f"{label}, image features zeroed", without_image(ckpt, Path(scratch.name), f"no_image_{k}.pth"), False)
+        variants += [(label + NO_IMAGE, without_image(ckpt, Path(scratch.name), f"no_image_{k}.pth"), False)
                      for k, (label, ckpt) in enumerate(weights)]
     if args.without_lines:
-        variants += [(f"{label}, no line tokens", ckpt, True) for label, ckpt in weights]
+        variants += [(label + NO_LINES, ckpt, True) for label, ckpt in weights]
     for label, ckpt, no_lines in variants:
         net, _ = build_calibrator(str(ckpt), method="network")
         grid = grid_text(dataclasses.asdict(net.config))
@@ -175,9 +183,10 @@ def main() -> int:
                 continue
             hor = np.array([e["horizon_error"] for e in errs], float)
             lo, hi = M.horizon_auc_interval(hor)
-            base = np.array([e["horizon_error"] for e in rows[(set_name, base_label, method)][1]], float)
+            ref = base_label + variant_suffix(label)  # a variant against the baseline's same variant
+            base = np.array([e["horizon_error"] for e in rows[(set_name, ref, method)][1]], float)
             d, dlo, dhi = M.horizon_auc_change_interval(base, hor)
-            change = "–" if label == base_label else f"{d * 100:+.1f} [{dlo * 100:+.1f}, {dhi * 100:+.1f}]"
+            change = "–" if label == ref else f"{d * 100:+.1f} [{dlo * 100:+.1f}, {dhi * 100:+.1f}]"
             up = np.nanmedian([e["up_error_deg"] for e in errs])
             fov = np.nanmedian([e["fov_error_deg"] for e in errs])
             print(f"| {label} | {grid} | {method} | {M.horizon_auc(hor) * 100:.1f} [{lo * 100:.1f}, {hi * 100:.1f}] | {change} | {up:.2f} | {fov:.2f} |")
