@@ -58,6 +58,43 @@ class FrozenBatchNorm2d(nn.Module):
         return f"{self.weight.shape[0]}, eps={self.eps}"
 
 
+def frozen_norms(module: nn.Module) -> list[FrozenBatchNorm2d]:
+    """The ``FrozenBatchNorm2d`` layers of ``module``, in network order."""
+    return [m for m in module.modules() if isinstance(m, FrozenBatchNorm2d)]
+
+
+def norms_are_identity(module: nn.Module) -> bool:
+    """True when every frozen norm of ``module`` is the identity (mean 0, var 1, weight 1, bias 0):
+    a random init, or a network trained from one. Such a ResNet has no normalization at all: the
+    scale of its features compounds the scale of its weights (the demo network trained this way
+    reached ~1e5 at layer4, where the attention over them saturates)."""
+    norms = frozen_norms(module)
+    return bool(norms) and all(bool((m.running_mean == 0).all() and (m.running_var == 1).all() and (m.weight == 1).all()
+                                    and (m.bias == 0).all()) for m in norms)
+
+
+@torch.no_grad()
+def estimate_norm_statistics(module: nn.Module, images: Tensor) -> int:
+    """Set each frozen norm's ``running_mean`` / ``running_var`` to the per-channel mean and
+    (biased) variance of its input over ``images`` (B,3,H,W), in network order: one forward pass,
+    each layer set just before it runs, so it sees the normalized output of the layers before it
+    (the statistics BatchNorm would have collected, without training). Weight and bias stay.
+    Returns the number of layers set."""
+    def set_statistics(norm, args):
+        x = args[0].float()
+        norm.running_mean.copy_(x.mean(dim=(0, 2, 3)))
+        norm.running_var.copy_(x.var(dim=(0, 2, 3), unbiased=False))
+
+    norms = frozen_norms(module)
+    hooks = [m.register_forward_pre_hook(set_statistics) for m in norms]
+    try:
+        module(images)
+    finally:
+        for h in hooks:
+            h.remove()
+    return len(norms)
+
+
 class Backbone(nn.Module):
     """torchvision ResNet without avgpool/fc, returning the stride-32 feature map.
 

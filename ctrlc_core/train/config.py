@@ -36,7 +36,11 @@ class TrainConfig:
         fine-tune: its optimizer, schedule and step are not taken (``--resume`` continues a run);
         the architecture must be this run's; init_layers "map" lets the encoder and decoder
         depth differ (``engine.init_from``), "partial" also leaves tensors of another shape at
-        their init, "strict" allows neither.
+        their init, "strict" allows neither. norm_stats: the backbone's frozen batch-norm
+        statistics at the start of a run (not a resume): "auto" estimates them from training
+        images when they are all the identity (a random-init backbone, or a checkpoint trained
+        from one: no normalization, features grown to ~1e5 in the demo network), "estimate" always, "keep" never
+        (``engine.estimate_backbone_norms``; not in the paper, whose backbone is ImageNet's).
     data: source specs (``data.sources.parse_source``); val: extra validation sources (lists);
         held-out panoramas and reserved synthetic scenes of ``data`` validate too, ``val_size``
         samples per source (0: no validation).
@@ -68,6 +72,7 @@ class TrainConfig:
     backbone_weights: str | None = None
     init_weights: str | None = None
     init_layers: str = "strict"
+    norm_stats: str = "auto"
     data: tuple[str, ...] = ("synthetic:1",)
     val: tuple[str, ...] = ()
     val_size: int = 48
@@ -158,6 +163,7 @@ FIELD_HELP = {
     "backbone_weights": "a local torchvision ResNet state dict; none: torchvision's cache if the file is there, else random init",
     "init_weights": "start from this checkpoint's network weights (a fine-tune: fresh optimizer and schedule); none: from the backbone's init",
     "init_layers": "strict: init_weights must be this architecture; map: another encoder / decoder depth (layers by index, the last repeated); partial: map, and tensors of another shape keep their init",
+    "norm_stats": "the backbone's frozen batch-norm statistics at the start: auto (estimated from training images when they are the identity, as after a random init), estimate, keep",
     "data": "training sources with weights: synthetic[:W], panos:DIR[:W], list:PATH[:W]",
     "val": "extra validation lists (list:PATH)",
     "val_size": "validation samples per source (0: no validation)",
@@ -341,6 +347,7 @@ def validate(cfg: TrainConfig) -> None:
               (0.0 < cfg.val_fraction < 1.0, "val_fraction must lie in (0, 1)"),
               (cfg.split in ("hash", "shuffle"), "split must be hash or shuffle"),
               (cfg.init_layers in ("strict", "map", "partial"), "init_layers must be strict, map or partial"),
+              (cfg.norm_stats in ("auto", "estimate", "keep"), "norm_stats must be auto, estimate or keep"),
               (0.0 <= cfg.line_dropout <= 1.0, "line_dropout must lie in [0, 1]"),
               (0 <= cfg.preview_samples <= 8, "preview_samples must lie in 0..8"),
               (cfg.lr > 0 and cfg.lr_backbone >= 0 and cfg.weight_decay >= 0 and cfg.clip_max_norm >= 0, "lrs, weight decay and clip must be >= 0"),

@@ -31,6 +31,7 @@ from ..data.splits import held_out_difference, held_out_panoramas, validation_ov
 from ..jsonable import json_ready
 from ..losses import CTRLCCriterion
 from ..model import CTRLC, build_model
+from ..model.backbone import estimate_norm_statistics, norms_are_identity
 from ..model.checkpoint import save_checkpoint
 from ..model.official import read_checkpoint
 from ..precision import PrecisionError, resolve_precision
@@ -126,6 +127,30 @@ def init_from(model, path: str, layers: str = "strict") -> str | None:
         return (f"layer {d} repeats" if n == d + 1 else f"layers {d}-{n - 1} repeat") + f" its layer {d - 1}"
 
     return "; ".join([f"{part} {n} layers from the checkpoint's {d} ({how(d, n)})" for part, d, n in mapped] + kept)
+
+
+NORM_SAMPLES = 16  # training images whose activations set the frozen norms' statistics
+
+
+def estimate_backbone_norms(model: CTRLC, dataset, mode: str) -> str | None:
+    """``norm_stats``: "estimate" (always) or "auto" (only when every frozen norm of the backbone
+    is the identity: a random init, or a checkpoint trained from one, where the ResNet has no
+    normalization and training can grow its features without bound: ~1e5 in the demo network,
+    where the attention over them saturates) sets the
+    backbone's frozen-norm statistics from the first :data:`NORM_SAMPLES` training images of epoch
+    0 (the same on every rank); "keep" never. -> the log's note, or None."""
+    backbone = model.backbone[0]
+    if mode == "keep" or (mode == "auto" and not norms_are_identity(backbone)):
+        return None
+    n = min(NORM_SAMPLES, len(dataset))
+    was_training = backbone.training
+    backbone.eval()
+    try:
+        count = estimate_norm_statistics(backbone, torch.stack([dataset[(0, i)]["image"] for i in range(n)]))
+    finally:
+        backbone.train(was_training)
+    why = "asked for" if mode == "estimate" else "its frozen norms were the identity"
+    return f"backbone: the statistics of its {count} frozen norms estimated from {n} training images ({why})"
 
 
 def resolve_backbone_weights(cfg: TrainConfig) -> tuple[str | None, str]:
@@ -300,6 +325,10 @@ class Trainer:
             mapped = init_from(self.model, cfg.init_weights, cfg.init_layers)
             if mapped:
                 note += f"; {mapped}"
+        if not resume:
+            norms = estimate_backbone_norms(self.model, self.dataset, cfg.norm_stats)
+            if norms:
+                note += f"; {norms}"
         self.model = self.model.to(ddp.device)
         self.model.train()
         self.net = (DistributedDataParallel(self.model, device_ids=[ddp.device.index] if ddp.device.type == "cuda" else None)
@@ -563,5 +592,5 @@ def _bar(cfg: TrainConfig, main: bool, total: int, initial: int, epoch: int):
                 disable=not cfg.progress, dynamic_ncols=True, leave=False)
 
 
-__all__ = ["LRSchedule", "NonFiniteLossError", "StopRequest", "Trainer", "param_groups", "resolve_backbone_weights",
+__all__ = ["LRSchedule", "NORM_SAMPLES", "NonFiniteLossError", "estimate_backbone_norms", "StopRequest", "Trainer", "param_groups", "resolve_backbone_weights",
            "rng_state", "set_rng_state", "standard_backbone_file", "train"]
