@@ -255,7 +255,10 @@ def test_two_process_ddp_equals_one_process(tmp_path):
     # rank r takes every second index of the same shuffle: the two ranks' batches of 2 are the
     # single process's batch of 4, so the loss averaged over ranks is the 4-image loss
     assert ddp_loss == pytest.approx(one_loss, rel=1e-5)
-    assert _max_diff(_state(tmp_path / "ddp" / "last.pth"), _state(tmp_path / "one" / "last.pth")) <= 1e-5
+    # float32 reduction order differs between the two; Adam amplifies it where gradients are
+    # near zero (~1e-5 measured with a normalized backbone). Unsynchronized gradients would differ
+    # by a whole step, ~lr = 1e-3.
+    assert _max_diff(_state(tmp_path / "ddp" / "last.pth"), _state(tmp_path / "one" / "last.pth")) <= 1e-4
 
 
 def test_non_finite_loss_stops_naming_the_samples(tmp_path, monkeypatch):

@@ -81,7 +81,7 @@ def estimate_norm_statistics(module: nn.Module, images: Tensor) -> int:
     (the statistics BatchNorm would have collected, without training). Weight and bias stay.
     Returns the number of layers set."""
     def set_statistics(norm, args):
-        x = args[0].float()
+        x = args[0].double()  # float64: the same statistics whatever the summation order (threads)
         norm.running_mean.copy_(x.mean(dim=(0, 2, 3)))
         norm.running_var.copy_(x.var(dim=(0, 2, 3), unbiased=False))
 
