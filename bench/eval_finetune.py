@@ -15,7 +15,8 @@ the shipped network cut to its first K decoder layers too, no retraining (``init
 loss on every layer trains each to answer). ``--without-image``: every checkpoint also with its
 image features zeroed (``input_proj`` 0: the transformer sees only the positions and the line
 tokens), what the image adds. ``--without-lines``: every checkpoint also answering with no line
-token (network alone: the refinement needs line scores), what the image alone gives.
+token (network alone: the refinement needs line scores), what the image alone gives, and how
+much those answers vary over the images (a spread near 0 is one answer for all: a prior).
 ``--baseline``: the change column against that run (one of RUN_DIR) instead of the shipped
 weights; a variant's change is against the baseline's same variant. Prints Markdown tables.
 """
@@ -144,7 +145,7 @@ def main() -> int:
     if args.yud:
         _, recs = load_records(SHARED / "yud_train" / "gt.csv")
         sets.append(("York Urban train", [loaded_record(r) for r in recs]))
-    rows = {}
+    rows, spread = {}, {}
     scratch = tempfile.TemporaryDirectory(prefix="eval-finetune-")
     try:
         cut = [(f"shipped demo, first {k} decoder layer(s)", cut_decoder(shipped_checkpoint(), k, Path(scratch.name))) for k in cuts]
@@ -165,8 +166,9 @@ def main() -> int:
             results = {"network": []} if no_lines else {"network": [], "network + refinement": []}
             for rec in recs:
                 if no_lines:
-                    results["network"].append(image_errors(net.calibrate_prepared([lines_removed(net.prepare(rec.image))])[0],
-                                                           rec, line_labels=False))
+                    blind = net.calibrate_prepared([lines_removed(net.prepare(rec.image))])[0]
+                    results["network"].append(image_errors(blind, rec, line_labels=False))
+                    spread.setdefault((set_name, label), []).append((blind.pitch, blind.roll))
                     continue
                 cal = net.calibrate(rec.image)
                 for method, c in (("network", cal), ("network + refinement", refine_calibration(cal, DEFAULT_REFINE))):
@@ -190,6 +192,10 @@ def main() -> int:
             up = np.nanmedian([e["up_error_deg"] for e in errs])
             fov = np.nanmedian([e["fov_error_deg"] for e in errs])
             print(f"| {label} | {grid} | {method} | {M.horizon_auc(hor) * 100:.1f} [{lo * 100:.1f}, {hi * 100:.1f}] | {change} | {up:.2f} | {fov:.2f} |")
+        for (s_name, label), answers in spread.items():
+            if s_name == set_name:  # near 0: the same answer for every image, a prior, not a reading of the image
+                pitch, roll = np.degrees(np.std(np.array(answers, float), axis=0))
+                print(f"\n{label}: the answers' spread over the images (std): pitch {pitch:.3f}°, roll {roll:.3f}°")
     return 0
 
 
