@@ -67,7 +67,7 @@ def norms_are_identity(module: nn.Module) -> bool:
     """True when every frozen norm of ``module`` is the identity (mean 0, var 1, weight 1, bias 0):
     a random init, or a network trained from one. Such a ResNet has no normalization at all: the
     scale of its features compounds the scale of its weights (the demo network trained this way
-    reached ~1e5 at layer4, where the attention over them saturates)."""
+    reached ~1e5 at layer4, where the gradient through them is not finite)."""
     norms = frozen_norms(module)
     return bool(norms) and all(bool((m.running_mean == 0).all() and (m.running_var == 1).all() and (m.weight == 1).all()
                                     and (m.bias == 0).all()) for m in norms)

@@ -136,7 +136,7 @@ def estimate_backbone_norms(model: CTRLC, dataset, mode: str) -> str | None:
     """``norm_stats``: "estimate" (always) or "auto" (only when every frozen norm of the backbone
     is the identity: a random init, or a checkpoint trained from one, where the ResNet has no
     normalization and training can grow its features without bound: ~1e5 in the demo network,
-    where the attention over them saturates) sets the
+    where the gradient through them is not finite) sets the
     backbone's frozen-norm statistics from the first :data:`NORM_SAMPLES` training images of epoch
     0 (the same on every rank); "keep" never. -> the log's note, or None."""
     backbone = model.backbone[0]
