@@ -207,10 +207,11 @@ class CTRLCCriterion(nn.Module):
         self.aux_loss = aux_loss
 
     def layer_losses(self, out: Mapping[str, Tensor], targets: Mapping[str, Tensor],
-                     labels: dict[str, tuple[Tensor, Tensor]]) -> dict[str, Tensor]:
+                     labels: dict[str, tuple]) -> dict[str, Tensor]:
         """Unweighted losses (official names) of one decoder layer's outputs. A geometric term
         whose target the batch lacks is left out; with a ``has_<target>`` (B,) mask (``collate``
-        of a mixed batch) it averages over the samples that have the target."""
+        of a mixed batch) it averages over the samples that have the target. ``labels``: per line
+        term, (target, weight, image mask or None) as :meth:`forward` computes them."""
         w, losses = self.weights, {}
         has = lambda key: targets.get(f"has_{key}")  # noqa: E731
         if w.zvp and "zvp" in targets:
@@ -219,11 +220,10 @@ class CTRLCCriterion(nn.Module):
             losses["loss_fovy"] = fovy_loss(out["fovy"], targets["fovy"], has("fovy"))
         if w.hl and "hl" in targets:
             losses["loss_hl"] = hl_loss(out["hl"], targets["hl"], has("hl"))
-        shown = targets.get("line_mask")
         if "vline" in labels:
-            losses["loss_vline_ce"] = line_bce_loss(out["vline_logits"], *labels["vline"], with_lines(has("zvp"), shown))
+            losses["loss_vline_ce"] = line_bce_loss(out["vline_logits"], *labels["vline"])
         if "hline" in labels:
-            losses["loss_hline_ce"] = line_bce_loss(out["hline_logits"], *labels["hline"], with_lines(has("hvps"), shown))
+            losses["loss_hline_ce"] = line_bce_loss(out["hline_logits"], *labels["hline"])
         if w.consistency and "focal" in targets:
             losses["loss_consistency"] = consistency_loss(out["zvp"], out["hl"], targets["focal"], has("focal"))
         return losses
@@ -248,6 +248,8 @@ class CTRLCCriterion(nn.Module):
             elif point_key in targets:
                 points = _f(targets[point_key]).reshape(len(lines), -1, 3)
                 labels[name] = line_class_targets(lines, points, lmask, self.pos_thresh, self.neg_thresh)
+            if name in labels:  # the images the term averages over, once for every layer
+                labels[name] = (*labels[name], with_lines(targets.get(f"has_{point_key}"), lmask))
         weight = self.weights.by_name()
         terms, total = {}, None
         for i, out in enumerate(layers):

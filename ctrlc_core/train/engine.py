@@ -143,12 +143,7 @@ def estimate_backbone_norms(model: CTRLC, dataset, mode: str) -> str | None:
     if mode == "keep" or (mode == "auto" and not norms_are_identity(backbone)):
         return None
     n = min(NORM_SAMPLES, len(dataset))
-    was_training = backbone.training
-    backbone.eval()
-    try:
-        count = estimate_norm_statistics(backbone, torch.stack([dataset[(0, i)]["image"] for i in range(n)]))
-    finally:
-        backbone.train(was_training)
+    count = estimate_norm_statistics(backbone, torch.stack([dataset[(0, i)]["image"] for i in range(n)]))
     why = "asked for" if mode == "estimate" else "its frozen norms were the identity"
     return f"backbone: the statistics of its {count} frozen norms estimated from {n} training images ({why})"
 
