@@ -95,6 +95,56 @@ def estimate_norm_statistics(module: nn.Module, images: Tensor) -> int:
     return len(norms)
 
 
+STEM = ("conv1", "bn1", "layer1")  # the stages the official code never trains
+
+
+def _parent(module: nn.Module, name: str) -> tuple[nn.Module, str]:
+    parent, _, child = name.rpartition(".")
+    return (module.get_submodule(parent) if parent else module), child
+
+
+def thaw_norms(module: nn.Module) -> int:
+    """Replace every ``FrozenBatchNorm2d`` of ``module`` (a ``Backbone``) with a trained
+    ``nn.BatchNorm2d`` holding the same statistics and affine parameters: in training mode it
+    normalizes each batch and updates its running statistics (momentum 0.1), in eval mode it is
+    exactly the frozen norm it replaced. Its state dict has the frozen norm's keys plus a
+    ``num_batches_tracked`` counter, which ``FrozenBatchNorm2d`` drops on load, so a checkpoint
+    trained this way loads into the inference (frozen, foldable) network as it is. Not in the
+    paper: its ImageNet backbone keeps frozen statistics; from a random init, a network without
+    trained norms can grow its features without bound. The affine parameters train where the
+    convolution before it does (layer2-4; the stem too after ``train_stem_convolutions``).
+    -> the number replaced."""
+    frozen = [(name, m) for name, m in module.named_modules() if isinstance(m, FrozenBatchNorm2d)]
+    for name, old in frozen:
+        norm = nn.BatchNorm2d(old.weight.numel(), eps=old.eps).to(old.weight.device).train(old.training)
+        with torch.no_grad():
+            norm.weight.copy_(old.weight)
+            norm.bias.copy_(old.bias)
+            norm.running_mean.copy_(old.running_mean)
+            norm.running_var.copy_(old.running_var)
+        norm.requires_grad_(any(p.requires_grad for p in _conv_before(module, name)))
+        parent, child = _parent(module, name)
+        setattr(parent, child, norm)
+    return len(frozen)
+
+
+def _conv_before(module: nn.Module, norm_name: str) -> list[nn.Parameter]:
+    """The parameters of the convolution a norm follows (``bn2`` -> ``conv2``, ``downsample.1`` ->
+    ``downsample.0``): a norm trains where its convolution does."""
+    parent, child = _parent(module, norm_name)
+    conv = parent.get_submodule("0" if child == "1" else child.replace("bn", "conv"))
+    return list(conv.parameters())
+
+
+def train_stem_convolutions(module: nn.Module) -> int:
+    """Let conv1 and layer1 of a ``Backbone`` train (the official code freezes them: right after
+    ImageNet, not after a random init, where they would stay random filters). -> parameters thawed."""
+    params = [p for s in STEM if s in module.body._modules for p in module.body.get_submodule(s).parameters()]
+    for p in params:
+        p.requires_grad_(True)
+    return len(params)
+
+
 class Backbone(nn.Module):
     """torchvision ResNet without avgpool/fc, returning the stride-32 feature map.
 

@@ -41,6 +41,11 @@ class TrainConfig:
         images when they are all the identity (a random-init backbone, or a checkpoint trained
         from one: no normalization, features grown to ~1e5 in the demo network), "estimate" always, "keep" never
         (``engine.estimate_backbone_norms``; not in the paper, whose backbone is ImageNet's).
+        backbone_norm: "frozen" (official: the norms' statistics never change) or "batch" (they
+        are trained ``nn.BatchNorm2d`` layers: each training batch is normalized, the running
+        statistics follow, ``model.backbone.thaw_norms``; the checkpoint loads into the frozen
+        inference network as it is). train_stem: also train conv1 and layer1, which the official
+        code freezes (right after ImageNet; after a random init they would stay random).
     data: source specs (``data.sources.parse_source``); val: extra validation sources (lists);
         held-out panoramas and reserved synthetic scenes of ``data`` validate too, ``val_size``
         samples per source (0: no validation).
@@ -73,6 +78,8 @@ class TrainConfig:
     init_weights: str | None = None
     init_layers: str = "strict"
     norm_stats: str = "auto"
+    backbone_norm: str = "frozen"
+    train_stem: bool = False
     data: tuple[str, ...] = ("synthetic:1",)
     val: tuple[str, ...] = ()
     val_size: int = 48
@@ -164,6 +171,8 @@ FIELD_HELP = {
     "init_weights": "start from this checkpoint's network weights (a fine-tune: fresh optimizer and schedule); none: from the backbone's init",
     "init_layers": "strict: init_weights must be this architecture; map: another encoder / decoder depth (layers by index, the last repeated); partial: map, and tensors of another shape keep their init",
     "norm_stats": "the backbone's frozen batch-norm statistics at the start: auto (estimated from training images when they are the identity, as after a random init), estimate, keep",
+    "backbone_norm": "the backbone's batch norms while training: frozen (official) or batch (trained, batch statistics; for a random-init backbone)",
+    "train_stem": "also train conv1 and layer1 (frozen in the official code, which starts from ImageNet)",
     "data": "training sources with weights: synthetic[:W], panos:DIR[:W], list:PATH[:W]",
     "val": "extra validation lists (list:PATH)",
     "val_size": "validation samples per source (0: no validation)",
@@ -348,6 +357,8 @@ def validate(cfg: TrainConfig) -> None:
               (cfg.split in ("hash", "shuffle"), "split must be hash or shuffle"),
               (cfg.init_layers in ("strict", "map", "partial"), "init_layers must be strict, map or partial"),
               (cfg.norm_stats in ("auto", "estimate", "keep"), "norm_stats must be auto, estimate or keep"),
+              (cfg.backbone_norm in ("frozen", "batch"), "backbone_norm must be frozen or batch"),
+              (cfg.model_config().train_backbone or not cfg.train_stem, "train_stem needs model.train_backbone=true"),
               (0.0 <= cfg.line_dropout <= 1.0, "line_dropout must lie in [0, 1]"),
               (0 <= cfg.preview_samples <= 8, "preview_samples must lie in 0..8"),
               (cfg.lr > 0 and cfg.lr_backbone >= 0 and cfg.weight_decay >= 0 and cfg.clip_max_norm >= 0, "lrs, weight decay and clip must be >= 0"),

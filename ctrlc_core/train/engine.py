@@ -31,7 +31,7 @@ from ..data.splits import held_out_difference, held_out_panoramas, validation_ov
 from ..jsonable import json_ready
 from ..losses import CTRLCCriterion
 from ..model import CTRLC, build_model
-from ..model.backbone import estimate_norm_statistics, norms_are_identity
+from ..model.backbone import estimate_norm_statistics, norms_are_identity, thaw_norms, train_stem_convolutions
 from ..model.checkpoint import save_checkpoint
 from ..model.official import read_checkpoint
 from ..precision import PrecisionError, resolve_precision
@@ -146,6 +146,18 @@ def estimate_backbone_norms(model: CTRLC, dataset, mode: str) -> str | None:
     count = estimate_norm_statistics(backbone, torch.stack([dataset[(0, i)]["image"] for i in range(n)]))
     why = "asked for" if mode == "estimate" else "its frozen norms were the identity"
     return f"backbone: the statistics of its {count} frozen norms estimated from {n} training images ({why})"
+
+
+def trainable_backbone(model: CTRLC, cfg: TrainConfig) -> list[str]:
+    """``train_stem`` and ``backbone_norm="batch"`` applied to the backbone (before the optimizer
+    is built; on a resume too, whose state dict then has the trained norms' keys) -> the log's notes."""
+    backbone, notes = model.backbone[0], []
+    if cfg.train_stem:
+        train_stem_convolutions(backbone)
+        notes.append("backbone: conv1 and layer1 train too")
+    if cfg.backbone_norm == "batch":
+        notes.append(f"backbone: its {thaw_norms(backbone)} norms train (batch statistics)")
+    return notes
 
 
 def resolve_backbone_weights(cfg: TrainConfig) -> tuple[str | None, str]:
@@ -324,6 +336,7 @@ class Trainer:
             norms = estimate_backbone_norms(self.model, self.dataset, cfg.norm_stats)
             if norms:
                 note += f"; {norms}"
+        note += "".join(f"; {n}" for n in trainable_backbone(self.model, cfg))
         self.model = self.model.to(ddp.device)
         self.model.train()
         self.net = (DistributedDataParallel(self.model, device_ids=[ddp.device.index] if ddp.device.type == "cuda" else None)
@@ -368,9 +381,10 @@ class Trainer:
         if "optimizer" not in ckpt:
             raise TrainError(f"`resume={path}`: not a training checkpoint (no optimizer state)")
         saved = ckpt.get("train_config") or {}
-        for key in ("epoch_size", "batch_size"):  # the position in the data and the schedule depends on them
-            if key in saved and saved[key] != getattr(self.cfg, key):
-                raise TrainError(f"`resume={path}`: {key} {getattr(self.cfg, key)} differs from the run's {saved[key]}; "
+        for key in ("epoch_size", "batch_size", "backbone_norm", "train_stem"):  # the data's position and the schedule, or the optimizer's parameters
+            before = saved.get(key, getattr(TrainConfig, key))  # older runs saved no key: the default
+            if saved and before != getattr(self.cfg, key):
+                raise TrainError(f"`resume={path}`: {key} {getattr(self.cfg, key)} differs from the run's {before}; "
                                  "a resumed run keeps it (start a new run to change it)")
         self.model.load_state_dict(ckpt["model"], strict=True)
         self.optimizer.load_state_dict(ckpt["optimizer"])
