@@ -82,8 +82,8 @@ def test_a_run_with_trained_norms_and_stem_changes_them_and_loads_for_inference(
     assert "conv1 and layer1 train too" in log and "its 20 norms train (batch statistics)" in log
     state = read_checkpoint(tmp_path / "run" / "last.pth")["model"]
     assert int(state["backbone.0.body.layer3.0.bn1.num_batches_tracked"]) == 2  # two training steps
-    # what a frozen-norm run from the same seed starts with: the identity, estimated statistics
-    # then updated by the batches, and a stem that moved
+    # a frozen-norm run from the same seed and data: its stem and norms keep their init and
+    # estimated statistics, where the run above trained them
     frozen_cfg = T.apply_overrides(T.RECIPES["cpu-small"], BASE + [f"out={tmp_path / 'frozen'}", "lr=1e-2", "lr_backbone=1e-2"])
     T.train(frozen_cfg, echo=None)
     frozen = read_checkpoint(tmp_path / "frozen" / "last.pth")["model"]

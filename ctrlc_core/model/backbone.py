@@ -139,7 +139,7 @@ def _conv_before(module: nn.Module, norm_name: str) -> list[nn.Parameter]:
 def train_stem_convolutions(module: nn.Module) -> int:
     """Let conv1 and layer1 of a ``Backbone`` train (the official code freezes them: right after
     ImageNet, not after a random init, where they would stay random filters). -> parameters thawed."""
-    params = [p for s in STEM if s in module.body._modules for p in module.body.get_submodule(s).parameters()]
+    params = [p for s in STEM for p in getattr(module.body, s).parameters()]
     for p in params:
         p.requires_grad_(True)
     return len(params)

@@ -44,8 +44,9 @@ class TrainConfig:
         backbone_norm: "frozen" (official: the norms' statistics never change) or "batch" (they
         are trained ``nn.BatchNorm2d`` layers: each training batch is normalized, the running
         statistics follow, ``model.backbone.thaw_norms``; with several ranks each normalizes its
-        own share of the batch; the checkpoint loads into the frozen inference network as it is). train_stem: also train conv1 and layer1, which the official
-        code freezes (right after ImageNet; after a random init they would stay random).
+        own share of the batch; the checkpoint loads into the frozen inference network as it is).
+        train_stem: also train conv1 and layer1, which the official code freezes (right after
+        ImageNet; after a random init they would stay random).
     data: source specs (``data.sources.parse_source``); val: extra validation sources (lists);
         held-out panoramas and reserved synthetic scenes of ``data`` validate too, ``val_size``
         samples per source (0: no validation).
