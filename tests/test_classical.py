@@ -148,6 +148,30 @@ def test_pitched_up_street_vp_is_not_taken_for_the_zenith():
     assert np.degrees(abs(est.pitch - cam.pitch)) < 0.5
 
 
+def test_a_stronger_tilted_family_does_not_set_the_focal_when_the_focal_it_implies_is_implausible():
+    # pitch 20°, FoV 60°: one horizontal family (20 segments) and a stronger one (45) towards a
+    # direction 12° above the horizontal (a stair rail, a roof). With the zenith, the tilted VP
+    # alone implies a FoV near 23° (closed form); the FoV prior outweighs its larger support.
+    rng = np.random.default_rng(0)
+    cam = camera.CameraGeometry.from_degrees(W, H, 20.0, -4.0, 60.0)
+    rot = camera.rotation_world_to_camera(cam.pitch, cam.roll, np.radians(30.0))
+    k_n = camera.intrinsics_normalized(cam.focal_n)
+    elev, azim = np.radians(12.0), np.radians(50.0)
+    tilted = np.cos(elev) * (np.cos(azim) * rot[:, 2] + np.sin(azim) * rot[:, 0]) + np.sin(elev) * rot[:, 1]
+    vps = [cam.zenith_vp, camera.unit(k_n @ rot[:, 0]), camera.unit(k_n @ tilted)]
+    segs = np.concatenate([segments_towards(v, n, rng, 0.3) for v, n in zip(vps, (60, 20, 45))])
+    implied = np.degrees(camera.vfov_from_focal_normalized(C.focal_from_orthogonal_vps(vps[0], vps[2]), W, H))
+    assert 20.0 < implied < 26.0
+    ls = lineset_from_normalized(segs)
+    est = C.estimate_from_lines(ls)
+    assert est.status == C.OK and np.degrees(est.vfov) == pytest.approx(60.0, abs=1.5)
+    assert angle_deg(est.horizontal_vps[0], vps[1], cam.focal_n) < 1.0
+    assert M.horizon_errors(est.horizon, cam.horizon, W, H)[0] < 0.01
+    # by support alone (the choice before the prior weighed it) the tilted family wins
+    old = C.estimate_from_lines(ls, params=C.DEFAULT_PARAMS.replace(focal_choice_sigma_log=None))
+    assert np.degrees(old.vfov) == pytest.approx(implied, abs=1.5)
+
+
 def test_frontal_level_view_leaves_the_focal_unresolved_and_uses_the_prior():
     # pitch 0, yaw 0: the zenith and one horizontal VP are at infinity, the other at the centre;
     # no orthogonality constrains the focal

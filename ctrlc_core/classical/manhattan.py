@@ -15,26 +15,46 @@ from .hypotheses import zenith_prior_ok
 from .params import ClassicalParams
 
 
-def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: ClassicalParams):
-    """Best Manhattan-consistent choice among the found horizontal VPs, by summed support: a
-    single VP, or a pair whose three VPs (with the zenith) are pairwise orthogonal within the
-    tolerance at some focal in range and whose weaker VP has at least ``min_second_ratio`` of the
-    stronger's support. -> (indices into found, profile (G,) or None)."""
+def focal_plausibility(profile: np.ndarray, grid: np.ndarray, f_prior: float, sigma_log: float | None) -> float:
+    """The FoV prior's weight exp(-½ (log(f / f_prior) / sigma_log)²) at the focal f where the
+    orthogonality ``profile`` (G,) over ``grid`` (G,) is best; 1 when ``sigma_log`` is None."""
+    if sigma_log is None:
+        return 1.0
+    f = float(grid[int(np.argmin(profile))])
+    return float(np.exp(-0.5 * (np.log(f / f_prior) / sigma_log) ** 2))
+
+
+def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: ClassicalParams, f_prior: float | None = None):
+    """Best Manhattan-consistent choice among the found horizontal VPs: a single VP, or a pair
+    whose three VPs (with the zenith) are pairwise orthogonal within the tolerance at some focal
+    in range and whose weaker VP has at least ``min_second_ratio`` of the stronger's support.
+
+    Each choice scores its summed support times the FoV prior's weight at the focal its
+    orthogonality implies (``focal_plausibility``, ``params.focal_choice_sigma_log`` around the
+    normalized focal ``f_prior``): a VP that is not horizontal still fixes a focal with the zenith,
+    usually an implausible one, so a weaker VP at a plausible focal can win. Without ``f_prior``
+    or with ``focal_choice_sigma_log`` None, the score is the support alone and the single VP is
+    the first found. -> (indices into found, profile (G,) or None)."""
     if not found:
         return [], None
     sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))
-    best, best_score = [0], found[0][2]
-    best_profile = None
+    sigma = params.focal_choice_sigma_log if f_prior is not None else None
+    singles = range(len(found)) if sigma is not None else range(1)
+    best, best_score, best_profile = None, -1.0, None
+    for i in singles:  # the strongest alone; its angle to the zenith may still fix the focal
+        prof = focal_profile(np.stack([zenith, found[i][0]]), grid)
+        score = found[i][2] * focal_plausibility(prof, grid, f_prior, sigma)
+        if score > best_score:
+            best, best_score, best_profile = [i], score, prof
     for i in range(len(found)):
         for j in range(i + 1, len(found)):
             si, sj = found[i][2], found[j][2]
             if si + sj <= best_score or min(si, sj) < params.min_second_ratio * max(si, sj):
                 continue
             prof = focal_profile(np.stack([zenith, found[i][0], found[j][0]]), grid)
-            if prof.min() <= sin_tol:
-                best, best_score, best_profile = [i, j], si + sj, prof
-    if best_profile is None:  # the strongest alone; its angle to the zenith may still fix the focal
-        best_profile = focal_profile(np.stack([zenith, found[best[0]][0]]), grid)
+            score = (si + sj) * focal_plausibility(prof, grid, f_prior, sigma)
+            if prof.min() <= sin_tol and score > best_score:
+                best, best_score, best_profile = [i, j], score, prof
     return best, best_profile
 
 

@@ -38,6 +38,7 @@ class ClassicalParams:
     fov_range_deg: tuple[float, float] = (20.0, 120.0)  # vertical FoV searched
     fov_prior_deg: float = 60.0  # used (clipped to the consistent range) when the focal is unresolved
     fov_prior_sigma_log: float | None = 0.25  # ... with this standard deviation of log f (a FoV uniform over 40-80° has 0.24): the fused horizon's offset prior (None: none)
+    focal_choice_sigma_log: float | None = 0.7  # Manhattan choice: support times the FoV prior's weight at the implied focal, this std of log f (None: support alone)
     focal_resolve_deg: float = 1.0  # focals within this of the best orthogonality count as equally good ...
     focal_ratio_max: float = 2.0  # ... and the focal is unresolved when they span a wider ratio than this
     segment_sigma_px: float = 1.0  # endpoint noise of a segment across its direction (pixels): the VPs' covariances (fused horizon)

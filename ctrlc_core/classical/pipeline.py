@@ -25,12 +25,13 @@ def _orient_zenith(v: np.ndarray) -> np.ndarray:
     return v * (np.sign(v[2]) if abs(v[2]) > 1e-12 else 1.0)
 
 
-def _solve_given_zenith(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarray, grid: np.ndarray, params: ClassicalParams, rng: np.random.Generator):
+def _solve_given_zenith(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarray, grid: np.ndarray, params: ClassicalParams,
+                        rng: np.random.Generator, f_prior: float):
     """Horizontal VPs and the Manhattan choice for one zenith -> (found, chosen, profile)."""
     s2_ex = np.sin(np.radians(params.zenith_exclusion_deg)) ** 2
     usable = consistency_sin2(segs.a, segs.b, zenith[None])[:, 0] > s2_ex
     found = horizontal_vps(segs, lines, zenith, usable, grid, params, rng)
-    chosen, profile = manhattan_choice(zenith, found, grid, params)
+    chosen, profile = manhattan_choice(zenith, found, grid, params, f_prior)
     return found, chosen, profile
 
 
@@ -82,7 +83,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     best = None
     for zenith, z_support, z_inl in candidates:
         zenith = _orient_zenith(zenith)
-        found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng)
+        found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng, f_prior)
         score = z_support + sum(found[c][2] for c in chosen)
         if best is None or score > best[0] * (1.0 + 1e-9):
             best = (score, zenith, z_support, z_inl, found, chosen, profile)
