@@ -41,7 +41,7 @@ def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: 
     sigma = params.focal_choice_sigma_log if f_prior is not None else None
     singles = range(len(found)) if sigma is not None else range(1)
     best, best_score, best_profile = None, -1.0, None
-    for i in singles:  # the strongest alone; its angle to the zenith may still fix the focal
+    for i in singles:  # one VP alone: its angle to the zenith may still fix the focal
         prof = focal_profile(np.stack([zenith, found[i][0]]), grid)
         score = found[i][2] * focal_plausibility(prof, grid, f_prior, sigma)
         if score > best_score:
