@@ -30,7 +30,7 @@ class ClassicalParams:
     zenith_exclusion_deg: float = 3.0  # segments this consistent with the zenith are not used for horizontal VPs
     horizontal_seed_lines: int = 60  # horizontal hypotheses: all pairs of the longest remaining segments
     random_pairs: int = 512  # ... plus this many length-weighted random pairs (the seed draws them)
-    max_horizontal_vps: int = 6  # distinct horizontal VPs extracted greedily before the Manhattan search
+    max_horizontal_vps: int = 10  # distinct horizontal VPs extracted greedily before the Manhattan search (6 before 2026-12-21)
     horizon_tol_deg: float = 6.0  # a horizontal hypothesis must be this close to orthogonal to the zenith for some FoV
     orthogonality_tol_deg: float = 4.0  # Manhattan: all pairwise angles within this of 90° at the chosen focal
     swap_support_ratio: float = 0.25  # a horizontal VP may become the zenith only with this fraction of its support
