@@ -86,13 +86,32 @@ def build_cache(shared: Path, per_pano: int, check_per_pano: int) -> list[dict]:
 
 
 def parse_variant(text: str) -> dict:
-    """``name=value[,name=value...]`` -> keyword arguments of ``ClassicalParams.replace``."""
+    """``name=value[,name=value...]`` -> keyword arguments of ``ClassicalParams.replace``; each
+    value must have the type of the field's default (an int where a float is expected, None
+    where the default is None or the field allows it)."""
+    fields = C.ClassicalParams.__dataclass_fields__
     kw = {}
-    for part in filter(None, (p.strip() for p in split_top_level(text))):
-        name, sep, value = part.partition("=")
-        if not sep or name.strip() not in C.ClassicalParams.__dataclass_fields__:
+    parts = [p.strip() for p in split_top_level(text) if p.strip()]
+    if not parts:
+        raise ValueError(f"{text!r}: expected name=value[,name=value...]")
+    for part in parts:
+        name, sep, value = (x.strip() for x in part.partition("="))
+        if not sep or name not in fields:
             raise ValueError(f"{part!r}: expected name=value with a ClassicalParams field name")
-        kw[name.strip()] = ast.literal_eval(value.strip())
+        try:
+            parsed = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise ValueError(f"{part!r}: {value!r} is not a Python literal") from None
+        default = getattr(C.DEFAULT_PARAMS, name)
+        if isinstance(default, tuple):
+            allowed = (tuple,)
+        elif isinstance(default, float) or (default is None and "float" in str(fields[name].type)):
+            allowed = (int, float)
+        else:
+            allowed = (type(default),)
+        if not (isinstance(parsed, allowed) or (parsed is None and "None" in str(fields[name].type))) or isinstance(parsed, bool) != isinstance(default, bool):
+            raise ValueError(f"{part!r}: {name} takes a {fields[name].type}")
+        kw[name] = parsed
     return kw
 
 
@@ -123,6 +142,23 @@ def answer_errors(cache: list[dict], params: C.ClassicalParams) -> dict:
     return {s: (np.asarray(e), np.asarray(st)) for s, (e, st) in out.items()}
 
 
+def demo_lines() -> L.LineSet:
+    """The segments of the embedded demo scene (a real run of every step of the estimator)."""
+    from ctrlc_core.data.records import demo_record
+
+    return L.extract_lines(demo_record()[0].image)
+
+
+def command_line(args) -> str:
+    """The options of this run, as they would be typed."""
+    out = [f'--variant "{v}"' for v in args.variant]
+    if args.crops_per_pano != 4:
+        out.append(f"--crops-per-pano {args.crops_per_pano}")
+    if args.check_crops_per_pano != 6:
+        out.append(f"--check-crops-per-pano {args.check_crops_per_pano}")
+    return " ".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--variant", action="append", default=[], help="name=value[,name=value]: ClassicalParams to compare")
@@ -130,29 +166,41 @@ def main() -> int:
     ap.add_argument("--check-crops-per-pano", type=int, default=6)
     ap.add_argument("--cache", type=Path, default=REPO / "out" / "tune_classical" / "segments.pkl")
     args = ap.parse_args()
+    if args.crops_per_pano < 1 or args.check_crops_per_pano < 1:
+        print("tune_classical: --crops-per-pano and --check-crops-per-pano must be at least 1", file=sys.stderr)
+        return 2
     try:
         variants = [(v, parse_variant(v)) for v in args.variant]
-        for _, kw in variants:
-            C.DEFAULT_PARAMS.replace(**kw)
-    except (ValueError, SyntaxError, TypeError) as err:
+        demo = demo_lines()
+        for _, kw in variants:  # every step of the estimator reads its parameters here
+            C.estimate_from_lines(demo, params=C.DEFAULT_PARAMS.replace(**kw))
+    except Exception as err:  # noqa: BLE001 - any bad value: one line, exit 2
         print(f"tune_classical: --variant: {err}", file=sys.stderr)
         return 2
     shared = shared_data_dir()
     if not (shared / "panoramas" / "MANIFEST.tsv").is_file() or not (shared / "yud_train" / "gt.csv").is_file():
         print(f"tune_classical: {shared}: no shared data (panoramas/MANIFEST.tsv, yud_train/gt.csv)", file=sys.stderr)
         return 2
-    key = {"crops_per_pano": args.crops_per_pano, "check_crops_per_pano": args.check_crops_per_pano, "shared": str(shared)}
+    from ctrlc_core.preprocess import PreprocessOptions
+
+    data_files = [shared / "panoramas" / "MANIFEST.tsv", shared / "yud_train" / "gt.csv"]
+    key = {"crops_per_pano": args.crops_per_pano, "check_crops_per_pano": args.check_crops_per_pano, "shared": str(shared),
+           "options": repr(PreprocessOptions()), "data": [(str(f), f.stat().st_size, f.stat().st_mtime_ns) for f in data_files],
+           "code": (REPO / "ctrlc_core" / "data" / "splits.py").read_text()}  # the crop sampler
     cache = None
     if args.cache.is_file():
-        stored = pickle.loads(args.cache.read_bytes())
-        cache = stored["rows"] if stored.get("key") == key else None
+        try:
+            stored = pickle.loads(args.cache.read_bytes())
+            cache = stored["rows"] if stored.get("key") == key else None
+        except Exception:  # a stale or damaged cache is rebuilt
+            cache = None
     if cache is None:
         cache = build_cache(shared, args.crops_per_pano, args.check_crops_per_pano)
         args.cache.parent.mkdir(parents=True, exist_ok=True)
         args.cache.write_bytes(pickle.dumps({"key": key, "rows": cache}))
     base = answer_errors(cache, C.DEFAULT_PARAMS)
     print(f"{machine()}, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
-          f"`bench/tune_classical.py {' '.join(repr(v) for v in args.variant)}`\n")
+          f"`.venv/bin/python bench/tune_classical.py {command_line(args)}`\n")
     print("| settings | " + " | ".join(f"{s} ({len(base[s][0])}): AUC % [95% CI] | change [paired 95% CI]" for s in SETS) + " |")
     print("|---|" + "---|---|" * len(SETS))
     for label, kw in [("defaults", {})] + variants:

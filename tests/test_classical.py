@@ -8,6 +8,7 @@ from ctrlc_core import camera
 from ctrlc_core import classical as C
 from ctrlc_core import lines as L
 from ctrlc_core import metrics as M
+from ctrlc_core.classical.manhattan import focal_plausibility
 
 W, H = 640, 480
 
@@ -149,27 +150,40 @@ def test_pitched_up_street_vp_is_not_taken_for_the_zenith():
 
 
 def test_a_stronger_tilted_family_does_not_set_the_focal_when_the_focal_it_implies_is_implausible():
-    # pitch 20°, FoV 60°: one horizontal family (20 segments) and a stronger one (45) towards a
-    # direction 12° above the horizontal (a stair rail, a roof). With the zenith, the tilted VP
-    # alone implies a FoV near 23° (closed form); the FoV prior outweighs its larger support.
+    # pitch 20°, FoV 45°: one horizontal family (20 segments) and a stronger one (45) towards a
+    # direction 8° above the horizontal (a stair rail, a roof). With the zenith, the tilted VP
+    # alone implies a FoV near 22° (closed form); the FoV prior outweighs its larger support.
     rng = np.random.default_rng(0)
-    cam = camera.CameraGeometry.from_degrees(W, H, 20.0, -4.0, 60.0)
+    cam = camera.CameraGeometry.from_degrees(W, H, 20.0, -4.0, 45.0)
     rot = camera.rotation_world_to_camera(cam.pitch, cam.roll, np.radians(30.0))
     k_n = camera.intrinsics_normalized(cam.focal_n)
-    elev, azim = np.radians(12.0), np.radians(50.0)
+    elev, azim = np.radians(8.0), np.radians(50.0)
     tilted = np.cos(elev) * (np.cos(azim) * rot[:, 2] + np.sin(azim) * rot[:, 0]) + np.sin(elev) * rot[:, 1]
     vps = [cam.zenith_vp, camera.unit(k_n @ rot[:, 0]), camera.unit(k_n @ tilted)]
     segs = np.concatenate([segments_towards(v, n, rng, 0.3) for v, n in zip(vps, (60, 20, 45))])
     implied = np.degrees(camera.vfov_from_focal_normalized(C.focal_from_orthogonal_vps(vps[0], vps[2]), W, H))
-    assert 20.0 < implied < 26.0
+    assert 20.0 < implied < 25.0
     ls = lineset_from_normalized(segs)
     est = C.estimate_from_lines(ls)
-    assert est.status == C.OK and np.degrees(est.vfov) == pytest.approx(60.0, abs=1.5)
+    assert est.status == C.OK and np.degrees(est.vfov) == pytest.approx(45.0, abs=1.0)
     assert angle_deg(est.horizontal_vps[0], vps[1], cam.focal_n) < 1.0
     assert M.horizon_errors(est.horizon, cam.horizon, W, H)[0] < 0.01
     # by support alone (the choice before the prior weighed it) the tilted family wins
-    old = C.estimate_from_lines(ls, params=C.DEFAULT_PARAMS.replace(focal_choice_sigma_log=None))
-    assert np.degrees(old.vfov) == pytest.approx(implied, abs=1.5)
+    old = C.estimate_from_lines(ls, params=C.DEFAULT_PARAMS.replace(focal_choice_sigma_log=None, max_horizontal_vps=6))
+    assert np.degrees(old.vfov) == pytest.approx(implied, abs=1.0)
+
+
+def test_the_choice_weight_follows_the_fov_prior_and_is_flat_where_the_focal_is_free():
+    params = C.DEFAULT_PARAMS
+    grid = np.geomspace(0.5, 6.0, 256)
+    f_prior = 1.0 / np.tan(np.radians(30.0))
+    for f_true in (0.9, f_prior, 2.5):  # a sharp profile with its minimum at f_true
+        profile = np.abs(np.log(grid / f_true))
+        w = focal_plausibility(profile, grid, f_prior, params)
+        assert w == pytest.approx(np.exp(-0.5 * (np.log(f_true / f_prior) / params.focal_choice_sigma_log) ** 2), rel=0.02)
+    assert focal_plausibility(np.full(256, 0.01), grid, f_prior, params) == params.unresolved_choice_weight
+    with pytest.raises(ValueError, match="focal_choice_sigma_log"):
+        params.replace(focal_choice_sigma_log=0.0)
 
 
 def test_frontal_level_view_leaves_the_focal_unresolved_and_uses_the_prior():

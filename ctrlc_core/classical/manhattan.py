@@ -15,13 +15,20 @@ from .hypotheses import zenith_prior_ok
 from .params import ClassicalParams
 
 
-def focal_plausibility(profile: np.ndarray, grid: np.ndarray, f_prior: float, sigma_log: float | None) -> float:
-    """The FoV prior's weight exp(-½ (log(f / f_prior) / sigma_log)²) at the focal f where the
-    orthogonality ``profile`` (G,) over ``grid`` (G,) is best; 1 when ``sigma_log`` is None."""
-    if sigma_log is None:
-        return 1.0
+def focal_plausibility(profile: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams) -> float:
+    """The weight of a candidate's support in the Manhattan choice, from its orthogonality
+    ``profile`` (G,) over the focal ``grid`` (G,). The focals within ``focal_resolve_deg`` of the
+    best orthogonality count as equally good (as in ``focal.focal_from_profile``). When they span
+    a ratio wider than ``focal_ratio_max`` the candidate leaves the focal free (a flat profile,
+    e.g. a zenith at infinity): ``unresolved_choice_weight``. Otherwise the FoV prior's weight
+    exp(-½ (log(f / f_prior) / σ)²) at the best focal f (at the grid's end when it implies one
+    beyond the range), σ = ``focal_choice_sigma_log``."""
+    best_deg = float(np.degrees(np.arcsin(min(1.0, float(profile.min())))))
+    good = grid[profile <= np.sin(np.radians(min(90.0, best_deg + params.focal_resolve_deg)))]
+    if good.max() / good.min() > params.focal_ratio_max:
+        return params.unresolved_choice_weight
     f = float(grid[int(np.argmin(profile))])
-    return float(np.exp(-0.5 * (np.log(f / f_prior) / sigma_log) ** 2))
+    return float(np.exp(-0.5 * (np.log(f / f_prior) / params.focal_choice_sigma_log) ** 2))
 
 
 def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: ClassicalParams, f_prior: float | None = None):
@@ -29,21 +36,23 @@ def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: 
     whose three VPs (with the zenith) are pairwise orthogonal within the tolerance at some focal
     in range and whose weaker VP has at least ``min_second_ratio`` of the stronger's support.
 
-    Each choice scores its summed support times the FoV prior's weight at the focal its
-    orthogonality implies (``focal_plausibility``, ``params.focal_choice_sigma_log`` around the
-    normalized focal ``f_prior``): a VP that is not horizontal still fixes a focal with the zenith,
-    usually an implausible one, so a weaker VP at a plausible focal can win. Without ``f_prior``
-    or with ``focal_choice_sigma_log`` None, the score is the support alone and the single VP is
-    the first found. -> (indices into found, profile (G,) or None)."""
+    Each candidate scores its summed support times ``focal_plausibility``: the FoV prior's weight
+    at the focal its orthogonality implies (``params.focal_choice_sigma_log`` around the normalized
+    focal ``f_prior``), or ``params.unresolved_choice_weight`` when it leaves the focal free. A VP
+    that is not horizontal still fixes a focal with the zenith, usually an implausible one, so a
+    weaker VP at a plausible focal can win. Without ``f_prior`` (the focal is given) or with
+    ``focal_choice_sigma_log`` None, the score is the support alone and the single VP is the first
+    found. -> (indices into found, profile (G,) or None)."""
     if not found:
         return [], None
     sin_tol = np.sin(np.radians(params.orthogonality_tol_deg))
-    sigma = params.focal_choice_sigma_log if f_prior is not None else None
-    singles = range(len(found)) if sigma is not None else range(1)
+    weighed = f_prior is not None and params.focal_choice_sigma_log is not None
+    weight = (lambda prof: focal_plausibility(prof, grid, f_prior, params)) if weighed else (lambda prof: 1.0)  # noqa: E731
+    singles = range(len(found)) if weighed else range(1)
     best, best_score, best_profile = None, -1.0, None
     for i in singles:  # one VP alone: its angle to the zenith may still fix the focal
         prof = focal_profile(np.stack([zenith, found[i][0]]), grid)
-        score = found[i][2] * focal_plausibility(prof, grid, f_prior, sigma)
+        score = found[i][2] * weight(prof)
         if score > best_score:
             best, best_score, best_profile = [i], score, prof
     for i in range(len(found)):
@@ -52,7 +61,7 @@ def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: 
             if si + sj <= best_score or min(si, sj) < params.min_second_ratio * max(si, sj):
                 continue
             prof = focal_profile(np.stack([zenith, found[i][0], found[j][0]]), grid)
-            score = (si + sj) * focal_plausibility(prof, grid, f_prior, sigma)
+            score = (si + sj) * weight(prof)
             if prof.min() <= sin_tol and score > best_score:
                 best, best_score, best_profile = [i, j], score, prof
     return best, best_profile

@@ -3,6 +3,7 @@ per-segment assignment codes."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 # statuses, best first
@@ -39,6 +40,7 @@ class ClassicalParams:
     fov_prior_deg: float = 60.0  # used (clipped to the consistent range) when the focal is unresolved
     fov_prior_sigma_log: float | None = 0.25  # ... with this standard deviation of log f (a FoV uniform over 40-80° has 0.24): the fused horizon's offset prior (None: none)
     focal_choice_sigma_log: float | None = 0.7  # Manhattan choice: support times the FoV prior's weight at the implied focal, this std of log f (None: support alone)
+    unresolved_choice_weight: float = 0.5  # ... and the weight of a candidate that leaves the focal unresolved (the prior answers for it)
     focal_resolve_deg: float = 1.0  # focals within this of the best orthogonality count as equally good ...
     focal_ratio_max: float = 2.0  # ... and the focal is unresolved when they span a wider ratio than this
     segment_sigma_px: float = 1.0  # endpoint noise of a segment across its direction (pixels): the VPs' covariances (fused horizon)
@@ -54,6 +56,17 @@ class ClassicalParams:
     horizon_mode: str = "fused"  # "fused", "vps" or "polar" (see horizon.horizon_through)
     horizon_vp_sigma_deg: float = 2.0  # fused horizon: angular error of a horizontal VP with one inlier
     horizon_zenith_sigma_deg: float = 0.5  # fused horizon: angular error of the zenith direction
+
+    def __post_init__(self):
+        if self.horizon_mode not in ("fused", "vps", "polar"):
+            raise ValueError(f"horizon_mode must be 'fused', 'vps' or 'polar', got {self.horizon_mode!r}")
+        if self.manhattan_refine not in ("off", "horizon", "all"):
+            raise ValueError(f"manhattan_refine must be 'off', 'horizon' or 'all', got {self.manhattan_refine!r}")
+        s = self.focal_choice_sigma_log
+        if s is not None and not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
+            raise ValueError(f"focal_choice_sigma_log must be None or a positive number, got {s!r}")
+        if not (isinstance(self.unresolved_choice_weight, (int, float)) and 0.0 <= self.unresolved_choice_weight <= 1.0):
+            raise ValueError(f"unresolved_choice_weight must be in [0, 1], got {self.unresolved_choice_weight!r}")
 
     def replace(self, **kw) -> "ClassicalParams":
         d = asdict(self)

@@ -26,7 +26,7 @@ def _orient_zenith(v: np.ndarray) -> np.ndarray:
 
 
 def _solve_given_zenith(segs: SegmentForms, lines: np.ndarray, zenith: np.ndarray, grid: np.ndarray, params: ClassicalParams,
-                        rng: np.random.Generator, f_prior: float):
+                        rng: np.random.Generator, f_prior: float | None):
     """Horizontal VPs and the Manhattan choice for one zenith -> (found, chosen, profile)."""
     s2_ex = np.sin(np.radians(params.zenith_exclusion_deg)) ** 2
     usable = consistency_sin2(segs.a, segs.b, zenith[None])[:, 0] > s2_ex
@@ -83,8 +83,8 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     best = None
     for zenith, z_support, z_inl in candidates:
         zenith = _orient_zenith(zenith)
-        found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng, f_prior)
-        score = z_support + sum(found[c][2] for c in chosen)
+        found, chosen, profile = _solve_given_zenith(segs, lines, zenith, grid, params, rng, None if given else f_prior)
+        score = z_support + sum(found[c][2] for c in chosen)  # zenith candidates compete by support alone
         if best is None or score > best[0] * (1.0 + 1e-9):
             best = (score, zenith, z_support, z_inl, found, chosen, profile)
     _, zenith, z_support, z_inl, found, chosen, profile = best
