@@ -66,6 +66,13 @@ def consistent_interval(profile: np.ndarray, sin_tol: float):
     return lo, hi
 
 
+def equally_good_interval(profile: np.ndarray, resolve_deg: float):
+    """Grid index range (lo, hi) around the profile's minimum of the focals whose orthogonality
+    is within ``resolve_deg`` of the best (the focals that count as equally good)."""
+    best_deg = float(np.degrees(np.arcsin(min(1.0, profile.min()))))
+    return consistent_interval(profile, np.sin(np.radians(min(89.0, best_deg + resolve_deg))))
+
+
 def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: ClassicalParams, given: bool = False):
     """-> (focal_n, source "manhattan" | "prior" | "given", (lo, hi) grid interval of the consistent focals or None).
 
@@ -80,8 +87,7 @@ def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: Classi
         return f_prior, "given", iv
     if iv is None:
         return f_prior, "prior", None
-    best_deg = float(np.degrees(np.arcsin(min(1.0, profile.min()))))
-    lo, hi = consistent_interval(profile, np.sin(np.radians(min(89.0, best_deg + params.focal_resolve_deg))))
+    lo, hi = equally_good_interval(profile, params.focal_resolve_deg)
     if lo > 0 and hi < len(grid) - 1 and grid[hi] / grid[lo] <= params.focal_ratio_max:
         k = int(np.argmin(profile))
         f = float(grid[k])

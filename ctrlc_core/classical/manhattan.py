@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import camera
-from .focal import focal_profile
+from .focal import equally_good_interval, focal_profile
 from .hypotheses import zenith_prior_ok
 from .params import ClassicalParams
 
@@ -18,14 +18,14 @@ from .params import ClassicalParams
 def focal_plausibility(profile: np.ndarray, grid: np.ndarray, f_prior: float, params: ClassicalParams) -> float:
     """The weight of a candidate's support in the Manhattan choice, from its orthogonality
     ``profile`` (G,) over the focal ``grid`` (G,). The focals within ``focal_resolve_deg`` of the
-    best orthogonality count as equally good (as in ``focal.focal_from_profile``). When they span
-    a ratio wider than ``focal_ratio_max`` the candidate leaves the focal free (a flat profile,
-    e.g. a zenith at infinity): ``unresolved_choice_weight``. Otherwise the FoV prior's weight
+    best orthogonality count as equally good (``focal.equally_good_interval``, as in
+    ``focal.focal_from_profile``). When they span a ratio wider than ``focal_ratio_max`` the
+    candidate leaves the focal free (a flat profile, e.g. a zenith at infinity):
+    ``unresolved_choice_weight``. Otherwise the FoV prior's weight
     exp(-½ (log(f / f_prior) / σ)²) at the best focal f (at the grid's end when it implies one
     beyond the range), σ = ``focal_choice_sigma_log``."""
-    best_deg = float(np.degrees(np.arcsin(min(1.0, float(profile.min())))))
-    good = grid[profile <= np.sin(np.radians(min(90.0, best_deg + params.focal_resolve_deg)))]
-    if good.max() / good.min() > params.focal_ratio_max:
+    lo, hi = equally_good_interval(profile, params.focal_resolve_deg)
+    if grid[hi] / grid[lo] > params.focal_ratio_max:
         return params.unresolved_choice_weight
     f = float(grid[int(np.argmin(profile))])
     return float(np.exp(-0.5 * (np.log(f / f_prior) / params.focal_choice_sigma_log) ** 2))
@@ -61,8 +61,10 @@ def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: 
             if si + sj <= best_score or min(si, sj) < params.min_second_ratio * max(si, sj):
                 continue
             prof = focal_profile(np.stack([zenith, found[i][0], found[j][0]]), grid)
+            if prof.min() > sin_tol:
+                continue
             score = (si + sj) * weight(prof)
-            if prof.min() <= sin_tol and score > best_score:
+            if score > best_score:
                 best, best_score, best_profile = [i, j], score, prof
     return best, best_profile
 
