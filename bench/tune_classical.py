@@ -86,49 +86,35 @@ def build_cache(shared: Path, per_pano: int, check_per_pano: int) -> list[dict]:
 
 
 def parse_variant(text: str) -> dict:
-    """``name=value[,name=value...]`` -> keyword arguments of ``ClassicalParams.replace``; each
-    value must have the type of the field's default (an int where a float is expected, None
-    where the default is None or the field allows it)."""
+    """``name=value[,name=value...]`` -> keyword arguments of ``ClassicalParams.replace``, read as
+    the keywords of a Python call (values are literals); each value must have the type of the
+    field's default (an int where a float is expected, None where the field allows it)."""
     fields = C.ClassicalParams.__dataclass_fields__
-    kw = {}
-    parts = [p.strip() for p in split_top_level(text) if p.strip()]
-    if not parts:
+    try:
+        call = ast.parse(f"f({text})", mode="eval").body
+    except SyntaxError:
+        call = None
+    if call is None or call.args or not call.keywords or any(k.arg is None for k in call.keywords):
         raise ValueError(f"{text!r}: expected name=value[,name=value...]")
-    for part in parts:
-        name, sep, value = (x.strip() for x in part.partition("="))
-        if not sep or name not in fields:
-            raise ValueError(f"{part!r}: expected name=value with a ClassicalParams field name")
+    kw = {}
+    for k in call.keywords:
+        if k.arg not in fields:
+            raise ValueError(f"{k.arg!r}: not a ClassicalParams field")
         try:
-            parsed = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            raise ValueError(f"{part!r}: {value!r} is not a Python literal") from None
-        default = getattr(C.DEFAULT_PARAMS, name)
+            parsed = ast.literal_eval(k.value)
+        except ValueError:
+            raise ValueError(f"{k.arg}={ast.unparse(k.value)}: not a Python literal") from None
+        default = getattr(C.DEFAULT_PARAMS, k.arg)
         if isinstance(default, tuple):
             allowed = (tuple,)
-        elif isinstance(default, float) or (default is None and "float" in str(fields[name].type)):
+        elif isinstance(default, float) or (default is None and "float" in str(fields[k.arg].type)):
             allowed = (int, float)
         else:
             allowed = (type(default),)
-        if not (isinstance(parsed, allowed) or (parsed is None and "None" in str(fields[name].type))) or isinstance(parsed, bool) != isinstance(default, bool):
-            raise ValueError(f"{part!r}: {name} takes a {fields[name].type}")
-        kw[name] = parsed
+        if not (isinstance(parsed, allowed) or (parsed is None and "None" in str(fields[k.arg].type))) or isinstance(parsed, bool) != isinstance(default, bool):
+            raise ValueError(f"{k.arg}={ast.unparse(k.value)}: {k.arg} takes a {fields[k.arg].type}")
+        kw[k.arg] = parsed
     return kw
-
-
-def split_top_level(text: str) -> list[str]:
-    """Split at commas outside parentheses."""
-    parts, depth, cur = [], 0, ""
-    for ch in text:
-        if ch in "([":
-            depth += 1
-        elif ch in ")]":
-            depth -= 1
-        if ch == "," and depth == 0:
-            parts.append(cur)
-            cur = ""
-        else:
-            cur += ch
-    return parts + [cur]
 
 
 def answer_errors(cache: list[dict], params: C.ClassicalParams) -> dict:
