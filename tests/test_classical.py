@@ -8,6 +8,7 @@ from ctrlc_core import camera
 from ctrlc_core import classical as C
 from ctrlc_core import lines as L
 from ctrlc_core import metrics as M
+from ctrlc_core.classical.horizon_search import horizon_points
 from ctrlc_core.classical.manhattan import focal_plausibility
 
 W, H = 640, 480
@@ -171,6 +172,39 @@ def test_a_stronger_tilted_family_does_not_set_the_focal_when_the_focal_it_impli
     # by support alone (the choice before the prior weighed it) the tilted family wins
     old = C.estimate_from_lines(ls, params=C.DEFAULT_PARAMS.replace(focal_choice_sigma_log=None, max_horizontal_vps=6))
     assert np.degrees(old.vfov) == pytest.approx(implied, abs=1.0)
+
+
+def test_horizon_points_are_horizontal_directions_on_the_zeniths_polar():
+    cam, z, _ = manhattan_vps(18.0, -6.0, 50.0, 20.0)
+    az = np.radians([0.0, 90.0, 33.0, 123.0])
+    p = horizon_points(z, cam.focal_n, az)
+    # on the polar of the zenith, and orthogonal to the zenith in 3-D
+    assert np.abs(p @ cam.horizon).max() < 1e-9
+    assert C.calibrated_cos(p, z, np.array([cam.focal_n])).max() < 1e-9
+    # azimuths 90° apart are orthogonal directions; 33° apart are 33° apart
+    assert C.calibrated_cos(p[0], p[1], np.array([cam.focal_n]))[0] < 1e-9
+    assert angle_deg(p[0], p[2], cam.focal_n) == pytest.approx(33.0, abs=1e-6)
+
+
+def test_the_horizon_search_fixes_the_focal_from_directions_too_weak_to_be_vps():
+    # pitch 15°, FoV 45°: a strong zenith, and two orthogonal horizontal families of two segments
+    # each, too few for a horizontal VP of their own (min_horizontal_lines 3). Without the search,
+    # three of the four segments from both families make a spurious VP that sets a wrong focal; on
+    # the zenith's horizon at the true focal both pairs meet, orthogonal.
+    rng = np.random.default_rng(3)
+    cam, z, hvps = manhattan_vps(15.0, -4.0, 45.0, 30.0)
+    segs = np.concatenate([segments_towards(z, 60, rng, 0.2), segments_towards(hvps[0], 2, rng, 0.0, (0.5, 0.7)),
+                           segments_towards(hvps[1], 2, rng, 0.0, (0.5, 0.7))])
+    ls = lineset_from_normalized(segs)
+    est = C.estimate_from_lines(ls)
+    assert est.status == C.OK and est.evidence["focal_source"] == "horizon"
+    assert np.degrees(est.vfov) == pytest.approx(45.0, abs=1.5)
+    assert M.horizon_errors(est.horizon, cam.horizon, W, H)[0] < 0.01
+    assert any("horizon search" in m for m in est.messages)
+    off = C.estimate_from_lines(ls, params=C.DEFAULT_PARAMS.replace(horizon_search_sigma_log=None))
+    assert abs(np.degrees(off.vfov) - 45.0) > 5.0 and M.horizon_errors(off.horizon, cam.horizon, W, H)[0] > 0.03
+    with pytest.raises(ValueError, match="horizon_search_azimuths"):
+        C.DEFAULT_PARAMS.replace(horizon_search_azimuths=7)
 
 
 def test_the_choice_weight_follows_the_fov_prior_and_is_flat_where_the_focal_is_free():

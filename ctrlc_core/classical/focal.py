@@ -51,19 +51,22 @@ def focal_profile(points: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return calibrated_cos(points[pi], points[pj], grid).max(axis=0)
 
 
+def contiguous_run(ok: np.ndarray, k: int) -> tuple[int, int]:
+    """Index range (lo, hi) of the run of True in ``ok`` (G,) bool that contains index k."""
+    lo = hi = k
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    while hi < len(ok) - 1 and ok[hi + 1]:
+        hi += 1
+    return lo, hi
+
+
 def consistent_interval(profile: np.ndarray, sin_tol: float):
     """Grid index range (lo, hi) around the profile's minimum where it stays <= sin_tol, or None."""
     best = int(np.argmin(profile))
     if profile[best] > sin_tol:
         return None
-    ok = profile <= sin_tol
-    lo = best
-    while lo > 0 and ok[lo - 1]:
-        lo -= 1
-    hi = best
-    while hi < len(profile) - 1 and ok[hi + 1]:
-        hi += 1
-    return lo, hi
+    return contiguous_run(profile <= sin_tol, best)
 
 
 def equally_good_interval(profile: np.ndarray, resolve_deg: float):

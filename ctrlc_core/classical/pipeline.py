@@ -1,6 +1,6 @@
 """The pipeline: segments -> zenith candidates -> horizontal VPs and the Manhattan choice per
-candidate -> focal -> the zenith's role -> refinement -> horizon (``estimate_from_lines``), and
-``estimate`` from an image (LSD first). The package docstring gives the overview."""
+candidate -> focal -> the zenith's role -> the horizon search (one VP or an unresolved focal) ->
+refinement -> horizon (``estimate_from_lines``), and ``estimate`` from an image (LSD first). The package docstring gives the overview."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ from .. import camera
 from .. import lines as L
 from .consistency import SegmentForms, assign, consistency_sin2, segment_forms, vp_covariance
 from .fallbacks import no_vertical_support, upright_estimate
-from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg
+from .focal import consistent_interval, focal_from_profile, focal_grid, focal_profile, fov_interval_deg, orthogonality_deg
 from .horizon import horizon_through
+from .horizon_search import search_focal
 from .hypotheses import horizontal_vps, zenith_candidates
 from .manhattan import manhattan_choice, zenith_role
 from .params import DEFAULT_PARAMS, FOCAL_UNRESOLVED, NONE, OK, TOO_FEW_LINES, ClassicalParams
@@ -44,7 +45,9 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     the best ``zenith_candidates`` zenith hypotheses, horizontal VPs extracted greedily from pairs
     of the remaining segments and the Manhattan choice with its focal profile; the solution with
     the largest total support wins; the VP of the triplet closest to the camera's vertical is the
-    zenith; focal from the profile (or the prior); with a resolved focal, a joint Gauss-Newton
+    zenith; focal from the profile (or the prior); with one horizontal VP or none, or the focal
+    unresolved, the horizon search (``horizon_search.search_focal``) may set the focal, the
+    horizontal VPs and the horizon (the zenith's polar); with a resolved focal, a joint Gauss-Newton
     refinement of an exactly orthogonal triple and the focal on the assigned segments gives the
     focal, the horizontal VPs and the horizon (the polar of the refined zenith), while the reported
     zenith stays the one fitted to its own segments (``manhattan_refine="horizon"``); otherwise the
@@ -107,7 +110,19 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
         messages.append("no horizontal VP with enough support")
     elif iv is None:
         messages.append("the horizontal VPs are not orthogonal to the zenith for any FoV in range")
-    if focal_source == "prior":
+    searched = None
+    if not given and params.horizon_search_sigma_log is not None and (len(hvps) < 2 or focal_source == "prior"):
+        searched = search_focal(segs, zenith, f_prior, params, width, height)
+    if searched is not None:  # the focal whose horizon carries the best orthogonal pair (horizon_search.py)
+        f, focal_source = searched.focal_n, "horizon"
+        codes = assign(segs, np.vstack([zenith[None], searched.vps]), params)
+        keep = [k for k in range(2) if (codes == k + 1).sum() >= params.min_horizontal_lines]
+        hvps = [searched.vps[k] for k in keep]
+        iv = consistent_interval(focal_profile(np.vstack([zenith[None], searched.vps]), grid),
+                                 np.sin(np.radians(params.orthogonality_tol_deg)))
+        messages.append(f"focal from the horizon search: the orthogonal pair of horizontal directions best supported on the zenith's horizon, "
+                        f"FoV {np.degrees(camera.vfov_from_focal_normalized(f, width, height)):.0f}°")
+    elif focal_source == "prior":
         messages.append(f"focal unresolved: FoV prior {params.fov_prior_deg:g}°" + (" clipped to the consistent interval" if iv else ""))
 
     hvps_arr = np.array(hvps).reshape(-1, 3)
@@ -130,6 +145,8 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     if refined is not None:  # the refined triple is exactly orthogonal: its horizon is the polar of its zenith
         horizon = camera.horizon_from_zenith_vp(refined[0], camera.intrinsics_normalized(f))
         ortho = orthogonality_deg(np.vstack([zenith[None], hvps_arr]), f)
+    elif searched is not None:  # its VPs lie on the zenith's polar by construction
+        horizon = camera.horizon_from_zenith_vp(zenith, camera.intrinsics_normalized(f))
     else:
         horizon = horizon_through(hvps_arr, counts, zenith, f, params, covs[1:],
                                   params.fov_prior_sigma_log if focal_source == "prior" else None)
@@ -139,7 +156,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
                 zenith_lines=int((codes == 0).sum()), horizontal_lines=counts,
                 zenith_length=float(segs.w[codes == 0].sum()), horizontal_length=[float(segs.w[codes == k + 1].sum()) for k in range(len(hvps_arr))],
                 focal_source=focal_source, fov_interval_deg=fov_interval_deg(iv, grid, width, height), orthogonality_deg=ortho)
-    status = OK if focal_source in ("manhattan", "given") else FOCAL_UNRESOLVED
+    status = OK if focal_source in ("manhattan", "given", "horizon") else FOCAL_UNRESOLVED
     return Estimate(zenith, hvps_arr, horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov, float(pitch), float(roll),
                     conf, status, assignment, lineset, messages)
 

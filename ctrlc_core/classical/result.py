@@ -23,7 +23,7 @@ def confidence_from_evidence(status: str, evidence: dict) -> float:
     * the horizontal VPs' evidence 0.5 + 0.5 (1 - exp(-L_h / LENGTH_SCALE)), L_h their summed
       length (the horizon is still the zenith's polar without them);
     * the focal: 1 when orthogonality fixed it between the zenith and two horizontal VPs or when
-      it was given, 0.75 with one horizontal VP, 0.5 from the FoV prior.
+      it was given, 0.75 with one horizontal VP or from the horizon search, 0.5 from the FoV prior.
 
     Without a zenith (``no_vertical_support``): 0.25 × the horizontal evidence when two
     horizontal VPs gave the horizon, else 0; ``too_few_lines``: 0.
@@ -35,7 +35,7 @@ def confidence_from_evidence(status: str, evidence: dict) -> float:
     if status not in (OK, FOCAL_UNRESOLVED):
         return 0.0
     source, n_h = evidence.get("focal_source"), len(evidence.get("horizontal_lines") or [])
-    focal = 1.0 if source == "given" or (source == "manhattan" and n_h >= 2) else 0.75 if source == "manhattan" else 0.5
+    focal = 1.0 if source == "given" or (source == "manhattan" and n_h >= 2) else 0.75 if source in ("manhattan", "horizon") else 0.5
     return float(grow(evidence.get("zenith_length", 0.0)) * (0.5 + 0.5 * grow(h_len)) * focal)
 
 
@@ -49,7 +49,7 @@ class Estimate:
     assigned to the zenith / to the horizontal VPs, in [0, 1]), ``zenith_lines``,
     ``horizontal_lines`` (list of counts), ``zenith_length`` / ``horizontal_length`` (assigned
     segment length, normalized units: the short image side is 2; a list per horizontal VP),
-    ``focal_source`` ("manhattan", "prior" or "given"),
+    ``focal_source`` ("manhattan", "horizon" (the horizon search), "prior" or "given"),
     ``fov_interval_deg`` (the FoV range consistent with orthogonality, or None),
     ``orthogonality_deg`` (largest deviation from 90° among the VPs at the chosen focal, or None).
     confidence (property): one number in [0, 1] from the status and the evidence
