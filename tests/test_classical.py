@@ -200,11 +200,27 @@ def test_the_horizon_search_fixes_the_focal_from_directions_too_weak_to_be_vps()
     assert est.status == C.OK and est.evidence["focal_source"] == "horizon"
     assert np.degrees(est.vfov) == pytest.approx(45.0, abs=1.5)
     assert M.horizon_errors(est.horizon, cam.horizon, W, H)[0] < 0.01
-    assert any("horizon search" in m for m in est.messages)
+    assert any("horizon search" in m and "0 of the 2" in m for m in est.messages)
+    # two segments per direction keep no VP; the FoV interval is the search's, around its focal
+    assert len(est.horizontal_vps) == 0 and est.evidence["orthogonality_deg"] is None
+    lo, hi = est.evidence["fov_interval_deg"]
+    assert lo <= np.degrees(est.vfov) <= hi and hi / lo < 2.0
     off = C.estimate_from_lines(ls, params=C.DEFAULT_PARAMS.replace(horizon_search_sigma_log=None))
     assert abs(np.degrees(off.vfov) - 45.0) > 5.0 and M.horizon_errors(off.horizon, cam.horizon, W, H)[0] > 0.03
     with pytest.raises(ValueError, match="horizon_search_azimuths"):
         C.DEFAULT_PARAMS.replace(horizon_search_azimuths=7)
+
+
+def test_the_horizon_search_keeps_the_zenith_inside_the_pitch_prior():
+    # pitch 60°, FoV 25°: beyond max_pitch_deg (50°). The search only tries the focals at which
+    # the zenith satisfies the prior, so no answer claims a pitch beyond it.
+    cam, z, hvps = manhattan_vps(60.0, -3.0, 25.0, 20.0)
+    limit = C.DEFAULT_PARAMS.max_pitch_deg
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        segs = np.concatenate([segments_towards(z, 60, rng, 0.2)] + [segments_towards(v, 2, rng, 0.0, (0.5, 0.7)) for v in hvps])
+        est = C.estimate_from_lines(lineset_from_normalized(segs))
+        assert abs(np.degrees(est.pitch)) <= limit + 0.1, (seed, est.status, np.degrees(est.pitch))
 
 
 def test_the_choice_weight_follows_the_fov_prior_and_is_flat_where_the_focal_is_free():

@@ -32,8 +32,8 @@ Modules, one job each:
   extraction of the zenith candidates and of the horizontal VPs;
 - ``manhattan``: the choice of the horizontal VPs orthogonal with the zenith, and which VP of
   that set is the zenith;
-- ``horizon_search``: with one horizontal VP or an unresolved focal, the focal whose horizon (the
-  zenith's polar) carries the best-supported orthogonal pair of horizontal directions;
+- ``horizon_search``: with one horizontal VP or none, or an unresolved focal, the focal whose
+  horizon (the zenith's polar) carries the best-supported orthogonal pair of horizontal directions;
 - ``refine``: the joint Gauss-Newton refinement of an orthogonal triple and the focal;
 - ``horizon``: the horizon through the chosen VPs;
 - ``fallbacks``: without a supported zenith, the horizon-only answer or an upright camera;

@@ -21,6 +21,7 @@ import numpy as np
 from .. import camera
 from .consistency import SegmentForms, consistency_sin2, soft_scores, weighted_sum
 from .focal import contiguous_run, focal_grid
+from .hypotheses import zenith_prior_ok
 from .params import ClassicalParams
 
 
@@ -28,13 +29,16 @@ from .params import ClassicalParams
 class HorizonSearch:
     """focal_n the chosen normalized focal; vps (2, 3) the pair's unit VPs on its horizon,
     stronger first; support (2,) their soft supports (normalized length); grid (G,) the searched
-    focals and scores (G,) the weighed best pair score at each."""
+    focals (those at which the zenith satisfies the roll / pitch prior), scores (G,) the weighed
+    best pair score at each and interval (lo, hi) the grid indices of the focals about as good as
+    the chosen one (at least its two neighbours)."""
 
     focal_n: float
     vps: np.ndarray
     support: np.ndarray
     grid: np.ndarray
     scores: np.ndarray
+    interval: tuple[int, int]
 
 
 def horizon_points(zenith: np.ndarray, focal_n: float, azimuths: np.ndarray) -> np.ndarray:
@@ -59,9 +63,12 @@ def search_focal(segs: SegmentForms, zenith: np.ndarray, f_prior: float, params:
                  width: int, height: int) -> HorizonSearch | None:
     """The horizon search for the zenith VP (3,) on the valid segments of a width x height image:
     ``horizon_search_focals`` focals over the FoV range (the best one refined by a parabola in
-    log f), ``horizon_search_azimuths`` azimuths. None when no segment supports any pair, or when
-    the focals whose unweighed pair score is within ``horizon_search_resolve`` of the chosen one's
-    reach the range's end or span a wider ratio than ``focal_ratio_max`` (the focal is not resolved)."""
+    log f), ``horizon_search_azimuths`` azimuths, only at the focals where the zenith satisfies
+    the roll / pitch prior (``hypotheses.zenith_prior_ok``). None when no segment supports any
+    pair, or when the focals whose unweighed pair score is within ``horizon_search_resolve`` of the
+    chosen focal's reach the end of the focals searched or span a wider ratio than
+    ``focal_ratio_max`` (the focal is not resolved: e.g. one direction alone, or VPs at infinity
+    with the zenith at infinity)."""
     s2_ex = np.sin(np.radians(params.zenith_exclusion_deg)) ** 2
     usable = segs.take(consistency_sin2(segs.a, segs.b, np.asarray(zenith, np.float64)[None])[:, 0] > s2_ex)
     if len(usable.w) < 2:
@@ -69,6 +76,9 @@ def search_focal(segs: SegmentForms, zenith: np.ndarray, f_prior: float, params:
     t = params.horizon_search_azimuths
     azimuths = np.arange(t) * (np.pi / t)
     grid = focal_grid(params, width, height, params.horizon_search_focals)
+    grid = grid[zenith_prior_ok(np.asarray(zenith, np.float64)[None], params, grid)]  # a run of the smallest focals
+    if len(grid) < 3:
+        return None
     s = horizon_support(usable, zenith, grid, azimuths, params)
     pair = (s + np.roll(s, -(t // 2), axis=1)).max(axis=1)
     scores = pair * np.exp(-0.5 * (np.log(grid / f_prior) / params.horizon_search_sigma_log) ** 2)
@@ -77,7 +87,7 @@ def search_focal(segs: SegmentForms, zenith: np.ndarray, f_prior: float, params:
         return None
     lo, hi = contiguous_run(pair >= (1.0 - params.horizon_search_resolve) * pair[k], k)  # about as good, unweighed
     if lo == 0 or hi == len(grid) - 1 or grid[hi] / grid[lo] > params.focal_ratio_max:
-        return None  # the horizon's support leaves the focal free (a flat score, e.g. a zenith at infinity)
+        return None  # the horizon's support leaves the focal free
     f = float(grid[k])
     if 0 < k < len(grid) - 1:  # parabola through the three scores, in log f
         y0, y1, y2 = scores[k - 1], scores[k], scores[k + 1]
@@ -91,4 +101,5 @@ def search_focal(segs: SegmentForms, zenith: np.ndarray, f_prior: float, params:
     pair_az = np.array([azimuths[i], azimuths[(i + t // 2) % t]])
     sup = np.array([at_f[i], at_f[(i + t // 2) % t]])
     order = np.argsort(-sup, kind="stable")
-    return HorizonSearch(f, horizon_points(zenith, f, pair_az[order]), sup[order], grid, scores)
+    interval = (min(lo, k - 1), max(hi, k + 1))  # at least the parabola's neighbours
+    return HorizonSearch(f, horizon_points(zenith, f, pair_az[order]), sup[order], grid, scores, interval)

@@ -41,10 +41,10 @@ class ClassicalParams:
     fov_prior_sigma_log: float | None = 0.25  # ... with this standard deviation of log f (a FoV uniform over 40-80° has 0.24): the fused horizon's offset prior (None: none)
     focal_choice_sigma_log: float | None = 0.7  # Manhattan choice: support times the FoV prior's weight at the implied focal, this std of log f (None: support alone)
     unresolved_choice_weight: float = 0.5  # ... and the weight of a candidate that leaves the focal unresolved (the prior answers for it)
-    horizon_search_sigma_log: float | None = 1.0  # horizon search (horizon_search.py) for a single VP or an unresolved focal: the FoV prior's std of log f (None: off)
+    horizon_search_sigma_log: float | None = 1.0  # horizon search (horizon_search.py) for one horizontal VP or none, or an unresolved focal: the FoV prior's std of log f (None: off)
     horizon_search_focals: int = 48  # ... focals searched over fov_range_deg
     horizon_search_azimuths: int = 360  # ... horizontal directions per focal (over 180°)
-    horizon_search_resolve: float = 0.05  # ... unresolved when the focals within this fraction of the best pair score span more than focal_ratio_max
+    horizon_search_resolve: float = 0.05  # ... unresolved when the focals within this fraction of the chosen focal's pair score span more than focal_ratio_max
     focal_resolve_deg: float = 1.0  # focals within this of the best orthogonality count as equally good ...
     focal_ratio_max: float = 2.0  # ... and the focal is unresolved when they span a wider ratio than this
     segment_sigma_px: float = 1.0  # endpoint noise of a segment across its direction (pixels): the VPs' covariances (fused horizon)

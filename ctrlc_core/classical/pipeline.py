@@ -10,7 +10,7 @@ from .. import camera
 from .. import lines as L
 from .consistency import SegmentForms, assign, consistency_sin2, segment_forms, vp_covariance
 from .fallbacks import no_vertical_support, upright_estimate
-from .focal import consistent_interval, focal_from_profile, focal_grid, focal_profile, fov_interval_deg, orthogonality_deg
+from .focal import focal_from_profile, focal_grid, fov_interval_deg, orthogonality_deg
 from .horizon import horizon_through
 from .horizon_search import search_focal
 from .hypotheses import horizontal_vps, zenith_candidates
@@ -47,7 +47,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     the largest total support wins; the VP of the triplet closest to the camera's vertical is the
     zenith; focal from the profile (or the prior); with one horizontal VP or none, or the focal
     unresolved, the horizon search (``horizon_search.search_focal``) may set the focal, the
-    horizontal VPs and the horizon (the zenith's polar); with a resolved focal, a joint Gauss-Newton
+    horizontal VPs and the horizon (the zenith's polar); with a focal resolved by orthogonality, a joint Gauss-Newton
     refinement of an exactly orthogonal triple and the focal on the assigned segments gives the
     focal, the horizontal VPs and the horizon (the polar of the refined zenith), while the reported
     zenith stays the one fitted to its own segments (``manhattan_refine="horizon"``); otherwise the
@@ -113,21 +113,23 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     searched = None
     if not given and params.horizon_search_sigma_log is not None and (len(hvps) < 2 or focal_source == "prior"):
         searched = search_focal(segs, zenith, f_prior, params, width, height)
+    fov_iv = fov_interval_deg(iv, grid, width, height)
     if searched is not None:  # the focal whose horizon carries the best orthogonal pair (horizon_search.py)
         f, focal_source = searched.focal_n, "horizon"
+        fov_iv = fov_interval_deg(searched.interval, searched.grid, width, height)
         codes = assign(segs, np.vstack([zenith[None], searched.vps]), params)
         keep = [k for k in range(2) if (codes == k + 1).sum() >= params.min_horizontal_lines]
         hvps = [searched.vps[k] for k in keep]
-        iv = consistent_interval(focal_profile(np.vstack([zenith[None], searched.vps]), grid),
-                                 np.sin(np.radians(params.orthogonality_tol_deg)))
-        messages.append(f"focal from the horizon search: the orthogonal pair of horizontal directions best supported on the zenith's horizon, "
-                        f"FoV {np.degrees(camera.vfov_from_focal_normalized(f, width, height)):.0f}°")
+        covs = covs[:1] + [vp_covariance(segs, codes == k + 1, searched.vps[k], sigma_n) for k in keep]
+        messages.append(f"focal from the horizon search: FoV {np.degrees(camera.vfov_from_focal_normalized(f, width, height)):.0f}°, where the "
+                        f"orthogonal pair of horizontal directions on the zenith's horizon is best supported ({len(keep)} of the 2 with "
+                        f"at least {params.min_horizontal_lines} inlier segments)")
     elif focal_source == "prior":
         messages.append(f"focal unresolved: FoV prior {params.fov_prior_deg:g}°" + (" clipped to the consistent interval" if iv else ""))
 
     hvps_arr = np.array(hvps).reshape(-1, 3)
     ortho = None
-    if len(hvps_arr):
+    if len(hvps_arr) and searched is None:  # the search's pair is orthogonal by construction: nothing measured
         ortho = orthogonality_deg(np.vstack([zenith[None], hvps_arr]), f)
     codes = assign(segs, np.vstack([zenith[None], hvps_arr]), params)  # 0 zenith, k the row k - 1 of hvps
     refined = None
@@ -155,7 +157,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
     conf = dict(zenith_support=float(segs.w[codes == 0].sum() / total), horizontal_support=float(segs.w[codes > 0].sum() / total),
                 zenith_lines=int((codes == 0).sum()), horizontal_lines=counts,
                 zenith_length=float(segs.w[codes == 0].sum()), horizontal_length=[float(segs.w[codes == k + 1].sum()) for k in range(len(hvps_arr))],
-                focal_source=focal_source, fov_interval_deg=fov_interval_deg(iv, grid, width, height), orthogonality_deg=ortho)
+                focal_source=focal_source, fov_interval_deg=fov_iv, orthogonality_deg=ortho)
     status = OK if focal_source in ("manhattan", "given", "horizon") else FOCAL_UNRESOLVED
     return Estimate(zenith, hvps_arr, horizon, float(camera.focal_px_from_normalized(f, width, height)), vfov, float(pitch), float(roll),
                     conf, status, assignment, lineset, messages)
