@@ -1,6 +1,7 @@
 """The pipeline: segments -> zenith candidates -> horizontal VPs and the Manhattan choice per
 candidate -> focal -> the zenith's role -> the horizon search (one VP or an unresolved focal) ->
-refinement -> horizon (``estimate_from_lines``), and ``estimate`` from an image (LSD first). The package docstring gives the overview."""
+refinement -> horizon (``estimate_from_lines``), and ``estimate`` from an image (LSD first). The
+package docstring gives the overview."""
 
 from __future__ import annotations
 

@@ -50,7 +50,8 @@ class Estimate:
     ``horizontal_lines`` (list of counts), ``zenith_length`` / ``horizontal_length`` (assigned
     segment length, normalized units: the short image side is 2; a list per horizontal VP),
     ``focal_source`` ("manhattan", "horizon" (the horizon search), "prior" or "given"),
-    ``fov_interval_deg`` (the FoV range consistent with orthogonality, or None),
+    ``fov_interval_deg`` (the FoV range consistent with orthogonality; after the horizon search, the FoVs
+    about as good as its answer; or None),
     ``orthogonality_deg`` (largest deviation from 90° among the VPs at the chosen focal, or None).
     confidence (property): one number in [0, 1] from the status and the evidence
     (:func:`confidence_from_evidence`), for ranking answers. status: ``ok``, ``focal_unresolved`` (FoV from the prior), ``no_vertical_support`` (horizon
