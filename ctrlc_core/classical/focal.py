@@ -76,6 +76,25 @@ def equally_good_interval(profile: np.ndarray, resolve_deg: float):
     return consistent_interval(profile, np.sin(np.radians(min(89.0, best_deg + resolve_deg))))
 
 
+def fov_prior_weight(focal_n, f_prior: float, sigma_log: float):
+    """The FoV prior's weight exp(-½ (log(f / f_prior) / σ)²) of normalized focals (any shape)."""
+    return np.exp(-0.5 * (np.log(np.asarray(focal_n, dtype=np.float64) / f_prior) / sigma_log) ** 2)
+
+
+def vertex_in_log_f(grid: np.ndarray, values: np.ndarray, k: int) -> float:
+    """The focal at the extremum of the parabola through ``values`` (G,) at grid indices k - 1, k,
+    k + 1 of the increasing focal ``grid`` (G,), in log f, within one step of grid[k]; grid[k] at
+    the grid's ends or where the three values are not curved (k the argmin or argmax)."""
+    f = float(grid[k])
+    if 0 < k < len(grid) - 1:
+        y0, y1, y2 = values[k - 1], values[k], values[k + 1]
+        den = y0 - 2 * y1 + y2
+        if den != 0:
+            t = float(np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0))
+            f = float(np.exp(np.log(grid[k]) + t * (np.log(grid[k + 1]) - np.log(grid[k]))))
+    return f
+
+
 def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: ClassicalParams, given: bool = False):
     """-> (focal_n, source "manhattan" | "prior" | "given", (lo, hi) grid interval of the consistent focals or None).
 
@@ -92,15 +111,7 @@ def focal_from_profile(profile, grid: np.ndarray, f_prior: float, params: Classi
         return f_prior, "prior", None
     lo, hi = equally_good_interval(profile, params.focal_resolve_deg)
     if lo > 0 and hi < len(grid) - 1 and grid[hi] / grid[lo] <= params.focal_ratio_max:
-        k = int(np.argmin(profile))
-        f = float(grid[k])
-        if 0 < k < len(grid) - 1:  # parabola through the three grid values, in log f
-            y0, y1, y2 = profile[k - 1], profile[k], profile[k + 1]
-            den = y0 - 2 * y1 + y2
-            if den > 0:
-                t = float(np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0))
-                f = float(np.exp(np.log(grid[k]) + t * (np.log(grid[k + 1]) - np.log(grid[k]))))
-        return f, "manhattan", iv
+        return vertex_in_log_f(grid, profile, int(np.argmin(profile))), "manhattan", iv
     return float(np.clip(f_prior, grid[iv[0]], grid[iv[1]])), "prior", iv
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import camera
 from .consistency import SegmentForms, consistency_sin2, soft_scores, weighted_sum
-from .focal import contiguous_run, focal_grid
+from .focal import contiguous_run, focal_grid, fov_prior_weight, vertex_in_log_f
 from .hypotheses import zenith_prior_ok
 from .params import ClassicalParams
 
@@ -81,20 +81,14 @@ def search_focal(segs: SegmentForms, zenith: np.ndarray, f_prior: float, params:
         return None
     s = horizon_support(usable, zenith, grid, azimuths, params)
     pair = (s + np.roll(s, -(t // 2), axis=1)).max(axis=1)
-    scores = pair * np.exp(-0.5 * (np.log(grid / f_prior) / params.horizon_search_sigma_log) ** 2)
+    scores = pair * fov_prior_weight(grid, f_prior, params.horizon_search_sigma_log)
     k = int(np.argmax(scores))
     if scores[k] <= 0:
         return None
     lo, hi = contiguous_run(pair >= (1.0 - params.horizon_search_resolve) * pair[k], k)  # about as good, unweighed
     if lo == 0 or hi == len(grid) - 1 or grid[hi] / grid[lo] > params.focal_ratio_max:
         return None  # the horizon's support leaves the focal free
-    f = float(grid[k])
-    if 0 < k < len(grid) - 1:  # parabola through the three scores, in log f
-        y0, y1, y2 = scores[k - 1], scores[k], scores[k + 1]
-        den = y0 - 2 * y1 + y2
-        if den < 0:
-            step = float(np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0))
-            f = float(np.exp(np.log(grid[k]) + step * (np.log(grid[k + 1]) - np.log(grid[k]))))
+    f = vertex_in_log_f(grid, scores, k)
     at_f = horizon_support(usable, zenith, np.array([f]), azimuths, params)[0]
     both = at_f + np.roll(at_f, -(t // 2))
     i = int(np.argmax(both))

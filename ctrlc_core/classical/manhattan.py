@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import camera
-from .focal import equally_good_interval, focal_profile
+from .focal import equally_good_interval, focal_profile, fov_prior_weight
 from .hypotheses import zenith_prior_ok
 from .params import ClassicalParams
 
@@ -27,8 +27,7 @@ def focal_plausibility(profile: np.ndarray, grid: np.ndarray, f_prior: float, pa
     lo, hi = equally_good_interval(profile, params.focal_resolve_deg)
     if grid[hi] / grid[lo] > params.focal_ratio_max:
         return params.unresolved_choice_weight
-    f = float(grid[int(np.argmin(profile))])
-    return float(np.exp(-0.5 * (np.log(f / f_prior) / params.focal_choice_sigma_log) ** 2))
+    return float(fov_prior_weight(grid[int(np.argmin(profile))], f_prior, params.focal_choice_sigma_log))
 
 
 def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: ClassicalParams, f_prior: float | None = None):

@@ -66,12 +66,10 @@ class ClassicalParams:
             raise ValueError(f"horizon_mode must be 'fused', 'vps' or 'polar', got {self.horizon_mode!r}")
         if self.manhattan_refine not in ("off", "horizon", "all"):
             raise ValueError(f"manhattan_refine must be 'off', 'horizon' or 'all', got {self.manhattan_refine!r}")
-        s = self.focal_choice_sigma_log
-        if s is not None and not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
-            raise ValueError(f"focal_choice_sigma_log must be None or a positive number, got {s!r}")
-        s = self.horizon_search_sigma_log
-        if s is not None and not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
-            raise ValueError(f"horizon_search_sigma_log must be None or a positive number, got {s!r}")
+        for name in ("focal_choice_sigma_log", "horizon_search_sigma_log"):
+            s = getattr(self, name)
+            if s is not None and not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
+                raise ValueError(f"{name} must be None or a positive number, got {s!r}")
         if not (isinstance(self.horizon_search_focals, int) and self.horizon_search_focals >= 3):
             raise ValueError(f"horizon_search_focals must be an integer >= 3, got {self.horizon_search_focals!r}")
         if not (isinstance(self.horizon_search_azimuths, int) and self.horizon_search_azimuths >= 4 and self.horizon_search_azimuths % 2 == 0):
