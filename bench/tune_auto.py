@@ -38,6 +38,7 @@ from ctrlc_core.data.records import load_panorama, loaded_record, panorama_crop_
 from ctrlc_core.data.splits import PROTOCOLS, sample_view  # noqa: E402
 from ctrlc_core.evaluate import image_errors  # noqa: E402
 from ctrlc_core.refine import DEFAULT_REFINE, refine_calibration  # noqa: E402
+from ctrlc_core.report import confidence_line  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
 UNSEEN_FROM_ROW = 60  # MANIFEST rows before this one trained or validated the shipped network
@@ -202,6 +203,12 @@ def main() -> int:
             by_net += sum(p != "classical" for _, p in picks)
             cells.append(auc_text([r["errors"][p] for r, p in picks]))
         print(f"| classical if confidence ≥ {tau:g}, else network+refine | " + " | ".join(cells) + f" | {by_net} | – |")
+    print("\nHow well each route's confidence tells the horizons within 0.05 H from the others (metrics.confidence_reliability):")
+    for label in ("auto", "classical", "network+refine"):
+        for g in groups:
+            x = [r for r in rows if r["group"] == g]
+            rel = M.confidence_reliability([r["answers"][label]["confidence"] for r in x], [r["errors"][label] for r in x])
+            print(f"- {label}, {g}, " + confidence_line(rel))
     return 0
 
 

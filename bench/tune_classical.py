@@ -39,6 +39,7 @@ from _common import machine, shared_data_dir  # noqa: E402
 from ctrlc_core import classical as C  # noqa: E402
 from ctrlc_core import lines as L  # noqa: E402
 from ctrlc_core import metrics as M  # noqa: E402
+from ctrlc_core.report import confidence_line  # noqa: E402
 
 SETS = ("York Urban train", "tuning crops", "check crops")
 
@@ -118,14 +119,15 @@ def parse_variant(text: str) -> dict:
 
 
 def answer_errors(cache: list[dict], params: C.ClassicalParams) -> dict:
-    """Per set: (horizon errors (N,), statuses (N,))."""
-    out = {s: ([], []) for s in SETS}
+    """Per set: (horizon errors (N,), statuses (N,), confidences (N,))."""
+    out = {s: ([], [], []) for s in SETS}
     for row in cache:
         est = C.estimate_from_lines(L.LineSet.from_segments_px(row["segments_px"], row["width"], row["height"]),
                                     seed=0, params=params)
         out[row["group"]][0].append(float(M.horizon_errors(np.asarray(est.horizon), row["horizon"], row["width"], row["height"])[0]))
         out[row["group"]][1].append(est.status)
-    return {s: (np.asarray(e), np.asarray(st)) for s, (e, st) in out.items()}
+        out[row["group"]][2].append(est.confidence)
+    return {s: tuple(np.asarray(x) for x in cols) for s, cols in out.items()}
 
 
 def demo_lines() -> L.LineSet:
@@ -203,6 +205,9 @@ def main() -> int:
     for s in SETS:
         st = base[s][1]
         print(f"- {s}: " + ", ".join(f"{k} {np.mean(st == k):.0%}" for k in (C.OK, C.FOCAL_UNRESOLVED, C.NO_VERTICAL_SUPPORT, C.TOO_FEW_LINES)))
+    print("\nThe confidence, defaults (metrics.confidence_reliability):")
+    for s in SETS:
+        print(f"- {s}, " + confidence_line(M.confidence_reliability(base[s][2], base[s][0])))
     return 0
 
 

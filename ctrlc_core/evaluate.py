@@ -20,9 +20,12 @@ horizontal VPs of ``gt_nonorthogonal.csv``; the summary then adds ``horizon_auc_
 ``up_error_deg`` (predicted up = ``camera.up_from_zenith_vp(zenith_vp, predicted focal)`` against the
 true up), ``zenith_error_deg`` (the predicted zenith VP back-projected with the TRUE intrinsics
 against the true zenith direction: the VP position alone, free of the focal estimate),
-``pitch_error_deg``, ``roll_error_deg``, ``fov_error_deg``, ``time_s`` (the method call only), and
-``status``. ``EvalResult.summary`` has mean / median of each, the horizon AUC on [0, 0.25] and its
-95% bootstrap interval over the images, AUC@1/5/10° of up, pitch, roll and FoV, and the status counts.
+``pitch_error_deg``, ``roll_error_deg``, ``fov_error_deg``, ``time_s`` (the method call only),
+``status`` and ``confidence`` (the prediction's, None where it has none). ``EvalResult.summary``
+has mean / median of each, the horizon AUC on [0, 0.25] and its 95% bootstrap interval over the
+images, AUC@1/5/10° of up, pitch, roll and FoV, the status counts and, where the predictions carry
+a confidence, ``confidence``: how well it tells the horizons within 0.05 of the image height from
+the others (``metrics.confidence_reliability``: AUROC and a table by confidence bin).
 
 Line classification (the paper's Table 3), where the prediction has segments and scores (a
 ``Calibration``) and the ground truth implies labels: the vertical class against labels of the
@@ -169,6 +172,9 @@ def summarize(rows: list, intervals: bool = True) -> dict:
     ran = [r for r in rows if r.get("refined") is not None]
     out["refined"] = int(sum(bool(r["refined"]) for r in ran)) if ran else None
     out["status"] = dict(Counter(str(r.get("status")) for r in rows))
+    conf = np.array([np.nan if r.get("confidence") is None else r["confidence"] for r in rows], dtype=np.float64)
+    if np.isfinite(conf).any():
+        out["confidence"] = M.confidence_reliability(conf, col("horizon_error"))
     return out
 
 
@@ -184,6 +190,8 @@ def evaluate_predictions(predictions: list, records: list, times: list | None = 
         row = {"name": rec.name, **image_errors(pred, rec, line_labels)}
         row["time_s"] = float(times[i]) if times is not None else float("nan")
         row["status"] = _get(pred, "status")
+        conf = _get(pred, "confidence")
+        row["confidence"] = None if conf is None else float(conf)
         if "refinement" in (_get(pred, "extras") or {}):  # the refinement ran: did it change the answer?
             row["refined"] = bool(_get(pred, "refined"))
         rows.append(row)
@@ -302,7 +310,7 @@ def run_methods(records: Iterable, methods: list, progress: Callable | None = No
     return run
 
 
-CSV_COLUMNS = ("method", "name") + ERROR_KEYS + ("time_s", "status", "refined") + tuple(
+CSV_COLUMNS = ("method", "name") + ERROR_KEYS + ("time_s", "status", "confidence", "refined") + tuple(
     f"{c}_{k}" for c in LINE_CLASSES for k in CONFUSION + ("accuracy",))
 
 

@@ -4,8 +4,9 @@ inputs (pitch, roll, FoV) are radians, as everywhere in the core.
 VP directions (one-to-one matching), up direction, pitch, roll and FoV errors, the horizon error
 (max over the two image borders, over the image height), its AUC on [0, 0.25] and a bootstrap
 interval of that AUC over the images, the cumulative curve behind it (the paper's Fig. 4),
-AUC@1/5/10° (GeoCalib), mean/median summaries and line-classification accuracy and confusion
-counts (the paper's Table 3).
+AUC@1/5/10° (GeoCalib), how well confidences tell good horizons from bad ones (AUROC and a
+reliability table), mean/median summaries and line-classification accuracy and confusion counts
+(the paper's Table 3).
 """
 
 from __future__ import annotations
@@ -196,6 +197,40 @@ def auc_at_deg(errors_deg: np.ndarray, thresholds=(1.0, 5.0, 10.0)) -> dict:
         ys = np.append(y[:k], y[k - 1])
         out[t] = float(np.trapezoid(ys, xs) / t)
     return out
+
+
+CONFIDENCE_BINS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)  # the reliability table's bins of confidence
+
+
+def confidence_reliability(confidence: np.ndarray, errors: np.ndarray, tolerance: float = 0.05,
+                           edges=CONFIDENCE_BINS) -> dict:
+    """How well per-image confidences (N,) in [0, 1] tell the good answers from the bad: an answer
+    is good when its horizon error (N,) (``horizon_errors``, / image height) is at most
+    ``tolerance``. Pairs where either value is not finite are left out.
+
+    -> {"tolerance", "n", "good" (the share of good answers), "auroc" (the chance that a good
+    answer has a higher confidence than a bad one, ties counted half: the Mann-Whitney U over
+    both counts; NaN when either kind is missing), "bins": per confidence bin [lo, hi) (the last
+    one closed), {"lo", "hi", "n", "good" (share, NaN when empty), "horizon_auc"}}."""
+    from scipy.stats import mannwhitneyu
+
+    c = np.asarray(confidence, dtype=np.float64).reshape(-1)
+    e = np.asarray(errors, dtype=np.float64).reshape(-1)
+    if c.shape != e.shape:
+        raise ValueError(f"{len(c)} confidences for {len(e)} errors")
+    keep = np.isfinite(c) & np.isfinite(e)
+    c, e = c[keep], e[keep]
+    good = e <= tolerance
+    auroc = float("nan")
+    if good.any() and not good.all():
+        auroc = float(mannwhitneyu(c[good], c[~good]).statistic / (good.sum() * (~good).sum()))
+    bins = []
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        m = (c >= lo) & ((c <= hi) if k == len(edges) - 2 else (c < hi))
+        bins.append({"lo": float(lo), "hi": float(hi), "n": int(m.sum()),
+                     "good": float(good[m].mean()) if m.any() else float("nan"), "horizon_auc": horizon_auc(e[m])})
+    return {"tolerance": float(tolerance), "n": int(len(c)), "good": float(good.mean()) if len(c) else float("nan"),
+            "auroc": auroc, "bins": bins}
 
 
 def mean_median(errors: np.ndarray) -> dict:

@@ -101,7 +101,18 @@ def summary_lines(s: dict, method: str, data: str, n_items: int, failed: int) ->
             auc_txt = ("   AUC@1/5/10: " + " / ".join(f"{v * 100:.1f}" for v in auc.values())) if auc else ""
             out.append(f"{name} error (deg): {_mean_median(s, key)}{auc_txt}")
     out.append(f"time per image: median {s['time_s']['median'] * 1e3:.1f} ms   status: {s['status']}")
+    if s.get("confidence"):
+        out.append(confidence_line(s["confidence"]))
     return out
+
+
+def confidence_line(r: dict) -> str:
+    """``metrics.confidence_reliability``'s result in one line: the AUROC, then per confidence bin
+    with images the share of horizons within the tolerance."""
+    bins = ", ".join(f"[{b['lo']:g}, {b['hi']:g}{']' if b['hi'] >= 1.0 else ')'} {b['n']} img {b['good'] * 100:.0f}%"
+                     for b in r["bins"] if b["n"])
+    return (f"confidence: AUROC {_maybe(r['auroc'], '.3f')} for a horizon error <= {r['tolerance']:g} H "
+            f"({_maybe(r['good'], '.0f', 100)}% of the images); within it by confidence: {bins}")
 
 
 def _maybe(v, spec: str, scale: float = 1.0) -> str:

@@ -24,6 +24,8 @@ def test_evaluate_classical_on_an_official_list(tmp_path, capsys):
     rows = [json.loads(l) for l in (tmp_path / "ev.jsonl").read_text().splitlines()]
     assert len(rows) == 3 and rows[-1]["summary"]["n"] == 2 and rows[0]["name"] == "im0.jpg"
     assert rows[0]["fov_error_deg"] is not None and rows[0]["fov_error_deg"] >= 0
+    assert 0.0 <= rows[0]["confidence"] <= 1.0 and rows[-1]["summary"]["confidence"]["n"] == 2
+    assert "confidence: AUROC" in out.out
 
 
 def test_evaluate_continues_past_a_missing_image_and_exits_2(tmp_path, capsys):

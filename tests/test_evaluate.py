@@ -49,6 +49,21 @@ def test_missing_fields_give_nan_and_summary_uses_what_exists():
         E.evaluate_predictions(preds[:1], recs)
 
 
+def test_confidences_are_kept_per_image_and_summarized_where_predictions_have_them():
+    geo = camera.CameraGeometry.from_degrees(640, 480, 0.0, 3.0, 50.0)
+    off = camera.CameraGeometry.from_degrees(640, 480, 15.0, 3.0, 50.0)  # its horizon is far off
+    recs = [record_from_camera(n, geo) for n in "abc"]
+    res = E.evaluate_predictions([prediction(geo, confidence=0.9), prediction(off, confidence=0.3), prediction(geo, confidence=0.1)], recs)
+    assert [r["confidence"] for r in res.rows] == [0.9, 0.3, 0.1]
+    c = res.summary["confidence"]
+    assert c["good"] == pytest.approx(2 / 3) and c["auroc"] == pytest.approx(0.5)  # good {0.9, 0.1} against bad {0.3}
+    assert [b["n"] for b in c["bins"]] == [1, 1, 0, 0, 1]
+    line = report.confidence_line(c)
+    assert "AUROC 0.500" in line and "[0.8, 1] 1 img 100%" in line and "[0.4, 0.6)" not in line
+    assert "confidence" not in E.evaluate_predictions([prediction(geo)], recs[:1]).summary
+    assert E.csv_rows({"m": res})[1]["confidence"] == 0.3
+
+
 def test_evaluate_times_the_method_and_passes_the_image():
     geo = camera.CameraGeometry.from_degrees(64, 48, 5.0, 0.0, 60.0)
     img = np.zeros((48, 64, 3), np.uint8)

@@ -117,6 +117,31 @@ def test_mean_median_ignores_nan():
     assert M.mean_median([np.nan])["n"] == 0
 
 
+def test_confidence_reliability_against_pair_counts_and_a_hand_table():
+    """The AUROC against a count over every (good, bad) pair, ties half; the bins against direct
+    counts; pairs with a NaN left out."""
+    rng = np.random.default_rng(3)
+    conf = np.round(rng.uniform(0, 1, 200), 1)  # rounded: many ties
+    err = np.abs(rng.normal(0.0, 0.05, 200)) + 0.1 * (1.0 - conf) * rng.uniform(0, 1, 200)
+    r = M.confidence_reliability(np.append(conf, [np.nan, 0.5]), np.append(err, [0.0, np.nan]))
+    good = err <= 0.05
+    pairs = conf[good][:, None] - conf[~good][None, :]
+    assert r["n"] == 200 and r["good"] == pytest.approx(good.mean())
+    assert r["auroc"] == pytest.approx(((pairs > 0).sum() + 0.5 * (pairs == 0).sum()) / pairs.size)
+    assert 0.5 < r["auroc"] < 1.0  # confidence tied to the error by construction
+    assert sum(b["n"] for b in r["bins"]) == 200
+    top = r["bins"][-1]
+    assert (top["lo"], top["hi"]) == (0.8, 1.0) and top["n"] == int((conf >= 0.8).sum())  # 1.0 falls in the last bin
+    assert top["good"] == pytest.approx(good[conf >= 0.8].mean())
+    assert top["horizon_auc"] == pytest.approx(M.horizon_auc(err[conf >= 0.8]))
+    hand = M.confidence_reliability([0.9, 0.9, 0.1, 0.5], [0.01, 0.2, 0.3, 0.04], edges=(0.0, 0.5, 1.0))
+    assert hand["auroc"] == pytest.approx(0.625)  # good {0.9, 0.5} over bad {0.9, 0.1}: 0.5 + 1 + 0 + 1 of 4 pairs
+    assert [(b["n"], b["good"]) for b in hand["bins"]] == [(1, 0.0), (3, pytest.approx(2 / 3))]
+    assert np.isnan(M.confidence_reliability([0.2, 0.9], [0.0, 0.01])["auroc"])  # no bad answer
+    with pytest.raises(ValueError):
+        M.confidence_reliability([0.5], [0.1, 0.2])
+
+
 def test_line_classification_accuracy_hand_case():
     scores = np.array([0.9, 0.2, 0.6, 0.4, 0.8, 0.1])
     labels = np.array([1, 0, 0, 1, -1, 0])  # the fifth is ignored
