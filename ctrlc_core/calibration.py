@@ -39,9 +39,10 @@ class Calibration:
     refined: whether the geometry comes (in part) from the line-score refinement
         (``refine.refine_calibration``; details in ``extras["refinement"]``); False for the
         network alone and the classical method.
-    confidence: in [0, 1], how well the image's evidence determines the answer (classical: from
-        its status and segment support, ``classical.result.confidence_from_evidence``; a ranking
-        score, not a probability), or None where the method has no such measure (the network).
+    confidence: in [0, 1], how well the image's evidence determines the answer, for ranking
+        answers, not a probability (classical: from its status and segment support,
+        ``classical.result.confidence_from_evidence``; the network: the same formula on its line
+        scores, ``network_calibrator.line_score_confidence``), or None where a method has none.
     focal_source: where the focal came from: ``"estimated"`` (by the method), ``"given"``
         (``--focal-px`` / ``--vfov-deg``, :class:`KnownFocal`) or ``"exif"`` (the file's EXIF).
     """

@@ -222,20 +222,25 @@ def line_status(num_segments: int) -> str:
     return "no_lines" if num_segments == 0 else "few_lines" if num_segments < FEW_LINES else "ok"
 
 
-def line_score_confidence(segments_px: np.ndarray, vline: np.ndarray, hline: np.ndarray, width: int, height: int) -> float:
+def line_score_confidence(segments_px: np.ndarray, vline: np.ndarray, hline: np.ndarray, width: int, height: int,
+                          focal_known: bool = False) -> float:
     """The network answer's confidence in [0, 1], defined as the classical estimator's
     (``classical.result.confidence_from_evidence``) on the network's own line classes: the
     zenith's evidence 1 - exp(-L_v / 2) times 0.5 + 0.5 (1 - exp(-L_h / 2)), L_v / L_h the
-    normalized length of the segments it scores vertical / horizontal (score > 0.5). Comparable
-    across images and with the classical route's; a ranking, not a probability."""
-    from .classical.result import LENGTH_SCALE
+    normalized length of the segments it scores vertical / horizontal (score > 0.5), times the
+    focal factor: 1 when the focal is known (``focal_known``), else ``PRIOR_FOCAL_FACTOR`` (0.5),
+    the classical estimator's factor for a focal no orthogonality checked: the network regresses
+    its FoV. Without that factor its confidences were not comparable with the classical route's
+    (docs/BENCHMARKS.md, "What the confidence says"). A ranking, not a probability."""
+    from .classical.result import LENGTH_SCALE, PRIOR_FOCAL_FACTOR
     from .lines import normalize_segments, segment_lengths
 
     if len(segments_px) == 0:
         return 0.0
     lengths = segment_lengths(normalize_segments(np.asarray(segments_px, np.float64), width, height))
     grow = lambda length: 1.0 - float(np.exp(-float(length) / LENGTH_SCALE))  # noqa: E731
-    return grow(lengths[np.asarray(vline) > 0.5].sum()) * (0.5 + 0.5 * grow(lengths[np.asarray(hline) > 0.5].sum()))
+    focal = 1.0 if focal_known else PRIOR_FOCAL_FACTOR
+    return grow(lengths[np.asarray(vline) > 0.5].sum()) * (0.5 + 0.5 * grow(lengths[np.asarray(hline) > 0.5].sum())) * focal
 
 
 class Calibrator:
@@ -341,10 +346,11 @@ class Calibrator:
             segments_px=p.segments_px[p.index[slots]], vline_scores=v, hline_scores=h,
             vline_labels=(v > 0.5).astype(np.int8), hline_labels=(h > 0.5).astype(np.int8),
             method="network", checkpoint=self.checkpoint, precision=self.precision, image=p.path, extras=extras)
-        cal.confidence = line_score_confidence(cal.segments_px, v, h, p.width, p.height)
         if self.refine is not None:
             cal = refine_calibration(cal, self.refine)
-        return _apply_focal(cal, self.focal)  # a known focal replaces the FoV (refined or not)
+        cal = _apply_focal(cal, self.focal)  # a known focal replaces the FoV (refined or not)
+        cal.confidence = line_score_confidence(cal.segments_px, v, h, p.width, p.height, focal_known=cal.focal_source != "estimated")
+        return cal
 
     def prepare(self, image) -> Prepared:
         """Preprocess one image (path, array or LoadedImage) with this calibrator's options.

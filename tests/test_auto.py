@@ -63,14 +63,22 @@ def test_choose_and_no_network():
 
 
 def test_the_network_confidence_is_its_line_evidence(network):
-    _, plain = network
-    cal = plain.calibrate(load_demo_scene().image)
+    """The classical formula on the network's line classes, with the focal factor of a focal no
+    orthogonality checked (0.5), or 1 with a known focal."""
+    refined, plain = network
+    image = load_demo_scene().image
+    cal = plain.calibrate(image)
     segs = cal.segments_px.astype(np.float64)
     scale = 2.0 / min(cal.width, cal.height)  # normalized units: the short side spans 2
     lengths = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1]) * scale
     lv, lh = lengths[cal.vline_scores > 0.5].sum(), lengths[cal.hline_scores > 0.5].sum()
-    expected = (1 - np.exp(-lv / 2.0)) * (0.5 + 0.5 * (1 - np.exp(-lh / 2.0)))
-    assert cal.confidence == pytest.approx(expected) and 0.0 <= cal.confidence <= 1.0
+    evidence = (1 - np.exp(-lv / 2.0)) * (0.5 + 0.5 * (1 - np.exp(-lh / 2.0)))
+    assert evidence > 0.1 and cal.confidence == pytest.approx(0.5 * evidence)
+    assert refined.calibrate(image).confidence == pytest.approx(cal.confidence)  # the same line scores
+    torch.manual_seed(0)  # the fixture's weights
+    known = C.Calibrator(CTRLC(get_config("official-tiny")).eval(), focal=C.KnownFocal(vfov_deg=50.0)).calibrate(image)
+    assert np.array_equal(known.vline_scores, cal.vline_scores)
+    assert known.focal_source == "given" and known.confidence == pytest.approx(evidence)
 
 
 def test_auto_is_the_default_of_ctrlc_calibrate(tmp_path, monkeypatch, capsys):

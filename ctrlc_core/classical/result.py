@@ -12,6 +12,7 @@ from .. import lines as L
 from .params import FOCAL_UNRESOLVED, NO_VERTICAL_SUPPORT, OK
 
 LENGTH_SCALE = 2.0  # confidence: assigned segment length (normalized) at which a VP's evidence reaches 1 - 1/e
+PRIOR_FOCAL_FACTOR = 0.5  # confidence: the focal's factor when no orthogonality fixed it (the FoV prior, the network's regressed FoV)
 
 
 def confidence_from_evidence(status: str, evidence: dict) -> float:
@@ -23,7 +24,8 @@ def confidence_from_evidence(status: str, evidence: dict) -> float:
     * the horizontal VPs' evidence 0.5 + 0.5 (1 - exp(-L_h / LENGTH_SCALE)), L_h their summed
       length (the horizon is still the zenith's polar without them);
     * the focal: 1 when orthogonality fixed it between the zenith and two horizontal VPs or when
-      it was given, 0.75 with one horizontal VP or from the horizon search, 0.5 from the FoV prior.
+      it was given, 0.75 with one horizontal VP or from the horizon search, 0.5
+      (``PRIOR_FOCAL_FACTOR``) from the FoV prior.
 
     Without a zenith (``no_vertical_support``): 0.25 × the horizontal evidence when two
     horizontal VPs gave the horizon, else 0; ``too_few_lines``: 0.
@@ -35,7 +37,7 @@ def confidence_from_evidence(status: str, evidence: dict) -> float:
     if status not in (OK, FOCAL_UNRESOLVED):
         return 0.0
     source, n_h = evidence.get("focal_source"), len(evidence.get("horizontal_lines") or [])
-    focal = 1.0 if source == "given" or (source == "manhattan" and n_h >= 2) else 0.75 if source in ("manhattan", "horizon") else 0.5
+    focal = 1.0 if source == "given" or (source == "manhattan" and n_h >= 2) else 0.75 if source in ("manhattan", "horizon") else PRIOR_FOCAL_FACTOR
     return float(grow(evidence.get("zenith_length", 0.0)) * (0.5 + 0.5 * grow(h_len)) * focal)
 
 
