@@ -1,7 +1,10 @@
-"""Shared bits of the bench scripts: where the data is and how the machine is described."""
+"""Shared bits of the bench scripts: where the data is, which panoramas the shipped network
+trained on, and how the machine is described."""
 
 from __future__ import annotations
 
+import csv
+import json
 import os
 import platform
 import time
@@ -14,6 +17,19 @@ REPO = Path(__file__).resolve().parents[1]
 
 def shared_data_dir() -> Path:
     return Path(os.environ.get("CTRLC_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+
+def manifest_rows(folder: Path) -> list[dict]:
+    """The rows of ``folder``'s MANIFEST.tsv, in order."""
+    with open(folder / "MANIFEST.tsv", newline="") as fh:
+        return list(csv.DictReader(fh, delimiter="\t"))
+
+
+def shipped_held_out() -> set[str]:
+    """The panorama file names that validate the shipped network (its model card): the only
+    panoramas it never trained on."""
+    card = json.loads((REPO / "weights" / "ctrlc-cpu-small-demo.json").read_text())
+    return {name for files in card["provenance"]["held_out"].values() for name in files}
 
 
 def machine() -> str:

@@ -1,10 +1,9 @@
 """Tune and measure ``--method auto`` on the project's own data: York Urban train (51 images,
-horizon definition (a)) and random-camera crops of the panoramas the shipped network never saw
-(``../shared/data/panoramas``, the 59 rows after the first 60 of its MANIFEST: the network
-trained and validated on the first 60 only), and crops of the 51 panoramas the network trained
-on (its 9 validation panoramas stay out: they are the network's held-out set).
+horizon definition (a)), random-camera crops of the 15 panoramas that validate the shipped network
+(its model card's held-out list: the only ones of ``../shared/data/panoramas`` it never trained
+on), and crops of the 104 panoramas it trained on.
 
-    .venv/bin/python bench/tune_auto.py [--crops-per-pano 2] [--out out/tune_auto]
+    .venv/bin/python bench/tune_auto.py [--crops-per-pano 6] [--trained-crops-per-pano 2] [--out out/tune_auto]
 
 For every image it runs each single route once and caches the answers (``OUT/answers.json``):
 the classical estimator, the network, the network + line-score refinement, and the classical
@@ -17,7 +16,6 @@ The markdown goes to stdout (for docs/BENCHMARKS.md).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import platform
 import sys
@@ -29,6 +27,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+from _common import manifest_rows, shipped_held_out  # noqa: E402
 
 from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core import classical  # noqa: E402
@@ -41,7 +42,9 @@ from ctrlc_core.refine import DEFAULT_REFINE, refine_calibration  # noqa: E402
 from ctrlc_core.report import confidence_line  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
-UNSEEN_FROM_ROW = 60  # MANIFEST rows before this one trained or validated the shipped network
+UNSEEN_FROM_ROW = 60  # the demo network of 15 December trained and validated on the MANIFEST rows before this one
+UNSEEN = "crops, panoramas the network never trained on"
+TRAINED = "crops, the network's training panoramas"
 
 
 def cpu_name() -> str:
@@ -80,14 +83,9 @@ def york_urban(limit: int | None):
         yield "York Urban train", loaded_record(rec)
 
 
-def manifest_rows(folder: Path) -> list[dict]:
-    """The rows of ``folder``'s MANIFEST.tsv, in order."""
-    with open(folder / "MANIFEST.tsv", newline="") as fh:
-        return list(csv.DictReader(fh, delimiter="\t"))
-
-
 def network_split(folder: Path, rows: list | None = None) -> tuple[list, list]:
-    """(training, validation) file names of the demo network's run of 15 December: the shuffle
+    """(training, validation) file names of the demo network's run of 15 December (an ancestor of
+    the shipped weights, for the benches that compare with it): the shuffle
     split (seed 0, val_fraction 0.15) of the first 60 panoramas of the MANIFEST (``rows``, read
     when not given), the folder as it was (rebuilt over links)."""
     import tempfile
@@ -104,15 +102,12 @@ def network_split(folder: Path, rows: list | None = None) -> tuple[list, list]:
 
 
 def crops(per_pano: int, size=(640, 480), seed: int = 0, trained_per_pano: int = 2):
-    """Crops of the panoramas new to the network (``per_pano`` each) and of those it trained on
-    (``trained_per_pano`` each; its 9 validation panoramas left out)."""
+    """Crops of the panoramas the shipped network never trained on (``per_pano`` each: its
+    validation panoramas) and of those it trained on (``trained_per_pano`` each)."""
     folder = SHARED / "panoramas"
-    rows = manifest_rows(folder)
-    trained, _ = network_split(folder, rows)
-    plan = [("crops, panoramas new to the network", row, per_pano) for row in rows[UNSEEN_FROM_ROW:]]
-    plan += [("crops, the network's training panoramas", row, trained_per_pano) for row in rows[:UNSEEN_FROM_ROW]
-             if row["file"] in trained]
-    for k, (group, row, n) in enumerate(plan):
+    held = shipped_held_out()
+    for k, row in enumerate(manifest_rows(folder)):
+        group, n = (UNSEEN, per_pano) if row["file"] in held else (TRAINED, trained_per_pano)
         pano = load_panorama(folder / row["file"])
         rng = np.random.default_rng([seed, k])
         for j in range(n):
@@ -173,7 +168,7 @@ def auc_text(errors) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--crops-per-pano", type=int, default=3)
+    ap.add_argument("--crops-per-pano", type=int, default=6)
     ap.add_argument("--trained-crops-per-pano", type=int, default=2)
     ap.add_argument("--yud-limit", type=int, default=None)
     ap.add_argument("--out", type=Path, default=REPO / "out" / "tune_auto")

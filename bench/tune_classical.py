@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import ast
 import datetime
-import json
 import pickle
 import sys
 from pathlib import Path
@@ -34,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from _common import machine, shared_data_dir  # noqa: E402
+from _common import machine, manifest_rows, shared_data_dir, shipped_held_out  # noqa: E402
 
 from ctrlc_core import classical as C  # noqa: E402
 from ctrlc_core import lines as L  # noqa: E402
@@ -42,12 +41,6 @@ from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core.report import confidence_line  # noqa: E402
 
 SETS = ("York Urban train", "tuning crops", "check crops")
-
-
-def shipped_held_out() -> set[str]:
-    """The panorama file names that validate the shipped network (its model card)."""
-    card = json.loads((REPO / "weights" / "ctrlc-cpu-small-demo.json").read_text())
-    return {name for files in card["provenance"]["held_out"].values() for name in files}
 
 
 def build_cache(shared: Path, per_pano: int, check_per_pano: int) -> list[dict]:
@@ -59,7 +52,6 @@ def build_cache(shared: Path, per_pano: int, check_per_pano: int) -> list[dict]:
     from ctrlc_core.data.records import load_panorama, loaded_record, panorama_crop_record
     from ctrlc_core.data.splits import PROTOCOLS, sample_view
     from ctrlc_core.preprocess import PreprocessOptions, detect_segments
-    from tune_auto import manifest_rows
 
     options = PreprocessOptions()
     out = []

@@ -3,10 +3,10 @@
 The policy, chosen by measurement (``bench/tune_auto.py``, docs/BENCHMARKS.md "--method auto"):
 the classical estimator answers every image whose segments it can use; the network (with its
 line-score refinement) answers where the classical estimator finds too few segments
-(``too_few_lines``). On York Urban train and on crops of 110 panoramas (59 the shipped network
-never saw), the shipped network, refined or not, was behind the classical estimator on every
-other status, ``no_vertical_support`` and ``focal_unresolved`` included, and for every
-confidence threshold tried; so with today's network the classical answer is kept wherever it
+(``too_few_lines``). On York Urban train and on crops of all 119 shared panoramas (the 15 that
+validate the shipped network apart: it never trained on them), the shipped network, refined or
+not, was behind the classical estimator on every other status, ``no_vertical_support`` and
+``focal_unresolved`` included, and for every confidence threshold tried; so with today's network the classical answer is kept wherever it
 exists, and the network costs nothing there (it runs only when it answers). A better network
 changes the measurement, not the code: ``network_statuses`` says where it answers.
 
