@@ -37,7 +37,8 @@ def add_arguments(p) -> None:
                    help="estimate every image on its pixel grid as stored, instead of first turning it upright by the "
                         "quarter turns its orientation gives (COLMAP's gravity prior from the EXIF tag, else the tag)")
     p.add_argument("--min-confidence", type=float, default=0.0, metavar="C",
-                   help="write no prior for images whose confidence is below C (0..1; default 0: all)")
+                   help="write no prior for images whose confidence is below C (0..1; default 0: all; a network "
+                        "answer's is at most 0.5 unless the file's EXIF gave its focal)")
     p.add_argument("--report", metavar="PATH", help="write one JSON line per image (gravity, roll, focal, confidence, ...)")
     p.add_argument("--dry-run", action="store_true", help="estimate and report; write nothing")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

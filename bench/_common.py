@@ -26,10 +26,17 @@ def manifest_rows(folder: Path) -> list[dict]:
 
 
 def shipped_held_out() -> set[str]:
-    """The panorama file names that validate the shipped network (its model card): the only
+    """The panorama file names that validate the shipped network (the model card beside
+    ``shipped_checkpoint()``, which ``$CTRLC_SHIPPED_WEIGHTS`` may point elsewhere): the only
     panoramas it never trained on."""
-    card = json.loads((REPO / "weights" / "ctrlc-cpu-small-demo.json").read_text())
-    return {name for files in card["provenance"]["held_out"].values() for name in files}
+    from ctrlc_core.model.shipped import shipped_checkpoint
+
+    weights = shipped_checkpoint()
+    card = None if weights is None else weights.with_suffix(".json")
+    if card is None or not card.is_file():
+        raise SystemExit(f"no model card beside the shipped weights ({weights}): its held-out panoramas are unknown")
+    held = json.loads(card.read_text())["provenance"]["held_out"]
+    return {name for files in held.values() for name in files}
 
 
 def machine() -> str:

@@ -80,8 +80,6 @@ def evaluate_method(fn, records) -> E.EvalResult:
     res = E.evaluate_predictions(preds, records, times)
     for row, pred, rec in zip(res.rows, preds, records):
         row.update(scene=rec.meta["scene"], size=rec.meta["size"], image=str(rec.image_path))
-        conf = getattr(pred, "confidence", None)
-        row["confidence"] = float(conf) if conf is not None else None
     return res
 
 

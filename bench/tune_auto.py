@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 from datetime import datetime
@@ -29,7 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from _common import manifest_rows, shipped_held_out  # noqa: E402
+from _common import machine, manifest_rows, shared_data_dir, shipped_held_out  # noqa: E402
 
 from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core import classical  # noqa: E402
@@ -41,20 +40,10 @@ from ctrlc_core.evaluate import image_errors  # noqa: E402
 from ctrlc_core.refine import DEFAULT_REFINE, refine_calibration  # noqa: E402
 from ctrlc_core.report import confidence_line  # noqa: E402
 
-SHARED = REPO.parent / "shared" / "data"
+SHARED = shared_data_dir()
 UNSEEN_FROM_ROW = 60  # the demo network of 15 December trained and validated on the MANIFEST rows before this one
 UNSEEN = "crops, panoramas the network never trained on"
 TRAINED = "crops, the network's training panoramas"
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 THRESHOLD_GRID = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -180,7 +169,7 @@ def main() -> int:
     else:
         rows = run_routes([*york_urban(args.yud_limit), *crops(args.crops_per_pano, trained_per_pano=args.trained_crops_per_pano)], args.out)
     groups = sorted({r["group"] for r in rows}, reverse=True)
-    print(f"# {datetime.now().strftime('%Y-%m-%d %H:%M')}, {cpu_name()}; command: {' '.join(sys.argv)}")
+    print(f"# {datetime.now().strftime('%Y-%m-%d %H:%M')}, {machine()}; command: {' '.join(sys.argv)}")
     counts = ", ".join(f"{g}: {sum(r['group'] == g for r in rows)} images" for g in groups)
     print(f"# {counts}\n")
     singles = ("classical", "network", "network+refine", "classical+prior", "auto")

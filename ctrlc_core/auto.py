@@ -6,14 +6,15 @@ line-score refinement) answers where the classical estimator finds too few segme
 (``too_few_lines``). On York Urban train and on crops of all 119 shared panoramas (the 15 that
 validate the shipped network apart: it never trained on them), the shipped network, refined or
 not, was behind the classical estimator on every other status, ``no_vertical_support`` and
-``focal_unresolved`` included, and for every confidence threshold tried; so with today's network the classical answer is kept wherever it
-exists, and the network costs nothing there (it runs only when it answers). A better network
+``focal_unresolved`` included, and for every confidence threshold tried; so with today's network
+the classical answer is kept wherever it exists, and the network costs nothing there (it runs only
+when it answers). A better network
 changes the measurement, not the code: ``network_statuses`` says where it answers.
 
 Both routes share one image load; the network (and torch) loads only when an image needs it. The result's ``method`` says what answered
 (``auto:classical``, ``auto:network``); its ``confidence`` is that route's, in [0, 1], defined the
-same way for both (the segment evidence of the answer's zenith and horizontal VPs:
-``classical.result.confidence_from_evidence``, ``network_calibrator.line_score_confidence``);
+same way for both (the segment evidence of the answer's zenith and horizontal VPs times a focal
+factor: ``classical.result.confidence_from_evidence``, ``network_calibrator.line_score_confidence``);
 ``extras["auto"]`` holds the route, why, and each candidate that ran.
 """
 

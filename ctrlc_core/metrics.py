@@ -211,7 +211,8 @@ def confidence_reliability(confidence: np.ndarray, errors: np.ndarray, tolerance
     -> {"tolerance", "n", "good" (the share of good answers), "auroc" (the chance that a good
     answer has a higher confidence than a bad one, ties counted half: the Mann-Whitney U over
     both counts; NaN when either kind is missing), "bins": per confidence bin [lo, hi) (the last
-    one closed), {"lo", "hi", "n", "good" (share, NaN when empty), "horizon_auc"}}."""
+    one closed; a confidence outside the edges counts in ``n`` but in no bin), {"lo", "hi", "n",
+    "good" (share, NaN when empty), "horizon_auc"}}."""
     from scipy.stats import mannwhitneyu
 
     c = np.asarray(confidence, dtype=np.float64).reshape(-1)

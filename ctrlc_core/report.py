@@ -109,8 +109,9 @@ def summary_lines(s: dict, method: str, data: str, n_items: int, failed: int) ->
 def confidence_line(r: dict) -> str:
     """``metrics.confidence_reliability``'s result in one line: the AUROC, then per confidence bin
     with images the share of horizons within the tolerance."""
-    bins = ", ".join(f"[{b['lo']:g}, {b['hi']:g}{']' if b['hi'] >= 1.0 else ')'} {b['n']} img {b['good'] * 100:.0f}%"
-                     for b in r["bins"] if b["n"])
+    last = len(r["bins"]) - 1  # the last bin is closed
+    bins = ", ".join(f"[{b['lo']:g}, {b['hi']:g}{']' if k == last else ')'} {b['n']} img {b['good'] * 100:.0f}%"
+                     for k, b in enumerate(r["bins"]) if b["n"])
     return (f"confidence: AUROC {_maybe(r['auroc'], '.3f')} for a horizon error <= {r['tolerance']:g} H "
             f"({_maybe(r['good'], '.0f', 100)}% of the images); within it by confidence: {bins}")
 

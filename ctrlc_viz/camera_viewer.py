@@ -149,7 +149,7 @@ class ServedPage:
 def route_line(cal) -> str:
     """Which route answered and how sure it is: ``auto:classical, confidence 0.97 (the classical
     estimator answered (ok); the only route run)``, or with the candidates when several ran:
-    ``...; candidates: classical too_few_lines 0.00, network ok 0.91)``."""
+    ``...; candidates: classical too_few_lines 0.00, network ok 0.46)``."""
     conf = f", confidence {cal.confidence:.2f}" if cal.confidence is not None else ""
     auto = cal.extras.get("auto") if cal.extras else None
     if not auto:

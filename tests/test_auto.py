@@ -79,6 +79,9 @@ def test_the_network_confidence_is_its_line_evidence(network):
     known = C.Calibrator(CTRLC(get_config("official-tiny")).eval(), focal=C.KnownFocal(vfov_deg=50.0)).calibrate(image)
     assert np.array_equal(known.vline_scores, cal.vline_scores)
     assert known.focal_source == "given" and known.confidence == pytest.approx(evidence)
+    torch.manual_seed(0)
+    no_exif = C.Calibrator(CTRLC(get_config("official-tiny")).eval(), focal=C.KnownFocal(exif=True)).calibrate(image)
+    assert no_exif.focal_source == "estimated" and no_exif.confidence == pytest.approx(0.5 * evidence)  # an array: no EXIF
 
 
 def test_auto_is_the_default_of_ctrlc_calibrate(tmp_path, monkeypatch, capsys):

@@ -8,6 +8,7 @@ import pytest
 from ctrlc_core.data.records import record_from_camera
 from ctrlc_core import camera
 from ctrlc_core import evaluate as E
+from ctrlc_core import metrics as M
 from ctrlc_core import report
 
 
@@ -61,6 +62,11 @@ def test_confidences_are_kept_per_image_and_summarized_where_predictions_have_th
     line = report.confidence_line(c)
     assert "AUROC 0.500" in line and "[0.8, 1] 1 img 100%" in line and "[0.4, 0.6)" not in line
     assert "confidence" not in E.evaluate_predictions([prediction(geo)], recs[:1]).summary
+    no_truth = record_from_camera("d", geo)
+    no_truth.horizon = None  # confidences, but no horizon to judge them by
+    assert "confidence" not in E.evaluate_predictions([prediction(geo, confidence=0.9)], [no_truth]).summary
+    custom = report.confidence_line(M.confidence_reliability([0.2, 0.9], [0.0, 0.3], edges=(0.0, 0.5, 0.9)))
+    assert "[0.5, 0.9] 1 img 0%" in custom and "[0, 0.5) 1 img 100%" in custom  # the last bin is the closed one
     assert E.csv_rows({"m": res})[1]["confidence"] == 0.3
 
 

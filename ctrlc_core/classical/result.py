@@ -12,7 +12,7 @@ from .. import lines as L
 from .params import FOCAL_UNRESOLVED, NO_VERTICAL_SUPPORT, OK
 
 LENGTH_SCALE = 2.0  # confidence: assigned segment length (normalized) at which a VP's evidence reaches 1 - 1/e
-PRIOR_FOCAL_FACTOR = 0.5  # confidence: the focal's factor when no orthogonality fixed it (the FoV prior, the network's regressed FoV)
+PRIOR_FOCAL_FACTOR = 0.5  # confidence: the focal's factor for the FoV prior, and for the network route's focal (regressed or refitted to its line scores)
 
 
 def confidence_from_evidence(status: str, evidence: dict) -> float:
