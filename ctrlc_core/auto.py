@@ -8,8 +8,8 @@ validate the shipped network apart: it never trained on them), the shipped netwo
 not, was behind the classical estimator on every other status, ``no_vertical_support`` and
 ``focal_unresolved`` included, and for every confidence threshold tried; so with today's network
 the classical answer is kept wherever it exists, and the network costs nothing there (it runs only
-when it answers). A better network
-changes the measurement, not the code: ``network_statuses`` says where it answers.
+when it answers). A better network changes the measurement, not the code: ``network_statuses``
+says where it answers.
 
 Both routes share one image load; the network (and torch) loads only when an image needs it. The result's ``method`` says what answered
 (``auto:classical``, ``auto:network``); its ``confidence`` is that route's, in [0, 1], defined the
