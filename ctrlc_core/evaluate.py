@@ -173,9 +173,10 @@ def summarize(rows: list, intervals: bool = True) -> dict:
     out["refined"] = int(sum(bool(r["refined"]) for r in ran)) if ran else None
     out["status"] = dict(Counter(str(r.get("status")) for r in rows))
     conf = np.array([np.nan if r.get("confidence") is None else r["confidence"] for r in rows], dtype=np.float64)
-    reliability = M.confidence_reliability(conf, col("horizon_error"))
-    if reliability["n"]:  # confidences and horizon truth on the same images
-        out["confidence"] = reliability
+    if np.isfinite(conf).any():  # training's validation has none: nothing to compute
+        reliability = M.confidence_reliability(conf, col("horizon_error"))
+        if reliability["n"]:  # confidences and horizon truth on the same images
+            out["confidence"] = reliability
     return out
 
 
