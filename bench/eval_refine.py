@@ -7,8 +7,10 @@ which horizon mode to use.
 DATA is anything ``ctrlc evaluate`` reads (York Urban ``gt.csv``, a build-benchmark CSV, ...).
 
 ``--checkpoint``: the network alone against network + refinement with each horizon mode
-(``fused``, ``vps``, ``polar``, each with the FoV refined) and with the fused horizon but the
-network's FoV, all from one forward per image (``evaluate.run_methods``).
+(``fused``, ``vps``, ``polar``, each with the FoV refined), with the fused horizon but the
+network's FoV, and with the fused horizon but the horizon head's answer where no horizontal VP
+gives one (``horizon_fallback="network"``, the behaviour before 21 December; the default takes the
+refined zenith's polar), all from one forward per image (``evaluate.run_methods``).
 
 ``--oracle``: no network. A stand-in "network" that answers the ground truth turned by
 ``--offset-deg`` (a random rotation of the up direction by that angle) with the FoV off by
@@ -19,7 +21,9 @@ horizontal VPs: positive 0.9, negative 0.1, ignored 0.5), each label flipped wit
 on real segments, whatever the current checkpoint is. The segments are the network route's:
 LSD, then 512 length-weighted slots, each distinct segment once.
 
-Prints the machine, then one markdown table per run (``report.format_tables``).
+Prints the machine, then one markdown table per run (``report.format_tables``), then each
+variant's horizon AUC change from the default refinement (``+refine fused``) with its paired 95%
+bootstrap interval over the images (``metrics.horizon_auc_change_interval``).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from ctrlc_core import camera  # noqa: E402
 from ctrlc_core import evaluate as E  # noqa: E402
 from ctrlc_core import report  # noqa: E402
 from ctrlc_core import labels as LB  # noqa: E402
+from ctrlc_core import metrics as M  # noqa: E402
 from ctrlc_core import lines as L  # noqa: E402
 from ctrlc_core.calibration import calibration_from_geometry  # noqa: E402
 from ctrlc_core.data.formats import load_records  # noqa: E402
@@ -103,6 +108,7 @@ def main() -> None:
     fmt, records = load_records(args.data)
     records = records[: args.limit] if args.limit else records
     variants = {"network": None, "+refine fused, FoV kept": RefineParams(fov_mode="network"),
+                "+refine fused, horizon head where no VP": RefineParams(horizon_fallback="network"),
                 **{f"+refine {m}": RefineParams(horizon_mode=m) for m in MODES}}
     if args.oracle:
         records = [r for r in records if r.horizontal_vps is not None or "horizontal_vps_px" in r.pixel_gt]
@@ -118,6 +124,12 @@ def main() -> None:
     print(f"{datetime.date.today()}, {machine()}")
     print(f"{Path(args.data).name} ({fmt}), {len(run.records)} images, {len(run.errors)} left out; {what}\n")
     print(report.format_tables({k: r.summary for k, r in run.results.items()}))
+    base = [row["horizon_error"] for row in run.results["+refine fused"].rows]
+    print("\n| method | horizon AUC change from +refine fused, points [paired 95% CI] |\n|---|---|")
+    for label, result in run.results.items():
+        if label != "+refine fused":
+            d, lo, hi = M.horizon_auc_change_interval(base, [row["horizon_error"] for row in result.rows])
+            print(f"| {label} | {100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] |")
     if args.curve:
         from ctrlc_viz.curves import save_horizon_curves
 

@@ -53,15 +53,20 @@ away pin it poorly. ``"fused"`` (default): ``classical.horizon.horizon_through``
 squares: the orientation from the zenith (its image direction, σ 0.5°) and from the VPs, the
 height from the VPs, each VP weighted by its angular precision 2°/√inliers projected to the
 image (a VP near infinity constrains the orientation only). ``"network"``: the horizon head's.
-``docs/CALIBRATE.md`` gives the measurements behind the default.
+Where ``"fused"`` or ``"vps"`` finds no horizontal VP, or its horizon fails the guard below, and
+the zenith was refined, ``horizon_fallback="polar"`` (default) takes the polar of the refined
+zenith at the (refined) FoV, under the same guard; ``"network"`` keeps the horizon head's, which
+then disagrees with the refined zenith. ``docs/CALIBRATE.md`` gives the measurements behind the
+defaults.
 
 **Fallback.** Each part falls back to the network's output, and says why in ``messages``:
 the zenith when fewer than ``min_zenith_lines`` lines are labelled vertical or support the
 refit, when their support is below ``min_zenith_support``, or when the refit moved the up
 direction more than ``max_zenith_change_deg`` from the network's (at the network's FoV); the
-horizon when no horizontal VP is found (modes ``"fused"`` / ``"vps"``; ``"polar"`` follows the
-zenith and the FoV) or when the new horizon is more than ``max_horizon_change`` (fraction of the
-image height, at the image borders) from the network's; the FoV as above.
+horizon when neither the VPs nor the refined zenith's polar give one (modes ``"fused"`` /
+``"vps"``; ``"polar"`` follows the zenith and the FoV), or when the new horizon is more than
+``max_horizon_change`` (fraction of the image height, at the image borders) from the network's;
+the FoV as above.
 """
 
 from __future__ import annotations
@@ -82,6 +87,7 @@ from .classical.hypotheses import horizontal_vps
 from .lines import normalize_segments
 
 HORIZON_MODES = ("fused", "vps", "polar", "network")
+HORIZON_FALLBACKS = ("polar", "network")
 FOV_MODES = ("orthogonality", "network")
 
 
@@ -104,6 +110,7 @@ class RefineParams:
     min_horizontal_support: float = 0.2  # Σ score * length of a horizontal VP's inliers
     max_horizontal_vps: int = 2  # the paper's two; 4 measured worse (docs/CALIBRATE.md)
     horizon_mode: str = "fused"  # one of HORIZON_MODES
+    horizon_fallback: str = "polar"  # one of HORIZON_FALLBACKS: where the VPs give no horizon (module docstring)
     fov_mode: str = "orthogonality"  # one of FOV_MODES
     fov_ratio_max: float = 1.25  # the focal is resolved when the near-best focals span at most this ratio
     max_horizon_change: float = 0.25  # largest border distance to the network's horizon, / image height
@@ -114,6 +121,8 @@ class RefineParams:
             raise ValueError(f"horizon_mode must be one of {HORIZON_MODES}, got {self.horizon_mode!r}")
         if self.fov_mode not in FOV_MODES:
             raise ValueError(f"fov_mode must be one of {FOV_MODES}, got {self.fov_mode!r}")
+        if self.horizon_fallback not in HORIZON_FALLBACKS:
+            raise ValueError(f"horizon_fallback must be one of {HORIZON_FALLBACKS}, got {self.horizon_fallback!r}")
 
     def replace(self, **kw) -> "RefineParams":
         return RefineParams(**{**self.__dict__, **kw})
@@ -135,7 +144,8 @@ class Refinement:
     """The refined geometry of one image (normalized homogeneous, unit).
 
     zenith_vp (3,), horizon (3,), vfov (rad): the refined ones, or the network's where a part fell
-    back (``zenith_refined``, ``horizon_refined``, ``fov_refined`` say which);
+    back (``zenith_refined``, ``horizon_refined``, ``fov_refined`` say which; ``horizon_source`` is
+    the horizon's: the mode that gave it, ``"polar"`` for the fallback, or ``"network"``);
     horizontal_vps (k, 3), k <= max_horizontal_vps, strongest first (empty if none was found);
     zenith_inliers (N,) bool over the
     input segments; horizontal_assignment (N,) int8, the row of horizontal_vps a segment supports
@@ -154,6 +164,7 @@ class Refinement:
     fov_refined: bool
     zenith_inliers: np.ndarray
     horizontal_assignment: np.ndarray
+    horizon_source: str = "network"
     zenith_support: float = 0.0
     horizontal_support: list = field(default_factory=list)
     zenith_change_deg: float = float("nan")
@@ -168,6 +179,7 @@ class Refinement:
     def as_dict(self) -> dict:
         """JSON-ready summary (no per-line arrays)."""
         return {"zenith_refined": bool(self.zenith_refined), "horizon_refined": bool(self.horizon_refined),
+                "horizon_source": self.horizon_source,
                 "fov_refined": bool(self.fov_refined), "vfov_deg": math.degrees(self.vfov),
                 "zenith_lines": int(self.zenith_inliers.sum()), "zenith_support": float(self.zenith_support),
                 "zenith_change_deg": float(self.zenith_change_deg), "horizon_change": float(self.horizon_change),
@@ -309,12 +321,14 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
     focal_n = float(camera.focal_normalized_from_vfov(fov, width, height))
 
     mode = params.horizon_mode
-    h, h_why = h_net, None
+    polar = camera.horizon_from_zenith_vp(z, camera.intrinsics_normalized(focal_n))
+    change = lambda line: float(M.horizon_errors(line, h_net, width, height)[0])  # noqa: E731
+    h, h_why, h_source = h_net, None, mode
     if mode == "polar":
         if why and f_why:
             h_why = "follows the zenith and the FoV"
         else:
-            h = camera.horizon_from_zenith_vp(z, camera.intrinsics_normalized(focal_n))
+            h = polar
     elif mode in ("fused", "vps"):
         if not found:
             h_why = "no horizontal VP with enough support"
@@ -324,14 +338,22 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
         h_why = "horizon_mode network"
     h_change = float("nan")
     if h_why is None:
-        h_change = float(M.horizon_errors(h, h_net, width, height)[0])
+        h_change = change(h)
         if not h_change <= params.max_horizon_change:
             h_why = f"refined horizon {h_change:.3f} H from the network's (> {params.max_horizon_change:g})"
             h, h_change = h_net, float("nan")
+    if h_why and mode in ("fused", "vps") and params.horizon_fallback == "polar" and why is None:
+        polar_change = change(polar)
+        if polar_change <= params.max_horizon_change:
+            messages.append(f"horizon: the refined zenith's polar at the FoV: {h_why}")
+            h, h_change, h_why, h_source = polar, polar_change, None, "polar"
+        else:
+            h_why += f"; the refined zenith's polar is {polar_change:.3f} H from it too"
     if h_why:
         messages.append(f"horizon: network's kept: {h_why}")
+        h_source = "network"
     return Refinement(zenith_vp=z, horizon=h, vfov=fov, horizontal_vps=hvps, zenith_refined=why is None,
-                      horizon_refined=h_why is None, fov_refined=f_why is None,
+                      horizon_refined=h_why is None, fov_refined=f_why is None, horizon_source=h_source,
                       zenith_inliers=zenith_inliers, horizontal_assignment=assignment, zenith_support=float(z_support),
                       horizontal_support=[float(f[2]) for f in found], zenith_change_deg=float(z_change),
                       horizon_change=h_change, messages=messages)
@@ -359,6 +381,6 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
     return out
 
 
-__all__ = ["DEFAULT_REFINE", "FOV_MODES", "HORIZON_MODES", "RefineParams", "Refinement", "refine_calibration", "refine_fov",
+__all__ = ["DEFAULT_REFINE", "FOV_MODES", "HORIZON_FALLBACKS", "HORIZON_MODES", "RefineParams", "Refinement", "refine_calibration", "refine_fov",
            "refine_horizontal",
            "refine_lines", "refine_zenith", "robust_vp", "weighted_lsq_vp"]

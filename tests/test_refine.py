@@ -174,12 +174,36 @@ def test_weak_support_and_large_moves_fall_back(scene):
     assert not r.horizon_refined and np.allclose(r.horizon, camera.unit(scene.net.horizon))
 
 
-def test_no_horizontal_lines_keep_the_networks_horizon(scene):
-    r = R.refine_lines(scene.segments, scene.pv, np.zeros(len(scene.ph)), scene.net.zenith_vp, scene.net.horizon,
-                       scene.geo.vfov, W, H)
-    assert r.zenith_refined and not r.horizon_refined and len(r.horizontal_vps) == 0
-    assert np.allclose(r.horizon, camera.unit(scene.net.horizon)) and "no horizontal VP" in r.messages[0]
+def _without_horizontal_scores(scene, **kw):
+    return R.refine_lines(scene.segments, scene.pv, np.zeros(len(scene.ph)), scene.net.zenith_vp, scene.net.horizon,
+                          scene.geo.vfov, W, H, R.RefineParams(**kw))
+
+
+def test_no_horizontal_lines_give_the_refined_zeniths_polar(scene):
+    """No horizontal VP: the horizon follows the refined zenith at the FoV, so it lands on the true
+    horizon (the scene's FoV is the true one) where the network's horizon head is 4° off."""
+    r = _without_horizontal_scores(scene)
+    assert r.zenith_refined and r.horizon_refined and len(r.horizontal_vps) == 0 and r.horizon_source == "polar"
+    assert M.horizon_errors(r.horizon, scene.geo.horizon, W, H)[0] < 0.01
+    assert M.horizon_errors(scene.net.horizon, scene.geo.horizon, W, H)[0] > 0.05
+    assert any("polar" in m and "no horizontal VP" in m for m in r.messages)
+    assert r.as_dict()["horizon_source"] == "polar"
+
+
+def test_no_horizontal_lines_keep_the_networks_horizon_when_asked(scene):
+    r = _without_horizontal_scores(scene, horizon_fallback="network")
+    assert r.zenith_refined and not r.horizon_refined and len(r.horizontal_vps) == 0 and r.horizon_source == "network"
+    assert np.allclose(r.horizon, camera.unit(scene.net.horizon)) and "no horizontal VP" in r.messages[-1]
     assert scene.run(horizon_mode="network").horizon_refined is False
+    with pytest.raises(ValueError):
+        R.RefineParams(horizon_fallback="magic")
+
+
+def test_the_polar_fallback_obeys_the_guard(scene):
+    """A polar farther from the network's horizon than max_horizon_change is refused too."""
+    r = _without_horizontal_scores(scene, max_horizon_change=0.01)
+    assert r.zenith_refined and not r.horizon_refined and r.horizon_source == "network"
+    assert np.allclose(r.horizon, camera.unit(scene.net.horizon)) and "polar is" in r.messages[-1]
 
 
 def test_no_segments_at_all_is_a_clean_fallback():
