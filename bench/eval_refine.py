@@ -9,8 +9,8 @@ DATA is anything ``ctrlc evaluate`` reads (York Urban ``gt.csv``, a build-benchm
 ``--checkpoint``: the network alone against network + refinement with each horizon mode
 (``fused``, ``vps``, ``polar``, each with the FoV refined), with the fused horizon but the
 network's FoV, and with the fused horizon but the horizon head's answer where no horizontal VP
-gives one (``horizon_fallback="network"``, the behaviour before 21 December; the default takes the
-refined zenith's polar), all from one forward per image (``evaluate.run_methods``).
+gives one (``horizon_fallback="network"``, the behaviour before commit 679df85; the default takes
+the refined zenith's polar), all from one forward per image (``evaluate.run_methods``).
 
 ``--oracle``: no network. A stand-in "network" that answers the ground truth turned by
 ``--offset-deg`` (a random rotation of the up direction by that angle) with the FoV off by

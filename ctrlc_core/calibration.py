@@ -218,7 +218,7 @@ def with_known_focal(cal: Calibration, focal_px: float, source: str) -> Calibrat
     it (``calibration_from_geometry``); the extras (and the per-line fields) are kept."""
     vfov = float(camera.vfov_from_focal_px(focal_px, cal.height))
     keep = {k: getattr(cal, k) for k in ("segments_px", "vline_scores", "hline_scores", "vline_labels", "hline_labels",
-                                         "method", "checkpoint", "precision", "image", "confidence")}
+                                         "method", "checkpoint", "precision", "image", "confidence", "refined")}
     extras = {k: v for k, v in cal.extras.items() if k not in ("horizon_pitch_deg", "horizon_roll_deg", "zenith_horizon_angle_deg")}
     out = calibration_from_geometry(cal.zenith_vp, cal.horizon, vfov, cal.width, cal.height, extras=extras, **keep)
     out.focal_source = source

@@ -347,9 +347,7 @@ class Calibrator:
             segments_px=p.segments_px[p.index[slots]], vline_scores=v, hline_scores=h,
             vline_labels=(v > 0.5).astype(np.int8), hline_labels=(h > 0.5).astype(np.int8),
             method="network", checkpoint=self.checkpoint, precision=self.precision, image=p.path, extras=extras)
-        if self.refine is not None:
-            cal = refine_calibration(cal, self.refine)
-        cal = _apply_focal(cal, self.focal)  # a known focal replaces the FoV (refined or not)
+        cal = refined_with_focal(cal, self.refine, self.focal)
         cal.confidence = line_score_confidence(cal.segments_px, v, h, p.width, p.height, focal_known=cal.focal_source != "estimated")
         return cal
 
@@ -411,6 +409,20 @@ class Calibrator:
         final = self._result(p, *(lay[k][-1] for k in _HEADS))
         return Inspection(final, per_layer, lay, attention, p, grid)
 
+
+
+def refined_with_focal(cal: Calibration, refine: RefineParams | None, focal: KnownFocal | None) -> Calibration:
+    """A network calibration with the known focal (if any) in place of its FoV, then refined
+    (``refine``, if given) at that FoV: the refinement then searches the horizontal VPs about the
+    known FoV and keeps it (``fov_mode="network"``), and a horizon it takes from the refined
+    zenith's polar is the polar at the known focal."""
+    out = _apply_focal(cal, focal)
+    if refine is None:
+        return out
+    known = out.focal_source != "estimated"
+    refined = refine_calibration(out, refine.replace(fov_mode="network") if known else refine)
+    refined.focal_source = out.focal_source
+    return refined
 
 
 def _apply_focal(cal: Calibration, focal: KnownFocal | None) -> Calibration:

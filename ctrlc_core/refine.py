@@ -152,7 +152,8 @@ class Refinement:
     or -1; zenith_support (Σ score · length of the inliers), horizontal_support (k,);
     zenith_change_deg: angle between the refined and the network's up direction (NaN when not
     refined); horizon_change: largest border distance between the refined and the network's
-    horizon over the image height (NaN when not refined); messages: why a part fell back.
+    horizon over the image height (NaN when not refined); messages: why a part fell back, or which
+    fallback gave it.
     """
 
     zenith_vp: np.ndarray
@@ -322,7 +323,10 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
 
     mode = params.horizon_mode
     polar = camera.horizon_from_zenith_vp(z, camera.intrinsics_normalized(focal_n))
-    change = lambda line: float(M.horizon_errors(line, h_net, width, height)[0])  # noqa: E731
+
+    def change(line: np.ndarray) -> float:  # border distance to the network's horizon, / height
+        return float(M.horizon_errors(line, h_net, width, height)[0])
+
     h, h_why, h_source = h_net, None, mode
     if mode == "polar":
         if why and f_why:
@@ -348,7 +352,7 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
             messages.append(f"horizon: the refined zenith's polar at the FoV: {h_why}")
             h, h_change, h_why, h_source = polar, polar_change, None, "polar"
         else:
-            h_why += f"; the refined zenith's polar is {polar_change:.3f} H from it too"
+            h_why += f"; the refined zenith's polar is {polar_change:.3f} H from the network's (> {params.max_horizon_change:g}) too"
     if h_why:
         messages.append(f"horizon: network's kept: {h_why}")
         h_source = "network"
@@ -381,6 +385,6 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
     return out
 
 
-__all__ = ["DEFAULT_REFINE", "FOV_MODES", "HORIZON_FALLBACKS", "HORIZON_MODES", "RefineParams", "Refinement", "refine_calibration", "refine_fov",
-           "refine_horizontal",
-           "refine_lines", "refine_zenith", "robust_vp", "weighted_lsq_vp"]
+__all__ = ["DEFAULT_REFINE", "FOV_MODES", "HORIZON_FALLBACKS", "HORIZON_MODES", "RefineParams", "Refinement",
+           "refine_calibration", "refine_fov", "refine_horizontal", "refine_lines", "refine_zenith", "robust_vp",
+           "weighted_lsq_vp"]

@@ -195,8 +195,26 @@ def test_no_horizontal_lines_keep_the_networks_horizon_when_asked(scene):
     assert r.zenith_refined and not r.horizon_refined and len(r.horizontal_vps) == 0 and r.horizon_source == "network"
     assert np.allclose(r.horizon, camera.unit(scene.net.horizon)) and "no horizontal VP" in r.messages[-1]
     assert scene.run(horizon_mode="network").horizon_refined is False
-    with pytest.raises(ValueError):
-        R.RefineParams(horizon_fallback="magic")
+
+
+def test_without_a_refined_zenith_no_polar_is_tried(scene):
+    pv = np.where(np.arange(len(scene.pv)) < 2, 0.9, 0.1)  # two lines scored vertical: the zenith stays
+    r = R.refine_lines(scene.segments, pv, np.zeros(len(scene.ph)), scene.net.zenith_vp, scene.net.horizon,
+                       scene.geo.vfov, W, H)
+    assert not r.zenith_refined and not r.horizon_refined and r.horizon_source == "network"
+    assert np.allclose(r.horizon, camera.unit(scene.net.horizon)) and not any("polar" in m for m in r.messages)
+
+
+@pytest.mark.parametrize("mode", ["fused", "vps"])
+def test_a_vp_horizon_refused_by_the_guard_gives_way_to_the_polar(scene, monkeypatch, mode):
+    """The VPs' horizon is far off (replaced by a line 0.45 of the height below the centre): the
+    guard refuses it, and the refined zenith's polar, within the guard, answers instead."""
+    monkeypatch.setattr(R, "horizon_through", lambda *a, **k: camera.unit(np.array([0.0, 1.0, 0.9])))
+    r = scene.run(horizon_mode=mode)
+    assert r.zenith_refined and r.horizon_refined and r.horizon_source == "polar"
+    assert M.horizon_errors(r.horizon, scene.geo.horizon, W, H)[0] < 0.01
+    assert r.horizon_change == pytest.approx(M.horizon_errors(r.horizon, scene.net.horizon, W, H)[0])
+    assert any("polar" in m and "refined horizon" in m for m in r.messages)
 
 
 def test_the_polar_fallback_obeys_the_guard(scene):
@@ -216,6 +234,8 @@ def test_no_segments_at_all_is_a_clean_fallback():
         R.RefineParams(horizon_mode="magic")
     with pytest.raises(ValueError):
         R.RefineParams(fov_mode="magic")
+    with pytest.raises(ValueError):
+        R.RefineParams(horizon_fallback="magic")
 
 
 def _network_calibration(scene):
@@ -225,6 +245,28 @@ def _network_calibration(scene):
                                      segments_px=segs_px, vline_scores=scene.pv, hline_scores=scene.ph,
                                      vline_labels=(scene.pv > 0.5).astype(np.int8), hline_labels=(scene.ph > 0.5).astype(np.int8),
                                      method="network", image="x.png", extras={"num_line_slots": 115})
+
+
+def test_a_known_focal_is_the_refinements_fov(scene):
+    """The network's FoV is 15° off and no line is scored horizontal; the true FoV is given. The
+    refinement runs at it, so the refined zenith's polar is the true horizon; refining at the
+    network's FoV and swapping the FoV afterwards (the order before) leaves the horizon off."""
+    from ctrlc_core.calibration import KnownFocal, with_known_focal
+    from ctrlc_core.network_calibrator import refined_with_focal
+
+    cal = _network_calibration(scene)
+    cal = calibration_from_geometry(cal.zenith_vp, cal.horizon, math.radians(75.0), W, H, segments_px=cal.segments_px,
+                                    vline_scores=cal.vline_scores, hline_scores=np.zeros(len(cal.hline_scores)),
+                                    vline_labels=cal.vline_labels, hline_labels=np.zeros(len(cal.hline_scores), np.int8),
+                                    method="network", image="x.png")
+    given = refined_with_focal(cal, R.DEFAULT_REFINE, KnownFocal(vfov_deg=60.0))
+    assert given.focal_source == "given" and given.vfov_deg == pytest.approx(60.0) and given.refined
+    assert given.extras["refinement"]["horizon_source"] == "polar"
+    assert given.extras["refinement"]["vfov_deg"] == pytest.approx(60.0)
+    assert M.horizon_errors(given.horizon, scene.geo.horizon, W, H)[0] < 0.01
+    before = with_known_focal(R.refine_calibration(cal), camera.focal_px_from_vfov(math.radians(60.0), H), "given")
+    assert before.refined and M.horizon_errors(before.horizon, scene.geo.horizon, W, H)[0] > 0.02
+    assert refined_with_focal(cal, None, None) is cal
 
 
 def test_refine_calibration_reports_the_refined_camera(scene):
