@@ -439,4 +439,4 @@ def _apply_focal(cal: Calibration, focal: KnownFocal | None) -> Calibration:
     return out
 
 
-__all__ = ["Calibrator", "FEW_LINES", "FeatureGrid", "Inspection", "line_status", "model_options"]
+__all__ = ["Calibrator", "FEW_LINES", "FeatureGrid", "Inspection", "line_status", "model_options", "refined_with_focal"]
