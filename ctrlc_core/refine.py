@@ -349,7 +349,7 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
     if h_why and mode in ("fused", "vps") and params.horizon_fallback == "polar" and why is None:
         polar_change = change(polar)
         if polar_change <= params.max_horizon_change:
-            messages.append(f"horizon: the refined zenith's polar at the FoV: {h_why}")
+            messages.append(f"horizon: the refined zenith's polar at the FoV, in place of the VPs' ({h_why})")
             h, h_change, h_why, h_source = polar, polar_change, None, "polar"
         else:
             h_why += f"; the refined zenith's polar is {polar_change:.3f} H from the network's (> {params.max_horizon_change:g}) too"
