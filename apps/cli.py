@@ -2,10 +2,10 @@
 
     ctrlc calibrate IMAGE... [--checkpoint PATH] [--config NAME] [--method auto|network|classical] [--refine]
                              [--json PATH|-] [--overlay DIR] [--device cpu|cuda] [--precision fp32|bf16]
-                             [--focal-px F | --vfov-deg V | --exif]
+                             [--focal-px F | --vfov-deg V | --exif] [--no-exif-prior]
     ctrlc evaluate DATA [--format auto|yud|official|hlw|ecd] [--method ...] [--checkpoint PATH] [--refine]
                         [--compare classical|network:CKPT[+refine]]... [--layers] [--json PATH] [--csv PATH]
-                        [--curve PNG]
+                        [--curve PNG] [--no-exif-prior]
     ctrlc colmap DATABASE --image-path DIR [--method auto|classical|network] [--checkpoint PATH]
                  [--camera-mode auto|per-image|per-folder|single] [--overwrite] [--no-exif] [--report PATH]
     ctrlc build-benchmark PANO_DIR OUT_DIR [options of apps.build_benchmark]
@@ -112,6 +112,9 @@ def add_calibrate(sub) -> None:
     p.add_argument("--max-side", type=int, default=None, metavar="PX",
                    help="process images larger than this on a downscaled copy (default 2048)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-exif-prior", action="store_true",
+                   help="classical estimator: ignore a file's EXIF focal (by default it centres the FoV prior; the focal is "
+                        "still estimated, the JSON's focal_prior says from what)")
     known = p.add_mutually_exclusive_group()
     known.add_argument("--focal-px", type=float, default=None, metavar="F",
                        help="known focal length in pixels of the original image: only the rotation is estimated")
@@ -144,7 +147,8 @@ def _setup_calibrator(args, refine: bool | None = None):
     try:
         refine = getattr(args, "refine", False) if refine is None else refine
         calibrator, notes = C.build_calibrator(args.checkpoint, args.method, args.config, args.device, args.precision,
-                                               options, refine=refine, focal=focal)
+                                               options, refine=refine, focal=focal,
+                                               exif_prior=not getattr(args, "no_exif_prior", False))
     except (ValueError, C.CheckpointLoadError) as err:
         error(f"ctrlc {args.command}: {err}")
         return None
@@ -271,6 +275,9 @@ def add_evaluate(sub) -> None:
     p.add_argument("--csv", metavar="PATH", help="per-image errors of every method as CSV")
     p.add_argument("--curve", metavar="PNG", help="cumulative horizon-error curves of every method on one plot "
                                                  "(the paper's Fig. 4)")
+    p.add_argument("--no-exif-prior", action="store_true",
+                   help="classical estimator: ignore a file's EXIF focal (by default it centres the FoV prior; the focal is "
+                        "still estimated, the JSON's focal_prior says from what)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run_evaluate)
 
@@ -314,7 +321,8 @@ def _evaluation_methods(args, primary):
         kind, ckpt, refine = parsed
         if kind == "classical":
             if not any(m.calibrator.method == "classical" for m in methods):
-                methods.append(EvalMethod(C.ClassicalCalibrator(primary.options), {"classical": None}))
+                methods.append(EvalMethod(C.ClassicalCalibrator(primary.options, exif_prior=not args.no_exif_prior),
+                                          {"classical": None}))
             continue
         m = by_checkpoint.get(ckpt)
         if m is None:

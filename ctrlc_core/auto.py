@@ -44,15 +44,17 @@ class AutoCalibrator:
     ``calibrate_prepared``, ``calibrate``). ``network``: a ``network_calibrator.Calibrator``
     (build it with ``refine=True``); or ``make_network``: a function that builds one when an image
     first needs it (so that the images the classical estimator answers never load torch or the
-    weights); neither: auto is the classical estimator alone."""
+    weights); neither: auto is the classical estimator alone. ``exif_prior``: the classical
+    estimator's FoV prior from a file's EXIF focal (``calibrate.classical_calibrate``)."""
 
     method = "auto"
 
     def __init__(self, network=None, options: PreprocessOptions | None = None, focal: KnownFocal | None = None,
-                 network_statuses: Sequence[str] = NETWORK_STATUSES, make_network=None, checkpoint: str | None = None):
+                 network_statuses: Sequence[str] = NETWORK_STATUSES, make_network=None, checkpoint: str | None = None,
+                 exif_prior: bool = True):
         self._network, self._make_network = network, make_network
         self.options = options or PreprocessOptions()
-        self.classical = ClassicalCalibrator(self.options, focal=focal)
+        self.classical = ClassicalCalibrator(self.options, focal=focal, exif_prior=exif_prior)
         self.focal = focal
         self.network_statuses = tuple(network_statuses)
         self.checkpoint = checkpoint or getattr(network, "checkpoint", None)

@@ -23,10 +23,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import classical
+from . import camera, classical
 from . import lines as L
 from .calibration import Calibration, KnownFocal, calibration_from_geometry
-from .imageio import ImageError, LoadedImage, as_loaded_image, load_image
+from .imageio import ImageError, LoadedImage, as_loaded_image, exif_focal_prior_px, load_image
 from .jsonable import json_ready
 from .lazy import lazy_exports
 from .model.configs import ModelConfig
@@ -50,7 +50,8 @@ __getattr__, __dir__ = lazy_exports(__name__, __package__, {
 
 
 def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None = None,
-                        focal: KnownFocal | None = None, params: "classical.ClassicalParams | None" = None) -> Calibration:
+                        focal: KnownFocal | None = None, params: "classical.ClassicalParams | None" = None,
+                        exif_prior: bool = True) -> Calibration:
     """The weight-free estimator of ``ctrlc_core.classical`` on the same segments as the network
     route (LSD on the working copy, original pixel coordinates) -> :class:`Calibration` with
     ``method="classical"``. Every detected segment is reported; its labels are the estimator's
@@ -59,19 +60,34 @@ def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None 
     hold its status, messages and evidence (``classical_*``). ``focal`` (:class:`KnownFocal`):
     the estimator is given the focal and solves only for the rotation (``focal_source`` "given" /
     "exif"; an EXIF without a usable focal falls back to estimation, ``extras["focal_note"]``).
-    ``params``: the estimator's ``ClassicalParams`` (default: the documented ones)."""
+    ``params``: the estimator's ``ClassicalParams`` (default: the documented ones).
+    ``exif_prior``: without a known focal, the focal in a file's EXIF (``imageio.exif_focal_prior_px``:
+    not from a crop) centres the estimator's FoV prior (``ClassicalParams.with_focal_prior``); the
+    focal is still estimated, and ``extras["focal_prior"]`` says what the prior was."""
     options = options or PreprocessOptions()
     loaded = as_loaded_image(image, options.max_side)
     segs_px = detect_segments(loaded, options)
     focal_px, source, note = focal.resolve(loaded.width, loaded.height, loaded.path) if focal is not None else (None, "estimated", "")
+    params = params or classical.DEFAULT_PARAMS
+    prior = None
+    if focal_px is None and exif_prior and loaded.path:
+        prior_px, how = exif_focal_prior_px(loaded.path, loaded.width, loaded.height)
+        if prior_px is not None:
+            vfov_deg = math.degrees(camera.vfov_from_focal_px(prior_px, loaded.height))
+            params = params.with_focal_prior(vfov_deg)
+            prior = {"source": "exif", "vfov_deg": vfov_deg, "focal_px": float(prior_px), "note": how}
+        elif "not used" in how:  # an EXIF focal refused (a crop): say so
+            prior = {"source": None, "note": how}
     est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed,
-                                        focal_px=focal_px, params=params or classical.DEFAULT_PARAMS)
+                                        focal_px=focal_px, params=params)
     v = (est.assignment == classical.ZENITH).astype(np.int8)
     h = (est.assignment > 0).astype(np.int8)
     extras = {"num_segments_detected": int(len(segs_px)), "classical_status": est.status,
               "classical_messages": list(est.messages), "classical_evidence": json_ready(est.evidence)}
     if note:
         extras["focal_note"] = note
+    if prior is not None:
+        extras["focal_prior"] = prior
     cal = calibration_from_geometry(est.zenith_vp, est.horizon, est.vfov, loaded.width, loaded.height,
                                     segments_px=segs_px, vline_scores=v.astype(np.float64), hline_scores=h.astype(np.float64),
                                     vline_labels=v, hline_labels=h, method="classical", checkpoint=None,
@@ -90,16 +106,19 @@ class ClassicalCalibrator:
     checkpoint = None
     precision = None
 
-    def __init__(self, options: PreprocessOptions | None = None, seed: int | None = None, focal: KnownFocal | None = None):
+    def __init__(self, options: PreprocessOptions | None = None, seed: int | None = None, focal: KnownFocal | None = None,
+                 exif_prior: bool = True):
         self.options = options or PreprocessOptions()
         self.seed = self.options.seed if seed is None else seed
         self.focal = focal  # a KnownFocal: the estimator solves only for the rotation
+        self.exif_prior = exif_prior  # without it: an EXIF focal centres the FoV prior (classical_calibrate)
 
     def prepare(self, image) -> LoadedImage:
         return as_loaded_image(image, self.options.max_side)
 
     def calibrate_prepared(self, prepared: Sequence[LoadedImage]) -> list[Calibration]:
-        return [classical_calibrate(p, seed=self.seed, options=self.options, focal=self.focal) for p in prepared]
+        return [classical_calibrate(p, seed=self.seed, options=self.options, focal=self.focal, exif_prior=self.exif_prior)
+                for p in prepared]
 
     def calibrate(self, image) -> Calibration:
         return self.calibrate_prepared([self.prepare(image)])[0]
@@ -123,8 +142,6 @@ class UprightCalibrator:
         return as_loaded_image(image, self.options.max_side)
 
     def calibrate_prepared(self, prepared: Sequence[LoadedImage]) -> list[Calibration]:
-        from . import camera
-
         up = camera.up_from_pitch_roll(0.0, 0.0)
         none = dict(segments_px=np.zeros((0, 4)), vline_scores=None, hline_scores=None, vline_labels=None, hline_labels=None)
         out = []
@@ -141,7 +158,8 @@ class UprightCalibrator:
 def build_calibrator(checkpoint: str | PathLike | None = None, method: str | None = None,
                      config: str | ModelConfig | None = None, device: str = "cpu", precision: str = "fp32",
                      options: PreprocessOptions | None = None,
-                     refine: bool | RefineParams = False, focal: KnownFocal | None = None) -> tuple:
+                     refine: bool | RefineParams = False, focal: KnownFocal | None = None,
+                     exif_prior: bool = True) -> tuple:
     """The calibration route ``ctrlc calibrate`` takes -> (calibrator, notes); ``notes`` are
     one-line remarks for the user (parameters in backticks).
 
@@ -154,7 +172,8 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     ``PreprocessOptions()``; a network takes the input size and line slots of its model
     (:func:`model_options`). ``refine``: the network route's line-score refinement (auto's network
     always refines; the classical estimator has its own). ``focal``: a :class:`KnownFocal` for
-    every route. Auto with the shipped weights on the CPU in fp32 loads them when an image first
+    every route. ``exif_prior``: the classical estimator (alone or in auto) centres its FoV prior
+    on a file's EXIF focal (``classical_calibrate``). Auto with the shipped weights on the CPU in fp32 loads them when an image first
     needs the network; weights, a device or a precision the caller names are checked at once.
 
     Raises ValueError (one line) for an impossible request (``method="network"`` without any
@@ -172,7 +191,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
         ignored += ["`refine`"] if refine else []
         if ignored:
             notes.append(f"{' and '.join(ignored)} apply to the network only; ignored by the classical estimator")
-        return ClassicalCalibrator(options, focal=focal), notes
+        return ClassicalCalibrator(options, focal=focal, exif_prior=exif_prior), notes
     from .auto import AutoCalibrator
 
     shipped_default = not checkpoint
@@ -194,7 +213,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
         else:
             notes.append("auto: no network weights given (`checkpoint`) and no shipped demo weights found; "
                          "the classical estimator answers alone")
-            return AutoCalibrator(None, options, focal=focal), notes
+            return AutoCalibrator(None, options, focal=focal, exif_prior=exif_prior), notes
     def network(route_refine):
         import torch
 
@@ -212,10 +231,10 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
         return calibrator, notes + calibrator.notes
     if shipped_default and device == "cpu" and precision == "fp32":  # loaded when an image first needs it:
         # the classical answers need no torch (weights, a device or a precision the user named are checked now)
-        return AutoCalibrator(options=options, focal=focal, make_network=lambda: network(refine or True),
+        return AutoCalibrator(options=options, focal=focal, exif_prior=exif_prior, make_network=lambda: network(refine or True),
                               checkpoint=str(checkpoint)), notes
     calibrator = network(refine or True)
-    return AutoCalibrator(calibrator, options, focal=focal), notes + calibrator.notes
+    return AutoCalibrator(calibrator, options, focal=focal, exif_prior=exif_prior), notes + calibrator.notes
 
 
 # ---------------------------------------------------------------------------------------------

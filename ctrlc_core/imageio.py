@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import glob
+import math
 import warnings
 from dataclasses import dataclass
 from os import PathLike
@@ -372,14 +373,38 @@ def exif_orientation(path: str | PathLike) -> int | None:
     return int(value) if value else None
 
 
-def exif_focal_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
-    """``focal_px_from_exif_tags`` on the EXIF of an image file (Pillow); (None, why) when the file
-    has none or cannot be read."""
+def _exif_tags(path: str | PathLike) -> dict | str:
+    """The EXIF tags of an image file (tag number -> value, the Exif IFD merged in), or why not."""
     try:
         with _pillow_open(Path(path)) as im:
             exif = im.getexif()
             tags = dict(exif)
             tags.update(exif.get_ifd(_EXIF_IFD))
     except Exception as err:  # any unreadable container: no EXIF focal
-        return None, f"EXIF not readable ({type(err).__name__})"
-    return focal_px_from_exif_tags(tags, width, height)
+        return f"EXIF not readable ({type(err).__name__})"
+    return tags
+
+
+def exif_focal_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
+    """``focal_px_from_exif_tags`` on the EXIF of an image file (Pillow); (None, why) when the file
+    has none or cannot be read."""
+    tags = _exif_tags(path)
+    return (None, tags) if isinstance(tags, str) else focal_px_from_exif_tags(tags, width, height)
+
+
+def exif_focal_prior_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
+    """``exif_focal_px`` for use as a FoV prior: also (None, why) when the EXIF records a pixel
+    size (``PixelXDimension`` x ``PixelYDimension``) of another aspect ratio than the image's
+    (more than 1%, either orientation): a cropped copy, whose EXIF focal belongs to the uncropped
+    frame. A resized copy keeps its aspect and its EXIF focal."""
+    tags = _exif_tags(path)
+    if isinstance(tags, str):
+        return None, tags
+    f, how = focal_px_from_exif_tags(tags, width, height)
+    try:
+        rec = sorted((float(tags.get(_PIXEL_X) or 0), float(tags.get(_PIXEL_Y) or 0)))
+    except (TypeError, ValueError, ZeroDivisionError):
+        rec = [0.0, 0.0]
+    if f is not None and rec[0] > 0 and abs(math.log((rec[1] / rec[0]) / (max(width, height) / min(width, height)))) > 0.01:
+        return None, f"{how}, recorded for a {rec[1]:.0f}x{rec[0]:.0f} frame of another aspect ratio (a crop?): not used"
+    return f, how

@@ -76,9 +76,10 @@ def equally_good_interval(profile: np.ndarray, resolve_deg: float):
     return consistent_interval(profile, np.sin(np.radians(min(89.0, best_deg + resolve_deg))))
 
 
-def fov_prior_weight(focal_n, f_prior: float, sigma_log: float):
-    """The FoV prior's weight exp(-½ (log(f / f_prior) / σ)²) of normalized focals (any shape)."""
-    return np.exp(-0.5 * (np.log(np.asarray(focal_n, dtype=np.float64) / f_prior) / sigma_log) ** 2)
+def fov_prior_weight(focal_n, f_prior: float, sigma_log: float, floor: float = 0.0):
+    """The FoV prior's weight floor + (1 - floor) exp(-½ (log(f / f_prior) / σ)²) of normalized
+    focals (any shape); ``floor`` > 0 bounds what a wrong prior (an EXIF focal) can overrule."""
+    return floor + (1.0 - floor) * np.exp(-0.5 * (np.log(np.asarray(focal_n, dtype=np.float64) / f_prior) / sigma_log) ** 2)
 
 
 def vertex_in_log_f(grid: np.ndarray, values: np.ndarray, k: int) -> float:

@@ -81,7 +81,7 @@ def search_focal(segs: SegmentForms, zenith: np.ndarray, f_prior: float, params:
         return None
     s = horizon_support(usable, zenith, grid, azimuths, params)
     pair = (s + np.roll(s, -(t // 2), axis=1)).max(axis=1)
-    scores = pair * fov_prior_weight(grid, f_prior, params.horizon_search_sigma_log)
+    scores = pair * fov_prior_weight(grid, f_prior, params.horizon_search_sigma_log, params.fov_prior_floor)
     k = int(np.argmax(scores))
     if scores[k] <= 0:
         return None

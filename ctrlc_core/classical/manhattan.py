@@ -27,7 +27,7 @@ def focal_plausibility(profile: np.ndarray, grid: np.ndarray, f_prior: float, pa
     lo, hi = equally_good_interval(profile, params.focal_resolve_deg)
     if grid[hi] / grid[lo] > params.focal_ratio_max:
         return params.unresolved_choice_weight
-    return float(fov_prior_weight(grid[int(np.argmin(profile))], f_prior, params.focal_choice_sigma_log))
+    return float(fov_prior_weight(grid[int(np.argmin(profile))], f_prior, params.focal_choice_sigma_log, params.fov_prior_floor))
 
 
 def manhattan_choice(zenith: np.ndarray, found: list, grid: np.ndarray, params: ClassicalParams, f_prior: float | None = None):
