@@ -131,12 +131,19 @@ def load_frames(args) -> list:
     return [lambda p=p: inputs.image_frame(p) for p in args.images]
 
 
-def auto_line(image) -> str:
-    """What ``ctrlc calibrate``'s default (auto) answers for this image, and why."""
+def _file_of(frame):
+    """The frame's image file, or None (an array, a crop rendered in memory)."""
+    p = getattr(frame.record, "image_path", None)
+    return str(p) if p is not None and Path(p).is_file() else None
+
+
+def auto_line(image, path=None) -> str:
+    """What ``ctrlc calibrate``'s default (auto) answers for this image, and why (from its file
+    ``path`` where it has one, whose EXIF focal may centre the classical FoV prior)."""
     from ctrlc_core.auto import choose
     from ctrlc_core.calibrate import ClassicalCalibrator
 
-    classical = ClassicalCalibrator().calibrate(image)
+    classical = ClassicalCalibrator().calibrate(path if path is not None else image)
     state = f"{classical.status}, confidence {classical.confidence:.2f}"
     if choose(classical.status, True) == "network":
         return (f"ctrlc calibrate (auto, the default) answers this image with the network: the classical estimator "
@@ -191,7 +198,7 @@ def run(args) -> int:
             image = cv2.resize(image, ins.grid.image_size, interpolation=cv2.INTER_LINEAR)
         header = (f"{banner}\n\n" if banner else "") + f"# {frame.record.name}"
         details = (f"{network_line}\n\n" if network_line else "") + (f"{frame.source}, {image.shape[1]}x{image.shape[0]}\n\n"
-                                                                      f"{auto_line(frame.image)}")
+                                                                      f"{auto_line(frame.image, _file_of(frame))}")
         errors = rerun_attention.log_inspection(ins, image, header, truth, tick=(lambda l, f=f: FRAME_STRIDE * f + l) if many else (lambda l: l),
                                                 top_k=top_k, chosen_slots=slots, frame=f if many else None, details=details)
         cal = ins.calibration

@@ -126,6 +126,7 @@ def run(args) -> int:
             return EXIT_BAD_INPUT
     args.focal_px = args.vfov_deg = None
     args.exif, args.refine = not args.no_exif, False
+    args.no_exif_prior = args.no_exif  # --no-exif: the EXIF steers no estimate, not even as the FoV prior
     calibrator = _setup_calibrator(args)
     if calibrator is None:
         return EXIT_BAD_INPUT

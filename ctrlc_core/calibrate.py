@@ -26,7 +26,7 @@ import numpy as np
 from . import camera, classical
 from . import lines as L
 from .calibration import Calibration, KnownFocal, calibration_from_geometry
-from .imageio import ImageError, LoadedImage, as_loaded_image, exif_focal_prior_px, load_image
+from .imageio import ImageError, LoadedImage, as_loaded_image, exif_focal, load_image
 from .jsonable import json_ready
 from .lazy import lazy_exports
 from .model.configs import ModelConfig
@@ -61,8 +61,8 @@ def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None 
     the estimator is given the focal and solves only for the rotation (``focal_source`` "given" /
     "exif"; an EXIF without a usable focal falls back to estimation, ``extras["focal_note"]``).
     ``params``: the estimator's ``ClassicalParams`` (default: the documented ones).
-    ``exif_prior``: without a known focal, the focal in a file's EXIF (``imageio.exif_focal_prior_px``:
-    not from a crop) centres the estimator's FoV prior (``ClassicalParams.with_focal_prior``); the
+    ``exif_prior``: without a known focal, the focal in a file's EXIF (``imageio.exif_focal``:
+    not a crop's, a zoom's or a panorama's) centres the estimator's FoV prior (``ClassicalParams.with_focal_prior``); the
     focal is still estimated, and ``extras["focal_prior"]`` says what the prior was."""
     options = options or PreprocessOptions()
     loaded = as_loaded_image(image, options.max_side)
@@ -71,13 +71,13 @@ def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None 
     params = params or classical.DEFAULT_PARAMS
     prior = None
     if focal_px is None and exif_prior and loaded.path:
-        prior_px, how = exif_focal_prior_px(loaded.path, loaded.width, loaded.height)
-        if prior_px is not None:
-            vfov_deg = math.degrees(camera.vfov_from_focal_px(prior_px, loaded.height))
+        exif = exif_focal(loaded.path, loaded.width, loaded.height)
+        if exif.focal_px is not None:
+            vfov_deg = math.degrees(camera.vfov_from_focal_px(exif.focal_px, loaded.height))
             params = params.with_focal_prior(vfov_deg)
-            prior = {"source": "exif", "vfov_deg": vfov_deg, "focal_px": float(prior_px), "note": how}
-        elif "not used" in how:  # an EXIF focal refused (a crop): say so
-            prior = {"source": None, "note": how}
+            prior = {"source": "exif", "vfov_deg": vfov_deg, "focal_px": float(exif.focal_px), "note": exif.how}
+        elif exif.refused:  # an EXIF focal that does not describe the image (a crop): say so
+            prior = {"source": None, "note": exif.how}
     est = classical.estimate_from_lines(L.LineSet.from_segments_px(segs_px, loaded.width, loaded.height), seed=seed,
                                         focal_px=focal_px, params=params)
     v = (est.assignment == classical.ZENITH).astype(np.int8)

@@ -385,26 +385,59 @@ def _exif_tags(path: str | PathLike) -> dict | str:
     return tags
 
 
-def exif_focal_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
-    """``focal_px_from_exif_tags`` on the EXIF of an image file (Pillow); (None, why) when the file
-    has none or cannot be read."""
-    tags = _exif_tags(path)
-    return (None, tags) if isinstance(tags, str) else focal_px_from_exif_tags(tags, width, height)
+_ZOOM = 0xA404  # DigitalZoomRatio
+MAX_EXIF_ASPECT = 2.4  # wider images (a phone's panorama) keep the lens's focal in their EXIF, not the frame's
 
 
-def exif_focal_prior_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
-    """``exif_focal_px`` for use as a FoV prior: also (None, why) when the EXIF records a pixel
-    size (``PixelXDimension`` x ``PixelYDimension``) of another aspect ratio than the image's
-    (more than 1%, either orientation): a cropped copy, whose EXIF focal belongs to the uncropped
-    frame. A resized copy keeps its aspect and its EXIF focal."""
+def exif_focal_problem(tags: dict, width: int, height: int) -> str | None:
+    """Why an EXIF focal would not describe this ``width`` x ``height`` image, or None: a recorded
+    frame (``PixelXDimension`` x ``PixelYDimension``) of another aspect ratio than the image's
+    (more than 1%, either orientation: a crop; a resized copy keeps its aspect), a digital zoom
+    above 1.01 (some cameras keep the lens's focal), or an aspect ratio above
+    ``MAX_EXIF_ASPECT`` (a stitched panorama). A crop that keeps the aspect ratio and the EXIF is
+    not detectable."""
+    def num(key):
+        try:
+            v = float(tags.get(key) or 0)
+        except (TypeError, ValueError, ZeroDivisionError):
+            return 0.0
+        return v if np.isfinite(v) else 0.0
+
+    aspect = max(width, height) / min(width, height)
+    rec = sorted((num(_PIXEL_X), num(_PIXEL_Y)))
+    if rec[0] > 0 and abs(math.log((rec[1] / rec[0]) / aspect)) > 0.01:
+        return f"recorded for a {rec[1]:.0f}x{rec[0]:.0f} frame of another aspect ratio (a crop?)"
+    if num(_ZOOM) > 1.01:
+        return f"digital zoom {num(_ZOOM):g} recorded"
+    if aspect > MAX_EXIF_ASPECT:
+        return f"aspect ratio {aspect:.2f}:1 (a panorama?)"
+    return None
+
+
+@dataclass(frozen=True)
+class ExifFocal:
+    """The EXIF focal of one file: ``focal_px`` (None: none, or not used), ``how`` (where it came
+    from, or why there is none), ``refused`` (the file has one that does not describe the image:
+    ``exif_focal_problem``)."""
+
+    focal_px: float | None
+    how: str
+    refused: bool = False
+
+
+def exif_focal(path: str | PathLike, width: int, height: int) -> ExifFocal:
+    """``focal_px_from_exif_tags`` on the EXIF of an image file (Pillow), unless
+    ``exif_focal_problem`` finds it does not describe the ``width`` x ``height`` image."""
     tags = _exif_tags(path)
     if isinstance(tags, str):
-        return None, tags
+        return ExifFocal(None, tags)
     f, how = focal_px_from_exif_tags(tags, width, height)
-    try:
-        rec = sorted((float(tags.get(_PIXEL_X) or 0), float(tags.get(_PIXEL_Y) or 0)))
-    except (TypeError, ValueError, ZeroDivisionError):
-        rec = [0.0, 0.0]
-    if f is not None and rec[0] > 0 and abs(math.log((rec[1] / rec[0]) / (max(width, height) / min(width, height)))) > 0.01:
-        return None, f"{how}, recorded for a {rec[1]:.0f}x{rec[0]:.0f} frame of another aspect ratio (a crop?): not used"
-    return f, how
+    problem = exif_focal_problem(tags, width, height) if f is not None else None
+    return ExifFocal(None, f"{how}, but {problem}: not used", True) if problem else ExifFocal(f, how)
+
+
+def exif_focal_px(path: str | PathLike, width: int, height: int) -> tuple[float | None, str]:
+    """``exif_focal`` as (focal_px or None, how); (None, why) when the file has none, cannot be
+    read, or has one that does not describe the image."""
+    e = exif_focal(path, width, height)
+    return e.focal_px, e.how

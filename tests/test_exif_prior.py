@@ -1,6 +1,7 @@
 """A file's EXIF focal as the classical estimator's FoV prior (the default without a known focal):
-``ClassicalParams.with_focal_prior``, ``imageio.exif_focal_prior_px`` (a crop's EXIF refused) and
-``calibrate.classical_calibrate(exif_prior=...)`` with its CLI switch ``--no-exif-prior``."""
+``ClassicalParams.with_focal_prior``, ``imageio.exif_focal`` (the EXIF of a crop, a digital zoom or
+a panorama refused) and ``calibrate.classical_calibrate(exif_prior=...)`` with its CLI switch
+``--no-exif-prior``."""
 
 from __future__ import annotations
 
@@ -14,14 +15,13 @@ from PIL import Image
 
 from apps import cli
 from ctrlc_core import calibrate as CAL
+from ctrlc_core import camera
 from ctrlc_core import classical as C
 from ctrlc_core import imageio as IO
-from ctrlc_core import lines as L
 from ctrlc_core import metrics as M
+from ctrlc_core.calibration import KnownFocal
 from ctrlc_core.classical.focal import fov_prior_weight
 from ctrlc_core.classical.params import FOCAL_PRIOR_FLOOR, FOCAL_PRIOR_SIGMA_LOG
-from ctrlc_core.data.demo_scene import load_demo_scene
-from ctrlc_core.preprocess import PreprocessOptions, detect_segments
 from test_classical import H, W, lineset_from_normalized, manhattan_vps, scene, segments_towards
 
 EXIF_IFD, FOCAL_35MM, PIXEL_X, PIXEL_Y = 0x8769, 0xA405, 0xA002, 0xA003
@@ -65,6 +65,8 @@ def test_the_prior_sets_an_unresolved_focal_and_with_it_the_horizon():
     assert M.horizon_errors(free.horizon, cam.horizon, W, H)[0] > 0.15
     assert M.horizon_errors(prior.horizon, cam.horizon, W, H)[0] < 0.01
     assert any("FoV prior 40°" in m for m in prior.messages)
+    odd = C.estimate_from_lines(ls, params=C.DEFAULT_PARAMS.with_focal_prior(53.0595))
+    assert any("FoV prior 53.1°" in m for m in odd.messages)
 
 
 @pytest.mark.parametrize("wrong_vfov", [30.0, 90.0])
@@ -76,68 +78,92 @@ def test_orthogonal_vps_overrule_a_wrong_prior(wrong_vfov):
     assert M.horizon_errors(est.horizon, cam.horizon, W, H)[0] < 0.005
 
 
-def test_exif_focal_prior_refuses_the_exif_of_a_crop(tmp_path):
+def test_exif_focal_refuses_the_exif_of_a_crop_a_zoom_or_a_panorama(tmp_path):
     rgb = np.full((480, 640, 3), 128, np.uint8)
     want = 26 * math.hypot(640, 480) / math.hypot(36, 24)
     kept = tagged_jpeg(tmp_path / "resized.jpg", rgb, 26, (4032, 3024))  # a resized copy: same aspect
     turned = tagged_jpeg(tmp_path / "turned.jpg", rgb, 26, (3024, 4032))  # recorded in the other orientation
     bare = tagged_jpeg(tmp_path / "bare.jpg", rgb, 26)  # no recorded size
-    cropped = tagged_jpeg(tmp_path / "cropped.jpg", rgb, 26, (4032, 2268))  # 16:9 frame, 4:3 image
     for p in (kept, turned, bare):
-        assert IO.exif_focal_prior_px(p, 640, 480)[0] == pytest.approx(want)
-    f, why = IO.exif_focal_prior_px(cropped, 640, 480)
-    assert f is None and "aspect" in why and "not used" in why
-    assert IO.exif_focal_px(cropped, 640, 480)[0] == pytest.approx(want)  # --exif still takes it as told
-    assert IO.exif_focal_prior_px(tmp_path / "missing.jpg", 640, 480)[0] is None
+        e = IO.exif_focal(p, 640, 480)
+        assert e.focal_px == pytest.approx(want) and not e.refused
+    cropped = tagged_jpeg(tmp_path / "cropped.jpg", rgb, 26, (4032, 2268))  # 16:9 frame, 4:3 image
+    e = IO.exif_focal(cropped, 640, 480)
+    assert e.focal_px is None and e.refused and "aspect ratio" in e.how and "not used" in e.how
+    assert IO.exif_focal_px(cropped, 640, 480)[0] is None
+    tags = {FOCAL_35MM: 26}
+    assert IO.exif_focal_problem(tags, 640, 480) is None
+    assert "digital zoom 2" in IO.exif_focal_problem({**tags, 0xA404: 2.0}, 640, 480)
+    assert IO.exif_focal_problem({**tags, 0xA404: 1.0}, 640, 480) is None
+    assert "panorama" in IO.exif_focal_problem(tags, 3000, 1000)
+    missing = IO.exif_focal(tmp_path / "missing.jpg", 640, 480)
+    assert missing.focal_px is None and not missing.refused
 
 
-def same_line(a, b, w, h):
-    return M.horizon_errors(np.asarray(a), np.asarray(b), w, h)[0] < 1e-9
+def vertical_lines_image(seed=0):
+    """A 640x480 drawing of 40 segments towards the zenith VP of a camera pitched 15° with a 40°
+    FoV, nothing else: the lines leave the focal unresolved -> (RGB uint8, the camera)."""
+    rng = np.random.default_rng(seed)
+    cam, z, _ = manhattan_vps(15.0, -4.0, 40.0, 30.0)
+    px = camera.normalized_to_pixels(segments_towards(z, 40, rng, 0.0, (0.3, 0.8)).reshape(-1, 2), W, H).reshape(-1, 4)
+    img = np.full((H, W, 3), 235, np.uint8)
+    for x1, y1, x2, y2 in np.rint(px).astype(int):
+        cv2.line(img, (int(x1), int(y1)), (int(x2), int(y2)), (30, 30, 30), 2, cv2.LINE_AA)
+    return img, cam
 
 
 @pytest.fixture(scope="module")
-def demo_files(tmp_path_factory):
+def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("exif_prior")
-    rgb = load_demo_scene().image
+    rgb, cam = vertical_lines_image()
+    f35 = round(float(camera.focal_px_from_vfov(math.radians(40.0), H)) * math.hypot(36, 24) / math.hypot(W, H))  # 36 mm
+    tagged = tagged_jpeg(d / "tagged.jpg", rgb, f35)
+    cropped = tagged_jpeg(d / "cropped.jpg", rgb, f35, (4000, 1000))
     plain = d / "plain.jpg"
-    cv2.imwrite(str(plain), rgb[:, :, ::-1])
-    return d, rgb, plain, tagged_jpeg(d / "tagged.jpg", rgb, 50), tagged_jpeg(d / "cropped.jpg", rgb, 50, (4000, 1000))
+    Image.fromarray(rgb).save(plain, quality=95)
+    return d, cam, f35, tagged, plain, cropped
 
 
-def test_classical_calibrate_centres_its_prior_on_the_files_exif(demo_files):
-    d, rgb, plain, tagged, cropped = demo_files
-    loaded = IO.load_image(tagged)
-    h, w = loaded.height, loaded.width
-    f_px = 50 * math.hypot(w, h) / math.hypot(36, 24)
-    vfov = math.degrees(2 * math.atan(h / 2 / f_px))
-    with_prior = CAL.classical_calibrate(loaded)
+def test_classical_calibrate_takes_the_files_exif_focal_where_the_lines_leave_it_open(files):
+    d, cam, f35, tagged, plain, cropped = files
+    f_px = f35 * math.hypot(W, H) / math.hypot(36, 24)
+    vfov = math.degrees(2 * math.atan(H / 2 / f_px))  # 39.7°, the true FoV 40°
+    with_prior = CAL.classical_calibrate(IO.load_image(tagged))
     prior = with_prior.extras["focal_prior"]
     assert prior["source"] == "exif" and prior["focal_px"] == pytest.approx(f_px) and prior["vfov_deg"] == pytest.approx(vfov)
-    assert with_prior.focal_source == "estimated"
-    # the same as the estimator run by hand with that prior on the same segments
-    ls = L.LineSet.from_segments_px(detect_segments(loaded, PreprocessOptions()), w, h)
-    by_hand = C.estimate_from_lines(ls, seed=0, params=C.DEFAULT_PARAMS.with_focal_prior(vfov))
-    assert same_line(with_prior.horizon, by_hand.horizon, w, h) and with_prior.vfov == pytest.approx(by_hand.vfov)
-    off = CAL.classical_calibrate(loaded, exif_prior=False)
-    assert "focal_prior" not in off.extras
-    default = C.estimate_from_lines(ls, seed=0)
-    assert same_line(off.horizon, default.horizon, w, h) and off.vfov == pytest.approx(default.vfov)
-    assert "focal_prior" not in CAL.classical_calibrate(IO.load_image(plain)).extras
-    refused = CAL.classical_calibrate(IO.load_image(cropped)).extras["focal_prior"]
+    assert with_prior.focal_source == "estimated" and with_prior.status == "focal_unresolved"
+    assert with_prior.vfov_deg == pytest.approx(vfov, abs=0.01)
+    assert M.horizon_errors(np.asarray(with_prior.horizon), cam.horizon, W, H)[0] < 0.02
+    without = {"switched off": CAL.classical_calibrate(IO.load_image(tagged), exif_prior=False),
+               "no EXIF": CAL.classical_calibrate(IO.load_image(plain)),
+               "a crop's EXIF": CAL.classical_calibrate(IO.load_image(cropped)),
+               "an array": CAL.classical_calibrate(IO.load_image(tagged).rgb)}
+    for why, cal in without.items():
+        assert cal.vfov_deg == pytest.approx(C.DEFAULT_PARAMS.fov_prior_deg), why  # the default prior, 60°
+        assert M.horizon_errors(np.asarray(cal.horizon), cam.horizon, W, H)[0] > 0.15, why
+        assert ("focal_prior" in cal.extras) == (why == "a crop's EXIF"), why
+    refused = without["a crop's EXIF"].extras["focal_prior"]
     assert refused["source"] is None and "not used" in refused["note"]
-    assert "focal_prior" not in CAL.classical_calibrate(rgb).extras  # an array has no EXIF
+    # a known focal wins, and --exif refuses a crop's EXIF as the prior does
+    known = CAL.ClassicalCalibrator(focal=KnownFocal(vfov_deg=50.0)).calibrate(IO.load_image(tagged))
+    assert "focal_prior" not in known.extras and known.vfov_deg == pytest.approx(50.0)
+    crop_known = CAL.ClassicalCalibrator(focal=KnownFocal(exif=True)).calibrate(IO.load_image(cropped))
+    assert crop_known.focal_source == "estimated" and "not used" in crop_known.extras["focal_note"]
 
 
-def test_cli_no_exif_prior(demo_files, capsys):
-    d, _, _, tagged, _ = demo_files
+def test_cli_no_exif_prior(files, capsys):
+    d, _, _, tagged, _, _ = files
     out = d / "out.jsonl"
     assert cli.main(["calibrate", str(tagged), "--method", "classical", "--json", str(out), "--no-progress"]) == 0
     rec = json.loads(out.read_text())
     assert rec["focal_source"] == "estimated" and rec["focal_prior"]["source"] == "exif"
+    assert rec["vfov_deg"] == pytest.approx(rec["focal_prior"]["vfov_deg"], abs=0.01)
     assert cli.main(["calibrate", str(tagged), "--method", "classical", "--no-exif-prior", "--json", str(out), "--no-progress"]) == 0
-    assert "focal_prior" not in json.loads(out.read_text())
+    rec = json.loads(out.read_text())
+    assert "focal_prior" not in rec and rec["vfov_deg"] == pytest.approx(60.0)
     # auto's classical route takes it too
     assert cli.main(["calibrate", str(tagged), "--json", str(out), "--no-progress"]) == 0
     rec = json.loads(out.read_text())
     assert rec["method"] == "auto:classical" and rec["focal_prior"]["source"] == "exif"
+    assert rec["vfov_deg"] == pytest.approx(rec["focal_prior"]["vfov_deg"], abs=0.01)
     capsys.readouterr()

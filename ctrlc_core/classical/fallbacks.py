@@ -20,7 +20,7 @@ def upright_estimate(lineset: L.LineSet, f_prior: float, params: ClassicalParams
     of ``params``, or the known focal when ``given``), no VP support, every segment unassigned.
     Appends to ``messages`` that this was assumed, after ``why``."""
     width, height = lineset.width, lineset.height
-    messages.append(f"{why}upright camera" + (" with the given focal" if given else f" and FoV prior {params.fov_prior_deg:g}°") + " assumed")
+    messages.append(f"{why}upright camera" + (" with the given focal" if given else f" and FoV prior {params.fov_prior_deg:.3g}°") + " assumed")
     assignment = np.full(len(lineset), NONE, dtype=np.int8)
     f = f_prior
     zenith = camera.zenith_vp_from_up(camera.up_from_pitch_roll(0.0, 0.0), f)
@@ -70,7 +70,7 @@ def horizon_only(segs: SegmentForms, lines: np.ndarray, grid: np.ndarray, f_prio
     zenith = camera.zenith_vp_from_up(up, f)
     if not zenith_prior_ok(zenith[None], params, f)[0]:
         return None
-    messages.append("horizon through two horizontal VPs, zenith implied" + ("" if source != "prior" else f"; focal unresolved: FoV prior {params.fov_prior_deg:g}°"))
+    messages.append("horizon through two horizontal VPs, zenith implied" + ("" if source != "prior" else f"; focal unresolved: FoV prior {params.fov_prior_deg:.3g}°"))
     vfov = float(camera.vfov_from_focal_normalized(f, width, height))
     pitch, roll = camera.pitch_roll_from_up(up)
     assignment = np.full(len(lineset), NONE, dtype=np.int8)

@@ -126,7 +126,7 @@ def estimate_from_lines(lineset: L.LineSet, seed: int | np.random.Generator | No
                         f"orthogonal pair of horizontal directions on the zenith's horizon is best supported ({len(keep)} of the 2 with "
                         f"at least {params.min_horizontal_lines} inlier segments)")
     elif focal_source == "prior":
-        messages.append(f"focal unresolved: FoV prior {params.fov_prior_deg:g}°" + (" clipped to the consistent interval" if iv else ""))
+        messages.append(f"focal unresolved: FoV prior {params.fov_prior_deg:.3g}°" + (" clipped to the consistent interval" if iv else ""))
 
     hvps_arr = np.array(hvps).reshape(-1, 3)
     ortho = None
