@@ -11,6 +11,9 @@ the classical answer is kept wherever it exists, and the network costs nothing t
 when it answers). A better network changes the measurement, not the code: ``network_statuses``
 says where it answers.
 
+A file's usable EXIF focal centres the classical estimator's FoV prior and is the focal of the
+network's answers (``calibrate.build_calibrator``; ``exif_prior=False`` turns both off).
+
 Both routes share one image load; the network (and torch) loads only when an image needs it. The result's ``method`` says what answered
 (``auto:classical``, ``auto:network``); its ``confidence`` is that route's, in [0, 1], defined the
 same way for both (the segment evidence of the answer's zenith and horizontal VPs times a focal

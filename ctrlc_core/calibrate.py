@@ -173,7 +173,8 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     (:func:`model_options`). ``refine``: the network route's line-score refinement (auto's network
     always refines; the classical estimator has its own). ``focal``: a :class:`KnownFocal` for
     every route. ``exif_prior``: the classical estimator (alone or in auto) centres its FoV prior
-    on a file's EXIF focal (``classical_calibrate``). Auto with the shipped weights on the CPU in fp32 loads them when an image first
+    on a file's EXIF focal (``classical_calibrate``), and auto's network takes that focal as its
+    own (``KnownFocal(exif=True)``, where the file has a usable one). Auto with the shipped weights on the CPU in fp32 loads them when an image first
     needs the network; weights, a device or a precision the caller names are checked at once.
 
     Raises ValueError (one line) for an impossible request (``method="network"`` without any
@@ -214,7 +215,7 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
             notes.append("auto: no network weights given (`checkpoint`) and no shipped demo weights found; "
                          "the classical estimator answers alone")
             return AutoCalibrator(None, options, focal=focal, exif_prior=exif_prior), notes
-    def network(route_refine):
+    def network(route_refine, route_focal=focal):
         import torch
 
         from .model.checkpoint import load_model
@@ -224,16 +225,18 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
             raise ValueError("`device=cuda` requested but CUDA is not available")
         model, _ = load_model(checkpoint, config)
         return Calibrator(model, device=device, precision=precision, checkpoint=checkpoint,
-                          options=model_options(model.config, options), copy_model=False, refine=route_refine, focal=focal)
+                          options=model_options(model.config, options), copy_model=False, refine=route_refine, focal=route_focal)
 
     if method == "network":
         calibrator = network(refine)
         return calibrator, notes + calibrator.notes
+    # auto's network answers where the lines are too few to estimate a focal: a usable EXIF focal is its focal
+    auto_focal = focal if focal is not None or not exif_prior else KnownFocal(exif=True)
     if shipped_default and device == "cpu" and precision == "fp32":  # loaded when an image first needs it:
         # the classical answers need no torch (weights, a device or a precision the user named are checked now)
-        return AutoCalibrator(options=options, focal=focal, exif_prior=exif_prior, make_network=lambda: network(refine or True),
+        return AutoCalibrator(options=options, focal=focal, exif_prior=exif_prior, make_network=lambda: network(refine or True, auto_focal),
                               checkpoint=str(checkpoint)), notes
-    calibrator = network(refine or True)
+    calibrator = network(refine or True, auto_focal)
     return AutoCalibrator(calibrator, options, focal=focal, exif_prior=exif_prior), notes + calibrator.notes
 
 

@@ -167,3 +167,18 @@ def test_cli_no_exif_prior(files, capsys):
     assert rec["method"] == "auto:classical" and rec["focal_prior"]["source"] == "exif"
     assert rec["vfov_deg"] == pytest.approx(rec["focal_prior"]["vfov_deg"], abs=0.01)
     capsys.readouterr()
+
+
+def test_autos_network_answers_take_a_usable_exif_focal(tmp_path):
+    # a flat image: too few segments for the classical estimator, so the network answers
+    flat = np.full((480, 640, 3), 120, np.uint8)
+    tagged = tagged_jpeg(tmp_path / "flat.jpg", flat, 36)
+    vfov = math.degrees(2 * math.atan(480 / 2 / (36 * math.hypot(640, 480) / math.hypot(36, 24))))
+    auto, _ = CAL.build_calibrator(method="auto")
+    cal = auto.calibrate(IO.load_image(tagged))
+    assert cal.method == "auto:network" and cal.focal_source == "exif" and cal.vfov_deg == pytest.approx(vfov)
+    off, _ = CAL.build_calibrator(method="auto", exif_prior=False)
+    plain = off.calibrate(IO.load_image(tagged))
+    assert plain.method == "auto:network" and plain.focal_source == "estimated" and abs(plain.vfov_deg - vfov) > 1.0
+    network, _ = CAL.build_calibrator(method="network")  # the network route alone keeps its own FoV
+    assert network.calibrate(IO.load_image(tagged)).vfov_deg == pytest.approx(plain.vfov_deg)
