@@ -61,9 +61,10 @@ def classical_calibrate(image, seed: int = 0, options: PreprocessOptions | None 
     the estimator is given the focal and solves only for the rotation (``focal_source`` "given" /
     "exif"; an EXIF without a usable focal falls back to estimation, ``extras["focal_note"]``).
     ``params``: the estimator's ``ClassicalParams`` (default: the documented ones).
-    ``exif_prior``: without a known focal, the focal in a file's EXIF (``imageio.exif_focal``:
-    not a crop's, a zoom's or a panorama's) centres the estimator's FoV prior (``ClassicalParams.with_focal_prior``); the
-    focal is still estimated, and ``extras["focal_prior"]`` says what the prior was."""
+    ``exif_prior``: without a known focal, the focal in a file's EXIF (``imageio.exif_focal``: not
+    a crop's, a zoom's or a panorama's) centres the estimator's FoV prior
+    (``ClassicalParams.with_focal_prior``); the focal is still estimated, and
+    ``extras["focal_prior"]`` says what the prior was."""
     options = options or PreprocessOptions()
     loaded = as_loaded_image(image, options.max_side)
     segs_px = detect_segments(loaded, options)
@@ -111,7 +112,7 @@ class ClassicalCalibrator:
         self.options = options or PreprocessOptions()
         self.seed = self.options.seed if seed is None else seed
         self.focal = focal  # a KnownFocal: the estimator solves only for the rotation
-        self.exif_prior = exif_prior  # without it: an EXIF focal centres the FoV prior (classical_calibrate)
+        self.exif_prior = exif_prior  # no known focal: a file's EXIF focal centres the FoV prior (classical_calibrate)
 
     def prepare(self, image) -> LoadedImage:
         return as_loaded_image(image, self.options.max_side)
@@ -174,8 +175,8 @@ def build_calibrator(checkpoint: str | PathLike | None = None, method: str | Non
     always refines; the classical estimator has its own). ``focal``: a :class:`KnownFocal` for
     every route. ``exif_prior``: the classical estimator (alone or in auto) centres its FoV prior
     on a file's EXIF focal (``classical_calibrate``), and auto's network takes that focal as its
-    own (``KnownFocal(exif=True)``, where the file has a usable one). Auto with the shipped weights on the CPU in fp32 loads them when an image first
-    needs the network; weights, a device or a precision the caller names are checked at once.
+    own (``KnownFocal(exif=True)``, where the file has a usable one). Auto with the shipped weights
+    on the CPU in fp32 loads them when an image first needs the network; weights, a device or a precision the caller names are checked at once.
 
     Raises ValueError (one line) for an impossible request (``method="network"`` without any
     weights, CUDA without a GPU) and :class:`CheckpointLoadError` for unusable weights.

@@ -43,7 +43,8 @@ def test_with_focal_prior_sets_the_centre_the_width_and_the_floor():
     assert p.focal_choice_sigma_log == p.horizon_search_sigma_log == FOCAL_PRIOR_SIGMA_LOG
     assert p.fov_prior_sigma_log == min(FOCAL_PRIOR_SIGMA_LOG, C.DEFAULT_PARAMS.fov_prior_sigma_log)
     assert C.DEFAULT_PARAMS.with_focal_prior(170.0).fov_prior_deg == C.DEFAULT_PARAMS.fov_range_deg[1]  # clipped
-    assert C.DEFAULT_PARAMS.replace(horizon_search_sigma_log=None).with_focal_prior(45.0).horizon_search_sigma_log is None
+    off = C.DEFAULT_PARAMS.replace(horizon_search_sigma_log=None, focal_choice_sigma_log=None).with_focal_prior(45.0)
+    assert off.horizon_search_sigma_log is None and off.focal_choice_sigma_log is None  # what was off stays off
     # the weight: 1 at the prior, the floor far from it, the Gaussian in log f between
     f = np.array([1.0, 1.0 * math.exp(0.2), 100.0])
     w = fov_prior_weight(f, 1.0, 0.2, 0.1)

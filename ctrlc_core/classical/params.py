@@ -40,8 +40,8 @@ class ClassicalParams:
     fov_prior_deg: float = 60.0  # used (clipped to the consistent range) when the focal is unresolved
     fov_prior_sigma_log: float | None = 0.25  # ... with this standard deviation of log f (a FoV uniform over 40-80° has 0.24): the fused horizon's offset prior (None: none)
     focal_choice_sigma_log: float | None = 0.7  # Manhattan choice: support times the FoV prior's weight at the implied focal, this std of log f (None: support alone)
-    fov_prior_floor: float = 0.0  # the prior's weight in the choice and the search never falls below this (> 0 for a prior that may be wrong: an EXIF focal)
     unresolved_choice_weight: float = 0.5  # ... and the weight of a candidate that leaves the focal unresolved (the prior answers for it)
+    fov_prior_floor: float = 0.0  # the prior's weight in the choice and the search never falls below this (> 0 for a prior that may be wrong: an EXIF focal)
     horizon_search_sigma_log: float | None = 1.0  # horizon search (horizon_search.py) for one horizontal VP or none, or an unresolved focal: the FoV prior's std of log f (None: off)
     horizon_search_focals: int = 48  # ... focals searched over fov_range_deg
     horizon_search_azimuths: int = 360  # ... horizontal directions per focal (over 180°)
@@ -85,13 +85,14 @@ class ClassicalParams:
     def with_focal_prior(self, vfov_deg: float, sigma_log: float | None = None, floor: float | None = None) -> "ClassicalParams":
         """These settings with a FoV prior of one image (its EXIF focal): centred on ``vfov_deg``
         (clipped to the searched range), std ``sigma_log`` of log f (default
-        ``FOCAL_PRIOR_SIGMA_LOG``) in the Manhattan choice, the horizon search and the fused
-        horizon (never wider there than before), and the weight ``floor`` (default
+        ``FOCAL_PRIOR_SIGMA_LOG``) in the Manhattan choice and the horizon search (where they weigh
+        by the prior) and the fused horizon (never wider there than before), and the weight ``floor`` (default
         ``FOCAL_PRIOR_FLOOR``), so that strong evidence still overrules a wrong prior.
         Measured in docs/BENCHMARKS.md, "An EXIF focal as the FoV prior"."""
         sigma = FOCAL_PRIOR_SIGMA_LOG if sigma_log is None else sigma_log
         lo, hi = self.fov_range_deg
-        return self.replace(fov_prior_deg=float(min(max(vfov_deg, lo), hi)), focal_choice_sigma_log=sigma,
+        return self.replace(fov_prior_deg=float(min(max(vfov_deg, lo), hi)),
+                            focal_choice_sigma_log=None if self.focal_choice_sigma_log is None else sigma,
                             horizon_search_sigma_log=None if self.horizon_search_sigma_log is None else sigma,
                             fov_prior_sigma_log=sigma if self.fov_prior_sigma_log is None else min(sigma, self.fov_prior_sigma_log),
                             fov_prior_floor=FOCAL_PRIOR_FLOOR if floor is None else floor)
