@@ -328,6 +328,15 @@ _UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}  # FocalPlaneResolutionUnit: inch
 FILM_DIAGONAL_MM = float(np.hypot(36.0, 24.0))  # the 35 mm frame the equivalent focal length refers to
 
 
+def _positive_tag(tags: dict, key: int) -> float | None:
+    """An EXIF tag's value as a positive finite number, or None (absent, zero, unreadable)."""
+    try:
+        v = float(tags.get(key))
+    except (TypeError, ValueError, ZeroDivisionError):
+        return None
+    return v if np.isfinite(v) and v > 0 else None
+
+
 def focal_px_from_exif_tags(tags: dict, width: int, height: int) -> tuple[float | None, str]:
     """The focal length in pixels of a ``width`` x ``height`` image (as displayed: after the
     EXIF orientation) from its EXIF tags (tag number -> value) -> (focal_px or None, how).
@@ -341,12 +350,7 @@ def focal_px_from_exif_tags(tags: dict, width: int, height: int) -> tuple[float 
        one (a resized copy). Rotation-safe: both use the long side or the diagonal.
     """
     def num(key):
-        v = tags.get(key)
-        try:
-            v = float(v)
-        except (TypeError, ValueError, ZeroDivisionError):
-            return None
-        return v if np.isfinite(v) and v > 0 else None
+        return _positive_tag(tags, key)
 
     f35 = num(_FOCAL_35MM)
     if f35 is not None:
@@ -397,11 +401,7 @@ def exif_focal_problem(tags: dict, width: int, height: int) -> str | None:
     ``MAX_EXIF_ASPECT`` (a stitched panorama). A crop that keeps the aspect ratio and the EXIF is
     not detectable."""
     def num(key):
-        try:
-            v = float(tags.get(key) or 0)
-        except (TypeError, ValueError, ZeroDivisionError):
-            return 0.0
-        return v if np.isfinite(v) else 0.0
+        return _positive_tag(tags, key) or 0.0
 
     aspect = max(width, height) / min(width, height)
     rec = sorted((num(_PIXEL_X), num(_PIXEL_Y)))
