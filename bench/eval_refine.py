@@ -8,7 +8,8 @@ DATA is anything ``ctrlc evaluate`` reads (York Urban ``gt.csv``, a build-benchm
 
 ``--checkpoint``: the network alone against network + refinement with each horizon mode
 (``fused``, ``vps``, ``polar``, each with the FoV refined), with the fused horizon but the
-network's FoV, and with the fused horizon but the horizon head's answer where no horizontal VP
+network's FoV, with the FoV from the zenith's orthogonality to the horizontal VPs alone
+(``fov_mode="orthogonality"``, the default before the horizon search), and with the fused horizon but the horizon head's answer where no horizontal VP
 gives one (``horizon_fallback="network"``, the behaviour before commit 679df85; the default takes
 the refined zenith's polar), all from one forward per image (``evaluate.run_methods``).
 
@@ -108,6 +109,7 @@ def main() -> None:
     fmt, records = load_records(args.data)
     records = records[: args.limit] if args.limit else records
     variants = {"network": None, "+refine fused, FoV kept": RefineParams(fov_mode="network"),
+                "+refine fused, FoV by orthogonality only": RefineParams(fov_mode="orthogonality"),
                 "+refine fused, horizon head where no VP": RefineParams(horizon_fallback="network"),
                 **{f"+refine {m}": RefineParams(horizon_mode=m) for m in MODES}}
     if args.oracle:

@@ -34,7 +34,13 @@ vertical FoV lies within ``fov_tolerance_deg`` of the network's. Up to ``max_hor
 VPs, each with at least ``min_horizontal_lines`` inliers and ``min_horizontal_support`` of
 score-weighted length.
 
-**FoV** (``fov_mode="orthogonality"``, the default; ``"network"`` keeps the network's). Every
+**FoV** (``fov_mode="search"``, the default). With the zenith refined, the classical
+estimator's horizon search (``classical.horizon_search.search_focal``) on every valid segment,
+length-weighted (the network's horizontal scores measured worse as weights): the focal whose
+horizon, the polar of the refined zenith, carries the best-supported pair of orthogonal horizontal
+directions, weighed by a prior centred on the network's FoV with std ``fov_search_sigma_log`` of
+log f. Where it leaves the focal unresolved, or the zenith was not refined, the step of
+``fov_mode="orthogonality"`` follows (``"network"`` keeps the network's FoV). Every
 horizontal direction is orthogonal to the vertical, so the zenith z and a horizontal VP h fix the
 focal: zᵀ K⁻ᵀK⁻¹ h = 0 gives f² = -(z_xy · h_xy) / (z_w h_w) (no Manhattan assumption: the
 horizontal VPs need not be orthogonal to each other). The classical estimator's focal resolution
@@ -47,7 +53,9 @@ infinity, i.e. pitch near 0, or VPs far away leave the profile flat) the network
 **Horizon** (``horizon_mode``). Every horizontal VP lies on the horizon, which is also the polar of
 the zenith VP for the true focal, ``l ∝ K⁻ᵀK⁻¹ z``. ``"polar"``: the polar of the (refined) zenith
 at the (refined) FoV: it inherits any FoV error (the horizon's height grows with f² at a given
-zenith). ``"vps"``: the line through the two strongest horizontal VPs (one VP: through it,
+zenith). Where the horizon search gave the FoV, ``"fused"`` and ``"vps"``
+take that polar (the search's pair lies on it; the horizon through the VPs of the lines scored
+horizontal, at the searched FoV, measured worse). ``"vps"``: the line through the two strongest horizontal VPs (one VP: through it,
 perpendicular to the zenith's image direction): no FoV needed, but two VPs close together or far
 away pin it poorly. ``"fused"`` (default): ``classical.horizon.horizon_through``'s weighted least
 squares: the orientation from the zenith (its image direction, σ 0.5°) and from the VPs, the
@@ -83,12 +91,13 @@ from .classical import ClassicalParams, SegmentForms, consistency_sin2, refine_v
 from .classical.consistency import refine_with_inliers
 from .classical.focal import calibrated_cos, focal_from_profile
 from .classical.horizon import horizon_through
+from .classical.horizon_search import HorizonSearch, search_focal
 from .classical.hypotheses import horizontal_vps
 from .lines import normalize_segments
 
 HORIZON_MODES = ("fused", "vps", "polar", "network")
 HORIZON_FALLBACKS = ("polar", "network")
-FOV_MODES = ("orthogonality", "network")
+FOV_MODES = ("search", "orthogonality", "network")
 
 
 @dataclass(frozen=True)
@@ -111,7 +120,8 @@ class RefineParams:
     max_horizontal_vps: int = 2  # the paper's two; 4 measured worse (docs/CALIBRATE.md)
     horizon_mode: str = "fused"  # one of HORIZON_MODES
     horizon_fallback: str = "polar"  # one of HORIZON_FALLBACKS: where the VPs give no horizon (module docstring)
-    fov_mode: str = "orthogonality"  # one of FOV_MODES
+    fov_mode: str = "search"  # one of FOV_MODES
+    fov_search_sigma_log: float = 0.7  # fov_mode "search": std of log f of its prior, centred on the network's FoV
     fov_ratio_max: float = 1.25  # the focal is resolved when the near-best focals span at most this ratio
     max_horizon_change: float = 0.25  # largest border distance to the network's horizon, / image height
     seed: int = 0  # random pairs of the horizontal VP search
@@ -121,6 +131,9 @@ class RefineParams:
             raise ValueError(f"horizon_mode must be one of {HORIZON_MODES}, got {self.horizon_mode!r}")
         if self.fov_mode not in FOV_MODES:
             raise ValueError(f"fov_mode must be one of {FOV_MODES}, got {self.fov_mode!r}")
+        if not (isinstance(self.fov_search_sigma_log, (int, float)) and math.isfinite(self.fov_search_sigma_log)
+                and self.fov_search_sigma_log > 0):
+            raise ValueError(f"fov_search_sigma_log must be a positive number, got {self.fov_search_sigma_log!r}")
         if self.horizon_fallback not in HORIZON_FALLBACKS:
             raise ValueError(f"horizon_fallback must be one of {HORIZON_FALLBACKS}, got {self.horizon_fallback!r}")
 
@@ -145,7 +158,9 @@ class Refinement:
 
     zenith_vp (3,), horizon (3,), vfov (rad): the refined ones, or the network's where a part fell
     back (``zenith_refined``, ``horizon_refined``, ``fov_refined`` say which; ``horizon_source`` is
-    the horizon's: the mode that gave it, ``"polar"`` for the fallback, or ``"network"``);
+    the horizon's: the mode that gave it, ``"search"`` for the horizon search's polar, ``"polar"``
+    for the fallback, or ``"network"``; ``fov_source`` the FoV's: ``"search"``,
+    ``"orthogonality"`` or ``"network"``);
     horizontal_vps (k, 3), k <= max_horizontal_vps, strongest first (empty if none was found);
     zenith_inliers (N,) bool over the
     input segments; horizontal_assignment (N,) int8, the row of horizontal_vps a segment supports
@@ -166,6 +181,7 @@ class Refinement:
     zenith_inliers: np.ndarray
     horizontal_assignment: np.ndarray
     horizon_source: str = "network"
+    fov_source: str = "network"
     zenith_support: float = 0.0
     horizontal_support: list = field(default_factory=list)
     zenith_change_deg: float = float("nan")
@@ -180,7 +196,7 @@ class Refinement:
     def as_dict(self) -> dict:
         """JSON-ready summary (no per-line arrays)."""
         return {"zenith_refined": bool(self.zenith_refined), "horizon_refined": bool(self.horizon_refined),
-                "horizon_source": self.horizon_source,
+                "horizon_source": self.horizon_source, "fov_source": self.fov_source,
                 "fov_refined": bool(self.fov_refined), "vfov_deg": math.degrees(self.vfov),
                 "zenith_lines": int(self.zenith_inliers.sum()), "zenith_support": float(self.zenith_support),
                 "zenith_change_deg": float(self.zenith_change_deg), "horizon_change": float(self.horizon_change),
@@ -269,6 +285,17 @@ def refine_horizontal(forms: SegmentForms, scores: np.ndarray, zenith_vp: np.nda
     return horizontal_vps(segs, lines, zenith_vp, usable, grid, params.classical(), rng)
 
 
+def search_fov(forms: SegmentForms, zenith_vp: np.ndarray, vfov: float, width: int, height: int,
+               params: RefineParams = DEFAULT_REFINE) -> HorizonSearch | None:
+    """The FoV step of ``fov_mode="search"`` (module docstring): the horizon search on the valid
+    segments ``forms`` (length-weighted) for the refined zenith VP (3,), its prior centred on the
+    network's vertical FoV ``vfov`` (rad) -> the search (its ``focal_n``, the pair's VPs) or None
+    when the focal is left unresolved."""
+    cp = ClassicalParams(horizon_search_sigma_log=params.fov_search_sigma_log, zenith_exclusion_deg=params.zenith_exclusion_deg)
+    f_net = float(camera.focal_normalized_from_vfov(vfov, width, height))
+    return search_focal(forms, np.asarray(zenith_vp, np.float64), f_net, cp, width, height)
+
+
 def refine_fov(zenith_vp: np.ndarray, hvps: np.ndarray, vfov: float, width: int, height: int,
                params: RefineParams = DEFAULT_REFINE):
     """The FoV step (module docstring): zenith VP (3,), horizontal VPs (k, 3), the network's
@@ -314,9 +341,20 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
     for k in range(len(found) - 1, -1, -1):  # the stronger VP wins a line both claim
         assignment[forms.index[found[k][1]]] = k
 
-    fov, f_why = vfov, "fov_mode network"
-    if params.fov_mode == "orthogonality":
+    fov, f_why, fov_source, searched = vfov, "fov_mode network", "network", None
+    if params.fov_mode == "search" and why is None:
+        searched = search_fov(forms, z, vfov, width, height, params)
+        if searched is not None:
+            fov, f_why, fov_source = float(camera.vfov_from_focal_normalized(searched.focal_n, width, height)), None, "search"
+    if searched is None and params.fov_mode != "network":
         fov, f_why = refine_fov(z, hvps, vfov, width, height, params)
+        fov_source = "network" if f_why else "orthogonality"
+        if params.fov_mode == "search":
+            s_why = "no horizon search: " + ("the zenith was not refined" if why else "it left the focal unresolved")
+            if f_why:
+                f_why = f"{s_why}; {f_why}"
+            else:
+                messages.append(f"FoV: from the zenith's orthogonality to the horizontal VPs ({s_why})")
     if f_why:
         messages.append(f"FoV: network's kept: {f_why}")
     focal_n = float(camera.focal_normalized_from_vfov(fov, width, height))
@@ -334,7 +372,9 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
         else:
             h = polar
     elif mode in ("fused", "vps"):
-        if not found:
+        if searched is not None:  # the search's pair lies on the polar at its focal
+            h, h_source = polar, "search"
+        elif not found:
             h_why = "no horizontal VP with enough support"
         else:
             h = horizon_through(hvps, [int(f[1].sum()) for f in found], z, focal_n, params.classical().replace(horizon_mode=mode))
@@ -346,7 +386,7 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
         if not h_change <= params.max_horizon_change:
             h_why = f"refined horizon {h_change:.3f} H from the network's (> {params.max_horizon_change:g})"
             h, h_change = h_net, float("nan")
-    if h_why and mode in ("fused", "vps") and params.horizon_fallback == "polar" and why is None:
+    if h_why and mode in ("fused", "vps") and params.horizon_fallback == "polar" and why is None and searched is None:
         polar_change = change(polar)
         if polar_change <= params.max_horizon_change:
             messages.append(f"horizon: the refined zenith's polar at the FoV, in place of the VPs' ({h_why})")
@@ -357,7 +397,7 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
         messages.append(f"horizon: network's kept: {h_why}")
         h_source = "network"
     return Refinement(zenith_vp=z, horizon=h, vfov=fov, horizontal_vps=hvps, zenith_refined=why is None,
-                      horizon_refined=h_why is None, fov_refined=f_why is None, horizon_source=h_source,
+                      horizon_refined=h_why is None, fov_refined=f_why is None, horizon_source=h_source, fov_source=fov_source,
                       zenith_inliers=zenith_inliers, horizontal_assignment=assignment, zenith_support=float(z_support),
                       horizontal_support=[float(f[2]) for f in found], zenith_change_deg=float(z_change),
                       horizon_change=h_change, messages=messages)
@@ -387,4 +427,4 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
 
 __all__ = ["DEFAULT_REFINE", "FOV_MODES", "HORIZON_FALLBACKS", "HORIZON_MODES", "RefineParams", "Refinement",
            "refine_calibration", "refine_fov", "refine_horizontal", "refine_lines", "refine_zenith", "robust_vp",
-           "weighted_lsq_vp"]
+           "search_fov", "weighted_lsq_vp"]

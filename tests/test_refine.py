@@ -33,9 +33,9 @@ class Scene:
     (30° of yaw), 30 vertical lines, 40 + 25 horizontal ones and 20 outliers of random direction
     that the 'network' scores high on both classes."""
 
-    def __init__(self, seed=0, noise_deg=0.3, outlier_scores=(0.6, 1.0)):
+    def __init__(self, seed=0, noise_deg=0.3, outlier_scores=(0.6, 1.0), pitch_deg=12.0):
         rng = np.random.default_rng(seed)
-        self.geo = camera.CameraGeometry.from_degrees(W, H, 12.0, -6.0, 60.0)
+        self.geo = camera.CameraGeometry.from_degrees(W, H, pitch_deg, -6.0, 60.0)
         k, r = camera.intrinsics_normalized(self.geo.focal_n), self.geo.rotation
         yaw = math.radians(30.0)
         self.hvps = camera.unit(np.stack([k @ r @ np.array([math.cos(yaw), 0.0, math.sin(yaw)]),
@@ -52,7 +52,7 @@ class Scene:
         self.pv = np.concatenate([np.full(30, 0.9), np.full(65, 0.05), rng.uniform(lo, hi, 20)])
         self.ph = np.concatenate([np.full(30, 0.05), np.full(65, 0.9), rng.uniform(0.0, 0.4, 20)])
         # the "network": 4° more pitch, 4° more roll, the true FoV
-        self.net = camera.CameraGeometry.from_degrees(W, H, 16.0, -2.0, 60.0)
+        self.net = camera.CameraGeometry.from_degrees(W, H, pitch_deg + 4.0, -2.0, 60.0)
 
     def kinv(self):
         f = self.geo.focal_n
@@ -141,6 +141,42 @@ def test_fov_from_the_zenith_and_the_horizontal_vps(scene):
     assert M.horizon_errors(r.horizon, scene.geo.horizon, W, H)[0] < 0.004
 
 
+@pytest.mark.parametrize("pitch_deg", [12.0, 0.0])
+def test_the_horizon_search_finds_a_fov_far_from_the_networks(pitch_deg):
+    """The network's FoV is 85°, 25° off. The zenith's orthogonality to the horizontal VPs only
+    looks within 15° of it (and at pitch 0, with the zenith at infinity, fixes no focal at all);
+    the horizon search finds the FoV where the two horizontal directions are orthogonal."""
+    sc = Scene(pitch_deg=pitch_deg)
+    runs = {m: R.refine_lines(sc.segments, sc.pv, sc.ph, sc.net.zenith_vp, sc.net.horizon, math.radians(85.0), W, H,
+                              R.RefineParams(fov_mode=m)) for m in ("search", "orthogonality")}
+    r = runs["search"]
+    assert r.fov_refined and r.fov_source == "search" and r.horizon_source == "search"
+    assert math.degrees(r.vfov) == pytest.approx(60.0, abs=1.0)
+    assert M.horizon_errors(r.horizon, sc.geo.horizon, W, H)[0] < 0.01
+    assert r.as_dict()["fov_source"] == "search"
+    old = runs["orthogonality"]
+    assert old.fov_source == "network" and math.degrees(old.vfov) == pytest.approx(85.0)
+    # a prior too narrow to reach the true FoV leaves the search unresolved: orthogonality, then the network's
+    narrow = R.refine_lines(sc.segments, sc.pv, sc.ph, sc.net.zenith_vp, sc.net.horizon, math.radians(85.0), W, H,
+                            R.RefineParams(fov_search_sigma_log=0.05))
+    assert narrow.fov_source == "network" and "it left the focal unresolved" in narrow.messages[0]
+
+
+def test_the_horizon_search_prior_is_centred_on_the_networks_fov(scene, monkeypatch):
+    seen = {}
+
+    def spy(segs, zenith, f_prior, params, width, height):
+        seen.update(f_prior=f_prior, sigma=params.horizon_search_sigma_log, zenith=zenith)
+        return None
+
+    monkeypatch.setattr(R, "search_focal", spy)
+    r = R.refine_lines(scene.segments, scene.pv, scene.ph, scene.net.zenith_vp, scene.net.horizon, math.radians(70.0),
+                       W, H, R.RefineParams(fov_search_sigma_log=0.4))
+    assert seen["f_prior"] == pytest.approx(camera.focal_normalized_from_vfov(math.radians(70.0), W, H))
+    assert seen["sigma"] == 0.4 and np.allclose(seen["zenith"], r.zenith_vp)  # the refined zenith
+    assert r.fov_source == "orthogonality" and "it left the focal unresolved" in r.messages[0]
+
+
 def test_fov_stays_the_networks_when_the_zenith_is_at_infinity():
     # pitch 0: the zenith VP is at infinity, orthogonal to every horizontal VP at any focal
     geo = camera.CameraGeometry.from_degrees(W, H, 0.0, 3.0, 60.0)
@@ -175,8 +211,10 @@ def test_weak_support_and_large_moves_fall_back(scene):
 
 
 def _without_horizontal_scores(scene, **kw):
+    """No line scored horizontal, and the FoV from orthogonality (the horizon search, which reads
+    every segment, would find the horizontal pair): the cases where the VPs give no horizon."""
     return R.refine_lines(scene.segments, scene.pv, np.zeros(len(scene.ph)), scene.net.zenith_vp, scene.net.horizon,
-                          scene.geo.vfov, W, H, R.RefineParams(**kw))
+                          scene.geo.vfov, W, H, R.RefineParams(**{"fov_mode": "orthogonality", **kw}))
 
 
 def test_no_horizontal_lines_give_the_refined_zeniths_polar(scene):
@@ -210,7 +248,7 @@ def test_a_vp_horizon_refused_by_the_guard_gives_way_to_the_polar(scene, monkeyp
     """The VPs' horizon is far off (replaced by a line 0.45 of the height below the centre): the
     guard refuses it, and the refined zenith's polar, within the guard, answers instead."""
     monkeypatch.setattr(R, "horizon_through", lambda *a, **k: camera.unit(np.array([0.0, 1.0, 0.9])))
-    r = scene.run(horizon_mode=mode)
+    r = scene.run(horizon_mode=mode, fov_mode="orthogonality")  # the VPs' horizon, not the search's polar
     assert r.zenith_refined and r.horizon_refined and r.horizon_source == "polar"
     assert M.horizon_errors(r.horizon, scene.geo.horizon, W, H)[0] < 0.01
     assert r.horizon_change == pytest.approx(M.horizon_errors(r.horizon, scene.net.horizon, W, H)[0])
@@ -236,6 +274,9 @@ def test_no_segments_at_all_is_a_clean_fallback():
         R.RefineParams(fov_mode="magic")
     with pytest.raises(ValueError):
         R.RefineParams(horizon_fallback="magic")
+    for bad in (0.0, -1.0, float("nan"), None):
+        with pytest.raises(ValueError):
+            R.RefineParams(fov_search_sigma_log=bad)
 
 
 def _network_calibration(scene):
@@ -264,7 +305,8 @@ def test_a_known_focal_is_the_refinements_fov(scene):
     assert given.extras["refinement"]["horizon_source"] == "polar"
     assert given.extras["refinement"]["vfov_deg"] == pytest.approx(60.0)
     assert M.horizon_errors(given.horizon, scene.geo.horizon, W, H)[0] < 0.01
-    before = with_known_focal(R.refine_calibration(cal), camera.focal_px_from_vfov(math.radians(60.0), H), "given")
+    before = with_known_focal(R.refine_calibration(cal, R.RefineParams(fov_mode="orthogonality")),
+                              camera.focal_px_from_vfov(math.radians(60.0), H), "given")
     assert before.refined and M.horizon_errors(before.horizon, scene.geo.horizon, W, H)[0] > 0.02
     assert refined_with_focal(cal, None, None) is cal
 
@@ -289,4 +331,6 @@ def test_refine_calibration_fallback_is_the_network_answer(scene):
     ref = R.refine_calibration(cal, R.RefineParams(min_score=0.99))  # no line is scored that high
     assert not ref.refined and ref.to_json_dict()["refined"] is False
     assert ref.pitch_deg == pytest.approx(cal.pitch_deg, abs=1e-9) and np.allclose(ref.horizon_px, cal.horizon_px)
-    assert len(ref.extras["refinement"]["messages"]) == 3  # zenith, FoV and horizon: each says why
+    messages = ref.extras["refinement"]["messages"]
+    assert len(messages) == 3  # zenith, FoV and horizon: each says why
+    assert "no horizon search: the zenith was not refined" in messages[1]
