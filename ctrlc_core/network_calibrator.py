@@ -229,10 +229,11 @@ def line_score_confidence(segments_px: np.ndarray, vline: np.ndarray, hline: np.
     zenith's evidence 1 - exp(-L_v / 2) times 0.5 + 0.5 (1 - exp(-L_h / 2)), L_v / L_h the
     normalized length of the segments it scores vertical / horizontal (score > 0.5), times the
     focal factor: 1 when the focal is known (``focal_known``), else ``PRIOR_FOCAL_FACTOR`` (0.5),
-    the classical estimator's factor for its FoV prior. The network's focal is regressed, or
-    refitted to its own line scores by the refinement, and measured that way it is about as
-    trustworthy as the prior's: without the factor its confidences were not comparable with the
-    classical route's (docs/BENCHMARKS.md, "What the confidence says"). A ranking, not a probability."""
+    the classical estimator's factor for its FoV prior. The network's focal is regressed, and
+    measured that way it is about as trustworthy as the prior's: without the factor its
+    confidences were not comparable with the classical route's (docs/BENCHMARKS.md, "What the
+    confidence says"). Where the refinement then resolves the focal from the segments, it raises
+    the factor to the horizon search's (``refine.refine_calibration``). A ranking, not a probability."""
     from .classical.result import LENGTH_SCALE, PRIOR_FOCAL_FACTOR
     from .lines import normalize_segments, segment_lengths
 

@@ -92,6 +92,7 @@ from .classical.consistency import refine_with_inliers
 from .classical.focal import calibrated_cos, focal_from_profile
 from .classical.horizon import horizon_through
 from .classical.horizon_search import HorizonSearch, search_focal
+from .classical.result import PRIOR_FOCAL_FACTOR, SEARCH_FOCAL_FACTOR
 from .classical.hypotheses import horizontal_vps
 from .lines import normalize_segments
 
@@ -410,7 +411,10 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
     """A network :class:`Calibration` -> the refined one (a new object; ``cal`` is unchanged):
     zenith VP, pitch, roll, horizon and FoV from :func:`refine_lines` on its segments and scores,
     the same segments and scores; ``refined`` says whether any part is refined and
-    ``extras["refinement"]`` holds :meth:`Refinement.as_dict` (with the horizontal VPs)."""
+    ``extras["refinement"]`` holds :meth:`Refinement.as_dict` (with the horizontal VPs). The
+    confidence is ``cal``'s; where the refinement resolved the focal from the segments (the
+    horizon search or orthogonality), its focal factor is the classical estimator's for the horizon
+    search (``SEARCH_FOCAL_FACTOR``) in place of the regressed focal's (``PRIOR_FOCAL_FACTOR``)."""
     segs = normalize_segments(cal.segments_px, cal.width, cal.height)
     r = refine_lines(segs, cal.vline_scores, cal.hline_scores, cal.zenith_vp, cal.horizon, cal.vfov,
                      cal.width, cal.height, params)
@@ -421,7 +425,9 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
         vline_scores=cal.vline_scores, hline_scores=cal.hline_scores, vline_labels=cal.vline_labels,
         hline_labels=cal.hline_labels, method=cal.method, checkpoint=cal.checkpoint, precision=cal.precision,
         image=cal.image, extras=extras, refined=r.refined)
-    out.confidence = cal.confidence  # the same line scores support it
+    out.confidence = cal.confidence  # the same line scores support it ...
+    if cal.confidence is not None and r.fov_source != "network" and cal.focal_source == "estimated":
+        out.confidence = cal.confidence * SEARCH_FOCAL_FACTOR / PRIOR_FOCAL_FACTOR  # ... and the image's segments fixed the focal
     return out
 
 

@@ -334,3 +334,18 @@ def test_refine_calibration_fallback_is_the_network_answer(scene):
     messages = ref.extras["refinement"]["messages"]
     assert len(messages) == 3  # zenith, FoV and horizon: each says why
     assert "no horizon search: the zenith was not refined" in messages[1]
+
+
+def test_the_confidence_rises_where_the_refinement_resolved_the_focal(scene):
+    """The network's confidence carries the regressed focal's factor (0.5); a focal the segments
+    fixed (the horizon search) carries the classical estimator's factor for it (0.75)."""
+    from ctrlc_core.classical.result import PRIOR_FOCAL_FACTOR, SEARCH_FOCAL_FACTOR
+
+    cal = _network_calibration(scene)
+    cal.confidence = 0.4
+    ref = R.refine_calibration(cal)
+    assert ref.extras["refinement"]["fov_source"] == "search"
+    assert ref.confidence == pytest.approx(0.4 * SEARCH_FOCAL_FACTOR / PRIOR_FOCAL_FACTOR) and cal.confidence == 0.4
+    kept = R.refine_calibration(cal, R.RefineParams(fov_mode="network"))
+    assert kept.extras["refinement"]["fov_source"] == "network" and kept.confidence == 0.4
+    assert R.refine_calibration(_network_calibration(scene)).confidence is None

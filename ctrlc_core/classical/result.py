@@ -12,7 +12,8 @@ from .. import lines as L
 from .params import FOCAL_UNRESOLVED, NO_VERTICAL_SUPPORT, OK
 
 LENGTH_SCALE = 2.0  # confidence: assigned segment length (normalized) at which a VP's evidence reaches 1 - 1/e
-PRIOR_FOCAL_FACTOR = 0.5  # confidence: the focal's factor for the FoV prior, and for the network route's focal (regressed or refitted to its line scores)
+PRIOR_FOCAL_FACTOR = 0.5  # confidence: the focal's factor for the FoV prior, and for the network route's regressed focal
+SEARCH_FOCAL_FACTOR = 0.75  # ... for one horizontal VP or the horizon search, and for the refinement's resolved focal
 
 
 def confidence_from_evidence(status: str, evidence: dict) -> float:
@@ -37,7 +38,8 @@ def confidence_from_evidence(status: str, evidence: dict) -> float:
     if status not in (OK, FOCAL_UNRESOLVED):
         return 0.0
     source, n_h = evidence.get("focal_source"), len(evidence.get("horizontal_lines") or [])
-    focal = 1.0 if source == "given" or (source == "manhattan" and n_h >= 2) else 0.75 if source in ("manhattan", "horizon") else PRIOR_FOCAL_FACTOR
+    focal = (1.0 if source == "given" or (source == "manhattan" and n_h >= 2)
+             else SEARCH_FOCAL_FACTOR if source in ("manhattan", "horizon") else PRIOR_FOCAL_FACTOR)
     return float(grow(evidence.get("zenith_length", 0.0)) * (0.5 + 0.5 * grow(h_len)) * focal)
 
 
