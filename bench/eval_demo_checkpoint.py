@@ -270,8 +270,7 @@ def main(argv=None) -> int:
     load_end = os.getloadavg()[0]
     mach = machine().rsplit(", load", 1)[0] + ", no GPU"
     lines = [BEGIN, "## Demo checkpoint", "",
-             f"{date}, {mach}, load {load_start:.1f} at the start and {load_end:.1f} at the end (a training run "
-             "shared the 2 cores). Weights: `" + str(Path(ckpt).relative_to(REPO) if Path(ckpt).resolve().is_relative_to(REPO) else ckpt)
+             f"{date}, {mach}, load {load_start:.1f} at the start and {load_end:.1f} at the end. Weights: `" + str(Path(ckpt).relative_to(REPO) if Path(ckpt).resolve().is_relative_to(REPO) else ckpt)
              + f"` (sha256 `{sha[:16]}…`; what they are: the model card beside them). Command:", "",
              f"```bash\n{command}\n```", "",
              f"Methods: **{NET}** and **{REF}** (`refine.DEFAULT_REFINE`) from one forward per image; **{CLS}** (the "

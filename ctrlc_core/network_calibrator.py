@@ -348,9 +348,9 @@ class Calibrator:
             segments_px=p.segments_px[p.index[slots]], vline_scores=v, hline_scores=h,
             vline_labels=(v > 0.5).astype(np.int8), hline_labels=(h > 0.5).astype(np.int8),
             method="network", checkpoint=self.checkpoint, precision=self.precision, image=p.path, extras=extras)
-        cal = refined_with_focal(cal, self.refine, self.focal)
+        cal = _apply_focal(cal, self.focal)
         cal.confidence = line_score_confidence(cal.segments_px, v, h, p.width, p.height, focal_known=cal.focal_source != "estimated")
-        return cal
+        return refined_with_focal(cal, self.refine, None)  # the refinement may raise the confidence's focal factor
 
     def prepare(self, image) -> Prepared:
         """Preprocess one image (path, array or LoadedImage) with this calibrator's options.
@@ -423,6 +423,8 @@ def refined_with_focal(cal: Calibration, refine: RefineParams | None, focal: Kno
     known = out.focal_source != "estimated"
     refined = refine_calibration(out, refine.replace(fov_mode="network") if known else refine)
     refined.focal_source = out.focal_source
+    if known:  # the FoV is the known focal's, not the network's
+        refined.extras["refinement"]["fov_source"] = out.focal_source
     return refined
 
 

@@ -39,8 +39,11 @@ estimator's horizon search (``classical.horizon_search.search_focal``) on every 
 length-weighted (the network's horizontal scores measured worse as weights): the focal whose
 horizon, the polar of the refined zenith, carries the best-supported pair of orthogonal horizontal
 directions, weighed by a prior centred on the network's FoV with std ``fov_search_sigma_log`` of
-log f. Where it leaves the focal unresolved, or the zenith was not refined, the step of
-``fov_mode="orthogonality"`` follows (``"network"`` keeps the network's FoV). Every
+log f; its other settings are the classical estimator's defaults (FoV range 20–120°, resolved
+when the near-best focals span a ratio of at most 2, the roll / pitch prior), not
+``fov_tolerance_deg`` and ``fov_ratio_max``. Where it leaves the focal unresolved, where the
+zenith was not refined, or where its horizon fails the guard below (``max_horizon_change``), the
+step of ``fov_mode="orthogonality"`` follows (``"network"`` keeps the network's FoV). Every
 horizontal direction is orthogonal to the vertical, so the zenith z and a horizontal VP h fix the
 focal: zᵀ K⁻ᵀK⁻¹ h = 0 gives f² = -(z_xy · h_xy) / (z_w h_w) (no Manhattan assumption: the
 horizontal VPs need not be orthogonal to each other). The classical estimator's focal resolution
@@ -92,8 +95,8 @@ from .classical.consistency import refine_with_inliers
 from .classical.focal import calibrated_cos, focal_from_profile
 from .classical.horizon import horizon_through
 from .classical.horizon_search import HorizonSearch, search_focal
-from .classical.result import PRIOR_FOCAL_FACTOR, SEARCH_FOCAL_FACTOR
 from .classical.hypotheses import horizontal_vps
+from .classical.result import PRIOR_FOCAL_FACTOR, SEARCH_FOCAL_FACTOR
 from .lines import normalize_segments
 
 HORIZON_MODES = ("fused", "vps", "polar", "network")
@@ -122,7 +125,7 @@ class RefineParams:
     horizon_mode: str = "fused"  # one of HORIZON_MODES
     horizon_fallback: str = "polar"  # one of HORIZON_FALLBACKS: where the VPs give no horizon (module docstring)
     fov_mode: str = "search"  # one of FOV_MODES
-    fov_search_sigma_log: float = 0.7  # fov_mode "search": std of log f of its prior, centred on the network's FoV
+    fov_search_sigma_log: float = 0.7  # fov_mode "search": std of log f of its prior, centred on the network's FoV (its other settings are the classical estimator's)
     fov_ratio_max: float = 1.25  # the focal is resolved when the near-best focals span at most this ratio
     max_horizon_change: float = 0.25  # largest border distance to the network's horizon, / image height
     seed: int = 0  # random pairs of the horizontal VP search
@@ -161,7 +164,8 @@ class Refinement:
     back (``zenith_refined``, ``horizon_refined``, ``fov_refined`` say which; ``horizon_source`` is
     the horizon's: the mode that gave it, ``"search"`` for the horizon search's polar, ``"polar"``
     for the fallback, or ``"network"``; ``fov_source`` the FoV's: ``"search"``,
-    ``"orthogonality"`` or ``"network"``);
+    ``"orthogonality"`` or ``"network"``, and in ``refine_calibration``'s output with a known focal
+    (``network_calibrator.refined_with_focal``) its ``focal_source``, ``"given"`` or ``"exif"``);
     horizontal_vps (k, 3), k <= max_horizontal_vps, strongest first (empty if none was found);
     zenith_inliers (N,) bool over the
     input segments; horizontal_assignment (N,) int8, the row of horizontal_vps a segment supports
@@ -290,8 +294,9 @@ def search_fov(forms: SegmentForms, zenith_vp: np.ndarray, vfov: float, width: i
                params: RefineParams = DEFAULT_REFINE) -> HorizonSearch | None:
     """The FoV step of ``fov_mode="search"`` (module docstring): the horizon search on the valid
     segments ``forms`` (length-weighted) for the refined zenith VP (3,), its prior centred on the
-    network's vertical FoV ``vfov`` (rad) -> the search (its ``focal_n``, the pair's VPs) or None
-    when the focal is left unresolved."""
+    network's vertical FoV ``vfov`` (rad) with std ``params.fov_search_sigma_log``, the classical
+    estimator's other search settings -> the search (its ``focal_n``, the pair's VPs) or None when
+    the focal is left unresolved."""
     cp = ClassicalParams(horizon_search_sigma_log=params.fov_search_sigma_log, zenith_exclusion_deg=params.zenith_exclusion_deg)
     f_net = float(camera.focal_normalized_from_vfov(vfov, width, height))
     return search_focal(forms, np.asarray(zenith_vp, np.float64), f_net, cp, width, height)
@@ -342,16 +347,26 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
     for k in range(len(found) - 1, -1, -1):  # the stronger VP wins a line both claim
         assignment[forms.index[found[k][1]]] = k
 
-    fov, f_why, fov_source, searched = vfov, "fov_mode network", "network", None
-    if params.fov_mode == "search" and why is None:
-        searched = search_fov(forms, z, vfov, width, height, params)
+    def change(line: np.ndarray) -> float:  # border distance to the network's horizon, / height
+        return float(M.horizon_errors(line, h_net, width, height)[0])
+
+    fov, f_why, fov_source, searched, s_why = vfov, "fov_mode network", "network", None, None
+    if params.fov_mode == "search":
+        s_why = "no horizon search: the zenith was not refined" if why else None
+        if why is None:
+            searched = search_fov(forms, z, vfov, width, height, params)
+            s_why = "the horizon search left the focal unresolved" if searched is None else None
+        if searched is not None:  # its horizon answers to the guard, like every refined horizon
+            s_change = change(camera.horizon_from_zenith_vp(z, camera.intrinsics_normalized(searched.focal_n)))
+            if not s_change <= params.max_horizon_change:
+                s_why = f"the horizon search's horizon is {s_change:.3f} H from the network's (> {params.max_horizon_change:g})"
+                searched = None
         if searched is not None:
             fov, f_why, fov_source = float(camera.vfov_from_focal_normalized(searched.focal_n, width, height)), None, "search"
     if searched is None and params.fov_mode != "network":
         fov, f_why = refine_fov(z, hvps, vfov, width, height, params)
         fov_source = "network" if f_why else "orthogonality"
-        if params.fov_mode == "search":
-            s_why = "no horizon search: " + ("the zenith was not refined" if why else "it left the focal unresolved")
+        if s_why:
             if f_why:
                 f_why = f"{s_why}; {f_why}"
             else:
@@ -362,9 +377,6 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
 
     mode = params.horizon_mode
     polar = camera.horizon_from_zenith_vp(z, camera.intrinsics_normalized(focal_n))
-
-    def change(line: np.ndarray) -> float:  # border distance to the network's horizon, / height
-        return float(M.horizon_errors(line, h_net, width, height)[0])
 
     h, h_why, h_source = h_net, None, mode
     if mode == "polar":

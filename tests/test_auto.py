@@ -74,7 +74,10 @@ def test_the_network_confidence_is_its_line_evidence(network):
     lv, lh = lengths[cal.vline_scores > 0.5].sum(), lengths[cal.hline_scores > 0.5].sum()
     evidence = (1 - np.exp(-lv / 2.0)) * (0.5 + 0.5 * (1 - np.exp(-lh / 2.0)))
     assert evidence > 0.1 and cal.confidence == pytest.approx(0.5 * evidence)
-    assert refined.calibrate(image).confidence == pytest.approx(cal.confidence)  # the same line scores
+    # the same line scores; a focal the refinement resolved from the segments raises the focal factor to 0.75
+    ref = refined.calibrate(image)
+    resolved = ref.extras["refinement"]["fov_source"] != "network"
+    assert ref.confidence == pytest.approx(cal.confidence * (1.5 if resolved else 1.0))
     torch.manual_seed(0)  # the fixture's weights
     known = C.Calibrator(CTRLC(get_config("official-tiny")).eval(), focal=C.KnownFocal(vfov_deg=50.0)).calibrate(image)
     assert np.array_equal(known.vline_scores, cal.vline_scores)

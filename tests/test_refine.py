@@ -159,7 +159,27 @@ def test_the_horizon_search_finds_a_fov_far_from_the_networks(pitch_deg):
     # a prior too narrow to reach the true FoV leaves the search unresolved: orthogonality, then the network's
     narrow = R.refine_lines(sc.segments, sc.pv, sc.ph, sc.net.zenith_vp, sc.net.horizon, math.radians(85.0), W, H,
                             R.RefineParams(fov_search_sigma_log=0.05))
-    assert narrow.fov_source == "network" and "it left the focal unresolved" in narrow.messages[0]
+    assert narrow.fov_source == "network" and "the horizon search left the focal unresolved" in narrow.messages[0]
+
+
+def test_the_horizon_search_reads_every_segment_not_the_horizontal_scores(scene):
+    """No line is scored horizontal and the network's FoV is 25° off: the search still finds the
+    FoV from the segments, and in both VP horizon modes its polar is the horizon."""
+    for mode in ("fused", "vps"):
+        r = R.refine_lines(scene.segments, scene.pv, np.zeros(len(scene.ph)), scene.net.zenith_vp, scene.net.horizon,
+                           math.radians(85.0), W, H, R.RefineParams(horizon_mode=mode))
+        assert len(r.horizontal_vps) == 0 and r.fov_source == "search" and r.horizon_source == "search"
+        assert math.degrees(r.vfov) == pytest.approx(60.0, abs=1.0)
+        assert M.horizon_errors(r.horizon, scene.geo.horizon, W, H)[0] < 0.01
+
+
+def test_a_search_horizon_refused_by_the_guard_is_a_failed_search(scene):
+    """The search's polar is farther than max_horizon_change from the network's horizon: its FoV is
+    not taken either, and the older steps answer (here the orthogonality, then the guard again)."""
+    r = scene.run(max_horizon_change=0.01)
+    assert r.fov_source == "orthogonality" and not r.horizon_refined and r.horizon_source == "network"
+    assert "the horizon search's horizon is" in r.messages[0] and "(> 0.01)" in r.messages[0]
+    assert scene.run().fov_source == "search"  # the default guard takes it
 
 
 def test_the_horizon_search_prior_is_centred_on_the_networks_fov(scene, monkeypatch):
@@ -174,7 +194,7 @@ def test_the_horizon_search_prior_is_centred_on_the_networks_fov(scene, monkeypa
                        W, H, R.RefineParams(fov_search_sigma_log=0.4))
     assert seen["f_prior"] == pytest.approx(camera.focal_normalized_from_vfov(math.radians(70.0), W, H))
     assert seen["sigma"] == 0.4 and np.allclose(seen["zenith"], r.zenith_vp)  # the refined zenith
-    assert r.fov_source == "orthogonality" and "it left the focal unresolved" in r.messages[0]
+    assert r.fov_source == "orthogonality" and "the horizon search left the focal unresolved" in r.messages[0]
 
 
 def test_fov_stays_the_networks_when_the_zenith_is_at_infinity():
@@ -349,3 +369,6 @@ def test_the_confidence_rises_where_the_refinement_resolved_the_focal(scene):
     kept = R.refine_calibration(cal, R.RefineParams(fov_mode="network"))
     assert kept.extras["refinement"]["fov_source"] == "network" and kept.confidence == 0.4
     assert R.refine_calibration(_network_calibration(scene)).confidence is None
+    given = _network_calibration(scene)
+    given.confidence, given.focal_source = 0.4, "given"  # already carries the known focal's factor
+    assert R.refine_calibration(given).confidence == 0.4

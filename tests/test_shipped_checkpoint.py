@@ -216,3 +216,23 @@ def test_the_shipped_note_counts_the_panoramas_its_card_names(tmp_path):
     assert "on synthetic scenes and crops of 7 real panoramas;" in CK.shipped_note(ckpt)
     ckpt.with_suffix(".json").write_text(json.dumps({"training": {"notes": notes[:1]}}))
     assert "on synthetic scenes and real panoramas;" in CK.shipped_note(ckpt)
+
+
+def test_calibrate_with_refine_raises_the_confidence_where_the_search_fixed_the_focal(shipped):
+    """Through the calibrator, as `ctrlc calibrate --refine` runs: the shipped network on the demo
+    scene, whose FoV the horizon search resolves; the refined answer's confidence carries the
+    focal factor 0.75 instead of the network's 0.5, the same line scores, and a known focal keeps
+    its factor of 1."""
+    from ctrlc_core.calibration import KnownFocal
+    from ctrlc_core.data.demo_scene import load_demo_scene
+    from ctrlc_core.network_calibrator import Calibrator
+
+    image = load_demo_scene().image
+    plain = Calibrator.from_checkpoint(shipped).calibrate(image)
+    refined = Calibrator.from_checkpoint(shipped, refine=True).calibrate(image)
+    assert refined.extras["refinement"]["fov_source"] == "search"
+    assert np.array_equal(refined.vline_scores, plain.vline_scores)
+    assert refined.confidence == pytest.approx(plain.confidence * 1.5) and 0.0 < refined.confidence <= 1.0
+    known = Calibrator.from_checkpoint(shipped, refine=True, focal=KnownFocal(vfov_deg=50.0)).calibrate(image)
+    known_plain = Calibrator.from_checkpoint(shipped, focal=KnownFocal(vfov_deg=50.0)).calibrate(image)
+    assert known.extras["refinement"]["fov_source"] == "given" and known.confidence == pytest.approx(known_plain.confidence)
