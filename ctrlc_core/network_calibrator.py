@@ -418,14 +418,7 @@ def refined_with_focal(cal: Calibration, refine: RefineParams | None, focal: Kno
     known FoV and keeps it (``fov_mode="network"``), and a horizon it takes from the refined
     zenith's polar is the polar at the known focal."""
     out = _apply_focal(cal, focal)
-    if refine is None:
-        return out
-    known = out.focal_source != "estimated"
-    refined = refine_calibration(out, refine.replace(fov_mode="network") if known else refine)
-    refined.focal_source = out.focal_source
-    if known:  # the FoV is the known focal's, not the network's
-        refined.extras["refinement"]["fov_source"] = out.focal_source
-    return refined
+    return out if refine is None else refine_calibration(out, refine)  # which keeps a known focal
 
 
 def _apply_focal(cal: Calibration, focal: KnownFocal | None) -> Calibration:

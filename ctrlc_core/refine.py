@@ -102,6 +102,7 @@ from .lines import normalize_segments
 HORIZON_MODES = ("fused", "vps", "polar", "network")
 HORIZON_FALLBACKS = ("polar", "network")
 FOV_MODES = ("search", "orthogonality", "network")
+_FOV_MODE_NETWORK = "fov_mode network"  # why fov_mode "network" keeps the network's FoV
 
 
 @dataclass(frozen=True)
@@ -164,8 +165,8 @@ class Refinement:
     back (``zenith_refined``, ``horizon_refined``, ``fov_refined`` say which; ``horizon_source`` is
     the horizon's: the mode that gave it, ``"search"`` for the horizon search's polar, ``"polar"``
     for the fallback, or ``"network"``; ``fov_source`` the FoV's: ``"search"``,
-    ``"orthogonality"`` or ``"network"``, and in ``refine_calibration``'s output with a known focal
-    (``network_calibrator.refined_with_focal``) its ``focal_source``, ``"given"`` or ``"exif"``);
+    ``"orthogonality"`` or ``"network"``; ``refine_calibration`` of a calibration with a known
+    focal sets it to that ``focal_source``, ``"given"`` or ``"exif"``);
     horizontal_vps (k, 3), k <= max_horizontal_vps, strongest first (empty if none was found);
     zenith_inliers (N,) bool over the
     input segments; horizontal_assignment (N,) int8, the row of horizontal_vps a segment supports
@@ -350,7 +351,7 @@ def refine_lines(segments: np.ndarray, vline_scores: np.ndarray, hline_scores: n
     def change(line: np.ndarray) -> float:  # border distance to the network's horizon, / height
         return float(M.horizon_errors(line, h_net, width, height)[0])
 
-    fov, f_why, fov_source, searched, s_why = vfov, "fov_mode network", "network", None, None
+    fov, f_why, fov_source, searched, s_why = vfov, _FOV_MODE_NETWORK, "network", None, None
     if params.fov_mode == "search":
         s_why = "no horizon search: the zenith was not refined" if why else None
         if why is None:
@@ -426,10 +427,17 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
     ``extras["refinement"]`` holds :meth:`Refinement.as_dict` (with the horizontal VPs). The
     confidence is ``cal``'s; where the refinement resolved the focal from the segments (the
     horizon search or orthogonality), its focal factor is the classical estimator's for the horizon
-    search (``SEARCH_FOCAL_FACTOR``) in place of the regressed focal's (``PRIOR_FOCAL_FACTOR``)."""
+    search (``SEARCH_FOCAL_FACTOR``) in place of the regressed focal's (``PRIOR_FOCAL_FACTOR``).
+    A ``cal`` with a known focal (``focal_source`` "given" or "exif") keeps it: the refinement
+    runs at it (``fov_mode="network"``), and ``fov_source`` is its ``focal_source``."""
+    known = cal.focal_source != "estimated"
     segs = normalize_segments(cal.segments_px, cal.width, cal.height)
     r = refine_lines(segs, cal.vline_scores, cal.hline_scores, cal.zenith_vp, cal.horizon, cal.vfov,
-                     cal.width, cal.height, params)
+                     cal.width, cal.height, params.replace(fov_mode="network") if known else params)
+    if known:
+        r.fov_source = cal.focal_source
+        kept = f"FoV: network's kept: {_FOV_MODE_NETWORK}"
+        r.messages = [f"FoV: the {cal.focal_source} focal" if m == kept else m for m in r.messages]
     extras = {k: v for k, v in cal.extras.items() if k not in _DERIVED_EXTRAS}
     extras["refinement"] = r.as_dict()
     out = calibration_from_geometry(
@@ -437,8 +445,9 @@ def refine_calibration(cal: Calibration, params: RefineParams = DEFAULT_REFINE) 
         vline_scores=cal.vline_scores, hline_scores=cal.hline_scores, vline_labels=cal.vline_labels,
         hline_labels=cal.hline_labels, method=cal.method, checkpoint=cal.checkpoint, precision=cal.precision,
         image=cal.image, extras=extras, refined=r.refined)
+    out.focal_source = cal.focal_source
     out.confidence = cal.confidence  # the same line scores support it ...
-    if cal.confidence is not None and r.fov_source != "network" and cal.focal_source == "estimated":
+    if cal.confidence is not None and r.fov_source in ("search", "orthogonality"):
         out.confidence = cal.confidence * SEARCH_FOCAL_FACTOR / PRIOR_FOCAL_FACTOR  # ... and the image's segments fixed the focal
     return out
 

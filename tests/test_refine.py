@@ -371,4 +371,18 @@ def test_the_confidence_rises_where_the_refinement_resolved_the_focal(scene):
     assert R.refine_calibration(_network_calibration(scene)).confidence is None
     given = _network_calibration(scene)
     given.confidence, given.focal_source = 0.4, "given"  # already carries the known focal's factor
-    assert R.refine_calibration(given).confidence == 0.4
+    ref = R.refine_calibration(given)
+    assert ref.confidence == 0.4 and ref.focal_source == "given" and ref.vfov_deg == pytest.approx(given.vfov_deg)
+
+
+def test_refine_calibration_keeps_a_known_focal(scene):
+    """Called on a calibration that carries a known focal (45°, the scene's is 60°), the
+    refinement runs at it instead of searching a FoV of its own, and says so."""
+    from ctrlc_core.calibration import with_known_focal
+
+    cal = with_known_focal(_network_calibration(scene), camera.focal_px_from_vfov(math.radians(45.0), H), "given")
+    ref = R.refine_calibration(cal)
+    assert ref.focal_source == "given" and ref.vfov_deg == pytest.approx(45.0)
+    assert ref.extras["refinement"]["fov_source"] == "given" and "FoV: the given focal" in ref.extras["refinement"]["messages"]
+    free = R.refine_calibration(_network_calibration(scene))  # the same without a known focal finds 60°
+    assert free.extras["refinement"]["fov_source"] == "search" and free.vfov_deg == pytest.approx(60.0, abs=1.0)
