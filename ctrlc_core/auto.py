@@ -7,8 +7,8 @@ line-score refinement) answers where the classical estimator finds too few segme
 validate the shipped network apart: it never trained on them), the shipped network, refined or
 not, was behind the classical estimator on ``ok`` and ``no_vertical_support`` images, ahead on the
 few ``focal_unresolved`` ones (9 of 349, by 4 points: too few to route on), and handing it the
-images below any confidence threshold tried lost on the crops; so with today's network the classical answer is
-kept wherever it exists, and the network costs nothing there (it runs only
+images below any confidence threshold tried lost on the crops; so with today's network the
+classical answer is kept wherever it exists, and the network costs nothing there (it runs only
 when it answers). A better network changes the measurement, not the code: ``network_statuses``
 says where it answers.
 
