@@ -9,7 +9,8 @@ DATA is anything ``ctrlc evaluate`` reads (York Urban ``gt.csv``, a build-benchm
 ``--checkpoint``: the network alone against network + refinement with each horizon mode
 (``fused``, ``vps``, ``polar``, each with the FoV refined), with the fused horizon but the
 network's FoV, with the FoV from the zenith's orthogonality to the horizontal VPs alone
-(``fov_mode="orthogonality"``, the default before the horizon search), and with the fused horizon but the horizon head's answer where no horizontal VP
+(``fov_mode="orthogonality"``, the default before the horizon search), with the guard of
+0.25 H of the network's horizon (the default before 22 December; now 0.5 H), and with the fused horizon but the horizon head's answer where no horizontal VP
 gives one (``horizon_fallback="network"``, the behaviour before commit 679df85; the default takes
 the refined zenith's polar), all from one forward per image (``evaluate.run_methods``).
 
@@ -110,6 +111,7 @@ def main() -> None:
     records = records[: args.limit] if args.limit else records
     variants = {"network": None, "+refine fused, FoV kept": RefineParams(fov_mode="network"),
                 "+refine fused, FoV by orthogonality only": RefineParams(fov_mode="orthogonality"),
+                "+refine fused, guard 0.25 H": RefineParams(max_horizon_change=0.25),
                 "+refine fused, horizon head where no VP": RefineParams(horizon_fallback="network"),
                 **{f"+refine {m}": RefineParams(horizon_mode=m) for m in MODES}}
     if args.oracle:

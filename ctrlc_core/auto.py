@@ -5,9 +5,9 @@ the classical estimator answers every image whose segments it can use; the netwo
 line-score refinement) answers where the classical estimator finds too few segments
 (``too_few_lines``). On York Urban train and on crops of all 119 shared panoramas (the 15 that
 validate the shipped network apart: it never trained on them), the shipped network, refined or
-not, was behind the classical estimator on ``ok`` and ``no_vertical_support`` images, ahead on the
-few ``focal_unresolved`` ones (9 of 349, by 4 points: too few to route on), and handing it the
-images below any confidence threshold tried lost on the crops; so with today's network the
+not, was behind the classical estimator on every status but ``too_few_lines`` (on the 9
+``focal_unresolved`` images of 349, by 1.5 points), and handing it the images below any
+confidence threshold tried lost on the crops; so with today's network the
 classical answer is kept wherever it exists, and the network costs nothing there (it runs only
 when it answers). A better network changes the measurement, not the code: ``network_statuses``
 says where it answers.

@@ -128,7 +128,7 @@ class RefineParams:
     fov_mode: str = "search"  # one of FOV_MODES
     fov_search_sigma_log: float = 0.7  # fov_mode "search": std of log f of its prior, centred on the network's FoV (its other settings are the classical estimator's)
     fov_ratio_max: float = 1.25  # the focal is resolved when the near-best focals span at most this ratio
-    max_horizon_change: float = 0.25  # largest border distance to the network's horizon, / image height
+    max_horizon_change: float = 0.5  # largest border distance to the network's horizon, / image height (0.25 before the horizon search)
     seed: int = 0  # random pairs of the horizontal VP search
 
     def __post_init__(self) -> None:
