@@ -83,6 +83,13 @@ def _human(cal) -> str:
             f"vfov {cal.vfov_deg:.2f} deg, focal {cal.focal_px:.1f} px{source} ({cal.method}{conf}{note})")
 
 
+def _add_exif_prior_flag(p) -> None:
+    """``--no-exif-prior``, shared by calibrate and evaluate."""
+    p.add_argument("--no-exif-prior", action="store_true",
+                   help="classical estimator: ignore a file's EXIF focal (by default it centres the FoV prior; the focal is "
+                        "still estimated, the JSON's focal_prior says from what)")
+
+
 @command
 def add_calibrate(sub) -> None:
     from ctrlc_core.model import config_names
@@ -112,9 +119,7 @@ def add_calibrate(sub) -> None:
     p.add_argument("--max-side", type=int, default=None, metavar="PX",
                    help="process images larger than this on a downscaled copy (default 2048)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-exif-prior", action="store_true",
-                   help="classical estimator: ignore a file's EXIF focal (by default it centres the FoV prior; the focal is "
-                        "still estimated, the JSON's focal_prior says from what)")
+    _add_exif_prior_flag(p)
     known = p.add_mutually_exclusive_group()
     known.add_argument("--focal-px", type=float, default=None, metavar="F",
                        help="known focal length in pixels of the original image: only the rotation is estimated")
@@ -275,9 +280,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--csv", metavar="PATH", help="per-image errors of every method as CSV")
     p.add_argument("--curve", metavar="PNG", help="cumulative horizon-error curves of every method on one plot "
                                                  "(the paper's Fig. 4)")
-    p.add_argument("--no-exif-prior", action="store_true",
-                   help="classical estimator: ignore a file's EXIF focal (by default it centres the FoV prior; the focal is "
-                        "still estimated, the JSON's focal_prior says from what)")
+    _add_exif_prior_flag(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run_evaluate)
 
